@@ -1,0 +1,39 @@
+# dbql — all set-up in two commands: `make run` (install + main job) and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+# Benchmark models: CI and tests point the model search path at ../shared/models.
+export DBQL_MODEL_PATH ?= $(CURDIR)/../shared/models
+
+.PHONY: install run test lint format bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+
+install: $(BIN)/python
+	# The CPU build of PyTorch first: a bare `torch` requirement can pull a CUDA build of GBs.
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[test]'
+	# Benchmark models: downloaded where the network allows (found on DBQL_MODEL_PATH otherwise).
+	-$(BIN)/dbql models fetch || echo "dbql: could not download every benchmark model; using DBQL_MODEL_PATH=$(DBQL_MODEL_PATH)"
+
+run: install
+	$(BIN)/dbql models info racetrack
+
+test: install
+	$(BIN)/python -m pytest -n 2 tests
+
+lint:
+	$(BIN)/ruff check dbql_cli tests bench
+	$(BIN)/ruff format --check dbql_cli tests bench
+
+format:
+	$(BIN)/ruff format dbql_cli tests bench
+	$(BIN)/ruff check --fix dbql_cli tests bench
+
+bench: install
+	$(BIN)/python -m bench.run
+
+clean:
+	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,43 @@
+"""The ``dbql`` command: a thin dispatcher over the packages."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+
+from . import __version__
+from .errors import DbqlError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import models_cmd
+
+    parser = argparse.ArgumentParser(
+        prog="dbql", description="Deep RL experiments on JANI models (DBQL, DQN, DSMC)."
+    )
+    parser.add_argument("--version", action="version", version=f"dbql {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    models_cmd.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    logging.basicConfig(level=logging.WARNING, format="dbql: %(message)s")
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except DbqlError as exc:
+        if os.environ.get("DBQL_DEBUG"):
+            raise
+        print(f"dbql: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dbql: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

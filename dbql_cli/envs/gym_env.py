@@ -1,0 +1,97 @@
+"""Gymnasium 1.x environment over a decision MDP (either backend)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .model import Successors
+
+
+class DbqlEnv(gym.Env):
+    """One episode = decisions from the initial distribution until a terminal state
+    (``terminated``) or ``max_steps`` decisions (``truncated``).
+
+    ``info["action_mask"]`` marks the available actions; an unavailable action leaves
+    the state unchanged with reward ``invalid_action_reward`` (as MoGym does). The known
+    transition function is :meth:`transitions` (one state) and :meth:`successors`
+    (a batch of states), used by the DBQL agents.
+    """
+
+    metadata = {"render_modes": ["ansi"]}
+
+    def __init__(
+        self,
+        model: Any,
+        max_steps: int = 100,
+        *,
+        invalid_action_reward: float = 0.0,
+        render_mode: str | None = None,
+        name: str = "dbql",
+    ) -> None:
+        self.model = model
+        self.max_steps = int(max_steps)
+        self.invalid_action_reward = float(invalid_action_reward)
+        self.render_mode = render_mode
+        self.name = name
+        self.action_space = spaces.Discrete(model.num_actions)
+        low = np.where(np.isfinite(model.feature_low), model.feature_low, -np.inf).astype(np.float32)
+        high = np.where(np.isfinite(model.feature_high), model.feature_high, np.inf).astype(np.float32)
+        self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
+        self.state = -1
+        self.steps = 0
+
+    def _info(self) -> dict[str, Any]:
+        s = np.asarray([self.state])
+        return {
+            "action_mask": self.model.masks(s)[0].copy(),
+            "state": self.state,
+            "is_goal": bool(self.model.is_goal(s)[0]),
+        }
+
+    def _obs(self) -> np.ndarray:
+        return np.asarray(self.model.observe(np.asarray([self.state]))[0], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.state = int(self.model.sample_initial(self.np_random, 1)[0])
+        self.steps = 0
+        return self._obs(), self._info()
+
+    def step(self, action: int):
+        if self.state < 0:
+            raise RuntimeError("call reset() before step()")
+        s = np.asarray([self.state])
+        if self.model.is_terminal(s)[0]:
+            return self._obs(), 0.0, True, False, self._info()
+        self.steps += 1
+        if not self.model.masks(s)[0][int(action)]:
+            reward = self.invalid_action_reward
+            info = self._info() | {"invalid_action": True}
+        else:
+            nxt, rew = self.model.step(s, np.asarray([int(action)]), self.np_random)
+            self.state, reward = int(nxt[0]), float(rew[0])
+            info = self._info()
+        terminated = bool(self.model.is_terminal(np.asarray([self.state]))[0])
+        truncated = not terminated and self.steps >= self.max_steps
+        return self._obs(), reward, terminated, truncated, info
+
+    @property
+    def action_mask(self) -> np.ndarray:
+        return self.model.masks(np.asarray([self.state]))[0]
+
+    def transitions(self, state: int | None = None) -> dict[int, list[tuple[int, float, float, bool]]]:
+        """T(s): action → [(next state, probability, reward, terminal)] (default: current)."""
+        return self.model.transitions(self.state if state is None else int(state))
+
+    def successors(self, states: np.ndarray) -> Successors:
+        return self.model.successors(np.asarray(states))
+
+    def render(self) -> str | None:
+        if self.render_mode == "ansi":
+            names = self.model.feature_names
+            return " ".join(f"{n}={v:g}" for n, v in zip(names, self._obs()))
+        return None

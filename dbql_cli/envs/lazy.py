@@ -1,0 +1,124 @@
+"""On-the-fly backend: the decision MDP explored through the momba engine as needed.
+
+For models too large to enumerate. States get integer indices as they are discovered and
+each state is expanded once; the interface is that of :class:`CompiledModel` (the parts
+the Gymnasium env and the agents use), so everything above works with either backend.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .compile import ModelBuilder
+from .model import Successors
+from .semantics import MombaSemantics
+
+
+class LazyModel:
+    """Duck-typed :class:`CompiledModel` that expands states on first use."""
+
+    backend = "onthefly"
+
+    def __init__(self, sem: MombaSemantics) -> None:
+        self._b = ModelBuilder(sem)
+        init, probs = self._b.initial()
+        self.init_states = np.asarray(init, dtype=np.int64)
+        self.init_probs = np.asarray(probs, dtype=np.float64)
+        self._init_cum = np.cumsum(self.init_probs)
+        self._init_cum[-1] = 1.0
+        self._expanded: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = {}
+        self.num_actions = sem.num_actions
+        self.feature_names = list(sem.feature_names)
+        self.action_names = list(sem.action_names)
+        self.feature_low = np.asarray(sem.feature_low, dtype=np.float32)
+        self.feature_high = np.asarray(sem.feature_high, dtype=np.float32)
+        r = sem.semantics.rewards
+        self._rewards = (r.goal, r.bad, r.step)
+        self.meta: dict = {}
+
+    @property
+    def num_features(self) -> int:
+        return len(self.feature_names)
+
+    @property
+    def num_states(self) -> int:
+        """Decision states discovered so far."""
+        return len(self._b.raw)
+
+    def _pairs(self, s: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        pairs = self._expanded.get(s)
+        if pairs is None:
+            pairs = [
+                (a, np.asarray(nxt, dtype=np.int64), np.asarray(p, dtype=np.float64))
+                for a, nxt, p in self._b.expand(s)
+            ]
+            self._expanded[s] = pairs
+        return pairs
+
+    def _reward(self, s: int) -> float:
+        goal, bad, step = self._rewards
+        return goal if self._b.goal[s] else bad if self._b.terminal[s] else step
+
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        return np.asarray([self._b.features[s] for s in np.atleast_1d(states)], dtype=np.float32)
+
+    def masks(self, states: np.ndarray) -> np.ndarray:
+        mask = np.zeros((np.size(states), self.num_actions), dtype=bool)
+        for i, s in enumerate(np.atleast_1d(states)):
+            for a, _, _ in self._pairs(int(s)):
+                mask[i, a] = True
+        return mask
+
+    def is_terminal(self, states: np.ndarray) -> np.ndarray:
+        return np.asarray([self._b.terminal[s] for s in np.atleast_1d(states)], dtype=bool)
+
+    def is_goal(self, states: np.ndarray) -> np.ndarray:
+        return np.asarray([self._b.goal[s] for s in np.atleast_1d(states)], dtype=bool)
+
+    def sample_initial(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
+        u = rng.random(size if size is not None else 1)
+        return self.init_states[np.searchsorted(self._init_cum, u, side="right")]
+
+    def step(
+        self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        states, actions = np.atleast_1d(states), np.atleast_1d(actions)
+        u = rng.random(states.shape[0])
+        nxt = np.empty(states.shape[0], dtype=np.int64)
+        rew = np.empty(states.shape[0], dtype=np.float32)
+        for i, (s, a) in enumerate(zip(states, actions)):
+            for act, succ, prob in self._pairs(int(s)):
+                if act == a:
+                    k = min(int(np.searchsorted(np.cumsum(prob), u[i], side="right")), len(succ) - 1)
+                    nxt[i] = succ[k]
+                    rew[i] = self._reward(int(succ[k]))
+                    break
+            else:
+                raise ValueError("step() called with an unavailable action")
+        return nxt, rew
+
+    def successors(self, states: np.ndarray) -> Successors:
+        ps, pa, op, on, opr = [], [], [], [], []
+        for i, s in enumerate(np.atleast_1d(states)):
+            for a, succ, prob in self._pairs(int(s)):
+                op.append(np.full(succ.shape[0], len(ps)))
+                ps.append(i)
+                pa.append(a)
+                on.append(succ)
+                opr.append(prob)
+        out_next = np.concatenate(on) if on else np.zeros(0, np.int64)
+        return Successors(
+            pair_state=np.asarray(ps, dtype=np.int64),
+            pair_action=np.asarray(pa, dtype=np.int64),
+            out_pair=np.concatenate(op) if op else np.zeros(0, np.int64),
+            out_next=out_next,
+            out_prob=np.concatenate(opr) if opr else np.zeros(0),
+            out_reward=np.asarray([self._reward(int(n)) for n in out_next], dtype=np.float32),
+            out_terminal=self.is_terminal(out_next) if out_next.size else np.zeros(0, bool),
+        )
+
+    def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
+        return {
+            a: [(int(n), float(p), self._reward(int(n)), bool(self._b.terminal[n])) for n, p in zip(succ, prob)]
+            for a, succ, prob in self._pairs(int(state))
+        }

@@ -1,0 +1,212 @@
+"""The explicit decision MDP as arrays (spec §2 "Compiled explicit MDP").
+
+States are integer indices. Per state its available actions are a CSR slice of
+*pairs*; per pair its outcomes are a CSR slice of (next state, probability, reward).
+Everything the agents, the Gymnasium env and DSMC need is a few fancy-indexing
+operations on these arrays.
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+from typing import Any, NamedTuple
+
+import numpy as np
+
+ARRAY_FIELDS = (
+    "features",
+    "terminal",
+    "goal",
+    "entry_reward",
+    "state_ptr",
+    "pair_action",
+    "pair_ptr",
+    "out_next",
+    "out_prob",
+    "init_states",
+    "init_probs",
+    "feature_low",
+    "feature_high",
+)
+
+
+class Successors(NamedTuple):
+    """Outcomes of every available action of a batch of states (flattened CSR).
+
+    ``pair_state[i]`` is the position in the batch of pair ``i``, ``pair_action[i]`` its
+    action; outcome ``j`` belongs to pair ``out_pair[j]`` and leads to ``out_next[j]``.
+    """
+
+    pair_state: np.ndarray
+    pair_action: np.ndarray
+    out_pair: np.ndarray
+    out_next: np.ndarray
+    out_prob: np.ndarray
+    out_reward: np.ndarray
+    out_terminal: np.ndarray
+
+
+@d.dataclass
+class CompiledModel:
+    """A decision MDP enumerated into NumPy arrays."""
+
+    features: np.ndarray  # float32 [S, F]
+    terminal: np.ndarray  # bool [S]
+    goal: np.ndarray  # bool [S]
+    entry_reward: np.ndarray  # float32 [S]: reward for entering the state
+    state_ptr: np.ndarray  # int64 [S+1]: pairs of state s are state_ptr[s]:state_ptr[s+1]
+    pair_action: np.ndarray  # int32 [P]
+    pair_ptr: np.ndarray  # int64 [P+1]: outcomes of pair p are pair_ptr[p]:pair_ptr[p+1]
+    out_next: np.ndarray  # int32 [O]
+    out_prob: np.ndarray  # float64 [O]
+    init_states: np.ndarray  # int32 [I]
+    init_probs: np.ndarray  # float64 [I]
+    feature_low: np.ndarray  # float32 [F]
+    feature_high: np.ndarray  # float32 [F]
+    num_actions: int
+    feature_names: list[str]
+    action_names: list[str]
+    meta: dict[str, Any] = d.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._derive()
+
+    def _derive(self) -> None:
+        S, A = self.num_states, self.num_actions
+        pair_state = np.repeat(np.arange(S, dtype=np.int32), np.diff(self.state_ptr))
+        self.pair_state = pair_state
+        self.out_pair = np.repeat(
+            np.arange(self.num_pairs, dtype=np.int64), np.diff(self.pair_ptr)
+        )
+        self.out_reward = self.entry_reward[self.out_next]
+        # Dense (state, action) → pair lookup for O(1) stepping; -1 = not available.
+        self.pair_index = np.full((S, A), -1, dtype=np.int32)
+        self.pair_index[pair_state, self.pair_action] = np.arange(self.num_pairs, dtype=np.int32)
+        self.action_mask = self.pair_index >= 0
+        # Sampling an outcome of pair p with u ∈ [0, 1): searchsorted(p + u) in this array.
+        within = np.cumsum(self.out_prob) - np.repeat(
+            np.concatenate([[0.0], np.cumsum(self.out_prob)])[self.pair_ptr[:-1]],
+            np.diff(self.pair_ptr),
+        )
+        self._cum = self.out_pair.astype(np.float64) + np.minimum(within, 1.0)
+        if self.num_outcomes:
+            self._cum[self.pair_ptr[1:] - 1] = np.arange(self.num_pairs) + 1.0  # exact ends
+        self._init_cum = np.cumsum(self.init_probs)
+        self._init_cum[-1] = 1.0
+
+    # -- sizes ------------------------------------------------------------------------
+
+    @property
+    def num_states(self) -> int:
+        return int(self.features.shape[0])
+
+    @property
+    def num_features(self) -> int:
+        return int(self.features.shape[1])
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.pair_action.shape[0])
+
+    @property
+    def num_outcomes(self) -> int:
+        return int(self.out_next.shape[0])
+
+    # -- per-state lookups (the interface shared with the on-the-fly backend) ---------
+
+    backend = "compiled"
+
+    def observe(self, states: np.ndarray) -> np.ndarray:
+        return self.features[states]
+
+    def masks(self, states: np.ndarray) -> np.ndarray:
+        return self.action_mask[states]
+
+    def is_terminal(self, states: np.ndarray) -> np.ndarray:
+        return self.terminal[states]
+
+    def is_goal(self, states: np.ndarray) -> np.ndarray:
+        return self.goal[states]
+
+    # -- sampling ---------------------------------------------------------------------
+
+    def sample_initial(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
+        u = rng.random(size if size is not None else 1)
+        states = self.init_states[np.searchsorted(self._init_cum, u, side="right")]
+        return states if size is not None else states[:1]
+
+    def sample_pairs(self, pairs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Sample one outcome index for each pair (vectorized)."""
+        u = rng.random(pairs.shape[0])
+        idx = np.searchsorted(self._cum, pairs + u, side="right")
+        return np.minimum(idx, self.pair_ptr[pairs + 1] - 1)
+
+    def step(
+        self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Next states and rewards for available (state, action) pairs."""
+        pairs = self.pair_index[states, actions]
+        if np.any(pairs < 0):
+            raise ValueError("step() called with an unavailable action")
+        out = self.sample_pairs(pairs, rng)
+        return self.out_next[out], self.out_reward[out]
+
+    # -- transition function ----------------------------------------------------------
+
+    def successors(self, states: np.ndarray) -> Successors:
+        """All outcomes of all available actions of ``states`` (one batched gather)."""
+        states = np.asarray(states, dtype=np.int64)
+        starts, ends = self.state_ptr[states], self.state_ptr[states + 1]
+        counts = ends - starts
+        pair_state = np.repeat(np.arange(states.shape[0], dtype=np.int64), counts)
+        pairs = _ranges(starts, counts)
+        o_starts, o_counts = self.pair_ptr[pairs], np.diff(self.pair_ptr)[pairs]
+        out_pair = np.repeat(np.arange(pairs.shape[0], dtype=np.int64), o_counts)
+        outs = _ranges(o_starts, o_counts)
+        nxt = self.out_next[outs]
+        return Successors(
+            pair_state=pair_state,
+            pair_action=self.pair_action[pairs],
+            out_pair=out_pair,
+            out_next=nxt,
+            out_prob=self.out_prob[outs],
+            out_reward=self.out_reward[outs],
+            out_terminal=self.terminal[nxt],
+        )
+
+    def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
+        """T(s) as a dict: action → [(next state, probability, reward, terminal)]."""
+        result: dict[int, list[tuple[int, float, float, bool]]] = {}
+        for p in range(self.state_ptr[state], self.state_ptr[state + 1]):
+            lo, hi = self.pair_ptr[p], self.pair_ptr[p + 1]
+            result[int(self.pair_action[p])] = [
+                (int(n), float(q), float(self.entry_reward[n]), bool(self.terminal[n]))
+                for n, q in zip(self.out_next[lo:hi], self.out_prob[lo:hi])
+            ]
+        return result
+
+    # -- persistence ------------------------------------------------------------------
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in ARRAY_FIELDS}
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "decision_states": self.num_states,
+            "actions": self.num_actions,
+            "features": self.num_features,
+            "terminal_states": int(self.terminal.sum()),
+            "goal_states": int(self.goal.sum()),
+            "state_action_pairs": self.num_pairs,
+            "outcomes": self.num_outcomes,
+            "initial_states": int(self.init_states.shape[0]),
+        }
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenation of ``arange(s, s + c)`` for each (s, c), without a Python loop."""
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    return np.arange(total, dtype=np.int64) + offsets

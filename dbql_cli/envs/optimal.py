@@ -1,0 +1,158 @@
+"""Exact analysis of a compiled decision MDP: optimal values and policy values.
+
+Objectives (both undiscounted, rewards on entering a state, terminal states absorbing):
+``"goal"`` — goal-reaching probability (GRP); ``"return"`` — expected return
+(+100 goal / −20 bad by default). A horizon H counts decisions; ``None`` is unbounded.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+from scipy.sparse.linalg import spsolve
+
+from .model import CompiledModel
+
+ObjectiveName = Literal["goal", "return"]
+
+
+def entry_values(model: CompiledModel, objective: ObjectiveName) -> np.ndarray:
+    """Reward for entering each state under the objective."""
+    if objective == "goal":
+        return model.goal.astype(np.float64)
+    if objective == "return":
+        return model.entry_reward.astype(np.float64)
+    raise ValueError(f"unknown objective {objective!r}; allowed: goal, return")
+
+
+def pair_values(model: CompiledModel, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Q(s,a) for every pair: Σ p·[r(s') + V(s')], with V(s') = 0 for terminal s'."""
+    cont = np.where(model.terminal, 0.0, v)
+    per_out = model.out_prob * (r[model.out_next] + cont[model.out_next])
+    return np.bincount(model.out_pair, weights=per_out, minlength=model.num_pairs)
+
+
+def _max_per_state(model: CompiledModel, q: np.ndarray) -> np.ndarray:
+    v = np.zeros(model.num_states)
+    has = model.state_ptr[:-1] < model.state_ptr[1:]
+    if q.size:
+        v[has] = np.maximum.reduceat(q, model.state_ptr[:-1][has])
+    return v
+
+
+def greedy_pairs(model: CompiledModel, q: np.ndarray) -> np.ndarray:
+    """Index of the best pair of each state (first among ties); -1 for terminal states."""
+    best = _max_per_state(model, q)
+    is_best = q >= best[model.pair_state] - 1e-12 * np.maximum(1.0, np.abs(best[model.pair_state]))
+    candidates = np.where(is_best, np.arange(model.num_pairs), model.num_pairs)
+    choice = np.full(model.num_states, -1, dtype=np.int64)
+    has = model.state_ptr[:-1] < model.state_ptr[1:]
+    if q.size:
+        choice[has] = np.minimum.reduceat(candidates, model.state_ptr[:-1][has])
+    return choice
+
+
+def optimal_values(
+    model: CompiledModel,
+    objective: ObjectiveName = "goal",
+    horizon: int | None = None,
+    *,
+    tol: float = 1e-12,
+    max_iterations: int = 1_000_000,
+) -> np.ndarray:
+    """Optimal value of every state: H Bellman backups, or (unbounded) value iteration
+    followed by policy iteration with exact sparse solves, so results are exact."""
+    r = entry_values(model, objective)
+    v = np.zeros(model.num_states)
+    if horizon is not None:
+        for _ in range(horizon):
+            v = _max_per_state(model, pair_values(model, r, v))
+        return v
+    for _ in range(max_iterations):
+        new = _max_per_state(model, pair_values(model, r, v))
+        delta = np.max(np.abs(new - v)) if new.size else 0.0
+        v = new
+        if delta < 1e-9:
+            break
+    # Policy iteration polish: the value of an actual policy is exact and achievable.
+    pairs = greedy_pairs(model, pair_values(model, r, v))
+    for _ in range(100):
+        v_pol = _policy_values_of_pairs(model, pairs, r, None)
+        q = pair_values(model, r, v_pol)
+        best = _max_per_state(model, q)
+        current = np.where(pairs >= 0, q[np.maximum(pairs, 0)], 0.0)
+        improve = best > current + tol * np.maximum(1.0, np.abs(best))
+        if not improve.any():
+            return v_pol
+        new_pairs = greedy_pairs(model, q)
+        pairs = np.where(improve, new_pairs, pairs)
+    return v_pol
+
+
+def policy_pairs(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
+    """Pair index of a deterministic policy given as one action per state (-1 = none)."""
+    actions = np.asarray(actions)
+    pairs = np.where(actions >= 0, model.pair_index[np.arange(model.num_states), np.maximum(actions, 0)], -1)
+    bad = (pairs < 0) & ~model.terminal
+    if bad.any():
+        raise ValueError(f"policy picks an unavailable action in {int(bad.sum())} non-terminal states")
+    return np.where(model.terminal, -1, pairs)
+
+
+def policy_values(
+    model: CompiledModel,
+    actions: np.ndarray,
+    objective: ObjectiveName = "goal",
+    horizon: int | None = None,
+) -> np.ndarray:
+    """Exact value of every state under a deterministic policy (one action per state)."""
+    return _policy_values_of_pairs(model, policy_pairs(model, actions), entry_values(model, objective), horizon)
+
+
+def _policy_values_of_pairs(
+    model: CompiledModel, pairs: np.ndarray, r: np.ndarray, horizon: int | None
+) -> np.ndarray:
+    S = model.num_states
+    active = np.flatnonzero(pairs >= 0)
+    counts = np.diff(model.pair_ptr)[pairs[active]]
+    rows = np.repeat(active, counts)
+    starts = model.pair_ptr[pairs[active]]
+    outs = np.arange(counts.sum()) + np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    cols = model.out_next[outs].astype(np.int64)
+    probs = model.out_prob[outs]
+    b = np.bincount(rows, weights=probs * r[cols], minlength=S)
+    cont = ~model.terminal[cols]
+    a = sp.csr_matrix((probs[cont], (rows[cont], cols[cont])), shape=(S, S))
+    if horizon is not None:
+        v = np.zeros(S)
+        for _ in range(horizon):
+            v = b + a @ v
+        return v
+    # Graph pre-pass: only states that can reach a rewarding step have non-zero value;
+    # on them I − A is non-singular (every such state leaks to termination).
+    source = S
+    rewarding = np.flatnonzero(b != 0)
+    rev = sp.csr_matrix(
+        (np.ones(rows.size + rewarding.size), (np.concatenate([cols, np.full(rewarding.size, source)]),
+                                              np.concatenate([rows, rewarding]))),
+        shape=(S + 1, S + 1),
+    )
+    reach = csgraph.breadth_first_order(rev, source, directed=True, return_predecessors=False)
+    live = np.sort(reach[reach != source])
+    v = np.zeros(S)
+    if live.size:
+        sub = a[live][:, live]
+        v[live] = spsolve((sp.identity(live.size, format="csc") - sub).tocsc(), b[live])
+    return v
+
+
+def initial_value(model: CompiledModel, values: np.ndarray) -> float:
+    """Value of the episode start (initial distribution over decision states)."""
+    return float(np.dot(model.init_probs, values[model.init_states]))
+
+
+def optimal_value(model: CompiledModel, objective: ObjectiveName = "goal", horizon: int | None = None) -> float:
+    return initial_value(model, optimal_values(model, objective, horizon))

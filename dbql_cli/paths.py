@@ -1,0 +1,24 @@
+"""Where dbql finds models and keeps its caches."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+BUNDLED_MODELS = PROJECT_ROOT / "models"
+CONF_DIR = PROJECT_ROOT / "conf"
+
+
+def cache_dir() -> Path:
+    """``$DBQL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dbql``, else ``~/.cache/dbql``."""
+    if os.environ.get("DBQL_CACHE_DIR"):
+        return Path(os.environ["DBQL_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "dbql"
+
+
+def model_search_path() -> list[Path]:
+    """``$DBQL_MODEL_PATH`` (colon-separated), then the download cache, then bundled models."""
+    dirs = [Path(p).expanduser() for p in os.environ.get("DBQL_MODEL_PATH", "").split(os.pathsep) if p]
+    return dirs + [cache_dir() / "models", BUNDLED_MODELS]
