@@ -71,6 +71,16 @@ def compile_model(
     progress: Callable[[int, int], None] | None = None,
 ) -> CompiledModel:
     """Breadth-first enumeration of all reachable decision states."""
+    return compile_with_index(sem, state_limit=state_limit, progress=progress)[0]
+
+
+def compile_with_index(
+    sem: MombaSemantics,
+    *,
+    state_limit: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[CompiledModel, dict[StateKey, int]]:
+    """:func:`compile_model` plus the map from engine state keys to state indices."""
     started = time.perf_counter()
     b = ModelBuilder(sem)
     init_states, init_probs = b.initial()
@@ -114,4 +124,4 @@ def compile_model(
         action_names=list(sem.action_names),
     )
     model.meta["compile_seconds"] = time.perf_counter() - started
-    return model
+    return model, b.index

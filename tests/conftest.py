@@ -1,0 +1,24 @@
+"""Test defaults: benchmark models from ../shared/models, a per-session compile cache."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_MODELS = REPO.parent / "shared" / "models"
+
+os.environ.setdefault("DBQL_MODEL_PATH", str(SHARED_MODELS))
+# A cache shared by the xdist workers of one session (writes are atomic), kept out of ~.
+os.environ.setdefault("DBQL_CACHE_DIR", str(Path(tempfile.gettempdir()) / "dbql-test-cache"))
+
+
+def model_file(name: str) -> Path:
+    """A benchmark model file on the search path, or skip the test."""
+    for d in os.environ["DBQL_MODEL_PATH"].split(os.pathsep):
+        if d and (Path(d) / name).is_file():
+            return Path(d) / name
+    pytest.skip(f"benchmark model {name} not on DBQL_MODEL_PATH")
