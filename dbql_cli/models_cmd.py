@@ -7,9 +7,9 @@ import json
 import sys
 import time
 
-from .errors import DbqlError
 from .envs import registry
 from .envs.optimal import optimal_value
+from .errors import DbqlError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,8 +21,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i = msub.add_parser("info", help="compile a model and show its size and optimal values")
     i.add_argument("name", help="env name or path to a .jani file")
     i.add_argument("--json", action="store_true", help="machine-readable output")
-    i.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override an env config value, e.g. --set noise=0.3")
+    i.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an env config value, e.g. --set noise=0.3",
+    )
     p.set_defaults(func=run)
 
 

@@ -9,8 +9,9 @@ from __future__ import annotations
 import dataclasses as d
 import json
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from momba import jani, model
 from momba.model import expressions, operators, properties
@@ -58,9 +59,7 @@ def resolve_objective(network: model.Network, property_name: str) -> Objective:
     """The reach-avoid objective of the named property (MoGym's ``_extract_property``)."""
     names = property_names(network)
     if property_name not in names:
-        raise DbqlError(
-            f"unknown property {property_name!r}; the model has: {', '.join(names) or 'none'}"
-        )
+        raise DbqlError(f"unknown property {property_name!r}; the model has: {', '.join(names) or 'none'}")
     prop: Any = network.ctx.get_property_definition_by_name(property_name).expression
     if isinstance(prop, properties.Aggregate):
         predicate = prop.predicate
@@ -82,9 +81,7 @@ def resolve_objective(network: model.Network, property_name: str) -> Objective:
         if getattr(prop, "step_bounds", None) is not None or getattr(prop, "time_bounds", None) is not None:
             raise DbqlError(f"property {property_name!r} is step/time bounded; use an unbounded one")
         return Objective(goal=prop.right, bad=expressions.logic_not(prop.left))
-    raise DbqlError(
-        f"property {property_name!r} is not a reach-avoid property (P[φ U ψ] or P[F ψ])"
-    )
+    raise DbqlError(f"property {property_name!r} is not a reach-avoid property (P[φ U ψ] or P[F ψ])")
 
 
 def controlled_instance(network: model.Network, automaton: str | None) -> model.Instance:

@@ -119,6 +119,9 @@ class LazyModel:
 
     def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
         return {
-            a: [(int(n), float(p), self._reward(int(n)), bool(self._b.terminal[n])) for n, p in zip(succ, prob)]
+            a: [
+                (int(n), float(p), self._reward(int(n)), bool(self._b.terminal[n]))
+                for n, p in zip(succ, prob)
+            ]
             for a, succ, prob in self._pairs(int(state))
         }

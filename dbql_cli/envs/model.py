@@ -75,9 +75,7 @@ class CompiledModel:
         S, A = self.num_states, self.num_actions
         pair_state = np.repeat(np.arange(S, dtype=np.int32), np.diff(self.state_ptr))
         self.pair_state = pair_state
-        self.out_pair = np.repeat(
-            np.arange(self.num_pairs, dtype=np.int64), np.diff(self.pair_ptr)
-        )
+        self.out_pair = np.repeat(np.arange(self.num_pairs, dtype=np.int64), np.diff(self.pair_ptr))
         self.out_reward = self.entry_reward[self.out_next]
         # Dense (state, action) → pair lookup for O(1) stepping; -1 = not available.
         self.pair_index = np.full((S, A), -1, dtype=np.int32)

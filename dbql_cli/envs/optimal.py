@@ -109,7 +109,9 @@ def policy_values(
     horizon: int | None = None,
 ) -> np.ndarray:
     """Exact value of every state under a deterministic policy (one action per state)."""
-    return _policy_values_of_pairs(model, policy_pairs(model, actions), entry_values(model, objective), horizon)
+    return _policy_values_of_pairs(
+        model, policy_pairs(model, actions), entry_values(model, objective), horizon
+    )
 
 
 def _policy_values_of_pairs(
@@ -136,8 +138,10 @@ def _policy_values_of_pairs(
     source = S
     rewarding = np.flatnonzero(b != 0)
     rev = sp.csr_matrix(
-        (np.ones(rows.size + rewarding.size), (np.concatenate([cols, np.full(rewarding.size, source)]),
-                                              np.concatenate([rows, rewarding]))),
+        (
+            np.ones(rows.size + rewarding.size),
+            (np.concatenate([cols, np.full(rewarding.size, source)]), np.concatenate([rows, rewarding])),
+        ),
         shape=(S + 1, S + 1),
     )
     reach = csgraph.breadth_first_order(rev, source, directed=True, return_predecessors=False)
@@ -154,5 +158,7 @@ def initial_value(model: CompiledModel, values: np.ndarray) -> float:
     return float(np.dot(model.init_probs, values[model.init_states]))
 
 
-def optimal_value(model: CompiledModel, objective: ObjectiveName = "goal", horizon: int | None = None) -> float:
+def optimal_value(
+    model: CompiledModel, objective: ObjectiveName = "goal", horizon: int | None = None
+) -> float:
     return initial_value(model, optimal_values(model, objective, horizon))

@@ -18,7 +18,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from ..atomic import atomic_write_bytes, atomic_write_text
+from ..atomic import atomic_write_bytes
 from ..errors import DbqlError
 from ..paths import CONF_DIR, cache_dir, model_search_path
 from . import cache, jani
@@ -45,7 +45,9 @@ def env_config(name_or_file: str, **overrides: Any) -> EnvConfig:
     elif name_or_file.endswith(".jani") or Path(name_or_file).is_file():
         raw = OmegaConf.create({"name": Path(name_or_file).stem, "file": name_or_file})
     else:
-        raise DbqlError(f"unknown env {name_or_file!r}; known envs: {', '.join(env_names())} (or a path to a .jani file)")
+        raise DbqlError(
+            f"unknown env {name_or_file!r}; known envs: {', '.join(env_names())} (or a path to a .jani file)"
+        )
     try:
         cfg = OmegaConf.merge(schema, raw, OmegaConf.create(overrides))
     except OmegaConfBaseException as exc:
@@ -58,11 +60,17 @@ def validate(cfg: EnvConfig | DictConfig) -> EnvConfig:
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EnvConfig), cfg))
     checks = [
         (cfg.actions in ACTION_MODES, f"env.actions={cfg.actions!r}; allowed: {', '.join(ACTION_MODES)}"),
-        (cfg.observations in OBSERVATION_MODES, f"env.observations={cfg.observations!r}; allowed: {', '.join(OBSERVATION_MODES)}"),
+        (
+            cfg.observations in OBSERVATION_MODES,
+            f"env.observations={cfg.observations!r}; allowed: {', '.join(OBSERVATION_MODES)}",
+        ),
         (cfg.backend in BACKENDS, f"env.backend={cfg.backend!r}; allowed: {', '.join(BACKENDS)}"),
         (cfg.max_steps >= 1, f"env.max_steps={cfg.max_steps}; must be >= 1"),
         (cfg.state_limit >= 1, f"env.state_limit={cfg.state_limit}; must be >= 1"),
-        ((cfg.file is None) != (cfg.generator is None), f"env {cfg.name!r} must set exactly one of env.file and env.generator"),
+        (
+            (cfg.file is None) != (cfg.generator is None),
+            f"env {cfg.name!r} must set exactly one of env.file and env.generator",
+        ),
         (cfg.noise is None or 0.0 <= cfg.noise < 1.0, f"env.noise={cfg.noise}; must be in [0, 1)"),
     ]
     for ok, msg in checks:
@@ -135,7 +143,11 @@ def model_text(cfg: EnvConfig) -> tuple[str, str]:
 
         if cfg.generator not in GENERATORS:
             raise DbqlError(f"unknown generator {cfg.generator!r}; allowed: {', '.join(sorted(GENERATORS))}")
-        options = {k: v for k, v in {"track": cfg.track, "noise": cfg.noise, "start": cfg.start}.items() if v is not None}
+        options = {
+            k: v
+            for k, v in {"track": cfg.track, "noise": cfg.noise, "start": cfg.start}.items()
+            if v is not None
+        }
         text = GENERATORS[cfg.generator](options)
         return text, f"generator {cfg.generator} {options}"
     path = find_model_file(cfg)
@@ -172,7 +184,9 @@ def _momba_semantics(cfg: EnvConfig, text: str, source: str) -> MombaSemantics:
     if prop is None:
         names = jani.property_names(network)
         if len(names) != 1:
-            raise DbqlError(f"the model has properties {', '.join(names) or '(none)'}; choose one with env.property")
+            raise DbqlError(
+                f"the model has properties {', '.join(names) or '(none)'}; choose one with env.property"
+            )
         prop = names[0]
     return MombaSemantics(
         network,
@@ -206,8 +220,12 @@ def build(cfg: EnvConfig) -> BuiltModel:
     except StateLimitExceeded:
         if cfg.backend == "compiled":
             raise
-        log.warning("env %s: more than %d decision states; using the on-the-fly backend", cfg.name, cfg.state_limit)
-        return BuiltModel(cfg, LazyModel(_momba_semantics(cfg, text, source)), source, False, time.perf_counter() - started)
+        log.warning(
+            "env %s: more than %d decision states; using the on-the-fly backend", cfg.name, cfg.state_limit
+        )
+        return BuiltModel(
+            cfg, LazyModel(_momba_semantics(cfg, text, source)), source, False, time.perf_counter() - started
+        )
     model.meta.update({"env": cfg.name, "source": source, **options})
     cache.save(model, key)
     return BuiltModel(cfg, model, source, False, time.perf_counter() - started)

@@ -15,7 +15,8 @@ import dataclasses as d
 import enum
 import math
 import warnings
-from typing import Any, Hashable, Iterator, Mapping, Sequence
+from collections.abc import Hashable, Iterator, Mapping, Sequence
+from typing import Any
 
 from momba import engine, model
 from momba.engine import explore
@@ -118,9 +119,7 @@ class MombaSemantics:
         self._location_names = list(translation.instance_names.values())
         declarations = translation.declarations
         self._key_variables = [
-            decl.identifier
-            for decl in declarations.globals_table.values()
-            if not decl.is_transient
+            decl.identifier for decl in declarations.globals_table.values() if not decl.is_transient
         ]
         for table in declarations.locals_table.values():
             self._key_variables += [decl.identifier for decl in table.values()]
@@ -133,9 +132,7 @@ class MombaSemantics:
         """Feature order as MoGym: globals by name, then locals by name (spec §2)."""
         mode = self.semantics.observations
         groups: list[tuple[str, list[model.VariableDeclaration], Mapping[str, Any]]] = []
-        globals_ = [
-            v for v in network.ctx.global_scope.variable_declarations if not v.is_transient
-        ]
+        globals_ = [v for v in network.ctx.global_scope.variable_declarations if not v.is_transient]
         groups.append(("", globals_, declarations.globals_table))
         instances: list[model.Instance] = []
         if mode in (ObservationMode.LOCAL, ObservationMode.ALL):
@@ -187,16 +184,14 @@ class MombaSemantics:
         labels: list[str] = []
         for action_type in self.network.ctx.action_types.values():  # JANI file order
             if any(
-                e.action_pattern is not None and e.action_pattern.action_type == action_type
-                for e in edges
+                e.action_pattern is not None and e.action_pattern.action_type == action_type for e in edges
             ):
                 labels.append(action_type.label)
         has_silent = any(e.action_pattern is None for e in edges)
         self.action_names = labels + (["<silent>"] if has_silent else [])
         index = {label: i for i, label in enumerate(labels)}
         self._edge_to_action = [
-            index[e.action_pattern.action_type.label] if e.action_pattern else len(labels)
-            for e in edges
+            index[e.action_pattern.action_type.label] if e.action_pattern else len(labels) for e in edges
         ]
 
     @property
@@ -241,8 +236,9 @@ class MombaSemantics:
             return True
         return any(self._controlled_edge(t) is not None for t in transitions)
 
-    def closure(self, raw: Any, memo: dict[StateKey, list[tuple[StateKey, float, Any]]] | None = None
-                ) -> list[tuple[StateKey, float, Any]]:
+    def closure(
+        self, raw: Any, memo: dict[StateKey, list[tuple[StateKey, float, Any]]] | None = None
+    ) -> list[tuple[StateKey, float, Any]]:
         """Distribution over the first decision/terminal states reached from ``raw``.
 
         Uncontrolled steps are resolved uniformly among the enabled transitions. ``memo``
@@ -252,9 +248,7 @@ class MombaSemantics:
         root_key = self.key(raw)
         # Iterative post-order DFS: intermediate chains can be hundreds of steps long.
         in_progress: set[StateKey] = set()
-        stack: list[tuple[StateKey, Any, list[tuple[float, StateKey, Any]] | None]] = [
-            (root_key, raw, None)
-        ]
+        stack: list[tuple[StateKey, Any, list[tuple[float, StateKey, Any]] | None]] = [(root_key, raw, None)]
         while stack:
             key, state, children = stack.pop()
             if key in memo:
