@@ -30,12 +30,12 @@ explore.disable_exploration_cache()
 StateKey = tuple[Hashable, ...]
 
 
-class ActionMode(str, enum.Enum):
+class ActionMode(enum.StrEnum):
     EDGE = "edge"  # one action per edge of the controlled automaton (MoGym default)
     LABEL = "label"  # one action per action label of the controlled automaton
 
 
-class ObservationMode(str, enum.Enum):
+class ObservationMode(enum.StrEnum):
     GLOBAL = "global"  # non-transient global variables (MoGym GLOBAL_ONLY)
     LOCAL = "local"  # + the controlled automaton's local variables
     ALL = "all"  # + every automaton's local variables (MoGym OMNISCIENT)
