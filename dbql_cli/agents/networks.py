@@ -1,0 +1,55 @@
+"""The one network of all agents (spec §3): an MLP, 2 × 64 ReLU, trained with Adam.
+
+A network is described by a small JSON-able *spec* (stored in every checkpoint), so that
+``build_network(spec)`` rebuilds it for loading without knowing which agent trained it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+
+def network_spec(
+    kind: str, in_features: int, out_features: int, hidden: Sequence[int] = (64, 64), noisy: bool = False
+) -> dict[str, Any]:
+    """The checkpoint's ``network`` entry: ``kind`` is ``"value"`` (V(s)) or ``"q"`` (Q(s, ·))."""
+    if kind not in ("value", "q"):
+        raise ValueError(f"network kind {kind!r}; allowed: value, q")
+    return {
+        "kind": kind,
+        "in_features": int(in_features),
+        "out_features": int(out_features),
+        "hidden": [int(h) for h in hidden],
+        "noisy": bool(noisy),
+    }
+
+
+def mlp(in_features: int, out_features: int, hidden: Sequence[int] = (64, 64)) -> nn.Sequential:
+    """Linear → ReLU → … → Linear (no activation on the output)."""
+    layers: list[nn.Module] = []
+    width = in_features
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.ReLU()]
+        width = h
+    layers.append(nn.Linear(width, out_features))
+    return nn.Sequential(*layers)
+
+
+def build_network(spec: dict[str, Any]) -> nn.Module:
+    """The module a spec describes (fresh weights; load a ``state_dict`` into it)."""
+    if spec.get("noisy"):
+        raise ValueError("noisy networks are not available yet (exploration=noisynet)")
+    return mlp(spec["in_features"], spec["out_features"], spec["hidden"])
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """θ' ← τ·θ + (1 − τ)·θ' (spec §3 **fix**: the thesis's Alg. 1 line 20 is reversed).
+
+    ``lerp_(θ, τ)`` computes θ' + τ·(θ − θ') in one fused kernel per tensor group.
+    """
+    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)

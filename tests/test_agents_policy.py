@@ -1,0 +1,100 @@
+"""Checkpoint save/load and the greedy policy that `dbql dsmc` uses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dbql_cli.agents.networks import build_network, network_spec
+from dbql_cli.agents.policy import greedy_policy, load_checkpoint, make_checkpoint, save_checkpoint
+from dbql_cli.envs.registry import load_model
+from dbql_cli.errors import DbqlError
+
+
+@pytest.fixture(scope="module")
+def cdrive2():
+    return load_model("cdrive2")
+
+
+def _checkpoint(model, kind: str, seed: int = 0) -> dict:
+    torch.manual_seed(seed)
+    out = 1 if kind == "value" else model.num_actions
+    spec = network_spec(kind, model.num_features, out)
+    net = build_network(spec)
+    return make_checkpoint(
+        episode=5,
+        global_step=123,
+        wall_time=1.5,
+        agent="dbql" if kind == "value" else "dqn",
+        network=spec,
+        gamma=0.99,
+        net=net,
+        feature_names=model.feature_names,
+        env={"name": "cdrive2"},
+    ), net
+
+
+def test_roundtrip_weights_only(tmp_path, cdrive2):
+    ckpt, _ = _checkpoint(cdrive2, "value")
+    path = tmp_path / "checkpoints" / "ckpt_0000005.pt"
+    save_checkpoint(path, ckpt)
+    raw = torch.load(path, weights_only=True)
+    assert raw["episode"] == 5 and raw["network"]["kind"] == "value"
+    loaded = load_checkpoint(path)
+    assert loaded["feature_names"] == cdrive2.feature_names
+    for k, v in ckpt["state_dict"].items():
+        assert torch.equal(loaded["state_dict"][k], v)
+
+
+def test_value_policy_matches_brute_force(cdrive2):
+    ckpt, net = _checkpoint(cdrive2, "value", seed=3)
+    policy = greedy_policy(ckpt, cdrive2)
+    states = np.arange(cdrive2.num_states)
+    actions = policy(states)
+    with torch.no_grad():
+        v = net(torch.from_numpy(cdrive2.features)).squeeze(-1).double().numpy()
+    for s in states:
+        t = cdrive2.transitions(int(s))
+        if not t:
+            assert actions[s] == -1
+            continue
+        q = {
+            a: sum(p * (r + (0.0 if term else 0.99 * v[n])) for n, p, r, term in outs)
+            for a, outs in t.items()
+        }
+        best = max(q.values())
+        assert q[int(actions[s])] == pytest.approx(best, abs=1e-9)
+        assert cdrive2.action_mask[s, actions[s]]
+
+
+def test_q_policy_is_masked_argmax(cdrive2):
+    ckpt, net = _checkpoint(cdrive2, "q", seed=4)
+    actions = greedy_policy(ckpt, cdrive2)(np.arange(cdrive2.num_states))
+    with torch.no_grad():
+        q = net(torch.from_numpy(cdrive2.features)).numpy()
+    for s in range(cdrive2.num_states):
+        mask = cdrive2.action_mask[s]
+        if not mask.any():
+            assert actions[s] == -1
+        else:
+            assert mask[actions[s]] and q[s, actions[s]] == q[s][mask].max()
+
+
+def test_policy_rejects_other_observation_layout(cdrive2):
+    ckpt, _ = _checkpoint(cdrive2, "value")
+    ckpt["feature_names"] = ["x"]
+    with pytest.raises(DbqlError, match="observation layout"):
+        greedy_policy(ckpt, cdrive2)
+
+
+@pytest.mark.parametrize("content", [None, b"", b"not a zip file at all", "foreign"])
+def test_load_checkpoint_errors_are_one_line(tmp_path, content):
+    path = tmp_path / "ckpt.pt"
+    if content == "foreign":
+        torch.save({"weights": torch.zeros(2)}, path)
+    elif content is not None:
+        path.write_bytes(content)
+    with pytest.raises(DbqlError) as info:
+        load_checkpoint(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
