@@ -178,6 +178,11 @@ def semantics(cfg: EnvConfig) -> Semantics:
     )
 
 
+def momba_semantics(cfg: EnvConfig) -> MombaSemantics:
+    """The env's model through the momba engine (the basis of both backends)."""
+    return _momba_semantics(cfg, *model_text(cfg))
+
+
 def _momba_semantics(cfg: EnvConfig, text: str, source: str) -> MombaSemantics:
     network = jani.load_text(text, source)
     prop = cfg.property

@@ -85,6 +85,33 @@ def _freeze(value: Any) -> Hashable:
     return value
 
 
+class StateKeyer:
+    """State identity by value: variable values and JANI location names.
+
+    momba engine states hash by identity; and the engine's location names carry a
+    numbering that differs between explorers of the same model (it follows set
+    iteration order), so the JANI location names are used instead.
+    """
+
+    def __init__(self, translation: Any) -> None:
+        declarations = translation.declarations
+        self.variables = [d.identifier for d in declarations.globals_table.values() if not d.is_transient]
+        for table in declarations.locals_table.values():
+            self.variables += [d.identifier for d in table.values()]
+        self.instances = list(translation.instance_names.values())
+        self.locations = [
+            {
+                mangled: (loc.name if loc.name is not None else mangled)
+                for mangled, loc in translation.reversed_instance_to_location_names[inst].items()
+            }
+            for inst in translation.instance_names
+        ]
+
+    def __call__(self, raw: Any) -> StateKey:
+        values = tuple(_freeze(raw.get_global_value(v)) for v in self.variables)
+        return values + tuple(names[raw.get_location_of(n)] for n, names in zip(self.instances, self.locations))
+
+
 class MombaSemantics:
     """Decision-MDP view of a JANI network through the momba engine."""
 
@@ -116,13 +143,8 @@ class MombaSemantics:
         self._instance_index = translation.instance_vector.index(self.instance)
         self._goal = self._explorer.compile_global_expression(self.objective.goal)._compiled
         self._bad = self._explorer.compile_global_expression(self.objective.bad)._compiled
-        self._location_names = list(translation.instance_names.values())
+        self.key = StateKeyer(translation)
         declarations = translation.declarations
-        self._key_variables = [
-            decl.identifier for decl in declarations.globals_table.values() if not decl.is_transient
-        ]
-        for table in declarations.locals_table.values():
-            self._key_variables += [decl.identifier for decl in table.values()]
         self._init_features(network, declarations)
         self._init_actions()
 
@@ -206,10 +228,6 @@ class MombaSemantics:
 
     def _initial_raw_states(self) -> list[Any]:
         return list(self._raw.initial_states())
-
-    def key(self, raw: Any) -> StateKey:
-        values = tuple(_freeze(raw.get_global_value(v)) for v in self._key_variables)
-        return values + tuple(raw.get_location_of(n) for n in self._location_names)
 
     def features(self, raw: Any) -> list[float]:
         out: list[float] = []
