@@ -7,6 +7,8 @@ import json
 import sys
 import time
 
+from omegaconf import OmegaConf
+
 from .envs import registry
 from .envs.optimal import optimal_value
 from .errors import DbqlError
@@ -57,12 +59,10 @@ def run(args: argparse.Namespace) -> int:
                 failed += 1
                 print(f"{name}: {exc}", file=sys.stderr)
         return 1 if failed else 0
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise DbqlError(f"--set expects KEY=VALUE, got {item!r}")
-        overrides[key] = value
+    bad = [item for item in args.set if "=" not in item]
+    if bad:
+        raise DbqlError(f"--set expects KEY=VALUE, got {bad[0]!r}")
+    overrides = OmegaConf.to_container(OmegaConf.from_dotlist(args.set))
     cfg = registry.env_config(args.name, **overrides)
     built = registry.build(cfg)
     model = built.model

@@ -110,7 +110,11 @@ def test_batch_env_matches_single_env_statistics():
     counts = np.diff(model.state_ptr)
     for _ in range(100):
         q = pair_values(model, r, v)
-        v = np.where(counts > 0, np.bincount(model.pair_state, q, minlength=model.num_states) / np.maximum(counts, 1), 0)
+        v = np.where(
+            counts > 0,
+            np.bincount(model.pair_state, q, minlength=model.num_states) / np.maximum(counts, 1),
+            0,
+        )
     exact = initial_value(model, v)
     assert goal.mean() == pytest.approx(exact, abs=4 * np.sqrt(exact * (1 - exact) / batch.n) + 1e-9)
 

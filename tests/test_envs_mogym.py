@@ -23,7 +23,17 @@ from dbql_cli.envs.compile import compile_with_index
 from dbql_cli.envs.gym_env import DbqlEnv
 from dbql_cli.envs.semantics import StateKeyer
 
-MODELS = ["elevators", "blocksworld", "cdrive", "cdrive2", "cdrive3", "firewire", "racetrack_mogym", "racetrack", "gridworld"]
+MODELS = [
+    "elevators",
+    "blocksworld",
+    "cdrive",
+    "cdrive2",
+    "cdrive3",
+    "firewire",
+    "racetrack_mogym",
+    "racetrack",
+    "gridworld",
+]
 STATES_PER_MODEL = 200
 
 
@@ -38,13 +48,19 @@ def _ours_and_mogym(name: str):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         network = jani.load_model(text)
-    instance = next(i for i in network.instances if i.automaton is not None and (cfg.automaton in (None, i.automaton.name)))
+    instance = next(
+        i
+        for i in network.instances
+        if i.automaton is not None and (cfg.automaton in (None, i.automaton.name))
+    )
     mogym = create_generic_env(
         network,
         instance,
         sem.objective and (cfg.property or next(iter(network.ctx.properties))),
         parameters=dict(cfg.parameters) or None,
-        rewards=generic.Rewards(goal_reached=cfg.goal_reward, dead_end=cfg.bad_reward, step_taken=0, invalid_action=0),
+        rewards=generic.Rewards(
+            goal_reached=cfg.goal_reward, dead_end=cfg.bad_reward, step_taken=0, invalid_action=0
+        ),
     )
     return sem, model, index, mogym
 
