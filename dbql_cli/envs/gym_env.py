@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .model import Successors
+from .model import CompiledModel, Successors
 
 
 class DbqlEnv(gym.Env):
@@ -43,8 +44,21 @@ class DbqlEnv(gym.Env):
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
         self.state = -1
         self.steps = 0
+        # Compiled models: per-call work on Python lists and array rows, no temporary
+        # arrays (same results and random draws as the generic path below).
+        self._compiled = isinstance(model, CompiledModel)
+        if self._compiled:
+            self._tables = model.scalar
+            self._features = (
+                model.features if model.features.dtype == np.float32 else model.features.astype(np.float32)
+            )
+            self._mask = model.action_mask
+            self._pair_index = model.pair_index
 
     def _info(self) -> dict[str, Any]:
+        if self._compiled:
+            s = self.state
+            return {"action_mask": self._mask[s].copy(), "state": s, "is_goal": self._tables.goal[s]}
         s = np.asarray([self.state])
         return {
             "action_mask": self.model.masks(s)[0].copy(),
@@ -53,15 +67,22 @@ class DbqlEnv(gym.Env):
         }
 
     def _obs(self) -> np.ndarray:
+        if self._compiled:
+            return self._features[self.state].copy()
         return np.asarray(self.model.observe(np.asarray([self.state]))[0], dtype=np.float32)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self.state = int(self.model.sample_initial(self.np_random, 1)[0])
+        if self._compiled:
+            self.state = self.model.sample_initial_one(self.np_random)
+        else:
+            self.state = int(self.model.sample_initial(self.np_random, 1)[0])
         self.steps = 0
         return self._obs(), self._info()
 
     def step(self, action: int):
+        if self._compiled:
+            return self._step_compiled(action)
         if self.state < 0:
             raise RuntimeError("call reset() before step()")
         s = np.asarray([self.state])
@@ -78,6 +99,40 @@ class DbqlEnv(gym.Env):
         terminated = bool(self.model.is_terminal(np.asarray([self.state]))[0])
         truncated = not terminated and self.steps >= self.max_steps
         return self._obs(), reward, terminated, truncated, info
+
+    def _step_compiled(self, action: int):
+        # The generic step() above for a CompiledModel, with CompiledModel.step_one inlined
+        # (this is the hot path of every agent; a call costs ~0.1 µs of ~2 µs).
+        s = self.state
+        if s < 0:
+            raise RuntimeError("call reset() before step()")
+        t = self._tables
+        if t.terminal[s]:
+            return self._obs(), 0.0, True, False, self._info()
+        self.steps += 1
+        p = int(self._pair_index[s, int(action)])
+        if p < 0:
+            return (
+                self._obs(),
+                self.invalid_action_reward,
+                False,
+                self.steps >= self.max_steps,
+                self._info() | {"invalid_action": True},
+            )
+        rng = self._np_random if self._np_random is not None else self.np_random
+        u = rng.random()
+        lo, hi = t.pair_ptr[p], t.pair_ptr[p + 1]
+        o = lo if hi - lo == 1 else min(bisect_right(t.cum, p + u, lo, hi), hi - 1)
+        self.state = s = t.out_next[o]
+        terminated = t.terminal[s]
+        info = {"action_mask": self._mask[s].copy(), "state": s, "is_goal": t.goal[s]}
+        return (
+            self._features[s].copy(),
+            t.out_reward[o],
+            terminated,
+            not terminated and self.steps >= self.max_steps,
+            info,
+        )
 
     @property
     def action_mask(self) -> np.ndarray:

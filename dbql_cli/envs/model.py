@@ -9,6 +9,8 @@ operations on these arrays.
 from __future__ import annotations
 
 import dataclasses as d
+import functools
+from bisect import bisect_right
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -149,6 +151,37 @@ class CompiledModel:
         out = self.sample_pairs(pairs, rng)
         return self.out_next[out], self.out_reward[out]
 
+    # -- scalar fast path (one state at a time, e.g. the Gymnasium env) ---------------
+    #
+    # Same results and the same random draws as the batched methods with one element
+    # (``rng.random()`` yields the value ``rng.random(1)[0]`` would), without creating
+    # arrays: the per-element lookups go through Python lists built on first use.
+
+    @property
+    def scalar(self) -> ScalarTables:
+        tables = self.__dict__.get("_scalar")
+        if tables is None:
+            tables = self._scalar = ScalarTables(self)
+        return tables
+
+    def sample_initial_one(self, rng: np.random.Generator) -> int:
+        """``int(sample_initial(rng, 1)[0])``."""
+        t = self.scalar
+        return t.init_states[bisect_right(t.init_cum, rng.random())]
+
+    def step_one(self, state: int, action: int, rng: np.random.Generator) -> tuple[int, float]:
+        """(next state, reward) of one available (state, action) pair; as :meth:`step`."""
+        p = int(self.pair_index[state, action])
+        if p < 0:
+            raise ValueError("step() called with an unavailable action")
+        t = self.scalar
+        u = rng.random()
+        lo, hi = t.pair_ptr[p], t.pair_ptr[p + 1]
+        # searchsorted(_cum, p + u, side="right") restricted to the pair's own slice:
+        # entries before it are <= p and its last entry is exactly p + 1.
+        o = lo if hi - lo == 1 else min(bisect_right(t.cum, p + u, lo, hi), hi - 1)
+        return t.out_next[o], t.out_reward[o]
+
     # -- transition function ----------------------------------------------------------
 
     def successors(self, states: np.ndarray) -> Successors:
@@ -174,13 +207,11 @@ class CompiledModel:
 
     def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
         """T(s) as a dict: action → [(next state, probability, reward, terminal)]."""
+        t = self.scalar
         result: dict[int, list[tuple[int, float, float, bool]]] = {}
-        for p in range(self.state_ptr[state], self.state_ptr[state + 1]):
-            lo, hi = self.pair_ptr[p], self.pair_ptr[p + 1]
-            result[int(self.pair_action[p])] = [
-                (int(n), float(q), float(self.entry_reward[n]), bool(self.terminal[n]))
-                for n, q in zip(self.out_next[lo:hi], self.out_prob[lo:hi])
-            ]
+        state = int(state)
+        for p in range(t.state_ptr[state], t.state_ptr[state + 1]):
+            result[t.pair_action[p]] = t.outcomes[t.pair_ptr[p] : t.pair_ptr[p + 1]]
         return result
 
     # -- persistence ------------------------------------------------------------------
@@ -199,6 +230,36 @@ class CompiledModel:
             "outcomes": self.num_outcomes,
             "initial_states": int(self.init_states.shape[0]),
         }
+
+
+class ScalarTables:
+    """Python-list views of a model's arrays for per-element lookups (built once)."""
+
+    def __init__(self, m: CompiledModel) -> None:
+        self._m = m
+        self.state_ptr: list[int] = m.state_ptr.tolist()
+        self.pair_ptr: list[int] = m.pair_ptr.tolist()
+        self.pair_action: list[int] = m.pair_action.tolist()
+        self.cum: list[float] = m._cum.tolist()
+        self.out_next: list[int] = m.out_next.tolist()
+        self.out_reward: list[float] = m.out_reward.tolist()
+        self.terminal: list[bool] = m.terminal.tolist()
+        self.goal: list[bool] = m.goal.tolist()
+        self.init_states: list[int] = m.init_states.tolist()
+        self.init_cum: list[float] = m._init_cum.tolist()
+
+    @functools.cached_property
+    def outcomes(self) -> list[tuple[int, float, float, bool]]:
+        """T(s) entries (next state, probability, reward, terminal), one per outcome."""
+        m = self._m
+        return list(
+            zip(
+                self.out_next,
+                m.out_prob.tolist(),
+                m.out_reward.tolist(),
+                m.terminal[m.out_next].tolist(),
+            )
+        )
 
 
 def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
