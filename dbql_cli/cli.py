@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dbql {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     models_cmd.add_parser(sub)
+    __import__("dbql_cli.dsmc.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql dsmc
     return parser
 
 

@@ -1,0 +1,110 @@
+"""The optimal reference: the best GRP / expected return within a horizon (spec §6).
+
+Computed by value iteration on the compiled MDP (:mod:`dbql_cli.envs.optimal`) and cached
+in ``<cache>/reference/<model fingerprint>.json``: the fingerprint hashes the model's
+arrays, so the cache is valid for exactly the model it was computed on (whatever config
+produced it), and firewire's unbounded optimum (seconds) is computed once per machine.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import time
+from typing import Any
+
+import numpy as np
+
+from ..atomic import atomic_write_text
+from ..envs.model import CompiledModel
+from ..envs.optimal import (
+    ObjectiveName,
+    entry_values,
+    greedy_pairs,
+    initial_value,
+    optimal_values,
+    pair_values,
+    policy_values,
+)
+from ..paths import cache_dir
+from .smc import horizon_label
+
+_FINGERPRINT_FIELDS = (
+    "terminal", "goal", "entry_reward", "state_ptr", "pair_action", "pair_ptr", "out_next", "out_prob",
+    "init_states", "init_probs",
+)  # fmt: skip
+
+
+def fingerprint(model: CompiledModel) -> str:
+    """A content hash of everything the optimal values depend on."""
+    h = hashlib.sha256()
+    for name in _FINGERPRINT_FIELDS:
+        a = np.ascontiguousarray(getattr(model, name))
+        h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:32]
+
+
+def _cache_path(model: CompiledModel):
+    return cache_dir() / "reference" / f"{fingerprint(model)}.json"
+
+
+def _read(path) -> dict[str, Any]:
+    with contextlib.suppress(OSError, ValueError):
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(data, dict):
+            return data
+    return {}
+
+
+def optimal_reference(
+    model: CompiledModel, horizon: int | None, *, use_cache: bool = True
+) -> dict[str, float]:
+    """``{"grp", "return", "seconds"}``: optimal values from the initial distribution."""
+    key = horizon_label(horizon)
+    path = _cache_path(model) if use_cache else None
+    if path is not None:
+        hit = _read(path).get(key)
+        if isinstance(hit, dict) and {"grp", "return", "seconds"} <= hit.keys():
+            return {k: float(hit[k]) for k in ("grp", "return", "seconds")}
+    started = time.perf_counter()
+    result = {
+        "grp": initial_value(model, optimal_values(model, "goal", horizon)),
+        "return": initial_value(model, optimal_values(model, "return", horizon)),
+    }
+    result["seconds"] = time.perf_counter() - started
+    if path is not None:
+        # Read again right before writing: another process may have added horizons.
+        data = _read(path)
+        data[key] = result
+        with contextlib.suppress(OSError):
+            atomic_write_text(path, json.dumps(data, indent=1, sort_keys=True))
+    return result
+
+
+def optimal_policy(model: CompiledModel, objective: ObjectiveName = "goal") -> np.ndarray:
+    """An optimal stationary policy (one action per state, -1 terminal) for the unbounded
+    objective: greedy w.r.t. the optimal values, then policy iteration.
+
+    Greedy alone is not enough: among value-maximizing actions it may pick one that loops
+    forever (value 0) instead of progressing. Improving while a strictly better action
+    exists removes such loops; for GRP the result is optimal because the policy's values
+    are then a Bellman fixpoint no larger than the optimum, which is the least fixpoint.
+    For returns (mixed signs) the tests check the result against the optimal value.
+    """
+    r = entry_values(model, objective)
+    v = optimal_values(model, objective, None)
+    pairs = greedy_pairs(model, pair_values(model, r, v))
+    for _ in range(1000):
+        actions = np.where(pairs >= 0, model.pair_action[np.maximum(pairs, 0)], -1)
+        v_pol = policy_values(model, actions, objective, None)
+        q = pair_values(model, r, v_pol)
+        current = np.where(pairs >= 0, q[np.maximum(pairs, 0)], 0.0)
+        best = greedy_pairs(model, q)
+        gain = np.where(best >= 0, q[np.maximum(best, 0)], 0.0) - current
+        improve = gain > 1e-12 * np.maximum(1.0, np.abs(current))
+        if not improve.any():
+            return actions
+        pairs = np.where(improve, best, pairs)
+    return actions

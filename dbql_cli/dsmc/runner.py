@@ -1,0 +1,586 @@
+"""``dbql dsmc``: evaluate every checkpoint of every run, incrementally and in parallel.
+
+A run is a directory with ``config.yaml`` and ``episodes.csv`` (docs/run-directory.md);
+its checkpoints are ``checkpoints/ckpt_*.pt``. For each checkpoint and each requested
+(method, horizon) without a row in the run's ``dsmc.csv`` yet (all of them with
+``force``), one task loads the checkpoint, rebuilds its env, computes the greedy action of
+every decision state in one batched call and evaluates exactly and/or by SMC. Tasks run
+in a process pool; the parent process is the only writer of ``dsmc.csv`` and merges each
+finished task's rows into it at once (under a lock, written atomically), so an
+interrupted or partly failing evaluation keeps everything finished before, and rows of
+earlier calls are never dropped.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import csv
+import dataclasses as d
+import fcntl
+import io
+import json
+import math
+import multiprocessing as mp
+import os
+import re
+import time
+import zlib
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from ..atomic import atomic_write_text
+from ..envs import registry
+from ..envs.config import EnvConfig
+from ..errors import DbqlError
+from .bounds import Precision
+from .exact import exact, policy_actions
+from .reference import optimal_reference
+from .smc import DEFAULT_MAX_RUN_LENGTH, horizon_label, smc
+
+# The contract's columns (docs/run-directory.md), then ours: `eps` is the GRP ε,
+# `eps_return` the return ε (empty: the return did not determine N).
+COLUMNS = [
+    "checkpoint", "episode", "global_step", "wall_time", "method", "horizon",
+    "grp", "grp_low", "grp_high", "return", "return_low", "return_high",
+    "n_runs", "cut_off", "seconds", "eps", "delta", "eps_return",
+]  # fmt: skip
+METHODS = ("exact", "smc", "both")
+CSV_NAME = "dsmc.csv"
+CKPT_GLOB = "ckpt_*.pt"
+
+Horizon = int | None  # None: unbounded
+
+
+@d.dataclass
+class DsmcOptions:
+    """What to evaluate and how precisely (also the ``dsmc`` section of a run's config)."""
+
+    method: str = "both"  # exact | smc | both
+    eps_grp: float = 0.01
+    eps_return: float | None = 1.0  # None: N from the GRP ε alone
+    delta: float = 0.05
+    horizons: list[Horizon] | None = None  # None: the run's step limit T and unbounded
+    sequential: bool = False
+    force: bool = False
+    jobs: int | None = None  # None: all cores
+    seed: int = 0
+    max_run_length: int = DEFAULT_MAX_RUN_LENGTH  # cap of unbounded SMC runs
+
+    @classmethod
+    def from_mapping(cls, m: Mapping[str, Any] | DictConfig | None) -> DsmcOptions:
+        """From a config section; unknown keys (e.g. ``every_checkpoint``) are ignored."""
+        if m is None:
+            return cls()
+        if isinstance(m, DictConfig):
+            m = OmegaConf.to_container(m, resolve=True)
+        known = {f.name for f in d.fields(cls)}
+        kwargs = {k: v for k, v in dict(m).items() if k in known}
+        if kwargs.get("horizons") is not None:
+            kwargs["horizons"] = [parse_horizon(h) for h in kwargs["horizons"]]
+        return cls(**kwargs).validated()
+
+    def validated(self) -> DsmcOptions:
+        if self.method not in METHODS:
+            raise DbqlError(f"invalid dsmc method {self.method!r}; allowed: {', '.join(METHODS)}")
+        if not self.eps_grp > 0:
+            raise DbqlError(f"--eps-grp must be > 0, got {self.eps_grp}")
+        if self.eps_return is not None and not self.eps_return > 0:
+            raise DbqlError(f"--eps-return must be > 0 (or 'none'), got {self.eps_return}")
+        if not 0 < self.delta < 1:
+            raise DbqlError(f"--delta must be in (0, 1), got {self.delta}")
+        if self.jobs is not None and self.jobs < 1:
+            raise DbqlError(f"--jobs must be >= 1, got {self.jobs}")
+        if self.max_run_length < 1:
+            raise DbqlError(f"max_run_length must be >= 1, got {self.max_run_length}")
+        for h in self.horizons or []:
+            if h is not None and h < 1:
+                raise DbqlError(f"horizon must be >= 1 or inf, got {h}")
+        return self
+
+    @property
+    def methods(self) -> list[str]:
+        return ["exact", "smc"] if self.method == "both" else [self.method]
+
+    def precision(self) -> Precision:
+        return Precision(eps_grp=self.eps_grp, eps_return=self.eps_return, delta=self.delta)
+
+
+def parse_horizon(value: Any) -> Horizon:
+    """``100`` → 100; ``inf`` / ``unbounded`` / ``none`` / None → None (unbounded)."""
+    if value is None or (isinstance(value, float) and math.isinf(value)):
+        return None
+    text = str(value).strip().lower()
+    if text in ("inf", "unbounded", "none", "infinity"):
+        return None
+    try:
+        h = int(text)
+    except ValueError:
+        raise DbqlError(f"invalid horizon {value!r}; expected a number of decisions or 'inf'") from None
+    if h < 1:
+        raise DbqlError(f"horizon must be >= 1 or inf, got {h}")
+    return h
+
+
+# -- run discovery ------------------------------------------------------------------------
+
+
+def is_run(path: Path) -> bool:
+    return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
+
+
+def discover_runs(paths: Sequence[str | Path]) -> list[Path]:
+    """Run directories at or below ``paths`` (sorted, no duplicates)."""
+    found: dict[Path, None] = {}
+    for raw in paths:
+        path = Path(raw)
+        if not path.exists():
+            raise DbqlError(f"{path} does not exist")
+        if not path.is_dir():
+            raise DbqlError(f"{path} is not a directory (give run directories or a multirun directory)")
+        if is_run(path):
+            found[path.resolve()] = None
+            continue
+        runs = sorted(p.parent for p in path.rglob("config.yaml") if is_run(p.parent))
+        if not runs:
+            raise DbqlError(f"no runs under {path} (a run directory contains config.yaml and episodes.csv)")
+        for r in runs:
+            found[r.resolve()] = None
+    return sorted(found)
+
+
+def checkpoints(run_dir: Path) -> list[Path]:
+    return sorted((run_dir / "checkpoints").glob(CKPT_GLOB))
+
+
+def _episode_from_name(name: str) -> str:
+    m = re.search(r"ckpt_(\d+)", name)
+    return str(int(m.group(1))) if m else ""
+
+
+def run_env(run_dir: Path) -> EnvConfig:
+    """The run's env config from its ``config.yaml``."""
+    try:
+        cfg = OmegaConf.load(run_dir / "config.yaml")
+    except (OSError, OmegaConfBaseException, ValueError) as exc:
+        raise DbqlError(f"{run_dir}: cannot read config.yaml: {str(exc).splitlines()[0]}") from None
+    if not isinstance(cfg, DictConfig) or "env" not in cfg:
+        raise DbqlError(f"{run_dir}: config.yaml has no env section")
+    return _env_from(cfg.env, f"{run_dir}/config.yaml")
+
+
+def _env_from(raw: Any, where: str) -> EnvConfig:
+    try:
+        return registry.validate(OmegaConf.create(raw) if not isinstance(raw, DictConfig) else raw)
+    except DbqlError as exc:
+        raise DbqlError(f"{where}: {exc}") from None
+    except (OmegaConfBaseException, ValueError, TypeError) as exc:
+        raise DbqlError(f"{where}: invalid env config: {str(exc).splitlines()[0]}") from None
+
+
+def run_options(run_dir: Path) -> dict[str, Any]:
+    """The ``dsmc`` section of the run's config (empty if absent)."""
+    with contextlib.suppress(OSError, OmegaConfBaseException, ValueError):
+        cfg = OmegaConf.load(run_dir / "config.yaml")
+        if isinstance(cfg, DictConfig) and isinstance(cfg.get("dsmc"), DictConfig):
+            return dict(OmegaConf.to_container(cfg.dsmc, resolve=True))
+    return {}
+
+
+# -- dsmc.csv -----------------------------------------------------------------------------
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of an existing ``dsmc.csv`` ([] if there is none)."""
+    if not path.exists():
+        return []
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            fields = reader.fieldnames or []
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise DbqlError(f"cannot read {path} ({exc}); not touching it") from None
+    missing = {"checkpoint", "method", "horizon"} - set(fields)
+    if rows and missing:
+        raise DbqlError(f"{path} has no column(s) {', '.join(sorted(missing))}; not touching it")
+    return rows
+
+
+def row_key(row: Mapping[str, Any]) -> tuple[str, str, str]:
+    return str(row.get("checkpoint", "")), str(row.get("method", "")), str(row.get("horizon", ""))
+
+
+def _sort_key(row: Mapping[str, Any]) -> tuple:
+    h = str(row.get("horizon", ""))
+    try:
+        episode = float(row.get("episode") or -1)
+    except ValueError:
+        episode = -1.0
+    order = {"optimal": 0, "exact": 1, "smc": 2}.get(str(row.get("method")), 3)
+    return (
+        str(row.get("method")) != "optimal",
+        episode,
+        str(row.get("checkpoint", "")),
+        math.inf if h == "inf" else float(h) if h.replace(".", "", 1).isdigit() else math.inf,
+        order,
+    )
+
+
+@contextlib.contextmanager
+def _locked(run_dir: Path) -> Iterator[None]:
+    """Serialize read-merge-write of dsmc.csv between processes (e.g. training + CLI)."""
+    with open(run_dir / ".dsmc.csv.lock", "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def merge_rows(run_dir: Path, new_rows: Sequence[Mapping[str, Any]]) -> None:
+    """Add ``new_rows`` to ``run_dir/dsmc.csv``, replacing rows with the same
+    (checkpoint, method, horizon) and keeping all others (and unknown columns)."""
+    if not new_rows:
+        return
+    path = run_dir / CSV_NAME
+    with _locked(run_dir):
+        old = read_rows(path)
+        replaced = {row_key(r) for r in new_rows}
+        rows = [r for r in old if row_key(r) not in replaced] + [_stringify(r) for r in new_rows]
+        rows.sort(key=_sort_key)
+        fields = COLUMNS + sorted({k for r in old for k in r} - set(COLUMNS) - {None})
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write_text(path, buf.getvalue())
+
+
+def _stringify(row: Mapping[str, Any]) -> dict[str, str]:
+    def fmt(v: Any) -> str:
+        if v is None:
+            return ""
+        if isinstance(v, float | np.floating):
+            return repr(float(v)) if math.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else "nan")
+        return str(v)
+
+    return {k: fmt(v) for k, v in row.items()}
+
+
+# -- tasks --------------------------------------------------------------------------------
+
+
+@d.dataclass(frozen=True)
+class Task:
+    """One checkpoint (or, with ``checkpoint=None``, the optimal reference of an env)."""
+
+    run_dir: Path
+    checkpoint: Path | None
+    env: dict[str, Any]  # the run's EnvConfig as a dict (picklable)
+    items: tuple[tuple[str, Horizon], ...]  # (method, horizon)
+    options: DsmcOptions
+
+
+@d.dataclass
+class TaskResult:
+    task: Task
+    rows: list[dict[str, Any]]
+    error: str | None = None
+
+
+def _policy_api() -> tuple[Callable[[Path], dict], Callable[[dict, Any], Callable[[np.ndarray], np.ndarray]]]:
+    """``(load_checkpoint, greedy_policy)`` of the agents package (docs/run-directory.md)."""
+    try:
+        from ..agents.policy import greedy_policy, load_checkpoint
+    except ImportError as exc:
+        raise DbqlError(f"the agents package cannot load checkpoints ({exc})") from None
+    return load_checkpoint, greedy_policy
+
+
+_MODELS: dict[str, Any] = {}
+
+
+def _model(env: EnvConfig) -> Any:
+    """The env's compiled model, built once per process (models are cached on disk too)."""
+    key = json.dumps(d.asdict(env), sort_keys=True, default=str)
+    if key not in _MODELS:
+        try:
+            built = registry.build(env)
+        except DbqlError as exc:
+            raise DbqlError(f"cannot rebuild env {env.name!r}: {exc}") from None
+        except Exception as exc:  # momba parse errors and the like
+            raise DbqlError(f"cannot rebuild env {env.name!r}: {_one_line(exc)}") from None
+        if built.model.backend != "compiled":
+            raise DbqlError(
+                f"env {env.name!r} is not compiled (on-the-fly backend); dsmc needs a compiled model"
+            )
+        if len(_MODELS) >= 4:  # bound memory when a directory mixes many envs
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[key] = built.model
+    return _MODELS[key]
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _smc_seed(options: DsmcOptions, checkpoint: str, horizon: Horizon) -> list[int]:
+    # Reproducible and distinct per checkpoint and horizon (crc32 is stable across runs).
+    return [int(options.seed), zlib.crc32(checkpoint.encode()), 0 if horizon is None else int(horizon)]
+
+
+def _reference_rows(task: Task) -> list[dict[str, Any]]:
+    model = _model(_env_from(task.env, str(task.run_dir)))
+    rows = []
+    for _, h in task.items:
+        ref = optimal_reference(model, h)
+        rows.append(
+            {"checkpoint": "", "episode": "", "global_step": "", "wall_time": "", "method": "optimal",
+             "horizon": horizon_label(h), "grp": ref["grp"], "grp_low": ref["grp"], "grp_high": ref["grp"],
+             "return": ref["return"], "return_low": ref["return"], "return_high": ref["return"],
+             "n_runs": 0, "cut_off": 0, "seconds": ref["seconds"], "eps": "", "delta": "", "eps_return": ""}
+        )  # fmt: skip
+    return rows
+
+
+def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
+    assert task.checkpoint is not None
+    load_checkpoint, greedy_policy = _policy_api()
+    name = task.checkpoint.name
+    try:
+        ckpt = load_checkpoint(task.checkpoint)
+    except DbqlError as exc:
+        raise DbqlError(f"cannot load checkpoint: {exc}") from None
+    except Exception as exc:  # torch/pickle/zip errors of a corrupt file
+        raise DbqlError(f"corrupt checkpoint ({_one_line(exc)})") from None
+    if not isinstance(ckpt, Mapping):
+        raise DbqlError("corrupt checkpoint (not a dict)")
+    env = (
+        _env_from(ckpt["env"], f"{name}: env") if ckpt.get("env") else _env_from(task.env, str(task.run_dir))
+    )
+    model = _model(env)
+    names = ckpt.get("feature_names")
+    if names is not None and list(names) != list(model.feature_names):
+        raise DbqlError(
+            f"the checkpoint's features {list(names)} do not match env {env.name!r}'s {model.feature_names}"
+        )
+    started = time.perf_counter()
+    try:
+        actions = policy_actions(model, greedy_policy(ckpt, model))
+    except DbqlError:
+        raise
+    except Exception as exc:
+        raise DbqlError(f"cannot compute the greedy policy ({_one_line(exc)})") from None
+    policy_seconds = time.perf_counter() - started
+    o = task.options
+    base = {
+        "checkpoint": name,
+        "episode": ckpt.get("episode", _episode_from_name(name)),
+        "global_step": ckpt.get("global_step", ""),
+        "wall_time": ckpt.get("wall_time", ""),
+    }
+    rows = []
+    for method, h in task.items:
+        if method == "exact":
+            r = exact(model, actions, h)
+            rows.append(
+                base | {"method": "exact", "horizon": horizon_label(h), "grp": r.grp, "grp_low": r.grp,
+                        "grp_high": r.grp, "return": r.ret, "return_low": r.ret, "return_high": r.ret,
+                        "n_runs": 0, "cut_off": 0, "seconds": policy_seconds + r.seconds,
+                        "eps": "", "delta": "", "eps_return": ""}
+            )  # fmt: skip
+        else:
+            s = smc(
+                model,
+                actions,
+                h,
+                o.precision(),
+                sequential=o.sequential,
+                seed=_smc_seed(o, name, h),
+                max_run_length=o.max_run_length,
+            )
+            e = s.estimate
+            rows.append(
+                base | {"method": "smc", "horizon": horizon_label(h), "grp": e.grp, "grp_low": e.grp_low,
+                        "grp_high": e.grp_high, "return": e.ret, "return_low": e.ret_low,
+                        "return_high": e.ret_high, "n_runs": e.n, "cut_off": e.cut_off,
+                        "seconds": policy_seconds + s.seconds, "eps": o.eps_grp, "delta": o.delta,
+                        "eps_return": "" if o.eps_return is None else o.eps_return}
+            )  # fmt: skip
+    return rows
+
+
+def evaluate_task(task: Task) -> TaskResult:
+    """Run one task; failures come back as a one-line message, never as an exception."""
+    try:
+        rows = _reference_rows(task) if task.checkpoint is None else _checkpoint_rows(task)
+        return TaskResult(task, rows)
+    except DbqlError as exc:
+        return TaskResult(task, [], str(exc))
+    except Exception as exc:  # a bug or an unexpected file: report it, keep going
+        return TaskResult(task, [], _one_line(exc))
+
+
+def _worker_init() -> None:
+    # One process per core already: more torch threads per process would oversubscribe.
+    with contextlib.suppress(ImportError):
+        import torch
+
+        torch.set_num_threads(1)
+
+
+# -- planning and running -----------------------------------------------------------------
+
+
+@d.dataclass
+class Summary:
+    runs: int = 0
+    evaluated: int = 0  # checkpoint tasks that succeeded
+    skipped: int = 0  # checkpoints with nothing left to do
+    failures: list[str] = d.field(default_factory=list)
+    rows: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+
+def _todo(name: str, horizons: Sequence[Horizon], methods: Sequence[str], done: set) -> tuple:
+    return tuple((m, h) for h in horizons for m in methods if (name, m, horizon_label(h)) not in done)
+
+
+def plan(run_dir: Path, options: DsmcOptions, only: Path | None = None) -> tuple[list[Task], int]:
+    """The tasks still to do for one run (for checkpoint ``only``, if given: that one and
+    the reference), and how many checkpoints are already done."""
+    env = run_env(run_dir)
+    horizons = options.horizons if options.horizons is not None else [env.max_steps, None]
+    horizons = list(dict.fromkeys(horizons))
+    done = set() if options.force else {row_key(r) for r in read_rows(run_dir / CSV_NAME)}
+    env_dict = d.asdict(env)
+    tasks, skipped = [], 0
+    ref_items = _todo("", horizons, ["optimal"], done)
+    if ref_items:
+        tasks.append(Task(run_dir, None, env_dict, ref_items, options))
+    for ckpt in [only] if only is not None else checkpoints(run_dir):
+        items = _todo(ckpt.name, horizons, options.methods, done)
+        if items:
+            tasks.append(Task(run_dir, ckpt, env_dict, items, options))
+        else:
+            skipped += 1
+    return tasks, skipped
+
+
+def run_dsmc(
+    paths: Sequence[str | Path],
+    options: DsmcOptions | None = None,
+    *,
+    progress: bool = True,
+    report: Callable[[str], None] | None = None,
+) -> Summary:
+    """Evaluate every checkpoint under ``paths``; see the module docstring."""
+    options = (options or DsmcOptions()).validated()
+    report = report or (lambda msg: None)
+    runs = discover_runs(paths)
+    summary = Summary(runs=len(runs))
+    tasks: list[Task] = []
+    for run_dir in runs:
+        try:
+            run_tasks, skipped = plan(run_dir, options)
+        except DbqlError as exc:
+            summary.failures.append(f"{run_dir}: {exc}")
+            report(f"{run_dir}: {exc}")
+            continue
+        tasks += run_tasks
+        summary.skipped += skipped
+    # Reference tasks first (they feed the plots' ceilings); checkpoints grouped by run so
+    # that a worker's model cache is reused.
+    tasks.sort(key=lambda t: (t.checkpoint is not None, str(t.run_dir), str(t.checkpoint)))
+    jobs = min(options.jobs or os.cpu_count() or 1, max(1, len(tasks)))
+
+    def handle(result: TaskResult) -> None:
+        t = result.task
+        label = f"{t.run_dir}/{t.checkpoint.name}" if t.checkpoint else f"{t.run_dir} (optimal reference)"
+        if result.error is not None:
+            summary.failures.append(f"{label}: {result.error}")
+            report(f"{label}: {result.error}")
+            return
+        try:
+            merge_rows(t.run_dir, result.rows)
+        except (DbqlError, OSError) as exc:
+            summary.failures.append(f"{label}: cannot write {CSV_NAME}: {exc}")
+            report(f"{label}: cannot write {CSV_NAME}: {exc}")
+            return
+        summary.rows += len(result.rows)
+        summary.evaluated += t.checkpoint is not None
+
+    with _progress(progress, len(tasks)) as advance:
+        if jobs <= 1:
+            for task in tasks:
+                handle(evaluate_task(task))
+                advance()
+        else:
+            # spawn, not fork: the parent may hold torch/OpenMP thread state.
+            ctx = mp.get_context("spawn")
+            with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
+                futures = [pool.submit(evaluate_task, t) for t in tasks]
+                for fut in cf.as_completed(futures):
+                    handle(fut.result())
+                    advance()
+    return summary
+
+
+@contextlib.contextmanager
+def _progress(enabled: bool, total: int) -> Iterator[Callable[[], None]]:
+    if not enabled or total == 0:
+        yield lambda: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("dsmc"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=console, disable=not console.is_terminal,
+    ) as bar:  # fmt: skip
+        task_id = bar.add_task("dsmc", total=total)
+        yield lambda: bar.advance(task_id)
+
+
+def evaluate_checkpoint(
+    run_dir: str | Path,
+    ckpt_path: str | Path,
+    options: DsmcOptions | Mapping[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Evaluate one checkpoint in this process and merge the rows into ``dsmc.csv``.
+
+    For the training loop's ``dsmc.every_checkpoint`` hook. ``options=None`` reads the
+    run's ``dsmc`` config section. Already evaluated (method, horizon) pairs are skipped
+    unless ``force``; the optimal reference rows are added if missing. Returns the new
+    rows (checkpoint rows only); raises :class:`DbqlError` with a one-line message.
+    """
+    run_dir, ckpt_path = Path(run_dir), Path(ckpt_path)
+    if options is None:
+        options = DsmcOptions.from_mapping(run_options(run_dir))
+    elif not isinstance(options, DsmcOptions):
+        options = DsmcOptions.from_mapping(options)
+    if not is_run(run_dir):
+        raise DbqlError(f"{run_dir} is not a run directory (no config.yaml and episodes.csv)")
+    if not ckpt_path.is_file():
+        raise DbqlError(f"checkpoint {ckpt_path} does not exist")
+    tasks, _ = plan(run_dir, options.validated(), only=ckpt_path)
+    out: list[dict[str, Any]] = []
+    for task in tasks:
+        result = evaluate_task(task)
+        if result.error is not None:
+            raise DbqlError(f"{ckpt_path.name if task.checkpoint else 'optimal reference'}: {result.error}")
+        merge_rows(run_dir, result.rows)
+        if task.checkpoint is not None:
+            out += result.rows
+    return out

@@ -1,0 +1,264 @@
+"""Statistical model checking of a deterministic policy on the batch env (spec §6).
+
+N runs are simulated at once on :class:`~dbql_cli.envs.vector.BatchEnv`. A policy is
+either one action per state (an array: simulation is then pure array indexing) or a
+function from state indices to actions; a function is asked once per newly reached state,
+batched over all runs of a step, and its answers are kept (a greedy policy is
+deterministic), so a network forward pass never sees the same state twice.
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from ..envs.model import CompiledModel
+from ..envs.vector import BatchEnv
+from ..errors import DbqlError
+from .bounds import Estimate, Precision, SequentialSchedule, estimate, narrow_enough
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+Policy = np.ndarray | PolicyFn
+
+# Unbounded SMC needs *some* end: runs are capped here and the cap is reported (cut_off).
+DEFAULT_MAX_RUN_LENGTH = 10_000
+DEFAULT_BATCH_SIZE = 1 << 15
+
+
+class ActionTable:
+    """Actions of a deterministic policy per state, filled on demand (-2 = not asked yet)."""
+
+    def __init__(self, model: CompiledModel, policy: Policy) -> None:
+        self.model = model
+        if callable(policy):
+            self._fn: PolicyFn | None = policy
+            self.table = np.full(model.num_states, -2, dtype=np.int64)
+            # Terminal states need no decision (and a greedy policy may not define one).
+            self.table[model.terminal] = -1
+        else:
+            self._fn = None
+            self.table = np.asarray(policy, dtype=np.int64)
+            if self.table.shape != (model.num_states,):
+                raise DbqlError(
+                    f"policy has {self.table.shape[0]} actions; the model has {model.num_states} states"
+                )
+            self._check(np.flatnonzero(~model.terminal))
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        if self._fn is not None:
+            ask = np.unique(states[self.table[states] == -2])
+            if ask.size:
+                acts = np.asarray(self._fn(ask), dtype=np.int64).reshape(-1)
+                if acts.shape != ask.shape:
+                    raise DbqlError(f"policy returned {acts.shape[0]} actions for {ask.shape[0]} states")
+                self.table[ask] = acts
+                self._check(ask)
+        return self.table[states]
+
+    @property
+    def complete(self) -> bool:
+        return bool((self.table != -2).all())
+
+    def _check(self, states: np.ndarray) -> None:
+        acts = self.table[states]
+        ok = (acts >= 0) & (acts < self.model.num_actions)
+        ok[ok] = self.model.action_mask[states[ok], acts[ok]]
+        if not ok.all():
+            s = int(states[~ok][0])
+            raise DbqlError(
+                f"policy picks unavailable action {int(self.table[s])} in state {s} "
+                f"({int((~ok).sum())} non-terminal states affected)"
+            )
+
+
+def return_bounds(model: CompiledModel, horizon: int | None) -> tuple[float, float]:
+    """[a, b] containing every run's return (needed by the Hoeffding bound)."""
+    term = model.entry_reward[model.terminal].astype(np.float64)
+    step = model.entry_reward[~model.terminal].astype(np.float64)
+    lo = min(0.0, float(term.min())) if term.size else 0.0
+    hi = max(0.0, float(term.max())) if term.size else 0.0
+    s_lo = min(0.0, float(step.min())) if step.size else 0.0
+    s_hi = max(0.0, float(step.max())) if step.size else 0.0
+    if s_lo or s_hi:
+        if horizon is None:
+            raise DbqlError("unbounded SMC of returns needs rewards on terminal states only")
+        lo, hi = lo + horizon * s_lo, hi + horizon * s_hi
+    if lo == hi:
+        hi = lo + 1.0  # a degenerate range would make every bound 0/0
+    return lo, hi
+
+
+def never_terminating(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
+    """States from which the policy's chain can never reach a terminal state.
+
+    A graph pre-pass (no probabilities): a run that enters such a state neither reaches
+    the goal nor collects a reward again, so simulating it further only burns time — and
+    in unbounded SMC it would otherwise end as an uninformative cut-off.
+    """
+    S = model.num_states
+    live = np.flatnonzero(~model.terminal)
+    pairs = model.pair_index[live, actions[live]]
+    counts = np.diff(model.pair_ptr)[pairs]
+    src = np.repeat(live, counts)
+    starts = model.pair_ptr[pairs]
+    outs = np.arange(counts.sum()) + np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    dst = model.out_next[outs].astype(np.int64)
+    # Reverse edges, plus a super-source S → every terminal state; BFS from it.
+    terminal = np.flatnonzero(model.terminal)
+    rows = np.concatenate([dst, np.full(terminal.size, S)])
+    cols = np.concatenate([src, terminal])
+    rev = sp.csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(S + 1, S + 1))
+    reach = csgraph.breadth_first_order(rev, S, directed=True, return_predecessors=False)
+    stuck = np.ones(S + 1, dtype=bool)
+    stuck[reach] = False
+    return stuck[:S]
+
+
+@d.dataclass
+class RunStats:
+    """Sufficient statistics of simulated runs."""
+
+    n: int = 0
+    goals: int = 0
+    return_sum: float = 0.0
+    return_sq_sum: float = 0.0
+    cut_off: int = 0
+
+    def add(self, other: RunStats) -> None:
+        self.n += other.n
+        self.goals += other.goals
+        self.return_sum += other.return_sum
+        self.return_sq_sum += other.return_sq_sum
+        self.cut_off += other.cut_off
+
+
+def simulate(
+    model: CompiledModel,
+    actions: ActionTable,
+    n: int,
+    max_steps: int,
+    rng: np.random.Generator,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+    *,
+    stuck: np.ndarray | None = None,
+    stuck_is_cut_off: bool = True,
+) -> RunStats:
+    """``n`` runs of at most ``max_steps`` decisions each, in batches.
+
+    Runs that enter a ``stuck`` state (see :func:`never_terminating`) are stopped there;
+    they count as cut off if ``stuck_is_cut_off`` (bounded horizon: they would have hit
+    it), else as runs that end without goal or reward (unbounded: that is what they do).
+    """
+    stats = RunStats()
+    while stats.n < n:
+        m = min(batch_size, n - stats.n)
+        env = BatchEnv(model, m, max_steps=max_steps)
+        env.rng = rng  # one stream across batches: results do not depend on batch_size
+        env.reset()
+        returns = np.zeros(m, dtype=np.float64)
+        goal = np.zeros(m, dtype=bool)
+        cut = np.zeros(m, dtype=bool)
+        if stuck is not None:
+            env.done |= stuck[env.states]
+            cut |= stuck[env.states] & stuck_is_cut_off
+        while not env.done.all():
+            states, rewards, terminated, truncated = env.step(actions(env.states))
+            returns += rewards
+            # A goal counts only when entered by a decision, as in the exact evaluation.
+            goal |= terminated & model.goal[states]
+            cut |= truncated
+            if stuck is not None:
+                newly = ~env.done & stuck[states]
+                env.done |= newly
+                cut |= newly & stuck_is_cut_off
+        stats.add(
+            RunStats(
+                m, int(goal.sum()), float(returns.sum()), float(np.dot(returns, returns)), int(cut.sum())
+            )
+        )
+    return stats
+
+
+@d.dataclass(frozen=True)
+class SmcResult:
+    estimate: Estimate
+    horizon: int | None
+    max_steps: int
+    precision: Precision
+    sequential: bool
+    seconds: float
+
+
+def smc(
+    model: CompiledModel,
+    policy: Policy | ActionTable,
+    horizon: int | None,
+    precision: Precision | None = None,
+    *,
+    sequential: bool = False,
+    seed: int | np.random.SeedSequence | list[int] = 0,
+    max_run_length: int = DEFAULT_MAX_RUN_LENGTH,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+) -> SmcResult:
+    """GRP and expected return of ``policy`` within ``horizon`` decisions (None: unbounded).
+
+    Fixed mode runs the Okamoto N for ``precision``; sequential mode stops at the first
+    look of :class:`SequentialSchedule` where the intervals are within ±ε (sound by a
+    union bound over the looks; see :mod:`dbql_cli.dsmc.bounds`).
+    """
+    started = time.perf_counter()
+    if getattr(model, "backend", "compiled") != "compiled":
+        raise DbqlError("SMC needs a compiled model (the env uses the on-the-fly backend)")
+    if horizon is not None and horizon < 1:
+        raise DbqlError(f"horizon must be >= 1, got {horizon}")
+    table = policy if isinstance(policy, ActionTable) else ActionTable(model, policy)
+    lo, hi = return_bounds(model, horizon)
+    p = d.replace(precision or Precision(), return_low=lo, return_high=hi)
+    max_steps = horizon if horizon is not None else int(max_run_length)
+    unknown = horizon is None
+    rng = np.random.default_rng(seed)
+    stuck = never_terminating(model, table.table) if table.complete else None
+    sim = dict(stuck=stuck, stuck_is_cut_off=horizon is not None)
+    stats = RunStats()
+    if not sequential:
+        stats = simulate(model, table, p.fixed_n(), max_steps, rng, batch_size, **sim)
+        est = estimate(
+            stats.goals,
+            stats.n,
+            stats.return_sum,
+            stats.return_sq_sum,
+            stats.cut_off,
+            p.delta,
+            p,
+            unknown_cut_off=unknown,
+        )
+    else:
+        schedule = SequentialSchedule.for_precision(p)
+        for k, (look, delta_k) in enumerate(zip(schedule.looks, schedule.deltas)):
+            stats.add(simulate(model, table, look - stats.n, max_steps, rng, batch_size, **sim))
+            last = k == len(schedule.looks) - 1
+            est = estimate(
+                stats.goals,
+                stats.n,
+                stats.return_sum,
+                stats.return_sq_sum,
+                stats.cut_off,
+                delta_k,
+                p,
+                unknown_cut_off=unknown,
+                bernstein=not last,  # the last look's Hoeffding interval guarantees the stop
+            )
+            if last or narrow_enough(est, p):
+                break
+    return SmcResult(est, horizon, max_steps, p, sequential, time.perf_counter() - started)
+
+
+def horizon_label(horizon: int | None) -> str:
+    """How a horizon is written in dsmc.csv: decisions, or ``inf`` for unbounded."""
+    return "inf" if horizon is None or horizon == math.inf else str(int(horizon))
