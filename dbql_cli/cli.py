@@ -21,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     models_cmd.add_parser(sub)
     __import__("dbql_cli.dsmc.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql dsmc
+    __import__("dbql_cli.report.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql report
     return parser
 
 

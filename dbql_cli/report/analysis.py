@@ -1,0 +1,711 @@
+"""Curves, classifications and the numbers of the report's tables (spec §7, thesis §6).
+
+Every definition here is fixed before any data is seen and is stated in the report.
+
+**Curves.** Per run: the training return SMA (``smoothing.sma``, k = 100) by episode and
+by wall time; per DSMC measure (expected return, GRP) the policy's estimate per
+checkpoint. Per configuration (env · agent · exploration · n [· --group-by keys]): the
+mean over seeds (``smoothing``), and for DSMC the LOESS line through the seed means,
+clipped to the range the measure can take (GRP [0, 1], return [bad, goal reward]), as
+a local linear fit overshoots at the ends.
+DSMC numbers use one horizon per env (``--horizon``, else the one most rows have) and,
+per run, the exact evaluation when there is one, else the statistical one.
+
+**Learned?** (thesis §6.2: "a constant average training score above zero from some time
+onward"; for DSMC "an expected return and a GRP higher than zero from some time point
+onward"). A curve has *learned from x₀* if it stays strictly above
+``LEARNED_THRESHOLD = 0`` from x₀ to its end. It counts as *learned* if that final
+stretch covers at least ``LEARNED_MIN_TAIL = 10 %`` of the curve's x-range (so one
+lucky last point is not "learning"; a curve with a single point counts if that point
+is above 0). Applied to the seed-mean training SMA, to the LOESS lines of the DSMC
+return and GRP, and per seed (the "seeds learned" count).
+
+**Threshold ("episodes/seconds to reach").** Training: the first episode (and wall
+time) at which the seed-mean SMA reaches ``REACH_FRACTION = 90 %`` of the highest
+seed-mean SMA any configuration of the same env reached (if that is above 0). DSMC GRP:
+the first checkpoint at which the LOESS line reaches 90 % of the optimal GRP within the
+same horizon (the ``optimal`` rows of dsmc.csv), else of the best LOESS value on the env.
+
+**Improvement between n-steps** (thesis §6.3). For each configuration with n > 1 and
+its n = 1 counterpart (same env, agent, exploration, --group-by keys), per measure
+(training return SMA, DSMC return LOESS, DSMC GRP LOESS) and timescale (episodes,
+wall time): both seed-mean curves are compared on a common grid of
+``COMPARE_POINTS`` points over the x-range both cover. The n-step curve is *better* at
+a point if it is higher by more than the tie tolerance (``TIE_RETURN = 1`` return unit,
+``TIE_GRP = 0.01``: the DSMC precision ε the thesis uses), *worse* if lower by more,
+*equal* otherwise; training returns are noisy (an SMA of 100 returns in [−20, 100] has a
+standard error of up to 6), so there a difference must also exceed ``NOISE_Z = 2``
+standard errors of the difference of the two seed-mean SMAs (from the variance of the
+returns in each window), else a single noisy wiggle would decide. For the same reason a
+stretch of at most ``MIN_RUN = 1 %`` of the range (for 10,000 episodes: 100, the SMA
+window) does not change the state: a short better/worse blip counts as equal, a short
+equal gap between two stretches of the same sign takes their sign. *Until convergence* (the thesis's words) means: a final stretch on
+which the curves are equal to the end of the range is ignored (both converged to the
+same level); so is a leading stretch of equality (before either curve learned anything).
+
+- **strict**: better at every grid point in between (and that stretch is at least
+  ``MIN_SECTION = 5 %`` of the range): "improved for each extracted policy found until
+  convergence" / "constantly higher during training until convergence";
+- **partial**: not strict, but better on at least one contiguous section of at least
+  5 % of the range ("improves on a training section, e.g. the first 30,000 episodes");
+- **none**: otherwise.
+
+The table also states the comparison at the end of the range (``at_end``:
+better/equal/worse — the thesis's "in total", which partial improvement need not
+have) and the share of the range on which the n-step curve was better and worse.
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import smoothing
+from .load import RunSet
+
+LEARNED_THRESHOLD = 0.0
+LEARNED_MIN_TAIL = 0.10
+REACH_FRACTION = 0.90
+TIE_RETURN = 1.0
+TIE_GRP = 0.01
+MIN_SECTION = 0.05
+NOISE_Z = 2.0
+MIN_RUN = 0.01
+COMPARE_POINTS = 1000
+
+MEASURES = ("return", "grp")
+AXES = ("episodes", "time")
+#: Preference order of DSMC methods for the policy's numbers.
+_METHOD_ORDER = ("exact", "smc")
+
+
+@d.dataclass(frozen=True)
+class Params:
+    """The report's fixed parameters (defaults: spec §7; change only on request)."""
+
+    sma_window: int = smoothing.SMA_WINDOW
+    loess_frac: float = smoothing.LOESS_FRAC
+    horizon: str | None = None
+    learned_threshold: float = LEARNED_THRESHOLD
+    learned_min_tail: float = LEARNED_MIN_TAIL
+    reach_fraction: float = REACH_FRACTION
+    tie_return: float = TIE_RETURN
+    tie_grp: float = TIE_GRP
+    min_section: float = MIN_SECTION
+
+
+# ---------------------------------------------------------------------------- primitives
+
+
+def learned_from(x: np.ndarray, y: np.ndarray, threshold: float = LEARNED_THRESHOLD) -> float | None:
+    """The first x from which ``y > threshold`` holds to the end; None if the last y is not."""
+    y = np.asarray(y, dtype=float)
+    if y.size == 0 or not y[-1] > threshold:
+        return None
+    below = np.flatnonzero(~(y > threshold))
+    start = 0 if below.size == 0 else below[-1] + 1
+    return float(np.asarray(x, dtype=float)[start])
+
+
+def is_learned(
+    x: np.ndarray,
+    y: np.ndarray,
+    threshold: float = LEARNED_THRESHOLD,
+    min_tail: float = LEARNED_MIN_TAIL,
+) -> bool:
+    """``y`` stays above ``threshold`` on a final stretch of at least ``min_tail`` of the x-range."""
+    x = np.asarray(x, dtype=float)
+    start = learned_from(x, y, threshold)
+    if start is None:
+        return False
+    span = x[-1] - x[0]
+    return span == 0 or (x[-1] - start) >= min_tail * span
+
+
+def first_reach(x: np.ndarray, y: np.ndarray, threshold: float) -> float | None:
+    """The first x at which ``y >= threshold``; None if never."""
+    hits = np.flatnonzero(np.asarray(y, dtype=float) >= threshold)
+    return float(np.asarray(x, dtype=float)[hits[0]]) if hits.size else None
+
+
+@d.dataclass(frozen=True)
+class Comparison:
+    """How curve A (n > 1) compares with curve B (n = 1) on their common x-range."""
+
+    verdict: str  # strict | partial | none | n/a
+    better: float  # share of the common range where A is better
+    worse: float
+    at_end: str  # better | equal | worse | n/a
+    x_from: float
+    x_to: float
+    converged_at: float | None  # start of the final stretch of equality, if any
+
+
+NO_COMPARISON = Comparison("n/a", math.nan, math.nan, "n/a", math.nan, math.nan, None)
+
+
+def compare(
+    a: tuple[np.ndarray, np.ndarray],
+    b: tuple[np.ndarray, np.ndarray],
+    tie: float,
+    min_section: float = MIN_SECTION,
+    points: int = COMPARE_POINTS,
+    se_a: np.ndarray | None = None,
+    se_b: np.ndarray | None = None,
+) -> Comparison:
+    """Strict / partial / no improvement of curve ``a`` over ``b`` (module docstring).
+
+    ``a`` and ``b`` are (x, y) with x increasing. With standard errors ``se_a``/``se_b``
+    (at the curves' x), a difference must also exceed ``NOISE_Z`` standard errors.
+    """
+    (xa, ya), (xb, yb) = a, b
+    if len(xa) == 0 or len(xb) == 0:
+        return NO_COMPARISON
+    lo, hi = max(xa[0], xb[0]), min(xa[-1], xb[-1])
+    if hi < lo:
+        return NO_COMPARISON
+    grid = np.array([lo]) if hi == lo else np.linspace(lo, hi, points)
+    diff = np.interp(grid, xa, ya) - np.interp(grid, xb, yb)
+    band = np.full(len(grid), float(tie))
+    if se_a is not None and se_b is not None:
+        noise = np.sqrt(np.interp(grid, xa, se_a) ** 2 + np.interp(grid, xb, se_b) ** 2)
+        band = np.maximum(band, NOISE_Z * noise)
+    state = np.where(diff > band, 1, np.where(diff < -band, -1, 0))
+    m = len(state)
+    state = _drop_blips(state, math.ceil(MIN_RUN * m) if m > 1 else 0)
+    need = max(1, math.ceil(min_section * m))
+    nonzero = np.flatnonzero(state != 0)
+    at_end = {1: "better", 0: "equal", -1: "worse"}[int(state[-1])]
+    better, worse = float(np.mean(state == 1)), float(np.mean(state == -1))
+    if nonzero.size == 0:  # equal everywhere
+        return Comparison("none", better, worse, at_end, lo, hi, float(grid[0]))
+    first, last = nonzero[0], nonzero[-1]
+    converged_at = float(grid[last + 1]) if last + 1 < m else None
+    core = state[first : last + 1]
+    if np.all(core == 1) and core.size >= need:
+        verdict = "strict"
+    elif _longest_run(state == 1) >= need:
+        verdict = "partial"
+    else:
+        verdict = "none"
+    return Comparison(verdict, better, worse, at_end, float(lo), float(hi), converged_at)
+
+
+def _drop_blips(state: np.ndarray, longest: int) -> np.ndarray:
+    """Runs of at most ``longest`` grid points do not change the state.
+
+    A short better/worse run becomes equal; a short equal run between two runs of the same
+    sign takes that sign (a brief dip inside a long improvement is noise, not a change).
+    """
+    if longest < 1 or len(state) == 0:
+        return state
+    out = state.copy()
+    edges = np.flatnonzero(np.diff(state)) + 1
+    runs = list(zip(np.r_[0, edges], np.r_[edges, len(state)], strict=True))
+    for start, stop in runs:
+        if out[start] != 0 and stop - start <= longest:
+            out[start:stop] = 0
+    edges = np.flatnonzero(np.diff(out)) + 1
+    runs = list(zip(np.r_[0, edges], np.r_[edges, len(out)], strict=True))
+    for i in range(1, len(runs) - 1):
+        start, stop = runs[i]
+        before, after = out[runs[i - 1][0]], out[runs[i + 1][0]]
+        if out[start] == 0 and stop - start <= longest and before == after != 0:
+            out[start:stop] = before
+    return out
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    best = cur = 0
+    for v in mask:
+        cur = cur + 1 if v else 0
+        best = max(best, cur)
+    return best
+
+
+# ---------------------------------------------------------------------------- curves
+
+
+@d.dataclass
+class SeedTrain:
+    episode: np.ndarray
+    wall_time: np.ndarray | None
+    sma: np.ndarray
+    se: np.ndarray  # standard error of each SMA value
+
+
+@d.dataclass
+class TrainCurves:
+    """Training return SMA of one configuration: per seed and mean over seeds."""
+
+    seeds: dict[int, SeedTrain]
+    mean: dict[str, tuple[np.ndarray, np.ndarray]]  # axis -> (x, mean SMA)
+    se: dict[str, np.ndarray]  # axis -> standard error of the mean SMA (at mean's x)
+
+
+@d.dataclass
+class DsmcCurves:
+    """One DSMC measure of one configuration at one horizon."""
+
+    seeds: dict[int, pd.DataFrame]  # episode, wall_time, value, low, high, method
+    mean: dict[str, tuple[np.ndarray, np.ndarray]]  # axis -> (x, seed mean)
+    smooth: dict[str, tuple[np.ndarray, np.ndarray]]  # axis -> (x, LOESS of the seed mean)
+    seed_smooth: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]]
+    methods: list[str]
+
+
+@d.dataclass
+class Analysis:
+    """Everything the figures and tables draw from."""
+
+    rs: RunSet
+    params: Params
+    configs: pd.DataFrame  # one row per configuration (group)
+    train: dict[str, TrainCurves]
+    dsmc: dict[str, dict[str, DsmcCurves]]  # group -> measure -> curves
+    horizon: dict[str, str]  # env -> horizon used
+    horizons_present: dict[str, list[str]]  # env -> every policy horizon in dsmc.csv
+    optimal: dict[str, dict[str, float]]  # env -> measure -> optimal value at the horizon
+    train_threshold: dict[str, float | None]
+    grp_threshold: dict[str, tuple[float, str] | None]  # env -> (value, what it is)
+    learning: pd.DataFrame = d.field(default_factory=pd.DataFrame)
+    dsmc_table: pd.DataFrame = d.field(default_factory=pd.DataFrame)
+    improvement: pd.DataFrame = d.field(default_factory=pd.DataFrame)
+    timers: pd.DataFrame = d.field(default_factory=pd.DataFrame)
+
+
+def _train_curves(rs: RunSet, p: Params) -> dict[str, TrainCurves]:
+    out: dict[str, TrainCurves] = {}
+    ep = rs.episodes
+    if ep.empty:
+        return out
+    has_time = "wall_time" in ep.columns
+    for group, frame in ep.groupby("group", sort=False):
+        seeds: dict[int, SeedTrain] = {}
+        for seed, f in frame.groupby("seed", sort=True):
+            wt = f["wall_time"].to_numpy(float) if has_time else None
+            if wt is not None and not np.all(np.diff(wt) >= 0):
+                wt = np.maximum.accumulate(wt)  # a resumed run's clock must not go back
+            r = f["return"].to_numpy(float)
+            seeds[int(seed)] = SeedTrain(
+                f["episode"].to_numpy(float),
+                wt,
+                smoothing.sma(r, p.sma_window),
+                smoothing.sma_se(r, p.sma_window),
+            )
+        ss = list(seeds.values())
+        # SE of a mean of independent seeds: sqrt(mean of the seeds' SE^2 / seeds).
+        mean = {"episodes": smoothing.seed_mean_by_episode([(s.episode, s.sma) for s in ss])}
+        se = {
+            "episodes": np.sqrt(
+                smoothing.seed_mean_by_episode([(s.episode, s.se**2) for s in ss])[1] / len(ss)
+            )
+        }
+        if has_time and all(s.wall_time is not None for s in ss):
+            mean["time"] = smoothing.seed_mean_by_time([(s.wall_time, s.sma) for s in ss])
+            se["time"] = np.sqrt(
+                smoothing.seed_mean_by_time([(s.wall_time, s.se**2) for s in ss])[1] / len(ss)
+            )
+        out[str(group)] = TrainCurves(seeds, mean, se)
+    return out
+
+
+def _choose_horizons(rs: RunSet, p: Params) -> tuple[dict[str, str], dict[str, list[str]]]:
+    chosen: dict[str, str] = {}
+    present: dict[str, list[str]] = {}
+    if rs.dsmc.empty:
+        return chosen, present
+    policy = rs.dsmc[rs.dsmc["method"] != "optimal"]
+    for env, f in policy.groupby("env"):
+        counts = f["horizon"].value_counts()
+        present[str(env)] = sorted(counts.index, key=_horizon_sort)
+        if p.horizon is not None:
+            if p.horizon in counts.index:
+                chosen[str(env)] = p.horizon
+            continue
+        # The horizon most rows have; ties go to the smaller horizon (the training T).
+        best = max(counts.index, key=lambda h: (counts[h], -_horizon_sort(h)))
+        chosen[str(env)] = best
+    return chosen, present
+
+
+def _horizon_sort(h: str) -> float:
+    try:
+        return float(h)
+    except ValueError:
+        return math.inf
+
+
+def _policy_rows(f: pd.DataFrame) -> tuple[pd.DataFrame, str | None]:
+    """The rows of the preferred evaluation method of one run at one horizon."""
+    methods = [m for m in _METHOD_ORDER if (f["method"] == m).any()]
+    others = sorted(set(f["method"]) - set(_METHOD_ORDER) - {"optimal"})
+    for m in methods + others:
+        return f[f["method"] == m], m
+    return f.iloc[0:0], None
+
+
+def value_range(rs: RunSet, env: str, measure: str) -> tuple[float, float]:
+    """The range a DSMC measure can take: GRP [0, 1]; return [bad_reward, goal_reward]."""
+    if measure == "grp":
+        return 0.0, 1.0
+    cfg = rs.runs.loc[rs.runs["env"] == env, "config"]
+    flat = cfg.iloc[0] if len(cfg) else {}
+    goal = flat.get("env.goal_reward", 100.0)
+    bad = flat.get("env.bad_reward", -20.0)
+    try:
+        return min(float(bad), 0.0), max(float(goal), 0.0)
+    except (TypeError, ValueError):
+        return -20.0, 100.0
+
+
+def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, dict[str, DsmcCurves]]:
+    out: dict[str, dict[str, DsmcCurves]] = {}
+    if rs.dsmc.empty:
+        return out
+    ds = rs.dsmc[rs.dsmc["method"] != "optimal"]
+    for group, frame in ds.groupby("group", sort=False):
+        env = str(frame["env"].iloc[0])
+        frame = frame[frame["horizon"] == horizon.get(env)]
+        if frame.empty:
+            continue
+        per_measure: dict[str, DsmcCurves] = {}
+        for measure in MEASURES:
+            lo, hi = value_range(rs, env, measure)
+            seeds: dict[int, pd.DataFrame] = {}
+            methods: set[str] = set()
+            for seed, f in frame.groupby("seed", sort=True):
+                rows, method = _policy_rows(f)
+                if method is None or rows.empty:
+                    continue
+                methods.add(method)
+                rows = rows.drop_duplicates("episode", keep="last").sort_values("episode")
+                seeds[int(seed)] = pd.DataFrame(
+                    {
+                        "episode": rows["episode"].to_numpy(float),
+                        "wall_time": rows["wall_time"].to_numpy(float),
+                        "value": rows[measure].to_numpy(float),
+                        "low": rows[f"{measure}_low"].to_numpy(float),
+                        "high": rows[f"{measure}_high"].to_numpy(float),
+                        "method": method,
+                    }
+                )
+            if not seeds:
+                continue
+            mean, smooth, seed_smooth = {}, {}, {}
+            for axis in AXES:
+                col = "episode" if axis == "episodes" else "wall_time"
+                if axis == "time" and any(s[col].isna().any() for s in seeds.values()):
+                    continue
+                x, y, _ = smoothing.match_checkpoints(list(seeds.values()), col, "value")
+                mean[axis] = (x, y)
+                # A local linear fit overshoots at the ends; a GRP below 0 is not a result.
+                smooth[axis] = (x, np.clip(smoothing.loess(x, y, p.loess_frac), lo, hi))
+                for seed, s in seeds.items():
+                    sx = s[col].to_numpy(float)
+                    order = np.argsort(sx, kind="stable")
+                    sx = sx[order]
+                    sy = np.clip(smoothing.loess(sx, s["value"].to_numpy(float)[order], p.loess_frac), lo, hi)
+                    seed_smooth.setdefault(seed, {})[axis] = (sx, sy)
+            per_measure[measure] = DsmcCurves(seeds, mean, smooth, seed_smooth, sorted(methods))
+        if per_measure:
+            out[str(group)] = per_measure
+    return out
+
+
+def _optimal(rs: RunSet, horizon: dict[str, str]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    if rs.dsmc.empty:
+        return out
+    opt = rs.dsmc[rs.dsmc["method"] == "optimal"]
+    for env, f in opt.groupby("env"):
+        f = f[f["horizon"] == horizon.get(str(env))]
+        if not f.empty:
+            # Every checkpoint row of every run repeats the same reference; the median
+            # is robust to a stray row from a different model version.
+            out[str(env)] = {m: float(f[m].median()) for m in MEASURES}
+    return out
+
+
+# ---------------------------------------------------------------------------- tables
+
+
+def _learning_table(a: Analysis) -> pd.DataFrame:
+    p = a.params
+    rows = []
+    for _, c in a.configs.iterrows():
+        g = c["group"]
+        tc = a.train.get(g)
+        row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
+        if tc is not None:
+            x, y = tc.mean["episodes"]
+            row["learned"] = is_learned(x, y, p.learned_threshold, p.learned_min_tail) if len(x) else False
+            row["learned_from_episode"] = learned_from(x, y, p.learned_threshold) if len(x) else None
+            row["seeds_learned"] = sum(
+                is_learned(s.episode, s.sma, p.learned_threshold, p.learned_min_tail)
+                for s in tc.seeds.values()
+            )
+            row["final_sma"] = float(y[-1]) if len(y) else math.nan
+            row["best_sma"] = float(np.max(y)) if len(y) else math.nan
+            thr = a.train_threshold.get(c["env"])
+            row["episodes_to_threshold"] = first_reach(x, y, thr) if thr is not None and len(x) else None
+            if "time" in tc.mean and thr is not None:
+                tx, ty = tc.mean["time"]
+                row["seconds_to_threshold"] = first_reach(tx, ty, thr) if len(tx) else None
+            else:
+                row["seconds_to_threshold"] = None
+        dc = a.dsmc.get(g, {})
+        for measure in MEASURES:
+            cur = dc.get(measure)
+            if cur is None or "episodes" not in cur.smooth:
+                row[f"dsmc_{measure}_learned"] = None
+                continue
+            x, y = cur.smooth["episodes"]
+            row[f"dsmc_{measure}_learned"] = is_learned(x, y, p.learned_threshold, p.learned_min_tail)
+        cur = dc.get("grp")
+        thr = a.grp_threshold.get(c["env"])
+        for axis, col in (
+            ("episodes", "dsmc_grp_episodes_to_threshold"),
+            ("time", "dsmc_grp_seconds_to_threshold"),
+        ):
+            if cur is not None and thr is not None and axis in cur.smooth:
+                row[col] = first_reach(*cur.smooth[axis], thr[0])
+            else:
+                row[col] = None
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+_CONFIG_COLS = ["env", "agent", "exploration", "n", "variant", "group", "seeds", "episodes", "wall_time"]
+
+
+def _dsmc_table(a: Analysis) -> pd.DataFrame:
+    rows = []
+    for _, c in a.configs.iterrows():
+        dc = a.dsmc.get(c["group"])
+        if not dc:
+            continue
+        env = c["env"]
+        row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
+        row["horizon"] = a.horizon.get(env)
+        row["method"] = "/".join(sorted(set().union(*(cur.methods for cur in dc.values()))))
+        row["checkpoints"] = max(len(s) for cur in dc.values() for s in cur.seeds.values())
+        for measure, cur in dc.items():
+            final, best = _final_and_best(cur)
+            for k, v in final.items():
+                row[f"final_{measure}{k}"] = v
+            for k, v in best.items():
+                row[f"best_{measure}{k}"] = v
+            opt = a.optimal.get(env, {}).get(measure)
+            row[f"optimal_{measure}"] = opt
+            ok = opt is not None and opt > 0
+            row[f"final_{measure}_ratio"] = row[f"final_{measure}"] / opt if ok else None
+            row[f"best_{measure}_ratio"] = row[f"best_{measure}"] / opt if ok else None
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _final_and_best(cur: DsmcCurves) -> tuple[dict[str, float], dict[str, float]]:
+    """Seed means of the last and of the best checkpoint, with mean interval bounds.
+
+    The mean of the seeds' interval bounds contains the mean of the seeds' true values
+    whenever every seed's interval holds (confidence >= 1 - seeds * delta, union bound).
+    """
+    seeds = list(cur.seeds.values())
+    final_v = np.mean([s["value"].iloc[-1] for s in seeds])
+    final_lo = np.mean([s["low"].iloc[-1] for s in seeds])
+    final_hi = np.mean([s["high"].iloc[-1] for s in seeds])
+    final = {
+        "": float(final_v),
+        "_low": float(final_lo),
+        "_high": float(final_hi),
+        "_seed_min": float(min(s["value"].iloc[-1] for s in seeds)),
+        "_seed_max": float(max(s["value"].iloc[-1] for s in seeds)),
+        "_episode": float(np.mean([s["episode"].iloc[-1] for s in seeds])),
+    }
+    # Best: the checkpoint (matched across seeds) with the highest seed mean.
+    x, v, _ = smoothing.match_checkpoints(seeds, "episode", "value")
+    _, lo, _ = smoothing.match_checkpoints(seeds, "episode", "low")
+    _, hi, _ = smoothing.match_checkpoints(seeds, "episode", "high")
+    best = {"": math.nan, "_low": math.nan, "_high": math.nan, "_episode": math.nan}
+    if len(v):
+        i = int(np.argmax(v))
+        best = {"": float(v[i]), "_low": float(lo[i]), "_high": float(hi[i]), "_episode": float(x[i])}
+    return final, best
+
+
+def _improvement_table(a: Analysis) -> pd.DataFrame:
+    p = a.params
+    rows = []
+    cfg = a.configs
+    family = ["env", "agent", "exploration"] + [f"by:{k}" for k in a.rs.group_by]
+    for _, fam in cfg.groupby(family, sort=False, dropna=False):
+        base = fam[fam["n"] == 1]
+        if base.empty:
+            continue
+        b = base.iloc[0]
+        for _, c in fam[fam["n"] > 1].iterrows():
+            for measure, axis, (ca, cb), tie, ses in _comparable(a, c["group"], b["group"], p):
+                if ca is None or cb is None:
+                    comp = NO_COMPARISON
+                else:
+                    comp = compare(ca, cb, tie, p.min_section, se_a=ses[0], se_b=ses[1])
+                rows.append(
+                    {
+                        "env": c["env"],
+                        "agent": c["agent"],
+                        "exploration": c["exploration"],
+                        "n": c["n"],
+                        "baseline": b["variant"],
+                        "variant": c["variant"],
+                        "measure": measure,
+                        "timescale": axis,
+                        "verdict": comp.verdict,
+                        "better_share": comp.better,
+                        "worse_share": comp.worse,
+                        "at_end": comp.at_end,
+                        "x_from": comp.x_from,
+                        "x_to": comp.x_to,
+                        "converged_at": comp.converged_at,
+                        "tie": tie,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def _comparable(a: Analysis, ga: str, gb: str, p: Params):
+    """(measure, axis, (curve n>1, curve n=1), tie tolerance, (SE n>1, SE n=1)) per comparison."""
+    for axis in AXES:
+        ta, tb = a.train.get(ga), a.train.get(gb)
+        pair = (ta.mean.get(axis) if ta else None, tb.mean.get(axis) if tb else None)
+        ses = (ta.se.get(axis) if ta else None, tb.se.get(axis) if tb else None)
+        yield "train_return", axis, pair, p.tie_return, ses
+    for measure in MEASURES:
+        tie = p.tie_return if measure == "return" else p.tie_grp
+        for axis in AXES:
+            da, db = a.dsmc.get(ga, {}).get(measure), a.dsmc.get(gb, {}).get(measure)
+            pair = (da.smooth.get(axis) if da else None, db.smooth.get(axis) if db else None)
+            yield f"dsmc_{measure}", axis, pair, tie, (None, None)
+
+
+TIMER_SECTIONS = (
+    "episode",
+    "acting",
+    "learning_step",
+    "target",
+    "backprop",
+    "soft_update",
+    "matrix_build",
+)
+
+
+def _timers_table(a: Analysis) -> pd.DataFrame:
+    t = a.rs.timers
+    runs = a.rs.runs
+    rows = []
+    for _, c in a.configs.iterrows():
+        row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
+        f = t[t["group"] == c["group"]] if not t.empty else t
+        if f.empty and runs.loc[runs["group"] == c["group"], "cache_hit_rate"].isna().all():
+            continue
+        for section in TIMER_SECTIONS:
+            s = f[f["section"] == section]["mean"] if not f.empty else pd.Series(dtype=float)
+            row[f"{section}_ms"] = float(s.mean() * 1e3) if len(s) else math.nan
+        hr = runs.loc[runs["group"] == c["group"], "cache_hit_rate"].dropna()
+        row["cache_hit_rate"] = float(hr.mean()) if len(hr) else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _configs(rs: RunSet) -> pd.DataFrame:
+    r = rs.runs
+    rows = []
+    for group, f in r.groupby("group", sort=False):
+        first = f.iloc[0]
+        row = {
+            "env": first["env"],
+            "agent": first["agent"],
+            "exploration": first["exploration"],
+            "n": int(first["n"]),
+            "variant": first["variant"],
+            "group": group,
+            "seeds": len(f),
+            "seed_list": ",".join(str(s) for s in sorted(f["seed"])),
+            "episodes": float(f["episodes"].mean()),
+            "wall_time": float(f["wall_time"].mean()),
+            "timeout": bool(f["timeout"].any()),
+        }
+        for k in rs.group_by:
+            row[f"by:{k}"] = str(first["config"].get(k))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def analyse(rs: RunSet, params: Params | None = None) -> Analysis:
+    """Curves, classifications and table frames for a loaded run set."""
+    p = params or Params()
+    train = _train_curves(rs, p)
+    horizon, present = _choose_horizons(rs, p)
+    dsmc = _dsmc_curves(rs, p, horizon)
+    optimal = _optimal(rs, horizon)
+    configs = _configs(rs)
+
+    train_thr: dict[str, float | None] = {}
+    grp_thr: dict[str, tuple[float, str] | None] = {}
+    for env, f in configs.groupby("env"):
+        best = max(
+            (
+                float(np.max(train[g].mean["episodes"][1]))
+                for g in f["group"]
+                if len(train[g].mean["episodes"][1])
+            ),
+            default=math.nan,
+        )
+        train_thr[str(env)] = p.reach_fraction * best if best > 0 else None
+        opt = optimal.get(str(env), {}).get("grp")
+        if opt is not None and opt > 0:
+            grp_thr[str(env)] = (
+                p.reach_fraction * opt,
+                f"{p.reach_fraction:.0%} of the optimal GRP {opt:.4g}",
+            )
+        else:
+            seen = [
+                float(np.max(dsmc[g]["grp"].smooth["episodes"][1]))
+                for g in f["group"]
+                if "grp" in dsmc.get(g, {}) and "episodes" in dsmc[g]["grp"].smooth
+            ]
+            top = max(seen, default=math.nan)
+            grp_thr[str(env)] = (
+                (
+                    p.reach_fraction * top,
+                    f"{p.reach_fraction:.0%} of the best LOESS GRP {top:.4g} (no optimal rows)",
+                )
+                if top > 0
+                else None
+            )
+
+    a = Analysis(rs, p, configs, train, dsmc, horizon, present, optimal, train_thr, grp_thr)
+    if not configs.empty:
+        a.learning = _learning_table(a)
+        a.dsmc_table = _dsmc_table(a)
+        a.improvement = _improvement_table(a)
+        a.timers = _timers_table(a)
+    return a
+
+
+def families(a: Analysis) -> list[tuple[tuple[Any, ...], pd.DataFrame]]:
+    """Configurations grouped by env · agent · exploration (· --group-by): the "by n" plots."""
+    keys = ["env", "agent", "exploration"] + [f"by:{k}" for k in a.rs.group_by]
+    return [
+        (k if isinstance(k, tuple) else (k,), f.sort_values("n"))
+        for k, f in a.configs.groupby(keys, sort=False)
+    ]
+
+
+def envs(a: Analysis) -> Sequence[str]:
+    return list(dict.fromkeys(a.configs["env"])) if not a.configs.empty else []

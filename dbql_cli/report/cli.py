@@ -1,0 +1,143 @@
+"""``dbql report PATH...``: the thesis's plots and tables from a directory of runs (spec §7)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from ..errors import DbqlError
+
+_KINDS = ("training", "dsmc", "nstep", "timers")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "report",
+        help="figures, tables and report.html from run directories",
+        description="Turn run directories (single runs, Hydra multirun sweeps, or several) into the "
+        "figures and tables of the thesis's results chapter: PNG/PDF figures, CSV/Markdown/LaTeX "
+        "tables, report.html and report.md.",
+    )
+    p.add_argument("paths", nargs="+", metavar="PATH", help="run directories or directories of runs")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: PATH/report)")
+    p.add_argument(
+        "--figures",
+        default="all",
+        metavar="LIST",
+        help=f"comma-separated figure kinds: {','.join(_KINDS)}, all or none (default: all)",
+    )
+    p.add_argument(
+        "--where",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="only runs whose config matches (dotted key or env/agent/exploration/n/seed; "
+        "VALUE may be a comma list; KEY!=VALUE excludes); repeatable, all must hold",
+    )
+    p.add_argument(
+        "--group-by",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="also tell configurations apart by this config key (e.g. agent.lr); repeatable",
+    )
+    p.add_argument(
+        "--x",
+        choices=("episodes", "time", "both"),
+        default="both",
+        help="x-axis of the curve figures (default: both)",
+    )
+    p.add_argument("--sma-window", type=int, default=100, metavar="K", help="SMA window k (default: 100)")
+    p.add_argument(
+        "--loess-frac",
+        type=float,
+        default=None,
+        metavar="F",
+        help="LOESS fraction (default: 2/3, statsmodels')",
+    )
+    p.add_argument(
+        "--horizon", metavar="H", help="DSMC horizon to report (default: the most common one per env)"
+    )
+    p.add_argument(
+        "--include-incomplete",
+        action="store_true",
+        help="also report runs whose summary.json is not 'complete'",
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def _kinds(text: str) -> tuple[str, ...]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if items == ["all"]:
+        return _KINDS
+    if items == ["none"]:
+        return ()
+    bad = [t for t in items if t not in _KINDS]
+    if bad or not items:
+        raise DbqlError(
+            f"--figures: unknown kind {', '.join(bad) or text!r}; choose from {', '.join(_KINDS)}, all, none"
+        )
+    return tuple(items)
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this report (non-default options only)."""
+    words = ["dbql", "report", *args.paths]
+    if args.out:
+        words += ["--out", args.out]
+    if args.figures != "all":
+        words += ["--figures", args.figures]
+    for w in args.where:
+        words += ["--where", w]
+    for g in args.group_by:
+        words += ["--group-by", g]
+    if args.x != "both":
+        words += ["--x", args.x]
+    if args.sma_window != 100:
+        words += ["--sma-window", str(args.sma_window)]
+    if args.loess_frac is not None:
+        words += ["--loess-frac", str(args.loess_frac)]
+    if args.horizon:
+        words += ["--horizon", args.horizon]
+    if args.include_incomplete:
+        words.append("--include-incomplete")
+    return shlex.join(words)
+
+
+def run(args: argparse.Namespace) -> int:
+    from . import analysis, build  # pandas/matplotlib only when the command runs
+
+    if args.sma_window < 1:
+        raise DbqlError(f"--sma-window {args.sma_window}: must be >= 1")
+    if args.loess_frac is not None and not 0.0 < args.loess_frac <= 1.0:
+        raise DbqlError(f"--loess-frac {args.loess_frac}: must be in (0, 1]")
+    params = analysis.Params(
+        sma_window=args.sma_window,
+        loess_frac=args.loess_frac if args.loess_frac is not None else analysis.smoothing.LOESS_FRAC,
+        horizon=args.horizon,
+    )
+    axes = analysis.AXES if args.x == "both" else (args.x,)
+
+    def progress(msg: str) -> None:
+        if not args.quiet:
+            print(f"dbql report: {msg}", file=sys.stderr, flush=True)
+
+    result = build.make_report(
+        args.paths,
+        out=args.out,
+        where=args.where,
+        group_by=args.group_by,
+        kinds=_kinds(args.figures),
+        axes=axes,
+        params=params,
+        include_incomplete=args.include_incomplete,
+        command=_command(args),
+        progress=progress,
+    )
+    print(
+        f"{result.html}  ({result.runs} runs, {len(result.skipped)} skipped; "
+        f"{len(result.figures)} figures, {len([t for t in result.tables if t.latex])} tables)"
+    )
+    return 0

@@ -1,0 +1,419 @@
+"""The report's figures (matplotlib, Agg backend), each written as PNG and PDF.
+
+Kinds (``--figures``):
+
+- ``training`` — per env: training return SMA, a thin line per configuration and seed,
+  a thick line for the mean over seeds;
+- ``dsmc`` — per env and measure (expected return, GRP): each seed's checkpoint
+  estimates (dots) and LOESS line (thin), the LOESS line of the seed means (thick), and
+  the optimal value within the same horizon as a dashed ceiling;
+- ``nstep`` — per env · agent · exploration with several n: the same curves, one colour
+  per n (training return, DSMC return, DSMC GRP);
+- ``timers`` — per env: bars of the mean section times (episode, acting, learning step,
+  target computation, backprop, soft update, matrix building) and the cache hit rate,
+  grouped by agent, one bar per n (mean over seeds; whiskers: the seeds' range).
+
+Curves are drawn for the x-axes asked for (episodes and/or wall time). Colours are fixed
+per configuration for the whole report (``variant_colours``) and per n for every report
+(``N_COLOURS``). Lines are drawn with at most ``MAX_LINE_POINTS`` points (every m-th
+episode of the SMA, which is already a 100-episode average); every number in the tables
+uses all points.
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import re
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never a display (must precede pyplot)
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+from .analysis import AXES, TIMER_SECTIONS, Analysis, envs, families  # noqa: E402
+
+KINDS = ("training", "dsmc", "nstep", "timers")
+MAX_LINE_POINTS = 2000
+STYLE = {
+    "figure.figsize": (7.0, 4.3),
+    "figure.dpi": 100,
+    "savefig.dpi": 150,
+    "font.size": 10,
+    "axes.titlesize": 11,
+    "axes.labelsize": 10,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "legend.fontsize": 8,
+    "legend.frameon": False,
+    "lines.linewidth": 1.8,
+    "pdf.fonttype": 3,  # TrueType (not Type 3) fonts in PDFs, as many paper systems require
+}
+#: Colourblind-safe (Okabe–Ito first), then tab10-like extras: configuration order.
+PALETTE = (
+    "#0072B2",
+    "#E69F00",
+    "#009E73",
+    "#D55E00",
+    "#CC79A7",
+    "#56B4E9",
+    "#F0E442",
+    "#000000",
+    "#8C564B",
+    "#7F7F7F",
+    "#BCBD22",
+    "#17BECF",
+    "#9467BD",
+    "#FF9896",
+    "#98DF8A",
+    "#C5B0D5",
+)
+#: One colour per n-step value, the same in every report.
+N_COLOURS = {1: "#0072B2", 2: "#E69F00", 3: "#009E73", 4: "#D55E00", 5: "#CC79A7", 6: "#56B4E9", 7: "#000000"}
+AGENT_ORDER = ("dqn", "dbql_s", "dbql", "dbql_dp", "dbql_m")
+EXPLORATION_ORDER = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
+MEASURE_LABEL = {"return": "expected return", "grp": "goal-reaching probability (GRP)"}
+AXIS_LABEL = {"episodes": "episode", "time": "wall time [s]"}
+TIMER_LABEL = {
+    "episode": "episode",
+    "acting": "acting",
+    "learning_step": "learning step",
+    "target": "target computation",
+    "backprop": "backpropagation",
+    "soft_update": "soft update",
+    "matrix_build": "matrix building",
+}
+
+
+@d.dataclass(frozen=True)
+class Figure:
+    """One written figure: its kind, file stem (under ``figures/``), title and caption."""
+
+    kind: str
+    stem: str
+    title: str
+    caption: str
+    env: str
+
+    @property
+    def png(self) -> str:
+        return f"figures/{self.stem}.png"
+
+    @property
+    def pdf(self) -> str:
+        return f"figures/{self.stem}.pdf"
+
+
+def n_colour(n: int) -> str:
+    return N_COLOURS.get(int(n), PALETTE[(int(n) - 1) % len(PALETTE)])
+
+
+def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
+    return (seq.index(value) if value in seq else len(seq), value)
+
+
+def variant_colours(a: Analysis) -> dict[str, str]:
+    """A fixed colour per configuration, by agent, exploration, n order."""
+    if a.configs.empty:
+        return {}
+    cfg = a.configs.drop_duplicates("variant")
+    ordered = sorted(
+        cfg.itertuples(),
+        key=lambda r: (
+            _order(AGENT_ORDER, r.agent),
+            _order(EXPLORATION_ORDER, r.exploration),
+            r.n,
+            r.variant,
+        ),
+    )
+    return {r.variant: PALETTE[i % len(PALETTE)] for i, r in enumerate(ordered)}
+
+
+def slug(*parts: object) -> str:
+    text = "-".join(str(p) for p in parts if p not in (None, ""))
+    return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", text).strip("_")
+
+
+def _thin(x: np.ndarray, y: np.ndarray, limit: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    if len(x) <= limit:
+        return x, y
+    idx = np.unique(np.concatenate([np.arange(0, len(x), int(np.ceil(len(x) / limit))), [len(x) - 1]]))
+    return x[idx], y[idx]
+
+
+def _finish(fig, ax, out: Path, stem: str, legend: bool = True) -> None:
+    if legend:
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:
+            # Below the axes: never hides a curve, and stays readable with many entries.
+            ncol = 1 if len(handles) <= 3 else 2 if len(handles) <= 8 else 3
+            ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol)
+    fig.savefig(out / f"{stem}.png", bbox_inches="tight")
+    fig.savefig(out / f"{stem}.pdf", bbox_inches="tight")
+    plt.close(fig)
+
+
+def _seed_proxy(ax) -> None:
+    ax.plot([], [], color="0.45", lw=0.8, alpha=0.6, label="thin: single seeds")
+
+
+def _optimal_line(ax, a: Analysis, env: str, measure: str) -> None:
+    opt = a.optimal.get(env, {}).get(measure)
+    if opt is not None:
+        ax.axhline(
+            opt, color="black", ls="--", lw=1.0, label=f"optimal within H={a.horizon.get(env)}: {opt:.4g}"
+        )
+
+
+def _axis_ok(curves: Iterable[dict], axis: str) -> bool:
+    return any(axis in c for c in curves)
+
+
+def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[str, str]) -> Figure | None:
+    cfg = a.configs[a.configs["env"] == env]
+    curves = [a.train[g] for g in cfg["group"] if g in a.train]
+    if not curves or not _axis_ok([c.mean for c in curves], axis):
+        return None
+    fig, ax = plt.subplots()
+    for _, c in cfg.iterrows():
+        tc = a.train.get(c["group"])
+        if tc is None or axis not in tc.mean:
+            continue
+        colour = colours[c["variant"]]
+        for s in tc.seeds.values():
+            x = s.episode if axis == "episodes" else s.wall_time
+            ax.plot(*_thin(x, s.sma), color=colour, lw=0.7, alpha=0.35)
+        x, y = tc.mean[axis]
+        ax.plot(*_thin(x, y), color=colour, lw=2.0, label=f"{c['variant']} (mean of {c['seeds']} seeds)")
+    _seed_proxy(ax)
+    ax.axhline(0.0, color="0.3", lw=0.6)
+    k = a.params.sma_window
+    ax.set(xlabel=AXIS_LABEL[axis], ylabel=f"training return (SMA, k = {k})", title=f"{env}: training return")
+    stem = slug("training", env, axis)
+    _finish(fig, ax, out, stem)
+    return Figure(
+        "training",
+        stem,
+        f"{env}: training return by {AXIS_LABEL[axis]}",
+        f"Simple moving average of the last {k} training returns; thin lines are single seeds, "
+        f"thick lines the mean over seeds (where every seed has data).",
+        env,
+    )
+
+
+def dsmc_figure(
+    a: Analysis, env: str, measure: str, axis: str, out: Path, colours: dict[str, str]
+) -> Figure | None:
+    cfg = a.configs[a.configs["env"] == env]
+    present = [a.dsmc[g][measure] for g in cfg["group"] if measure in a.dsmc.get(g, {})]
+    if not present or not _axis_ok([c.smooth for c in present], axis):
+        return None
+    fig, ax = plt.subplots()
+    col = "episode" if axis == "episodes" else "wall_time"
+    for _, c in cfg.iterrows():
+        cur = a.dsmc.get(c["group"], {}).get(measure)
+        if cur is None or axis not in cur.smooth:
+            continue
+        colour = colours[c["variant"]]
+        for seed, s in cur.seeds.items():
+            ax.scatter(s[col], s["value"], s=9, color=colour, alpha=0.35, linewidths=0)
+            if axis in cur.seed_smooth.get(seed, {}) and len(s) > 1:
+                ax.plot(*cur.seed_smooth[seed][axis], color=colour, lw=0.7, alpha=0.35)
+        x, y = cur.smooth[axis]
+        ax.plot(
+            x,
+            y,
+            color=colour,
+            lw=2.0,
+            marker="o" if len(x) == 1 else None,
+            label=f"{c['variant']} (LOESS, mean)",
+        )
+    _seed_proxy(ax)
+    _optimal_line(ax, a, env, measure)
+    if measure == "grp":
+        ax.set_ylim(-0.03, 1.03)
+    h = a.horizon.get(env)
+    ax.set(
+        xlabel=AXIS_LABEL[axis],
+        ylabel=f"DSMC {MEASURE_LABEL[measure]}",
+        title=f"{env}: DSMC {MEASURE_LABEL[measure]} of the checkpoints, H = {h}",
+    )
+    stem = slug("dsmc", measure, env, axis)
+    _finish(fig, ax, out, stem)
+    return Figure(
+        "dsmc",
+        stem,
+        f"{env}: DSMC {MEASURE_LABEL[measure]} by {AXIS_LABEL[axis]} (horizon {h})",
+        f"Dots: each seed's checkpoint estimates; thin lines: LOESS per seed; thick lines: LOESS "
+        f"(frac = {a.params.loess_frac:.3g}) through the mean over seeds; dashed: the optimal value "
+        f"within the same horizon H = {h}.",
+        env,
+    )
+
+
+def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Path) -> Figure | None:
+    env, agent, exploration = key[0], key[1], key[2]
+    extra = [f"{k}={v}" for k, v in zip(a.rs.group_by, key[3:], strict=False)]
+    fig, ax = plt.subplots()
+    drawn = False
+    for _, c in fam.iterrows():
+        colour = n_colour(c["n"])
+        if measure == "train":
+            tc = a.train.get(c["group"])
+            if tc is None or axis not in tc.mean:
+                continue
+            for s in tc.seeds.values():
+                x = s.episode if axis == "episodes" else s.wall_time
+                ax.plot(*_thin(x, s.sma), color=colour, lw=0.7, alpha=0.3)
+            ax.plot(
+                *_thin(*tc.mean[axis]),
+                color=colour,
+                lw=2.0,
+                label=f"n = {c['n']} (mean of {c['seeds']} seeds)",
+            )
+        else:
+            cur = a.dsmc.get(c["group"], {}).get(measure)
+            if cur is None or axis not in cur.smooth:
+                continue
+            mx, my = cur.mean[axis]
+            ax.scatter(mx, my, s=14, color=colour, alpha=0.55, linewidths=0)
+            ax.plot(*cur.smooth[axis], color=colour, lw=2.0, label=f"n = {c['n']} (LOESS of the seed means)")
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    title = " · ".join([env, agent, exploration, *extra])
+    if measure == "train":
+        k = a.params.sma_window
+        _seed_proxy(ax)
+        ax.axhline(0.0, color="0.3", lw=0.6)
+        ax.set(
+            xlabel=AXIS_LABEL[axis],
+            ylabel=f"training return (SMA, k = {k})",
+            title=f"{title}: training return by n",
+        )
+        caption = (
+            f"Training return SMA (k = {k}) per n: thin lines single seeds, thick lines the mean over seeds."
+        )
+        what = "training return"
+    else:
+        _optimal_line(ax, a, env, measure)
+        if measure == "grp":
+            ax.set_ylim(-0.03, 1.03)
+        h = a.horizon.get(env)
+        short = "GRP" if measure == "grp" else "return"
+        ax.set(
+            xlabel=AXIS_LABEL[axis],
+            ylabel=f"DSMC {MEASURE_LABEL[measure]}",
+            title=f"{title}: DSMC {short} by n, H = {h}",
+        )
+        caption = (
+            f"Dots: DSMC {MEASURE_LABEL[measure]} (horizon H = {h}) of the checkpoints, mean over seeds; "
+            f"lines: LOESS (frac = {a.params.loess_frac:.3g}); dashed: optimal within H."
+        )
+        what = f"DSMC {MEASURE_LABEL[measure]} (H = {h})"
+    stem = slug("nstep", env, agent, exploration, *extra, measure, axis)
+    _finish(fig, ax, out, stem)
+    return Figure("nstep", stem, f"{title}: {what} by n and {AXIS_LABEL[axis]}", caption, env)
+
+
+def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
+    t = a.rs.timers
+    runs = a.rs.runs[a.rs.runs["env"] == env]
+    t = t[t["env"] == env] if not t.empty else t
+    sections = [s for s in TIMER_SECTIONS if not t.empty and (t["section"] == s).any()]
+    has_cache = runs["cache_hit_rate"].notna().any()
+    panels = sections + (["cache"] if has_cache else [])
+    if not panels:
+        return None
+    fams = [(k, f) for k, f in families(a) if k[0] == env]
+    ns = sorted({int(n) for _, f in fams for n in f["n"]})
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.1 * rows), squeeze=False)
+    width = 0.8 / max(1, len(ns))
+    labels = [" · ".join(str(v) for v in k[1:]) for k, _ in fams]
+    for ax, panel in zip(axes.flat, panels, strict=False):
+        for j, n in enumerate(ns):
+            heights, lo, hi, xs = [], [], [], []
+            for i, (_, f) in enumerate(fams):
+                g = f[f["n"] == n]
+                if g.empty:
+                    continue
+                group = g["group"].iloc[0]
+                if panel == "cache":
+                    vals = runs.loc[runs["group"] == group, "cache_hit_rate"].dropna().to_numpy() * 100
+                else:
+                    sel = t[(t["group"] == group) & (t["section"] == panel)]
+                    vals = sel["mean"].to_numpy(float) * 1e3
+                if not len(vals):
+                    continue
+                m = float(np.mean(vals))
+                xs.append(i + (j - (len(ns) - 1) / 2) * width)
+                heights.append(m)
+                lo.append(m - float(np.min(vals)))
+                hi.append(float(np.max(vals)) - m)
+            if xs:
+                ax.bar(
+                    xs, heights, width=width, color=n_colour(n), label=f"n = {n}", yerr=[lo, hi], capsize=2
+                )
+        ax.set_xticks(range(len(fams)))
+        ax.set_xticklabels(labels, rotation=20, ha="right", fontsize=8)
+        ax.set_title(TIMER_LABEL.get(panel, "cache hit rate (v-buffer)"))
+        ax.set_ylabel("hit rate [%]" if panel == "cache" else "mean time [ms]")
+        ax.grid(axis="x", visible=False)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    handles = [Line2D([0], [0], color=n_colour(n), lw=6) for n in ns]
+    fig.suptitle(f"{env}: timers by agent and n (mean over seeds; whiskers: range over seeds)")
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.legend(
+        handles, [f"n = {n}" for n in ns], loc="upper right", ncol=len(ns), bbox_to_anchor=(1.0, 0.955)
+    )
+    stem = slug("timers", env)
+    _finish(fig, axes.flat[0], out, stem, legend=False)
+    return Figure(
+        "timers",
+        stem,
+        f"{env}: timers by agent and n",
+        "Mean seconds per call of each timed section (timers.json, in ms), and the share of cache "
+        "look-ups that hit; bars are means over seeds, whiskers the range over seeds.",
+        env,
+    )
+
+
+def make_figures(
+    a: Analysis,
+    out: Path,
+    kinds: Sequence[str] = KINDS,
+    axes: Sequence[str] = AXES,
+    progress: Callable[[str], None] | None = None,
+) -> list[Figure]:
+    """Write every asked-for figure under ``out`` (PNG + PDF); returns them in report order."""
+    out.mkdir(parents=True, exist_ok=True)
+    colours = variant_colours(a)
+    made: list[Figure | None] = []
+    with plt.rc_context(STYLE):
+        for env in envs(a):
+            if progress:
+                progress(f"figures for {env}")
+            if "training" in kinds:
+                made += [training_figure(a, env, axis, out, colours) for axis in axes]
+            if "dsmc" in kinds:
+                made += [
+                    dsmc_figure(a, env, m, axis, out, colours) for m in ("return", "grp") for axis in axes
+                ]
+            if "nstep" in kinds:
+                for key, fam in families(a):
+                    if key[0] != env or fam["n"].nunique() < 2:
+                        continue
+                    for m in ("train", "return", "grp"):
+                        made += [nstep_figure(a, key, fam, m, axis, out) for axis in axes]
+            if "timers" in kinds:
+                made.append(timers_figure(a, env, out))
+    return [f for f in made if f is not None]

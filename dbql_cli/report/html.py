@@ -1,0 +1,247 @@
+"""``report.html`` (one self-contained page, images embedded) and ``report.md``.
+
+Both hold every figure and table, the smoothing parameters and definitions, the horizon
+of every DSMC number, the runs included and skipped, and the command that made them.
+The HTML page checks its own images once loaded and records the result on ``<body>``
+(``data-image-check="ok 12/12"``), which the headless-Chromium check reads.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses as d
+import datetime as dt
+import html
+from collections.abc import Sequence
+from pathlib import Path
+
+import pandas as pd
+
+from .. import __version__
+from ..atomic import atomic_write_text
+from .analysis import Analysis
+from .figures import Figure
+from .tables import Table, to_markdown
+
+
+@d.dataclass(frozen=True)
+class Context:
+    """What the page says about how it was made."""
+
+    command: str
+    created: str = d.field(
+        default_factory=lambda: dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    )
+    version: str = __version__
+
+
+def parameters(a: Analysis) -> list[tuple[str, str]]:
+    """(name, value and meaning) of every fixed parameter and definition the report uses."""
+    p = a.params
+    rows = [
+        (
+            "training smoothing",
+            f"simple moving average over the previous k = {p.sma_window} returns (all available while "
+            f"fewer); thesis §6.1.2",
+        ),
+        (
+            "DSMC smoothing",
+            f"LOESS (statsmodels lowess), frac = {p.loess_frac:.4g}, it = 3, through the seed means of "
+            "the checkpoints, clipped to the measure's range (GRP [0, 1], return [bad, goal reward]); "
+            "fewer than 3 points are not smoothed",
+        ),
+        (
+            "means over seeds",
+            "by episode: at the episodes every seed has; by wall time: each seed's value of its last "
+            "episode finished by t, on the time range all seeds cover; DSMC: checkpoints matched by "
+            "episode (or by rank when seeds checkpoint at different episodes)",
+        ),
+        (
+            "learned?",
+            f"the smoothed curve stays > {p.learned_threshold:g} from some point to the end, on at least "
+            f"the last {p.learned_min_tail:.0%} of its range (thesis §6.2)",
+        ),
+        (
+            "threshold (training)",
+            f"{p.reach_fraction:.0%} of the best seed-mean SMA of the env: "
+            + (", ".join(f"{e} {v:.1f}" for e, v in a.train_threshold.items() if v is not None) or "none"),
+        ),
+        (
+            "threshold (DSMC GRP)",
+            ", ".join(f"{e} {t[0]:.3g} = {t[1]}" for e, t in a.grp_threshold.items() if t is not None)
+            or "none",
+        ),
+        (
+            "n-step improvement",
+            f"strict / partial / none (thesis §6.3); equal within {p.tie_return:g} (returns) or "
+            f"{p.tie_grp:g} (GRP); a section counts from {p.min_section:.0%} of the common range",
+        ),
+        ("DSMC method", "exact evaluation when a run has it, else statistical (smc)"),
+    ]
+    for env in a.horizon:
+        others = [h for h in a.horizons_present.get(env, []) if h != a.horizon[env]]
+        opt = a.optimal.get(env)
+        text = f"H = {a.horizon[env]} decisions"
+        if opt:
+            text += f"; optimal within H: GRP {opt['grp']:.4g}, return {opt['return']:.4g}"
+        else:
+            text += "; no optimal reference in dsmc.csv"
+        if others:
+            text += f" (also evaluated, not shown: H = {', '.join(others)}; choose with --horizon)"
+        rows.append((f"DSMC horizon ({env})", text))
+    return rows
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,'Segoe UI',Roboto,sans-serif;margin:2rem auto;max-width:1200px;
+ padding:0 1rem;color:#222;line-height:1.45}
+h1{font-size:1.6rem}h2{border-bottom:1px solid #ddd;padding-bottom:.2rem;margin-top:2.2rem}
+table{border-collapse:collapse;font-size:.82rem;margin:.6rem 0}
+th,td{border:1px solid #ddd;padding:.25rem .5rem;text-align:left;vertical-align:top}
+th{background:#f4f4f4}tr:nth-child(even) td{background:#fafafa}
+.scroll{overflow-x:auto}.note{color:#555;font-size:.85rem;max-width:60rem}
+figure{margin:1.2rem 0;display:inline-block;vertical-align:top;max-width:100%}
+figure img{max-width:100%;height:auto;border:1px solid #eee}
+figcaption{font-size:.85rem;color:#444;max-width:44rem}
+code{background:#f4f4f4;padding:0 .25rem;border-radius:3px}
+.warn{color:#8a4b00}.files a{margin-right:.6rem}
+"""
+
+_CHECK_SCRIPT = """
+<script>
+window.addEventListener('load', function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
+  document.body.setAttribute('data-image-check', (ok === imgs.length ? 'ok ' : 'broken ') + ok + '/' + imgs.length);
+});
+</script>
+"""
+
+
+def _e(text: object) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def _html_table(df: pd.DataFrame) -> str:
+    if df.empty:
+        return "<p><em>(none)</em></p>"
+    head = "".join(f"<th>{_e(c)}</th>" for c in df.columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{_e('—' if pd.isna(v) else v)}</td>" for v in row) + "</tr>"
+        for row in df.itertuples(index=False)
+    )
+    return f'<div class="scroll"><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>'
+
+
+def _links(files: Sequence[str]) -> str:
+    return '<p class="files">' + "".join(f'<a href="{_e(f)}">{_e(Path(f).name)}</a>' for f in files) + "</p>"
+
+
+def write_html(
+    a: Analysis, figures: Sequence[Figure], tables: Sequence[Table], out: Path, ctx: Context
+) -> Path:
+    """Write ``out/report.html`` with every PNG embedded as a data URI."""
+    rs = a.rs
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>dbql report — {_e(', '.join(str(r) for r in rs.roots))}</title>",
+        f"<style>{_CSS}</style></head><body>",
+        "<h1>dbql report</h1>",
+        f"<p>Command: <code>{_e(ctx.command)}</code><br>Created {_e(ctx.created)} by dbql {_e(ctx.version)}. "
+        f"Inputs: {', '.join(f'<code>{_e(r)}</code>' for r in rs.roots)}.</p>",
+        f"<p>{len(rs.runs)} runs in {len(a.configs)} configurations on "
+        f"{a.configs['env'].nunique() if not a.configs.empty else 0} env(s); {len(rs.skipped)} skipped"
+        + (f"; {rs.excluded} excluded by --where" if rs.excluded else "")
+        + ".</p>",
+        "<h2>Parameters and definitions</h2>",
+        _html_table(pd.DataFrame(parameters(a), columns=["what", "value"])),
+    ]
+    if rs.notes:
+        parts.append(
+            '<h2>Notes</h2><ul class="warn">' + "".join(f"<li>{_e(n)}</li>" for n in rs.notes) + "</ul>"
+        )
+    parts.append("<h2>Tables</h2>")
+    by_name = {t.name: t for t in tables}
+    for t in tables:
+        if t.name in ("runs", "skipped", "improvement_detail"):
+            continue
+        parts.append(f'<h3 id="table-{_e(t.name)}">{_e(t.title)}</h3>')
+        parts.append(_html_table(t.display))
+        if t.note:
+            parts.append(f'<p class="note">{_e(t.note)}</p>')
+        files = t.files + (by_name["improvement_detail"].files if t.name == "improvement" else [])
+        parts.append(_links(files))
+    parts.append("<h2>Figures</h2>")
+    env = None
+    for f in figures:
+        if f.env != env:
+            env = f.env
+            parts.append(f"<h3>{_e(env)}</h3>")
+        data = base64.b64encode((out / f.png).read_bytes()).decode("ascii")
+        parts.append(
+            f'<figure id="{_e(f.stem)}"><img src="data:image/png;base64,{data}" alt="{_e(f.title)}" '
+            f'data-file="{_e(f.png)}"><figcaption><b>{_e(f.title)}.</b> {_e(f.caption)} '
+            f'<span class="files"><a href="{_e(f.png)}">PNG</a><a href="{_e(f.pdf)}">PDF</a></span>'
+            "</figcaption></figure>"
+        )
+    runs_t, skipped_t = by_name["runs"], by_name["skipped"]
+    parts.append(f"<h2>Runs included ({len(runs_t.data)})</h2>")
+    parts.append(_html_table(runs_t.display))
+    parts.append(_links(runs_t.files))
+    parts.append(f"<h2>Runs skipped ({len(skipped_t.data)})</h2>")
+    parts.append(_html_table(skipped_t.display))
+    parts.append(_CHECK_SCRIPT)
+    parts.append("</body></html>")
+    path = out / "report.html"
+    atomic_write_text(path, "\n".join(parts))
+    return path
+
+
+def write_markdown(
+    a: Analysis, figures: Sequence[Figure], tables: Sequence[Table], out: Path, ctx: Context
+) -> Path:
+    """Write ``out/report.md`` (figures referenced by relative path)."""
+    rs = a.rs
+    lines = [
+        "# dbql report",
+        "",
+        f"Command: `{ctx.command}`  ",
+        f"Created {ctx.created} by dbql {ctx.version}. Inputs: {', '.join(f'`{r}`' for r in rs.roots)}.",
+        "",
+        f"{len(rs.runs)} runs in {len(a.configs)} configurations; {len(rs.skipped)} skipped"
+        + (f"; {rs.excluded} excluded by --where" if rs.excluded else "")
+        + ".",
+        "",
+        "## Parameters and definitions",
+        "",
+        to_markdown(pd.DataFrame(parameters(a), columns=["what", "value"])),
+    ]
+    if rs.notes:
+        lines += ["## Notes", ""] + [f"- {n}" for n in rs.notes] + [""]
+    lines += ["## Tables", ""]
+    for t in tables:
+        if t.name in ("runs", "skipped", "improvement_detail"):
+            continue
+        lines += [f"### {t.title}", "", to_markdown(t.display)]
+        if t.note:
+            lines += [t.note, ""]
+        lines += ["Files: " + ", ".join(f"[{Path(f).name}]({f})" for f in t.files), ""]
+    lines += ["## Figures", ""]
+    env = None
+    for f in figures:
+        if f.env != env:
+            env = f.env
+            lines += [f"### {env}", ""]
+        lines += [f"![{f.title}]({f.png})", "", f"*{f.title}.* {f.caption} ([PDF]({f.pdf}))", ""]
+    by_name = {t.name: t for t in tables}
+    lines += [f"## Runs included ({len(by_name['runs'].data)})", "", to_markdown(by_name["runs"].display)]
+    lines += [
+        f"## Runs skipped ({len(by_name['skipped'].data)})",
+        "",
+        to_markdown(by_name["skipped"].display),
+    ]
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path

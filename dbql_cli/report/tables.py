@@ -1,0 +1,335 @@
+"""The report's tables: CSV (all numbers, machine-readable), Markdown and LaTeX (formatted).
+
+Tables (one row per env · agent · exploration · n, or per n > 1 for ``improvement``):
+
+- ``learning`` — learned? (training SMA and DSMC), from which episode, seeds that learned,
+  final/best SMA, episodes and seconds to reach the threshold;
+- ``dsmc`` — final and best DSMC GRP and expected return with intervals, their ratio to
+  the optimal value, horizon and method;
+- ``improvement`` — strict / partial / none for each n > 1 against n = 1, per measure and
+  timescale (``improvement_detail.csv`` has the shares and ranges behind each verdict);
+- ``timers`` — mean section times in ms and the cache hit rate;
+- ``runs`` / ``skipped`` — the runs included and skipped (CSV and Markdown only).
+
+LaTeX tables are ``tabular`` fragments in booktabs style (``\\usepackage{booktabs}``), to
+``\\input`` into a paper.
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ..atomic import atomic_write_text
+from .analysis import TIMER_SECTIONS, Analysis
+
+
+@d.dataclass
+class Table:
+    """A table in its three forms; ``data`` is what goes to CSV, ``display`` to MD/LaTeX."""
+
+    name: str
+    title: str
+    data: pd.DataFrame
+    display: pd.DataFrame
+    note: str = ""
+    latex: bool = True
+
+    @property
+    def files(self) -> list[str]:
+        exts = ["csv", "md"] + (["tex"] if self.latex else [])
+        return [f"tables/{self.name}.{e}" for e in exts]
+
+
+def _num(v: Any, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int) or (isinstance(v, float) and v.is_integer() and abs(v) >= 100):
+        return f"{int(v)}"
+    return f"{v:.{digits}f}"
+
+
+def _yes(v: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    return "yes" if bool(v) else "no"
+
+
+def _ci(row: pd.Series, key: str, digits: int) -> str:
+    v = row.get(key)
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    lo, hi = row.get(f"{key}_low"), row.get(f"{key}_high")
+    if lo is None or hi is None or math.isnan(lo) or math.isnan(hi):
+        return _num(v, digits)
+    return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def _keys(row: pd.Series, extra: Sequence[str]) -> dict[str, Any]:
+    out = {"env": row["env"], "agent": row["agent"], "exploration": row["exploration"], "n": int(row["n"])}
+    for k in extra:
+        out[k] = row.get(f"by:{k}", "")
+    return out
+
+
+def learning_table(a: Analysis) -> Table:
+    df = a.learning.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
+    rows = []
+    for _, r in df.iterrows():
+        rows.append(
+            {
+                **_keys(r, a.rs.group_by),
+                "seeds": int(r["seeds"]),
+                "episodes": _num(r["episodes"], 0),
+                "time [s]": _num(r["wall_time"], 1),
+                "learned (training)": _yes(r.get("learned")),
+                "from episode": _num(r.get("learned_from_episode"), 0),
+                "seeds learned": f"{int(r.get('seeds_learned', 0))}/{int(r['seeds'])}",
+                "final SMA": _num(r.get("final_sma"), 1),
+                "best SMA": _num(r.get("best_sma"), 1),
+                "episodes to thr.": _num(r.get("episodes_to_threshold"), 0),
+                "seconds to thr.": _num(r.get("seconds_to_threshold"), 1),
+                "learned (DSMC return)": _yes(r.get("dsmc_return_learned")),
+                "learned (DSMC GRP)": _yes(r.get("dsmc_grp_learned")),
+                "GRP thr.: episodes": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
+                "GRP thr.: seconds": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
+            }
+        )
+    p = a.params
+    thr = "; ".join(
+        f"{env}: training return {_num(v, 1)}" for env, v in a.train_threshold.items() if v is not None
+    )
+    grp = "; ".join(f"{env}: GRP {t[0]:.3g} ({t[1]})" for env, t in a.grp_threshold.items() if t is not None)
+    note = (
+        f"Learned = the smoothed curve stays above {p.learned_threshold:g} from some point to the end, "
+        f"on at least the last {p.learned_min_tail:.0%} of its range. Thresholds (thr.): "
+        f"{thr or 'none (no configuration learned)'}"
+        + (f"; {grp}" if grp else "")
+        + f". Training threshold = {p.reach_fraction:.0%} of the best seed-mean SMA of the env."
+    )
+    return Table("learning", "Learning: learned?, thresholds", _clean(a.learning), pd.DataFrame(rows), note)
+
+
+def dsmc_table(a: Analysis) -> Table:
+    data = a.dsmc_table
+    rows = []
+    if not data.empty:
+        data = data.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
+    for _, r in data.iterrows():
+        rows.append(
+            {
+                **_keys(r, a.rs.group_by),
+                "H": r["horizon"],
+                "method": r["method"],
+                "checkpoints": int(r["checkpoints"]),
+                "final GRP [CI]": _ci(r, "final_grp", 3),
+                "best GRP [CI]": _ci(r, "best_grp", 3),
+                "best at ep.": _num(r.get("best_grp_episode"), 0),
+                "GRP / optimal": _num(r.get("final_grp_ratio"), 3),
+                "final return [CI]": _ci(r, "final_return", 1),
+                "best return [CI]": _ci(r, "best_return", 1),
+                "return / optimal": _num(r.get("final_return_ratio"), 3),
+                "optimal GRP": _num(r.get("optimal_grp"), 4),
+                "optimal return": _num(r.get("optimal_return"), 2),
+            }
+        )
+    note = (
+        "Final = the last checkpoint, best = the checkpoint with the highest mean; values are means over "
+        "seeds and [CI] the mean of the seeds' interval bounds (Clopper–Pearson for GRP, Hoeffding for "
+        "returns; zero width for exact evaluation), which holds for the seed mean with confidence at least "
+        "1 − seeds·δ. Every number is within the horizon H (decisions) of its row; ratios are final / "
+        "optimal within the same H."
+    )
+    return Table("dsmc", "DSMC: final and best policies", _clean(a.dsmc_table), pd.DataFrame(rows), note)
+
+
+_MEASURE_NAMES = {"train_return": "training return", "dsmc_return": "DSMC return", "dsmc_grp": "DSMC GRP"}
+_AXIS_NAMES = {"episodes": "episodes", "time": "time"}
+
+
+def improvement_table(a: Analysis) -> tuple[Table, Table]:
+    imp = a.improvement
+    rows = []
+    if not imp.empty:
+        for _, f in imp.groupby(["env", "agent", "exploration", "variant"], sort=False):
+            first = f.iloc[0]
+            row = {
+                "env": first["env"],
+                "agent": first["agent"],
+                "exploration": first["exploration"],
+                "n": int(first["n"]),
+                "vs": "n = 1",
+            }
+            for _, r in f.iterrows():
+                cell = r["verdict"]
+                if cell in ("strict", "partial", "none") and r["at_end"] != "n/a":
+                    cell = f"{cell} ({r['at_end']} at end)"
+                row[f"{_MEASURE_NAMES[r['measure']]}, {_AXIS_NAMES[r['timescale']]}"] = cell
+            rows.append(row)
+    p = a.params
+    note = (
+        "Thesis §6.3: strict = the n-step curve is higher at every point until the curves converge "
+        "(a final stretch where they are equal), partial = higher on some section of at least "
+        f"{p.min_section:.0%} of the common range but not strictly, none = otherwise. Curves: seed means of "
+        "the training SMA and LOESS lines of the DSMC seed means; equal = within "
+        f"{p.tie_return:g} (returns) or {p.tie_grp:g} (GRP). 'at end' compares the last common point."
+    )
+    summary = Table("improvement", "n-step improvement over n = 1", _clean(imp), pd.DataFrame(rows), note)
+    detail = Table(
+        "improvement_detail",
+        "n-step comparisons in detail",
+        _clean(imp),
+        _clean(imp),
+        "One row per comparison: shares of the common range where the n-step curve is better/worse.",
+        latex=False,
+    )
+    return summary, detail
+
+
+def timers_table(a: Analysis) -> Table:
+    t = a.timers
+    rows = []
+    present = [s for s in TIMER_SECTIONS if not t.empty and t[f"{s}_ms"].notna().any()]
+    for _, r in t.iterrows():
+        row = {"env": r["env"], "agent": r["agent"], "exploration": r["exploration"], "n": int(r["n"])}
+        row["seeds"] = int(r["seeds"])
+        for s in present:
+            row[f"{s} [ms]"] = _num(r[f"{s}_ms"], 3)
+        row["cache hit rate"] = _num(r["cache_hit_rate"], 3)
+        rows.append(row)
+    note = "Means over seeds of each run's mean time per call (timers.json), in milliseconds."
+    return Table("timers", "Timers", _clean(t), pd.DataFrame(rows), note)
+
+
+def runs_tables(a: Analysis) -> tuple[Table, Table]:
+    r = a.rs.runs
+    cols = [
+        "run",
+        "env",
+        "agent",
+        "exploration",
+        "n",
+        "seed",
+        "status",
+        "episodes",
+        "wall_time",
+        "dsmc_checkpoints",
+    ]
+    data = r[cols].copy() if not r.empty else pd.DataFrame(columns=cols)
+    disp = data.copy()
+    if not disp.empty:
+        disp["wall_time"] = disp["wall_time"].map(lambda v: _num(v, 1))
+    skipped = pd.DataFrame(
+        [{"path": s.path, "reason": s.reason} for s in a.rs.skipped], columns=["path", "reason"]
+    )
+    return (
+        Table("runs", "Runs included", data, disp, latex=False),
+        Table("skipped", "Runs skipped", skipped, skipped, latex=False),
+    )
+
+
+def _clean(df: pd.DataFrame) -> pd.DataFrame:
+    """Drop columns holding Python objects that do not belong in a CSV."""
+    return df.drop(columns=[c for c in ("config", "seed_list") if c in df.columns], errors="ignore")
+
+
+# ---------------------------------------------------------------------------- formats
+
+
+def to_markdown(df: pd.DataFrame) -> str:
+    """A GitHub-flavoured Markdown table (pipes in cells escaped)."""
+    if df.empty:
+        return "_(none)_\n"
+    cols = [str(c) for c in df.columns]
+
+    def cell(v: Any) -> str:
+        return _plain(v).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(cell(c) for c in cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+_LATEX_ESCAPES = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "—": "--",
+    "·": r"$\cdot$",
+    "−": "-",
+}
+
+
+def latex_escape(text: str) -> str:
+    return "".join(_LATEX_ESCAPES.get(ch, ch) for ch in text)
+
+
+def to_latex(df: pd.DataFrame, caption: str = "") -> str:
+    """A booktabs ``tabular`` fragment; numbers right-aligned, text left-aligned."""
+    if df.empty:
+        return f"% {caption}: no rows\n"
+    align = "".join("r" if _numeric_column(df[c]) else "l" for c in df.columns)
+    out = [f"% {latex_escape(caption)} (generated by dbql report; needs \\usepackage{{booktabs}})"]
+    out.append(f"\\begin{{tabular}}{{{align}}}")
+    out.append("\\toprule")
+    out.append(" & ".join(latex_escape(str(c)) for c in df.columns) + r" \\")
+    out.append("\\midrule")
+    for row in df.itertuples(index=False):
+        out.append(" & ".join(latex_escape(_plain(v)) for v in row) + r" \\")
+    out.append("\\bottomrule")
+    out.append("\\end{tabular}")
+    return "\n".join(out) + "\n"
+
+
+def _numeric_column(s: pd.Series) -> bool:
+    def ok(v: Any) -> bool:
+        if isinstance(v, int | float):
+            return True
+        try:
+            float(str(v).split(" ")[0].replace("—", "nan"))
+            return True
+        except ValueError:
+            return False
+
+    return len(s) > 0 and all(ok(v) for v in s)
+
+
+def _plain(v: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def write_tables(tables: Sequence[Table], out: Path) -> None:
+    """``out/<name>.csv``, ``.md`` (title, table, note) and ``.tex`` for every table."""
+    out.mkdir(parents=True, exist_ok=True)
+    for t in tables:
+        atomic_write_text(out / f"{t.name}.csv", t.data.to_csv(index=False))
+        md = f"### {t.title}\n\n{to_markdown(t.display)}"
+        if t.note:
+            md += f"\n{t.note}\n"
+        atomic_write_text(out / f"{t.name}.md", md)
+        if t.latex:
+            atomic_write_text(out / f"{t.name}.tex", to_latex(t.display, t.title))
+
+
+def build_tables(a: Analysis) -> list[Table]:
+    imp, detail = improvement_table(a)
+    runs, skipped = runs_tables(a)
+    return [learning_table(a), dsmc_table(a), imp, detail, timers_table(a), runs, skipped]
