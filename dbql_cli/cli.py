@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     models_cmd.add_parser(sub)
     __import__("dbql_cli.dsmc.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql dsmc
     __import__("dbql_cli.report.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql report
+    # `dbql run` goes to its Hydra app before argparse (see main); listed here for --help.
+    sub.add_parser("run", help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False)
     return parser
 
 
@@ -29,6 +31,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     logging.basicConfig(level=logging.WARNING, format="dbql: %(message)s")
     try:
+        if argv[:1] == ["run"]:
+            from .run_app import main as run_main
+
+            return run_main(argv[1:])
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except DbqlError as exc:

@@ -1,1 +1,39 @@
 """Agents (spec §3): DQN and the DBQL family, on shared networks, buffers and targets."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..config import AgentConfig
+from ..timers import Timers
+from .base import Agent
+from .dbql import DBQLExpected, DBQLSample
+from .dqn import DQN
+from .targets import BonusFn
+
+#: agent name (conf/agent/<name>.yaml) → class
+AGENT_CLASSES: dict[str, type[Agent]] = {
+    "dqn": DQN,
+    "dbql_s": DBQLSample,
+    "dbql": DBQLExpected,  # = dbql_dp with n = 1
+    "dbql_dp": DBQLExpected,
+}
+
+
+def build_agent(
+    cfg: AgentConfig,
+    model: Any,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    timers: Timers | None = None,
+    noisy: bool = False,
+    bonus_fn: BonusFn | None = None,
+) -> Agent:
+    """The agent ``cfg.name`` on ``model`` (its networks drawn from torch's global RNG)."""
+    return AGENT_CLASSES[cfg.name](cfg, model, n, rng, timers=timers, noisy=noisy, bonus_fn=bonus_fn)
+
+
+__all__ = ["AGENT_CLASSES", "Agent", "build_agent"]

@@ -6,9 +6,10 @@ A network is described by a small JSON-able *spec* (stored in every checkpoint),
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -53,3 +54,26 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     ``lerp_(θ, τ)`` computes θ' + τ·(θ − θ') in one fused kernel per tensor group.
     """
     torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+
+
+def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
+    """The same MLP as a NumPy function on float32 inputs, for acting on one state at a
+    time: torch's per-call overhead (~60 µs for 3 layers) dominates at ~10 input rows.
+
+    It reads the parameters through NumPy views of the tensors, so it follows every
+    in-place update (Adam steps, ``load_state_dict``) without copying.
+    """
+    layers = list(net.children()) if isinstance(net, nn.Sequential) else []
+    if not layers or not all(isinstance(m, (nn.Linear, nn.ReLU)) for m in layers):
+        return lambda x: net(torch.from_numpy(x)).detach().numpy()  # other kinds: torch
+    weights = [
+        (m.weight.detach().numpy(), m.bias.detach().numpy()) if isinstance(m, nn.Linear) else None
+        for m in layers
+    ]
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        for wb in weights:
+            x = np.maximum(x, 0.0) if wb is None else x @ wb[0].T + wb[1]
+        return x
+
+    return forward

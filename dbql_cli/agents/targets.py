@@ -17,7 +17,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from ..envs.model import Successors
+from ..envs.model import CompiledModel, Successors
+from .networks import numpy_forward
 
 ValueFn = Callable[[np.ndarray], np.ndarray]
 #: Optional intrinsic reward of transitions (s, a, s') (ICM/RND, spec §4); arrays in, array out.
@@ -33,6 +34,16 @@ def value_function(net: torch.nn.Module, model) -> ValueFn:
         with torch.no_grad():
             x = torch.from_numpy(np.ascontiguousarray(model.observe(states), dtype=np.float32))
             return net(x).squeeze(-1).double().numpy()
+
+    return value
+
+
+def numpy_value_function(net: torch.nn.Module, model) -> ValueFn:
+    """Like :func:`value_function`, through :func:`~.networks.numpy_forward` (for acting)."""
+    forward = numpy_forward(net)
+
+    def value(states: np.ndarray) -> np.ndarray:
+        return forward(np.ascontiguousarray(model.observe(states), dtype=np.float32))[:, 0].astype(np.float64)
 
     return value
 
@@ -102,6 +113,22 @@ def greedy_actions(states: np.ndarray, value_fn: ValueFn, model, gamma: float) -
     q = expected_pair_values(succ, value_fn(uniq)[inv], gamma)
     best = argmax_per_group(q, succ.pair_state, states.size)
     return np.where(best >= 0, succ.pair_action[np.maximum(best, 0)], -1)
+
+
+def greedy_action(state: int, value_fn: ValueFn, model, gamma: float) -> int:
+    """:func:`greedy_actions` of one state; on a compiled model straight from its CSR
+    arrays (a state's outcomes are one contiguous slice), for the per-step acting path."""
+    if not isinstance(model, CompiledModel):
+        return int(greedy_actions(np.asarray([state]), value_fn, model, gamma)[0])
+    p0, p1 = model.state_ptr[state], model.state_ptr[state + 1]
+    if p0 == p1:
+        return -1
+    o0, o1 = model.pair_ptr[p0], model.pair_ptr[p1]
+    nxt = model.out_next[o0:o1]
+    cont = np.where(model.terminal[nxt], 0.0, value_fn(nxt))
+    per_outcome = model.out_prob[o0:o1] * (model.out_reward[o0:o1] + gamma * cont)
+    q = np.add.reduceat(per_outcome, model.pair_ptr[p0:p1] - o0)
+    return int(model.pair_action[p0 + int(np.argmax(q))])
 
 
 # -- targets -----------------------------------------------------------------------------

@@ -1,0 +1,112 @@
+"""What every agent shares: online/target networks, Adam, the learning step's skeleton,
+and the state a resume snapshot needs. Concrete agents add a buffer, a target and an
+action rule (``dqn.py``, ``dbql.py``)."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..config import AgentConfig
+from ..timers import Timers
+from .networks import build_network, network_spec, soft_update
+from .targets import BonusFn, CacheStats
+
+
+class Agent:
+    """Base class; the training loop calls ``greedy_action``, ``remember``,
+    ``end_episode``, ``can_learn`` and ``learn``."""
+
+    name = "agent"
+    kind = "value"  # network output: "value" = V(s), "q" = Q(s, ·)
+
+    def __init__(
+        self,
+        cfg: AgentConfig,
+        model: Any,
+        n: int,
+        rng: np.random.Generator,
+        *,
+        timers: Timers | None = None,
+        noisy: bool = False,
+        bonus_fn: BonusFn | None = None,
+    ) -> None:
+        self.cfg, self.model, self.n, self.rng = cfg, model, int(n), rng
+        self.name = cfg.name
+        self.gamma = float(cfg.gamma)
+        self.timers = timers or Timers()
+        self.bonus_fn = bonus_fn  # intrinsic reward of (s, a, s') for TD targets (ICM/RND)
+        self.cache = CacheStats()
+        out = 1 if self.kind == "value" else model.num_actions
+        self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy)
+        self.online = build_network(self.spec)
+        self.target = copy.deepcopy(self.online)
+        self.target.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(
+            self.online.parameters(), lr=cfg.lr, foreach=True
+        )  # one kernel per group: faster for tiny nets
+        self.buffer = self.make_buffer()
+
+    # -- to be provided by the agents ---------------------------------------------------
+
+    def make_buffer(self) -> Any:
+        raise NotImplementedError
+
+    def greedy_action(self, state: int) -> int:
+        raise NotImplementedError
+
+    def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
+        raise NotImplementedError
+
+    def loss(self) -> torch.Tensor:
+        """Sample a minibatch, compute its TD target (timed as ``target``), return the loss."""
+        raise NotImplementedError
+
+    # -- shared ---------------------------------------------------------------------------
+
+    def end_episode(self, last_state: int, terminated: bool) -> None:
+        """Hook for n-step windows (the NBuffer); nothing by default."""
+
+    def can_learn(self, global_step: int) -> bool:
+        return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
+
+    def learn(self) -> None:
+        """One learning step: loss on a minibatch, an Adam step, the soft target update."""
+        with self.timers.section("learning_step"):
+            loss = self.loss()
+            with self.timers.section("backprop"):
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimizer.step()
+            with self.timers.section("soft_update"):
+                soft_update(self.target, self.online, self.cfg.tau)
+
+    def observe(self, states: np.ndarray) -> torch.Tensor:
+        """Network input of a batch of states (a row lookup on compiled models)."""
+        return torch.from_numpy(
+            np.ascontiguousarray(self.model.observe(np.asarray(states)), dtype=np.float32)
+        )
+
+    @staticmethod
+    def mse(prediction: torch.Tensor, target: np.ndarray) -> torch.Tensor:
+        return F.mse_loss(prediction, torch.from_numpy(np.asarray(target, dtype=np.float32)))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "cache": {"hits": self.cache.hits, "misses": self.cache.misses},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.cache = CacheStats(**state["cache"])

@@ -1,0 +1,136 @@
+"""Description-based Q-learning (spec §3 agents 2–5): a state-value network V_θ that acts
+through the known transition function (thesis Eq. 2.4),
+
+    a_t = argmax_{a ∈ A(s)} Σ_{s'} T(s, a)(s') · [r + γ · V_θ(s')],   V(terminal) = 0,
+
+and learns from one of two targets:
+
+* ``DBQLSample`` (``dbql_s``): sample updates on stored transitions,
+  y = r + γ·V_θ'(s'); with n > 1 also n-step windows from the NBuffer,
+  yⁿ = R_t^n + γ^k·V_θ'(s_{t+k}), loss = (y − V_θ(s))² + (yⁿ − V_θ(s))²   (Alg. 2).
+* ``DBQLExpected`` (``dbql``, ``dbql_dp``): expected updates on stored states,
+  y = DP(s, n), the exact n-step expected target by dynamic programming      (Alg. 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .base import Agent
+from .buffers import NStepWindow, ReplayBuffer
+from .targets import dp_targets, greedy_action, numpy_value_function, sample_targets, value_function
+
+
+class ValueAgent(Agent):
+    """Acting through the transition function with V_θ (shared by all DBQL agents)."""
+
+    kind = "value"
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.v_acting = numpy_value_function(self.online, self.model)  # V_θ, one state at a time
+        self.v_target = value_function(self.target, self.model)  # V_θ', batched
+
+    def greedy_action(self, state: int) -> int:
+        return greedy_action(state, self.v_acting, self.model, self.gamma)
+
+    def predict(self, states: np.ndarray) -> torch.Tensor:
+        return self.online(self.observe(states)).squeeze(-1)
+
+
+class DBQLExpected(ValueAgent):
+    """``dbql`` (n = 1) and ``dbql_dp`` (any n): the buffer holds visited states only; the
+    target is computed at learning time from the model (batched DP over ``successors``)."""
+
+    name = "dbql_dp"
+
+    def make_buffer(self) -> ReplayBuffer:
+        return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
+
+    def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
+        self.buffer.add(state=state)
+
+    def loss(self) -> torch.Tensor:
+        states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
+        with self.timers.section("target"):
+            td_target = dp_targets(
+                states,
+                self.v_target,
+                self.model,
+                self.gamma,
+                self.n,
+                bonus_fn=self.bonus_fn,
+                stats=self.cache,
+            )
+        return self.mse(self.predict(states), td_target)
+
+
+class DBQLSample(ValueAgent):
+    """``dbql_s``: sample updates; n > 1 adds the NBuffer of n-step windows (Alg. 2)."""
+
+    name = "dbql_s"
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        if self.n > 1:
+            self.window = NStepWindow(self.n, self.gamma)
+            self.nbuffer = ReplayBuffer(
+                self.cfg.buffer_capacity,
+                {"state": np.int64, "ret": np.float64, "last_state": np.int64, "discount": np.float64},
+            )
+
+    def make_buffer(self) -> ReplayBuffer:
+        fields = {
+            "state": np.int64,
+            "action": np.int64,
+            "reward": np.float64,
+            "next_state": np.int64,
+            "done": np.bool_,
+        }
+        return ReplayBuffer(self.cfg.buffer_capacity, fields)
+
+    def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
+        self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
+        if self.n > 1:
+            for s, ret, last, discount in self.window.push(state, reward, next_state, terminated):
+                self.nbuffer.add(state=s, ret=ret, last_state=last, discount=discount)
+
+    def end_episode(self, last_state: int, terminated: bool) -> None:
+        if self.n > 1:
+            for s, ret, last, discount in self.window.end_episode(last_state):
+                self.nbuffer.add(state=s, ret=ret, last_state=last, discount=discount)
+
+    def can_learn(self, global_step: int) -> bool:
+        return super().can_learn(global_step) and (self.n == 1 or len(self.nbuffer) > 0)
+
+    def loss(self) -> torch.Tensor:
+        batch = self.buffer.sample(self.cfg.batch_size, self.rng)
+        with self.timers.section("target"):
+            rewards = batch["reward"]
+            if self.bonus_fn is not None:
+                rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
+            y1 = sample_targets(rewards, batch["next_state"], batch["done"], self.v_target, self.gamma)
+        loss = self.mse(self.predict(batch["state"]), y1)
+        if self.n > 1:
+            nbatch = self.nbuffer.sample(self.cfg.batch_size, self.rng)
+            with self.timers.section("target"):
+                done = nbatch["discount"] == 0.0
+                yn = sample_targets(
+                    nbatch["ret"], nbatch["last_state"], done, self.v_target, nbatch["discount"]
+                )
+            loss = loss + self.mse(self.predict(nbatch["state"]), yn)
+        return loss
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        if self.n > 1:
+            state["nbuffer"] = self.nbuffer.state_dict()
+            state["window"] = self.window.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if self.n > 1:
+            self.nbuffer.load_state_dict(state["nbuffer"])
+            self.window.load_state_dict(state["window"])

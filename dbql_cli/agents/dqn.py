@@ -1,0 +1,61 @@
+"""DQN (spec §3 agent 1): the baseline.
+
+Q_θ(s, ·) over all actions; action selection and the target mask out unavailable actions:
+
+    y = r + γ · max_{a' ∈ A(s')} Q_θ'(s', a')      (y = r if s' is terminal)
+    loss = (y − Q_θ(s, a))²
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .base import Agent
+from .buffers import ReplayBuffer
+from .networks import numpy_forward
+from .targets import dqn_targets
+
+
+class DQN(Agent):
+    name = "dqn"
+    kind = "q"
+
+    def make_buffer(self) -> ReplayBuffer:
+        fields = {
+            "state": np.int64,
+            "action": np.int64,
+            "reward": np.float32,
+            "next_state": np.int64,
+            "done": np.bool_,
+        }
+        return ReplayBuffer(self.cfg.buffer_capacity, fields)
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.q_acting = numpy_forward(self.online)  # Q_θ(s, ·), one state at a time
+
+    def greedy_action(self, state: int) -> int:
+        s = np.asarray([state])
+        q = self.q_acting(np.ascontiguousarray(self.model.observe(s), dtype=np.float32))[0]
+        return int(np.argmax(np.where(self.model.masks(s)[0], q, -np.inf)))
+
+    def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
+        self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
+
+    def _target_q(self, states: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.target(self.observe(states)).double().numpy()
+
+    def loss(self) -> torch.Tensor:
+        batch = self.buffer.sample(self.cfg.batch_size, self.rng)
+        with self.timers.section("target"):
+            rewards = batch["reward"].astype(np.float64)
+            if self.bonus_fn is not None:
+                rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
+            td_target = dqn_targets(
+                rewards, batch["next_state"], batch["done"], self._target_q, self.model, self.gamma
+            )
+        q = self.online(self.observe(batch["state"]))
+        q_taken = q.gather(1, torch.from_numpy(batch["action"]).unsqueeze(1)).squeeze(1)
+        return self.mse(q_taken, td_target)

@@ -1,0 +1,235 @@
+"""Structured configs of ``dbql run`` (schemas of ``conf/``), validated at start-up.
+
+Types are checked by OmegaConf while Hydra composes (``train.episodes=abc`` fails there);
+ranges by :func:`check`, called from each dataclass's ``__post_init__`` when the composed
+config is turned into objects. Every failure becomes a one-line :class:`ConfigError`
+naming the key and its allowed values (see :func:`explain` for Hydra's own errors).
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import re
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from .envs.config import EnvConfig
+from .errors import DbqlError
+
+
+class ConfigError(DbqlError, ValueError):
+    """An invalid config value (one line: key, value, allowed values)."""
+
+
+# -- declarative range checks ------------------------------------------------------------------
+
+
+@d.dataclass(frozen=True)
+class Rule:
+    """A predicate on a field's value and the phrase that describes the allowed values."""
+
+    ok: Any
+    allowed: str
+
+
+def at_least(lo: float, kind: str = "an integer") -> Rule:
+    return Rule(lambda v: v >= lo, f"{kind} >= {lo:g}")
+
+
+POSITIVE = Rule(lambda v: v > 0, "a number > 0")
+UNIT = Rule(lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]")
+UNIT_OPEN = Rule(lambda v: 0.0 < v <= 1.0, "a number in (0, 1]")
+
+
+def one_of(*values: str) -> Rule:
+    return Rule(lambda v: v in values, ", ".join(values))
+
+
+def field(default: Any = MISSING, rule: Rule | None = None, **kwargs: Any) -> Any:
+    """A dataclass field with a range rule (``None`` values are always allowed for Optional)."""
+    if isinstance(default, list):
+        return d.field(default_factory=lambda: list(default), metadata={"rule": rule}, **kwargs)
+    return d.field(default=default, metadata={"rule": rule}, **kwargs)
+
+
+def check(obj: Any, prefix: str) -> None:
+    """Raise :class:`ConfigError` for the first field of ``obj`` that breaks its rule."""
+    for f in d.fields(obj):
+        rule = f.metadata.get("rule")
+        value = getattr(obj, f.name)
+        if rule is None or value is None or (isinstance(value, str) and value.startswith("${")):
+            continue  # None: an Optional left unset; "${…}": resolved later
+        values = value if isinstance(value, list) else [value]
+        if not all(rule.ok(v) for v in values):
+            key = f"{prefix}.{f.name}" if prefix else f.name
+            raise ConfigError(f"invalid value {key}={value!r}; allowed: {rule.allowed}")
+
+
+def allowed_values(full_key: str) -> str | None:
+    """The allowed-values phrase of a dotted key (for type errors found by OmegaConf)."""
+    head, _, rest = full_key.partition(".")
+    groups: dict[str, list[type]] = {
+        "agent": list(AGENTS.values()),
+        "exploration": list(EXPLORATIONS.values()),
+        "train": [TrainConfig],
+        "env": [EnvConfig],
+    }
+    classes, name = (groups.get(head, []), rest) if rest else ([Config], head)
+    for cls in classes:
+        for f in d.fields(cls):
+            if f.name == name:
+                rule = f.metadata.get("rule")
+                return rule.allowed if rule else _type_phrase(f.type)
+    return None
+
+
+def _type_phrase(annotation: Any) -> str:
+    text = str(annotation)
+    for key, phrase in (
+        ("int", "an integer"),
+        ("float", "a number"),
+        ("bool", "true or false"),
+        ("str", "a string"),
+    ):
+        if re.search(rf"\b{key}\b", text):
+            return phrase + (" or null" if "Optional" in text else "")
+    return text
+
+
+# -- agents (spec §3) -----------------------------------------------------------------------
+
+
+@d.dataclass
+class AgentConfig:
+    """Hyperparameters shared by all agents; defaults from the thesis §9.1."""
+
+    name: str = MISSING
+    gamma: float = field(0.99, UNIT)
+    lr: float = field(0.005, POSITIVE)
+    tau: float = field(0.005, UNIT_OPEN)  # soft update θ' ← τθ + (1−τ)θ'
+    learn_every: int = field(20, at_least(1))  # C: environment steps between learning steps
+    buffer_capacity: int = field(1_000_000, at_least(1))
+    batch_size: int = field(25, at_least(1))
+    learning_starts: int = field(0, at_least(0))  # steps before the first learning step
+    hidden: list[int] = field([64, 64], at_least(1))
+
+    def __post_init__(self) -> None:
+        check(self, "agent")
+
+
+@d.dataclass
+class DQNConfig(AgentConfig):
+    name: str = "dqn"
+
+
+@d.dataclass
+class DBQLSConfig(AgentConfig):
+    """Sample updates; with n > 1 also the Rainbow n-step buffer (NBuffer)."""
+
+    name: str = "dbql_s"
+
+
+@d.dataclass
+class DBQLConfig(AgentConfig):
+    """Expected 1-step updates (= dbql_dp with n = 1)."""
+
+    name: str = "dbql"
+
+
+@d.dataclass
+class DBQLDPConfig(AgentConfig):
+    """Exact n-step expected updates by dynamic programming (thesis Alg. 3, fixed)."""
+
+    name: str = "dbql_dp"
+
+
+AGENTS: dict[str, type[AgentConfig]] = {
+    "dqn": DQNConfig,
+    "dbql_s": DBQLSConfig,
+    "dbql": DBQLConfig,
+    "dbql_dp": DBQLDPConfig,
+}
+#: Agents that only have a 1-step form.
+ONE_STEP_AGENTS = ("dqn", "dbql")
+
+
+# -- exploration (spec §4) ---------------------------------------------------------------------
+
+
+@d.dataclass
+class ExplorationConfig:
+    name: str = MISSING
+
+    def __post_init__(self) -> None:
+        check(self, "exploration")
+
+
+@d.dataclass
+class EGreedyConfig(ExplorationConfig):
+    """ε-greedy, ε multiplied by ``decay`` after every episode down to ``end``."""
+
+    name: str = "egreedy"
+    start: float = field(1.0, UNIT)
+    end: float = field(0.1, UNIT)
+    decay: float = field(0.999, UNIT)
+
+
+EXPLORATIONS: dict[str, type[ExplorationConfig]] = {"egreedy": EGreedyConfig}
+
+
+# -- training run (spec §5) --------------------------------------------------------------------
+
+OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
+PROGRESS_MODES = ("auto", "bar", "log", "none")
+
+
+@d.dataclass
+class TrainConfig:
+    """Budgets (the run stops at the first one reached, at an episode's end), checkpoint
+    cadence, logging and the objective returned to sweepers."""
+
+    episodes: int | None = field(10_000, at_least(1))
+    steps: int | None = field(None, at_least(1))
+    seconds: float | None = field(None, POSITIVE)
+    max_episode_steps: int = field("${env.max_steps}", at_least(1))  # T
+    checkpoint_every_episodes: int | None = field(500, at_least(1))
+    checkpoint_every_seconds: float | None = field(None, POSITIVE)
+    resume: bool = False
+    objective: str = field("sma100_return", one_of(*OBJECTIVES))
+    progress: str = field("auto", one_of(*PROGRESS_MODES))
+    log_every_seconds: float = field(30.0, POSITIVE)
+    flush_every_seconds: float = field(2.0, POSITIVE)  # episodes.csv / timers.json rewrites
+    torch_threads: int = field(1, at_least(1))
+
+    def __post_init__(self) -> None:
+        check(self, "train")
+        if self.episodes is None and self.steps is None and self.seconds is None:
+            raise ConfigError("no budget: set at least one of train.episodes, train.steps, train.seconds")
+
+
+@d.dataclass
+class Config:
+    env: EnvConfig = MISSING
+    agent: AgentConfig = MISSING
+    exploration: ExplorationConfig = MISSING
+    n: int = field(1, at_least(1))
+    seed: int = field(1, at_least(0))
+    train: TrainConfig = d.field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        check(self, "")
+        if self.agent.name in ONE_STEP_AGENTS and self.n != 1:
+            alt = " (use agent=dbql_dp for n-step expected updates)" if self.agent.name == "dbql" else ""
+            raise ConfigError(f"invalid value n={self.n} for agent={self.agent.name}; allowed: 1{alt}")
+
+
+def register() -> None:
+    """Put the schemas into Hydra's ConfigStore (``conf/`` files extend them)."""
+    cs = ConfigStore.instance()
+    cs.store(name="dbql_schema", node=Config)
+    for name, node in AGENTS.items():
+        cs.store(group="schema/agent", name=name, node=node)
+    for name, node in EXPLORATIONS.items():
+        cs.store(group="schema/exploration", name=name, node=node)

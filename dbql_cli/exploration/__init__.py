@@ -1,0 +1,24 @@
+"""Exploration techniques (spec §4), one config group, composable with every agent."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..config import ExplorationConfig
+from ..timers import Timers
+from .base import Exploration
+from .egreedy import EGreedy
+
+#: exploration name (conf/exploration/<name>.yaml) → class
+EXPLORATION_CLASSES: dict[str, type[Exploration]] = {"egreedy": EGreedy}
+
+
+def build_exploration(
+    cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
+) -> Exploration:
+    return EXPLORATION_CLASSES[cfg.name](cfg, model, rng, timers)
+
+
+__all__ = ["EXPLORATION_CLASSES", "Exploration", "build_exploration"]

@@ -1,0 +1,66 @@
+"""The exploration protocol (spec §4): how a technique plugs into the training loop.
+
+The loop calls, per episode, ``start_episode`` → (``select_action`` → ``observe``)* →
+``end_episode``. A technique never looks into an agent: it asks the agent for its greedy
+action (``agent.greedy_action``) and may give the agent, at construction, an intrinsic
+reward for TD targets (``bonus_fn``, ICM/RND) or ask for noisy networks (``noisy``,
+NoisyNet). Go-Explore fits the same hooks: ``start_episode`` samples a trajectory to
+replay and ``select_action`` follows it until derailment.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..config import ExplorationConfig
+from ..timers import Timers
+
+
+class Exploration:
+    """Base class: greedy actions, no intrinsic reward, no state."""
+
+    name = "greedy"
+    #: agents build NoisyNet layers instead of plain linear ones
+    noisy = False
+
+    def __init__(
+        self, cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
+    ) -> None:
+        self.cfg, self.model, self.rng = cfg, model, rng
+        self.timers = timers or Timers()
+
+    @property
+    def epsilon(self) -> float:
+        """The ε logged per episode (0 for techniques without one)."""
+        return 0.0
+
+    @property
+    def bonus_fn(self):
+        """Intrinsic reward of transitions (s, a, s') for TD targets, or None."""
+        return None
+
+    def start_episode(self, state: int) -> None:
+        pass
+
+    def select_action(self, agent: Any, state: int) -> int:
+        return agent.greedy_action(state)
+
+    def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
+        """See a transition (e.g. train a curiosity module); return its intrinsic reward."""
+        return 0.0
+
+    def end_episode(self) -> None:
+        pass
+
+    def random_action(self, state: int) -> int:
+        """A uniformly random available action."""
+        available = np.flatnonzero(self.model.masks(np.asarray([state]))[0])
+        return int(available[self.rng.integers(available.size)])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass

@@ -1,0 +1,52 @@
+"""Named wall-clock sections (spec §5 "Timers"): means, totals and counts for timers.json."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from typing import Any
+
+#: The sections every agent reports, so that reports can compare them.
+SECTIONS = ("episode", "acting", "learning_step", "target", "backprop", "soft_update")
+
+
+class Timers:
+    """Accumulates seconds per section: ``with timers.section("target"): ...``."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = defaultdict(float)
+        self.counts: dict[str, int] = defaultdict(int)
+
+    def add(self, name: str, seconds: float) -> None:
+        self.totals[name] += seconds
+        self.counts[name] += 1
+
+    @contextlib.contextmanager
+    def section(self, name: str) -> Iterator[None]:
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(name, time.perf_counter() - started)
+
+    def means(self) -> dict[str, float]:
+        return {k: self.totals[k] / self.counts[k] for k in self.totals if self.counts[k]}
+
+    def as_dict(self, cache: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The content of timers.json (docs/run-directory.md)."""
+        names = [s for s in SECTIONS if s in self.totals] + sorted(set(self.totals) - set(SECTIONS))
+        return {
+            "means": {k: self.totals[k] / self.counts[k] for k in names if self.counts[k]},
+            "totals": {k: self.totals[k] for k in names},
+            "counts": {k: self.counts[k] for k in names},
+            "cache": cache or {"hits": 0, "misses": 0, "hit_rate": 0.0},
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"totals": dict(self.totals), "counts": dict(self.counts)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.totals = defaultdict(float, state["totals"])
+        self.counts = defaultdict(int, state["counts"])

@@ -1,0 +1,461 @@
+"""The training loop (spec §5, thesis Alg. 1): budgets, checkpoints, logs, timers, resume.
+
+    for each episode:
+        s ← initial state
+        for t < T, until s is terminal:
+            a ← exploration.select_action(agent, s)       (ε-greedy, …)
+            s', r ← model.step(s, a)
+            agent.remember(s, a, r, s', terminated)
+            every C steps: agent.learn()                  (target, backprop, soft update)
+        log the episode; checkpoint every K episodes / X seconds
+
+The run directory (docs/run-directory.md) is written atomically throughout, so a killed
+run leaves parseable files; ``resume/state.pt`` holds everything needed to continue
+exactly (networks, optimizer, replay buffer, ε, RNG states, logged rows).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import logging
+import math
+import random
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .agents import Agent, build_agent
+from .agents.policy import checkpoint_name, make_checkpoint, save_checkpoint
+from .atomic import atomic_write_bytes, atomic_write_text
+from .config import Config
+from .envs import registry
+from .errors import DbqlError
+from .exploration import Exploration, build_exploration
+from .timers import Timers
+
+log = logging.getLogger("dbql.train")
+
+COLUMNS = (
+    "episode",
+    "global_step",
+    "return",
+    "length",
+    "goal",
+    "terminated",
+    "truncated",
+    "epsilon",
+    "intrinsic_reward",
+    "wall_time",
+)
+RESUME_FORMAT = "dbql-resume/1"
+SNAPSHOT = Path("resume") / "state.pt"
+
+
+def is_run_dir(path: Path) -> bool:
+    """A directory is a run iff it holds config.yaml and episodes.csv (run-directory.md)."""
+    return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
+
+
+def format_row(row: tuple) -> str:
+    ep, step, ret, length, goal, term, trunc, eps, intr, wall = row
+    return f"{ep},{step},{ret:.10g},{length},{goal:d},{term:d},{trunc:d},{eps:.6g},{intr:.6g},{wall:.3f}\n"
+
+
+# -- seeding ------------------------------------------------------------------------------------
+
+
+class Streams:
+    """Independent random streams derived from the seed: the env's dynamics, exploration,
+    and replay sampling (so that, e.g., greedy decisions do not shift the env's draws)."""
+
+    def __init__(self, seed: int) -> None:
+        random.seed(seed)
+        np.random.seed(seed % 2**32)
+        torch.manual_seed(seed)
+        env, explore, replay = np.random.SeedSequence(seed).spawn(3)
+        self.env = np.random.default_rng(env)
+        self.explore = np.random.default_rng(explore)
+        self.replay = np.random.default_rng(replay)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "env": self.env.bit_generator.state,
+            "explore": self.explore.bit_generator.state,
+            "replay": self.replay.bit_generator.state,
+            "python": random.getstate(),
+            "numpy": np.random.get_state(),
+            "torch": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.env.bit_generator.state = state["env"]
+        self.explore.bit_generator.state = state["explore"]
+        self.replay.bit_generator.state = state["replay"]
+        random.setstate(state["python"])
+        np.random.set_state(state["numpy"])
+        torch.set_rng_state(state["torch"])
+
+
+# -- progress -----------------------------------------------------------------------------------
+
+
+class Progress:
+    """A live status line on a terminal (``bar``), periodic log lines (``log``), or nothing."""
+
+    def __init__(self, mode: str, budget: dict[str, float | None], log_every: float, label: str) -> None:
+        if mode == "auto":
+            mode = "bar" if sys.stderr.isatty() else "log"
+        self.mode, self.budget, self.log_every, self.label = mode, budget, log_every, label
+        self.last_draw = self.last_log = -math.inf
+        self.origin: tuple[float, int, int] | None = None  # (wall, episode, step) at start/resume
+
+    def update(
+        self, episode: int, step: int, wall: float, sma: float, eps: float, force: bool = False
+    ) -> None:
+        if self.mode == "none":
+            return
+        if self.origin is None:
+            self.origin = (0.0, 0, 0)
+        now = time.monotonic()
+        interval = 0.1 if self.mode == "bar" else self.log_every
+        if not force and now - (self.last_draw if self.mode == "bar" else self.last_log) < interval:
+            return
+        w0, e0, s0 = self.origin
+        elapsed = max(wall - w0, 1e-9)
+        eps_rate, step_rate = (episode - e0) / elapsed, (step - s0) / elapsed
+        text = (
+            f"{self.label} ep {episode}{'/' + str(self.budget['episodes']) if self.budget['episodes'] else ''}"
+            f"  {eps_rate:.1f} ep/s  sma100 {sma:+.1f}  ε {eps:.3f}  ETA {self._eta(episode, step, wall, eps_rate, step_rate)}"
+        )
+        if self.mode == "bar":
+            sys.stderr.write("\r" + text.ljust(100)[:120])
+            sys.stderr.flush()
+            self.last_draw = now
+        else:
+            log.info(text)
+            self.last_log = now
+
+    def _eta(self, episode: int, step: int, wall: float, eps_rate: float, step_rate: float) -> str:
+        left = []
+        if self.budget["episodes"] and eps_rate > 0:
+            left.append((self.budget["episodes"] - episode) / eps_rate)
+        if self.budget["steps"] and step_rate > 0:
+            left.append((self.budget["steps"] - step) / step_rate)
+        if self.budget["seconds"]:
+            left.append(self.budget["seconds"] - wall)
+        if not left:
+            return "?"
+        seconds = max(0, int(min(left)))
+        return (
+            f"{seconds // 3600}h{seconds // 60 % 60:02d}m"
+            if seconds >= 3600
+            else f"{seconds // 60}m{seconds % 60:02d}s"
+        )
+
+    def close(self) -> None:
+        if self.mode == "bar":
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+@contextlib.contextmanager
+def graceful_stop() -> Iterator[dict[str, int]]:
+    """First SIGINT/SIGTERM: finish the current episode, checkpoint, stop. Second: abort."""
+    flag = {"signals": 0}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        flag["signals"] += 1
+        if flag["signals"] > 1:
+            raise KeyboardInterrupt
+        log.warning("stopping after this episode (interrupt again to abort)")
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# -- the run --------------------------------------------------------------------------------------
+
+
+class Trainer:
+    """One training run writing into ``run_dir``."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: Path,
+        *,
+        env_dict: dict[str, Any],
+        config_text: str | None = None,
+        progress: str | None = None,
+    ) -> None:
+        self.cfg, self.run_dir, self.env_dict, self.config_text = cfg, Path(run_dir), env_dict, config_text
+        torch.set_num_threads(cfg.train.torch_threads)
+        self.model = registry.build(registry.validate(cfg.env)).model
+        self.streams = Streams(cfg.seed)
+        self.timers = Timers()
+        # Exploration first: it may ask the agent for noisy networks or give it a bonus.
+        self.exploration: Exploration = build_exploration(
+            cfg.exploration, self.model, self.streams.explore, self.timers
+        )
+        self.agent: Agent = build_agent(
+            cfg.agent,
+            self.model,
+            cfg.n,
+            self.streams.replay,
+            timers=self.timers,
+            noisy=self.exploration.noisy,
+            bonus_fn=self.exploration.bonus_fn,
+        )
+        self.rows: list[tuple] = []
+        self.lines: list[str] = []
+        self.episode = self.global_step = 0
+        self.wall_offset = 0.0  # wall time before a resume
+        self.last_checkpoint_wall = 0.0
+        self.checkpoints: list[str] = []
+        t = cfg.train
+        self.progress = Progress(
+            progress or t.progress,
+            {"episodes": t.episodes, "steps": t.steps, "seconds": t.seconds},
+            t.log_every_seconds,
+            f"{cfg.env.name}/{cfg.agent.name}-{cfg.exploration.name}-n{cfg.n}/seed{cfg.seed}",
+        )
+
+    # -- files ------------------------------------------------------------------------------
+
+    def wall(self) -> float:
+        return self.wall_offset + (time.perf_counter() - self.started)
+
+    def write_logs(self, status: str) -> None:
+        atomic_write_text(self.run_dir / "episodes.csv", ",".join(COLUMNS) + "\n" + "".join(self.lines))
+        atomic_write_text(
+            self.run_dir / "timers.json",
+            json.dumps(self.timers.as_dict(self.agent.cache.as_dict()), indent=2) + "\n",
+        )
+        atomic_write_text(self.run_dir / "summary.json", json.dumps(self.summary(status), indent=2) + "\n")
+        self.last_flush = time.monotonic()
+
+    def summary(self, status: str) -> dict[str, Any]:
+        returns = np.asarray([r[2] for r in self.rows], dtype=np.float64)
+        goals = np.asarray([r[4] for r in self.rows], dtype=np.float64)
+        sma_return = float(returns[-100:].mean()) if returns.size else None
+        sma_goal = float(goals[-100:].mean()) if goals.size else None
+        mean_return = float(returns.mean()) if returns.size else None
+        objective = {"sma100_return": sma_return, "sma100_goal": sma_goal, "mean_return": mean_return}[
+            self.cfg.train.objective
+        ]
+        wall = self.rows[-1][9] if self.rows else 0.0
+        return {
+            "status": status,
+            "episodes": self.episode,
+            "global_step": self.global_step,
+            "wall_time": wall,
+            "objective": objective,
+            "objective_name": self.cfg.train.objective,
+            "sma100_return": sma_return,
+            "sma100_goal": sma_goal,
+            "mean_return": mean_return,
+            "final_epsilon": self.exploration.epsilon,
+            "episodes_per_second": self.episode / wall if wall > 0 else None,
+            "checkpoints": len(self.checkpoints),
+        }
+
+    def checkpoint(self) -> None:
+        """Policy checkpoint (the contract) + resume snapshot (everything else)."""
+        wall = self.rows[-1][9] if self.rows else self.wall()
+        name = checkpoint_name(self.episode)
+        ckpt = make_checkpoint(
+            episode=self.episode,
+            global_step=self.global_step,
+            wall_time=wall,
+            agent=self.cfg.agent.name,
+            network=self.agent.spec,
+            gamma=self.agent.gamma,
+            net=self.agent.online,
+            feature_names=list(self.model.feature_names),
+            env=self.env_dict,
+            n=self.cfg.n,
+            exploration=self.cfg.exploration.name,
+            seed=self.cfg.seed,
+        )
+        save_checkpoint(self.run_dir / "checkpoints" / name, ckpt)
+        if name not in self.checkpoints:
+            self.checkpoints.append(name)
+        snapshot = {
+            "format": RESUME_FORMAT,
+            "episode": self.episode,
+            "global_step": self.global_step,
+            "wall_time": wall,
+            "last_checkpoint_wall": wall,
+            "agent": self.agent.state_dict(),
+            "exploration": self.exploration.state_dict(),
+            "streams": self.streams.state_dict(),
+            "timers": self.timers.state_dict(),
+            "rows": self.rows,
+            "checkpoints": self.checkpoints,
+        }
+        buffer = io.BytesIO()
+        torch.save(snapshot, buffer)
+        atomic_write_bytes(self.run_dir / SNAPSHOT, buffer.getvalue())
+        self.last_checkpoint_wall = wall
+
+    def resume(self) -> bool:
+        """Continue from ``resume/state.pt`` if there is one; False for a fresh run."""
+        path = self.run_dir / SNAPSHOT
+        if not path.is_file():
+            return False
+        try:
+            snap = torch.load(path, map_location="cpu", weights_only=False)  # our own file
+        except Exception as exc:
+            raise DbqlError(
+                f"cannot read resume snapshot {path}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+            ) from None
+        if not isinstance(snap, dict) or snap.get("format") != RESUME_FORMAT:
+            raise DbqlError(f"{path} is not a dbql resume snapshot")
+        self.agent.load_state_dict(snap["agent"])
+        self.exploration.load_state_dict(snap["exploration"])
+        self.streams.load_state_dict(snap["streams"])
+        self.timers.load_state_dict(snap["timers"])
+        self.rows = [tuple(r) for r in snap["rows"]]
+        self.lines = [format_row(r) for r in self.rows]
+        self.episode, self.global_step = int(snap["episode"]), int(snap["global_step"])
+        self.wall_offset = self.last_checkpoint_wall = float(snap["wall_time"])
+        self.checkpoints = list(snap["checkpoints"])
+        log.info("resumed %s at episode %d (global step %d)", self.run_dir, self.episode, self.global_step)
+        return True
+
+    # -- loop -------------------------------------------------------------------------------
+
+    def budget_left(self) -> bool:
+        t = self.cfg.train
+        if t.episodes is not None and self.episode >= t.episodes:
+            return False
+        if t.steps is not None and self.global_step >= t.steps:
+            return False
+        return not (t.seconds is not None and self.rows and self.rows[-1][9] >= t.seconds)
+
+    def checkpoint_due(self) -> bool:
+        t = self.cfg.train
+        if t.checkpoint_every_episodes and self.episode % t.checkpoint_every_episodes == 0:
+            return True
+        return bool(
+            t.checkpoint_every_seconds
+            and self.rows[-1][9] - self.last_checkpoint_wall >= t.checkpoint_every_seconds
+        )
+
+    def run_episode(self) -> tuple:
+        """One episode (thesis Alg. 1 lines 5–21); returns its episodes.csv row."""
+        model, agent, exploration, timers = self.model, self.agent, self.exploration, self.timers
+        T, C = self.cfg.train.max_episode_steps, self.cfg.agent.learn_every
+        started = time.perf_counter()
+        s = int(model.sample_initial(self.streams.env, 1)[0])
+        terminated = bool(model.is_terminal(np.asarray([s]))[0])
+        exploration.start_episode(s)
+        epsilon = exploration.epsilon
+        ret = intrinsic = 0.0
+        length = 0
+        while not terminated and length < T:
+            t0 = time.perf_counter()
+            a = exploration.select_action(agent, s)
+            nxt, rew = model.step(np.asarray([s]), np.asarray([a]), self.streams.env)
+            s2, r = int(nxt[0]), float(rew[0])
+            terminated = bool(model.is_terminal(nxt)[0])
+            agent.remember(s, a, r, s2, terminated)
+            intrinsic += exploration.observe(s, a, r, s2, terminated)
+            timers.add("acting", time.perf_counter() - t0)
+            ret += r
+            length += 1
+            self.global_step += 1
+            if self.global_step % C == 0 and agent.can_learn(self.global_step):
+                agent.learn()
+            s = s2
+        agent.end_episode(s, terminated)
+        exploration.end_episode()
+        timers.add("episode", time.perf_counter() - started)
+        self.episode += 1
+        goal = bool(model.is_goal(np.asarray([s]))[0])
+        truncated = not terminated and length >= T
+        return (
+            self.episode,
+            self.global_step,
+            ret,
+            length,
+            goal,
+            terminated,
+            truncated,
+            epsilon,
+            intrinsic,
+            self.wall(),
+        )
+
+    def run(self) -> dict[str, Any]:
+        """Train until a budget is reached (or a stop signal); return summary.json's content."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        resumed = self.resume() if self.cfg.train.resume else False
+        if not resumed and (self.run_dir / "episodes.csv").exists():
+            if not self.cfg.train.resume:
+                raise DbqlError(
+                    f"{self.run_dir} already holds a run; resume it with `dbql run --resume {self.run_dir}`"
+                )
+            # Killed before its first checkpoint: a restart from episode 0 is the exact resume.
+            log.warning("%s has no resume snapshot yet; restarting it from episode 0", self.run_dir)
+        if self.config_text is not None:
+            atomic_write_text(self.run_dir / "config.yaml", self.config_text)
+        self.started = time.perf_counter()
+        self.progress.origin = (self.wall_offset, self.episode, self.global_step)
+        self.write_logs("running")
+        status = "complete"
+        try:
+            with graceful_stop() as stop:
+                while self.budget_left():
+                    row = self.run_episode()
+                    self.rows.append(row)
+                    self.lines.append(format_row(row))
+                    if self.checkpoint_due():
+                        self.checkpoint()
+                        self.write_logs("running")
+                    elif time.monotonic() - self.last_flush >= self.cfg.train.flush_every_seconds:
+                        self.write_logs("running")
+                    sma = float(np.mean([r[2] for r in self.rows[-100:]]))
+                    self.progress.update(self.episode, self.global_step, row[9], sma, row[7])
+                    if stop["signals"]:
+                        status = "interrupted"
+                        break
+        except KeyboardInterrupt:
+            self.progress.close()
+            self.write_logs("interrupted")  # rows so far; resume continues from the last checkpoint
+            raise
+        if self.rows and (not self.checkpoints or self.checkpoints[-1] != checkpoint_name(self.episode)):
+            self.checkpoint()
+        if self.rows:
+            sma = float(np.mean([r[2] for r in self.rows[-100:]]))
+            self.progress.update(
+                self.episode, self.global_step, self.rows[-1][9], sma, self.rows[-1][7], force=True
+            )
+        self.progress.close()
+        self.write_logs(status)
+        summary = self.summary(status)
+        log.info(
+            "%s: %d episodes, %d steps, %.1f s, sma100 return %s",
+            status,
+            self.episode,
+            self.global_step,
+            summary["wall_time"],
+            "n/a" if summary["sma100_return"] is None else f"{summary['sma100_return']:.2f}",
+        )
+        return summary
