@@ -49,6 +49,8 @@ class DbqlEnv(gym.Env):
         self._compiled = isinstance(model, CompiledModel)
         if self._compiled:
             self._tables = model.scalar
+            tb = self._tables
+            self._lists = (tb.terminal, tb.goal, tb.pair_ptr, tb.cum, tb.out_next, tb.out_reward)
             self._features = (
                 model.features if model.features.dtype == np.float32 else model.features.astype(np.float32)
             )
@@ -81,8 +83,41 @@ class DbqlEnv(gym.Env):
         return self._obs(), self._info()
 
     def step(self, action: int):
-        if self._compiled:
-            return self._step_compiled(action)
+        if not self._compiled:
+            return self._step_generic(action)
+        # Compiled models: _step_generic below with CompiledModel.step_one inlined, on
+        # Python lists (this is the hot path of every agent; see docs/benchmarks.md).
+        s = self.state
+        if s < 0:
+            raise RuntimeError("call reset() before step()")
+        terminal, goal, pair_ptr, cum, out_next, out_reward = self._lists
+        if terminal[s]:
+            return self._obs(), 0.0, True, False, self._info()
+        self.steps += 1
+        p = self._pair_index.item(s, int(action))
+        if p < 0:
+            return (
+                self._obs(),
+                self.invalid_action_reward,
+                False,
+                self.steps >= self.max_steps,
+                self._info() | {"invalid_action": True},
+            )
+        rng = self._np_random if self._np_random is not None else self.np_random
+        u = rng.random()
+        lo, hi = pair_ptr[p], pair_ptr[p + 1]
+        o = lo if hi - lo == 1 else min(bisect_right(cum, p + u, lo, hi), hi - 1)
+        self.state = s = out_next[o]
+        terminated = terminal[s]
+        return (
+            self._features[s].copy(),
+            out_reward[o],
+            terminated,
+            not terminated and self.steps >= self.max_steps,
+            {"action_mask": self._mask[s].copy(), "state": s, "is_goal": goal[s]},
+        )
+
+    def _step_generic(self, action: int):
         if self.state < 0:
             raise RuntimeError("call reset() before step()")
         s = np.asarray([self.state])
@@ -99,40 +134,6 @@ class DbqlEnv(gym.Env):
         terminated = bool(self.model.is_terminal(np.asarray([self.state]))[0])
         truncated = not terminated and self.steps >= self.max_steps
         return self._obs(), reward, terminated, truncated, info
-
-    def _step_compiled(self, action: int):
-        # The generic step() above for a CompiledModel, with CompiledModel.step_one inlined
-        # (this is the hot path of every agent; a call costs ~0.1 µs of ~2 µs).
-        s = self.state
-        if s < 0:
-            raise RuntimeError("call reset() before step()")
-        t = self._tables
-        if t.terminal[s]:
-            return self._obs(), 0.0, True, False, self._info()
-        self.steps += 1
-        p = int(self._pair_index[s, int(action)])
-        if p < 0:
-            return (
-                self._obs(),
-                self.invalid_action_reward,
-                False,
-                self.steps >= self.max_steps,
-                self._info() | {"invalid_action": True},
-            )
-        rng = self._np_random if self._np_random is not None else self.np_random
-        u = rng.random()
-        lo, hi = t.pair_ptr[p], t.pair_ptr[p + 1]
-        o = lo if hi - lo == 1 else min(bisect_right(t.cum, p + u, lo, hi), hi - 1)
-        self.state = s = t.out_next[o]
-        terminated = t.terminal[s]
-        info = {"action_mask": self._mask[s].copy(), "state": s, "is_goal": t.goal[s]}
-        return (
-            self._features[s].copy(),
-            t.out_reward[o],
-            terminated,
-            not terminated and self.steps >= self.max_steps,
-            info,
-        )
 
     @property
     def action_mask(self) -> np.ndarray:
