@@ -76,9 +76,8 @@ def _kinds(text: str) -> tuple[str, ...]:
         return ()
     bad = [t for t in items if t not in _KINDS]
     if bad or not items:
-        raise DbqlError(
-            f"--figures: unknown kind {', '.join(bad) or text!r}; choose from {', '.join(_KINDS)}, all, none"
-        )
+        what = ", ".join(bad) if bad else repr(text)
+        raise DbqlError(f"--figures: unknown kind {what}; choose from {', '.join(_KINDS)}, all, none")
     return tuple(items)
 
 

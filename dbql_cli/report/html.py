@@ -100,7 +100,8 @@ table{border-collapse:collapse;font-size:.82rem;margin:.6rem 0}
 th,td{border:1px solid #ddd;padding:.25rem .5rem;text-align:left;vertical-align:top}
 th{background:#f4f4f4}tr:nth-child(even) td{background:#fafafa}
 .scroll{overflow-x:auto}.note{color:#555;font-size:.85rem;max-width:60rem}
-figure{margin:1.2rem 0;display:inline-block;vertical-align:top;max-width:100%}
+figure{margin:1rem .5rem 1rem 0;display:inline-block;vertical-align:top;width:calc(50% - 1rem)}
+figure.wide{width:100%}@media (max-width:900px){figure{width:100%}}
 figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.85rem;color:#444;max-width:44rem}
 code{background:#f4f4f4;padding:0 .25rem;border-radius:3px}
@@ -180,8 +181,9 @@ def write_html(
             env = f.env
             parts.append(f"<h3>{_e(env)}</h3>")
         data = base64.b64encode((out / f.png).read_bytes()).decode("ascii")
+        wide = ' class="wide"' if f.kind == "timers" else ""
         parts.append(
-            f'<figure id="{_e(f.stem)}"><img src="data:image/png;base64,{data}" alt="{_e(f.title)}" '
+            f'<figure id="{_e(f.stem)}"{wide}><img src="data:image/png;base64,{data}" alt="{_e(f.title)}" '
             f'data-file="{_e(f.png)}"><figcaption><b>{_e(f.title)}.</b> {_e(f.caption)} '
             f'<span class="files"><a href="{_e(f.png)}">PNG</a><a href="{_e(f.pdf)}">PDF</a></span>'
             "</figcaption></figure>"
@@ -192,6 +194,7 @@ def write_html(
     parts.append(_links(runs_t.files))
     parts.append(f"<h2>Runs skipped ({len(skipped_t.data)})</h2>")
     parts.append(_html_table(skipped_t.display))
+    parts.append(_links(skipped_t.files))
     parts.append(_CHECK_SCRIPT)
     parts.append("</body></html>")
     path = out / "report.html"

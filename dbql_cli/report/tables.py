@@ -67,8 +67,8 @@ def _ci(row: pd.Series, key: str, digits: int) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "—"
     lo, hi = row.get(f"{key}_low"), row.get(f"{key}_high")
-    if lo is None or hi is None or math.isnan(lo) or math.isnan(hi):
-        return _num(v, digits)
+    if lo is None or hi is None or math.isnan(lo) or math.isnan(hi) or lo == hi == v:
+        return _num(v, digits)  # no interval, or an exact value
     return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
