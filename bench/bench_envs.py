@@ -14,7 +14,10 @@ Per thesis model, in one run and interleaved (so machine noise hits both sides a
   and the batched ``model.successors(states)`` on 1,024 states (per-state rate);
 - compile time (an empty temporary cache) and cache load time.
 
-Each speed is the best of ``REPEATS`` rounds of equal time budget.
+Each speed is the best of ``REPEATS`` interleaved rounds of equal time budget. For scale, the
+"API floor" is the same random-policy loop on a do-nothing env whose ``step`` only returns
+fresh copies of one observation and one action mask (what any Gymnasium env returns):
+no env with this API, however it computes its dynamics, steps faster than that.
 """
 
 from __future__ import annotations
@@ -35,9 +38,10 @@ import numpy as np
 
 MODELS = ("elevators", "firewire", "blocksworld", "cdrive", "racetrack_mogym")
 BATCH = 1024
-REPEATS = 3
-# Seconds per round of one measurement (× REPEATS rounds × 6 measurements per model).
-BUDGET = {False: 1.0, True: 0.12}
+# Rounds per measurement and seconds per round (× 7 measurements per model): many short
+# rounds, best taken, make the ratios robust to other processes on the machine.
+REPEATS = {False: 8, True: 3}
+BUDGET = {False: 0.4, True: 0.1}
 SEED = 0
 CHECK_EVERY = 32  # look at the clock every this many steps
 
@@ -59,6 +63,7 @@ class Result:
     actions: int = 0
     mogym_steps: float = 0.0
     single_steps: float = 0.0
+    floor_steps: float = 0.0
     batch_steps: float = 0.0
     mogym_queries: float = 0.0
     dict_queries: float = 0.0
@@ -165,6 +170,38 @@ class MogymSide:
                     k = 0
         self.qk = k
         return n, spent
+
+
+class FloorSide:
+    """The API floor: a Gymnasium-shaped ``step`` with no dynamics, driven by the same policy."""
+
+    def __init__(self, model: Any) -> None:
+        s = int(model.init_states[0])
+        self.obs, self.mask = model.features[s].copy(), model.action_mask[s].copy()
+        self.rnd = random.Random(SEED)
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        return (
+            self.obs.copy(),
+            0.0,
+            False,
+            False,
+            {"action_mask": self.mask.copy(), "state": 0, "is_goal": False},
+        )
+
+    def steps(self, budget: float) -> tuple[int, float]:
+        rnd, info = self.rnd, {"action_mask": self.mask}
+        n = 0
+        start = time.perf_counter()
+        deadline = start + budget
+        while True:
+            _, _, terminated, truncated, info = self.step(_pick(info["action_mask"], rnd))
+            n += 1
+            if terminated or truncated:  # never: kept so that the loop is the one DbqlSide runs
+                info = {"action_mask": self.mask}
+            if n % CHECK_EVERY == 0 and time.perf_counter() > deadline:
+                break
+        return n, time.perf_counter() - start
 
 
 class DbqlSide:
@@ -316,6 +353,7 @@ def measure(name: str, quick: bool) -> Result:
     rates = {
         "mogym_steps": Rate(mogym.steps),
         "single_steps": Rate(ours.steps),
+        "floor_steps": Rate(FloorSide(model).steps),
         "batch_steps": Rate(ours.batch_steps),
         "mogym_queries": Rate(mogym.queries),
         "dict_queries": Rate(ours.dict_queries),
@@ -325,7 +363,7 @@ def measure(name: str, quick: bool) -> Result:
     for warm in rates.values():  # first calls: imports, lazy tables, momba's JIT state
         warm.round(min(budget, 0.05))
         warm.best = 0.0
-    for _ in range(REPEATS):  # interleaved rounds: noise hits both sides alike
+    for _ in range(REPEATS[quick]):  # interleaved rounds: noise hits both sides alike
         for rate in rates.values():
             rate.round(budget)
     for field, rate in rates.items():
@@ -361,27 +399,32 @@ def _sec(x: float | None) -> str:
 
 def section(results: list[Result], quick: bool, seconds: float) -> str:
     ok = [r for r in results if r.error is None]
-    budget = BUDGET[quick]
     lines = [
         "## Environments: dbql vs MoGym (issue 2)",
         "",
-        f"Random policy (uniform over the available actions), episodes of at most 100 decisions; "
-        f"each speed is the best of {REPEATS} interleaved rounds of {budget:g} s per side, "
-        f"after a warm-up. MoGym = `momba.gym.create_generic_env` (exploration cache off). "
-        f"Batch = `BatchEnv` of {BATCH:,} copies, counting live copies' steps. "
-        f"T(s) queries on states a random policy visits: MoGym's `available_transitions` vs "
-        f"`model.transitions(s)` (dict API, comparable) and `model.successors(states)` on "
-        f"{BATCH:,} states at a time (per-state rate). Whole benchmark: {seconds:.0f} s.",
+        "Random policy (uniform over the available actions, read from `env.available_actions` / "
+        '`info["action_mask"]`), episodes of at most 100 decisions. MoGym = '
+        "`momba.gym.create_generic_env` (exploration cache off); dbql env = `DbqlEnv`, "
+        f"batch = `BatchEnv` of {BATCH:,} copies with `random_actions()`, counting live copies' steps. "
+        "T(s) queries on states a random policy visits: MoGym's `available_transitions` vs "
+        "`model.transitions(s)` (dict API, the comparable call) and `model.successors(states)` "
+        f"on {BATCH:,} states at a time (per-state rate). Each speed is the best of "
+        f"{REPEATS[quick]} interleaved rounds of {BUDGET[quick]:g} s, after a warm-up. "
+        "*API floor*: the same policy loop on a do-nothing env whose `step` only returns fresh "
+        "copies of one observation and one mask — no env with the Gymnasium API and this "
+        f"policy steps faster. Whole benchmark: {seconds:.0f} s.",
         "",
         "### Stepping (steps/s)",
         "",
-        f"| model | decision states | actions | MoGym | dbql env | ratio | ≥ {SINGLE_RATIO:g}× | dbql batch of {BATCH:,} | ratio to MoGym |",
-        "|---|--:|--:|--:|--:|--:|:-:|--:|--:|",
+        f"| model | decision states | actions | MoGym | dbql env | ratio | ≥ {SINGLE_RATIO:g}× "
+        f"| API floor, ratio | dbql batch of {BATCH:,} | ratio |",
+        "|---|--:|--:|--:|--:|--:|:-:|--:|--:|--:|",
     ]
     for r in ok:
         lines.append(
             f"| {r.name} | {r.states:,} | {r.actions} | {_num(r.mogym_steps)} | {_num(r.single_steps)} "
             f"| {_ratio(r.single_steps, r.mogym_steps)} | {_mark(r.single_steps >= SINGLE_RATIO * r.mogym_steps)} "
+            f"| {_ratio(r.floor_steps, r.mogym_steps)} "
             f"| {_num(r.batch_steps)} | {_ratio(r.batch_steps, r.mogym_steps)} |"
         )
     lines += [

@@ -92,7 +92,8 @@ def _versions(m: dict[str, str]) -> str:
     return f"Python {m['python']}, numpy {m['numpy']}, torch {m['torch']}, momba {m['momba']}, gymnasium {m['gymnasium']}"
 
 
-def header(now: str, command: str, ran: list[str], m: dict[str, str]) -> str:
+def header(now: str, command: str, ran: list[str], failed: list[str], m: dict[str, str]) -> str:
+    failures = f"; failed: {', '.join(failed)} (previous sections kept)" if failed else ""
     return "\n".join(
         [
             "# Benchmarks",
@@ -102,7 +103,7 @@ def header(now: str, command: str, ran: list[str], m: dict[str, str]) -> str:
             "reported as a ratio, because these machines are noisy. A partial run replaces only the",
             "sections of the modules it ran; each section says when and where it was measured.",
             "",
-            f"- Last run: {now}: `{command}` (modules: {', '.join(ran) or 'none'})",
+            f"- Last run: {now}: `{command}` (measured: {', '.join(ran) or 'none'}{failures})",
             f"- Machine: {m['nproc']} CPUs (`nproc`), {m['cpu']}, {m['os']}",
             f"- Software: {_versions(m)}",
             "",
@@ -113,6 +114,15 @@ def header(now: str, command: str, ran: list[str], m: dict[str, str]) -> str:
 def stamp(now: str, command: str, quick: bool, m: dict[str, str]) -> str:
     mode = "quick (smoke) run: numbers are rough" if quick else "full run"
     return f"_Measured {now} by `{command}` ({mode}) on {m['nproc']} CPUs, {m['cpu']}; {_versions(m)}._"
+
+
+def with_stamp(body: str, line: str) -> str:
+    """The section with its stamp line below its heading (if it starts with one)."""
+    body = body.strip()
+    first, _, rest = body.partition("\n")
+    if first.startswith("#"):
+        return f"{first}\n\n{line}\n\n{rest.strip()}"
+    return f"{line}\n\n{body}"
 
 
 def render(head: str, sections: dict[str, str]) -> str:
@@ -167,13 +177,13 @@ def main(argv: list[str] | None = None) -> int:
             failed.append(name)
             kept = "kept its previous section" if name in sections else "has no section"
             print(f"bench {name}: FAILED; the file {kept}", file=sys.stderr, flush=True)
-            continue
-        sections[name] = f"{stamp(now, command, args.quick, m)}\n\n{body.strip()}"
-        ran.append(name)
-        print(f"bench {name}: done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
-        # Write after every module, so an interrupted run keeps what it measured.
-        now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-        atomic_write_text(args.output, render(header(now, command, ran, m), sections))
+        else:
+            sections[name] = with_stamp(body, stamp(now, command, args.quick, m))
+            ran.append(name)
+            print(f"bench {name}: done in {time.perf_counter() - started:.1f} s", file=sys.stderr, flush=True)
+        if ran:  # after every module, so that an interrupted run keeps what it measured
+            now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+            atomic_write_text(args.output, render(header(now, command, ran, failed, m), sections))
     if not ran:
         print(f"bench: nothing measured; {args.output} unchanged", file=sys.stderr)
     else:
