@@ -7,7 +7,7 @@ import sys
 
 from ..errors import DbqlError
 from .bounds import SequentialSchedule
-from .runner import CSV_NAME, DsmcOptions, parse_horizon, run_dsmc
+from .runner import CSV_NAME, DsmcOptions, discover_runs, parse_horizon, run_dsmc
 
 
 def _eps(value: str) -> float | None:
@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         seed=args.seed,
     ).validated()
+    discover_runs(args.paths)  # a path without runs fails before anything is printed
     if options.method != "exact":
         p = options.precision()
         n = SequentialSchedule.for_precision(p).max_runs if options.sequential else p.fixed_n()

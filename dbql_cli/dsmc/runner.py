@@ -24,6 +24,7 @@ import math
 import multiprocessing as mp
 import os
 import re
+import sys
 import time
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -167,8 +168,8 @@ def run_env(run_dir: Path) -> EnvConfig:
     """The run's env config from its ``config.yaml``."""
     try:
         cfg = OmegaConf.load(run_dir / "config.yaml")
-    except (OSError, OmegaConfBaseException, ValueError) as exc:
-        raise DbqlError(f"{run_dir}: cannot read config.yaml: {str(exc).splitlines()[0]}") from None
+    except Exception as exc:  # OSError, YAML syntax (yaml.YAMLError), OmegaConf errors
+        raise DbqlError(f"{run_dir}: cannot read config.yaml: {_one_line(exc)}") from None
     if not isinstance(cfg, DictConfig) or "env" not in cfg:
         raise DbqlError(f"{run_dir}: config.yaml has no env section")
     return _env_from(cfg.env, f"{run_dir}/config.yaml")
@@ -185,7 +186,7 @@ def _env_from(raw: Any, where: str) -> EnvConfig:
 
 def run_options(run_dir: Path) -> dict[str, Any]:
     """The ``dsmc`` section of the run's config (empty if absent)."""
-    with contextlib.suppress(OSError, OmegaConfBaseException, ValueError):
+    with contextlib.suppress(Exception):  # unreadable: run_env() reports it
         cfg = OmegaConf.load(run_dir / "config.yaml")
         if isinstance(cfg, DictConfig) and isinstance(cfg.get("dsmc"), DictConfig):
             return dict(OmegaConf.to_container(cfg.dsmc, resolve=True))
@@ -285,6 +286,7 @@ class Task:
     env: dict[str, Any]  # the run's EnvConfig as a dict (picklable)
     items: tuple[tuple[str, Horizon], ...]  # (method, horizon)
     options: DsmcOptions
+    also: tuple[Path, ...] = ()  # reference tasks: further runs of the same env that get the rows
 
 
 @d.dataclass
@@ -477,6 +479,24 @@ def plan(run_dir: Path, options: DsmcOptions, only: Path | None = None) -> tuple
     return tasks, skipped
 
 
+def _share_references(tasks: list[Task]) -> list[Task]:
+    """One reference task per (env, horizons): a sweep's runs of one env share it."""
+    out: list[Task] = []
+    first: dict[str, int] = {}
+    for t in tasks:
+        if t.checkpoint is not None:
+            out.append(t)
+            continue
+        key = json.dumps([t.env, [horizon_label(h) for _, h in t.items]], sort_keys=True, default=str)
+        if key in first:
+            i = first[key]
+            out[i] = d.replace(out[i], also=(*out[i].also, t.run_dir))
+        else:
+            first[key] = len(out)
+            out.append(t)
+    return out
+
+
 def run_dsmc(
     paths: Sequence[str | Path],
     options: DsmcOptions | None = None,
@@ -499,10 +519,18 @@ def run_dsmc(
             continue
         tasks += run_tasks
         summary.skipped += skipped
+    tasks = _share_references(tasks)
     # Reference tasks first (they feed the plots' ceilings); checkpoints grouped by run so
     # that a worker's model cache is reused.
     tasks.sort(key=lambda t: (t.checkpoint is not None, str(t.run_dir), str(t.checkpoint)))
     jobs = min(options.jobs or os.cpu_count() or 1, max(1, len(tasks)))
+    # fork is cheap (workers inherit the imports) and safe while this process has not
+    # loaded torch (the CLI never does here); otherwise spawn, since a forked copy of an
+    # initialized torch/OpenMP thread pool can deadlock. Spawned workers re-import torch
+    # (seconds each), which only pays off for a longer list of tasks.
+    start_method = "fork" if "torch" not in sys.modules else "spawn"
+    if start_method == "spawn" and options.jobs is None and len(tasks) < 8:
+        jobs = 1
 
     def handle(result: TaskResult) -> None:
         t = result.task
@@ -511,13 +539,14 @@ def run_dsmc(
             summary.failures.append(f"{label}: {result.error}")
             report(f"{label}: {result.error}")
             return
-        try:
-            merge_rows(t.run_dir, result.rows)
-        except (DbqlError, OSError) as exc:
-            summary.failures.append(f"{label}: cannot write {CSV_NAME}: {exc}")
-            report(f"{label}: cannot write {CSV_NAME}: {exc}")
-            return
-        summary.rows += len(result.rows)
+        for run_dir in (t.run_dir, *t.also):
+            try:
+                merge_rows(run_dir, result.rows)
+            except (DbqlError, OSError) as exc:
+                summary.failures.append(f"{run_dir}: cannot write {CSV_NAME}: {exc}")
+                report(f"{run_dir}: cannot write {CSV_NAME}: {exc}")
+                return
+        summary.rows += len(result.rows) * (1 + len(t.also))
         summary.evaluated += t.checkpoint is not None
 
     with _progress(progress, len(tasks)) as advance:
@@ -526,8 +555,7 @@ def run_dsmc(
                 handle(evaluate_task(task))
                 advance()
         else:
-            # spawn, not fork: the parent may hold torch/OpenMP thread state.
-            ctx = mp.get_context("spawn")
+            ctx = mp.get_context(start_method)
             with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
                 futures = [pool.submit(evaluate_task, t) for t in tasks]
                 for fut in cf.as_completed(futures):
