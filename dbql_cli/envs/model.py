@@ -208,10 +208,11 @@ class CompiledModel:
     def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
         """T(s) as a dict: action → [(next state, probability, reward, terminal)]."""
         t = self.scalar
+        outcomes, pair_ptr = t.outcomes, t.pair_ptr
         result: dict[int, list[tuple[int, float, float, bool]]] = {}
         state = int(state)
         for p in range(t.state_ptr[state], t.state_ptr[state + 1]):
-            result[t.pair_action[p]] = t.outcomes[t.pair_ptr[p] : t.pair_ptr[p + 1]]
+            result[t.pair_action[p]] = outcomes[pair_ptr[p] : pair_ptr[p + 1]]
         return result
 
     # -- persistence ------------------------------------------------------------------
@@ -250,16 +251,13 @@ class ScalarTables:
 
     @functools.cached_property
     def outcomes(self) -> list[tuple[int, float, float, bool]]:
-        """T(s) entries (next state, probability, reward, terminal), one per outcome."""
+        """T(s) entries (next state, probability, reward, terminal), one per outcome.
+
+        Built on the first T(s) query (firewire: 0.3 s, ~50 MB); T(s) is then a few
+        list slices (2-4x faster than zipping slices of per-field lists per query).
+        """
         m = self._m
-        return list(
-            zip(
-                self.out_next,
-                m.out_prob.tolist(),
-                m.out_reward.tolist(),
-                m.terminal[m.out_next].tolist(),
-            )
-        )
+        return list(zip(self.out_next, m.out_prob.tolist(), self.out_reward, m.terminal[m.out_next].tolist()))
 
 
 def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
