@@ -152,6 +152,8 @@ def main(argv: list[str]) -> int:
                 log.warning(
                     "train.resume=true: no earlier run of this configuration to resume; starting a new one"
                 )
+    if not any(a.startswith("-") for a in args):
+        compose_config(args)  # a single run: reject bad input before Hydra makes the run dir
     # Hydra re-raises instead of printing multi-line reports; we turn them into one line.
     os.environ["HYDRA_FULL_ERROR"] = "1"
     saved_argv = sys.argv

@@ -105,6 +105,37 @@ class Streams:
         torch.set_rng_state(state["torch"])
 
 
+class Stepper:
+    """Scalar reset/step on a model; the compiled backend's ``*_one`` methods make the same
+    random draws as the batched ones without building temporary arrays."""
+
+    def __init__(self, model: Any, rng: np.random.Generator) -> None:
+        self.model, self.rng = model, rng
+        self.fast = hasattr(model, "step_one")
+        if self.fast:
+            self._terminal, self._goal = model.scalar.terminal, model.scalar.goal
+
+    def reset(self) -> int:
+        if self.fast:
+            return int(self.model.sample_initial_one(self.rng))
+        return int(self.model.sample_initial(self.rng, 1)[0])
+
+    def step(self, state: int, action: int) -> tuple[int, float]:
+        if self.fast:
+            s2, r = self.model.step_one(state, action, self.rng)
+            return int(s2), float(r)
+        nxt, rew = self.model.step(np.asarray([state]), np.asarray([action]), self.rng)
+        return int(nxt[0]), float(rew[0])
+
+    def is_terminal(self, state: int) -> bool:
+        return (
+            bool(self._terminal[state]) if self.fast else bool(self.model.is_terminal(np.asarray([state]))[0])
+        )
+
+    def is_goal(self, state: int) -> bool:
+        return bool(self._goal[state]) if self.fast else bool(self.model.is_goal(np.asarray([state]))[0])
+
+
 # -- progress -----------------------------------------------------------------------------------
 
 
@@ -208,6 +239,7 @@ class Trainer:
         torch.set_num_threads(cfg.train.torch_threads)
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
+        self.env = Stepper(self.model, self.streams.env)
         self.timers = Timers()
         # Exploration first: it may ask the agent for noisy networks or give it a bonus.
         self.exploration: Exploration = build_exploration(
@@ -360,11 +392,11 @@ class Trainer:
 
     def run_episode(self) -> tuple:
         """One episode (thesis Alg. 1 lines 5–21); returns its episodes.csv row."""
-        model, agent, exploration, timers = self.model, self.agent, self.exploration, self.timers
+        env, agent, exploration, timers = self.env, self.agent, self.exploration, self.timers
         T, C = self.cfg.train.max_episode_steps, self.cfg.agent.learn_every
         started = time.perf_counter()
-        s = int(model.sample_initial(self.streams.env, 1)[0])
-        terminated = bool(model.is_terminal(np.asarray([s]))[0])
+        s = env.reset()
+        terminated = env.is_terminal(s)
         exploration.start_episode(s)
         epsilon = exploration.epsilon
         ret = intrinsic = 0.0
@@ -372,9 +404,8 @@ class Trainer:
         while not terminated and length < T:
             t0 = time.perf_counter()
             a = exploration.select_action(agent, s)
-            nxt, rew = model.step(np.asarray([s]), np.asarray([a]), self.streams.env)
-            s2, r = int(nxt[0]), float(rew[0])
-            terminated = bool(model.is_terminal(nxt)[0])
+            s2, r = env.step(s, a)
+            terminated = env.is_terminal(s2)
             agent.remember(s, a, r, s2, terminated)
             intrinsic += exploration.observe(s, a, r, s2, terminated)
             timers.add("acting", time.perf_counter() - t0)
@@ -388,14 +419,13 @@ class Trainer:
         exploration.end_episode()
         timers.add("episode", time.perf_counter() - started)
         self.episode += 1
-        goal = bool(model.is_goal(np.asarray([s]))[0])
         truncated = not terminated and length >= T
         return (
             self.episode,
             self.global_step,
             ret,
             length,
-            goal,
+            env.is_goal(s),
             terminated,
             truncated,
             epsilon,
@@ -414,6 +444,8 @@ class Trainer:
                 )
             # Killed before its first checkpoint: a restart from episode 0 is the exact resume.
             log.warning("%s has no resume snapshot yet; restarting it from episode 0", self.run_dir)
+        for stale in self.run_dir.rglob(".*.tmp"):  # left by a writer killed mid-write (atomic.py)
+            stale.unlink(missing_ok=True)
         if self.config_text is not None:
             atomic_write_text(self.run_dir / "config.yaml", self.config_text)
         self.started = time.perf_counter()

@@ -28,11 +28,13 @@ BonusFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 def value_function(net: torch.nn.Module, model) -> ValueFn:
     """V(s) of a value network on state indices (features are a row lookup; no grad)."""
 
+    dtype = next(net.parameters()).dtype  # float32; float64 in exactness tests
+
     def value(states: np.ndarray) -> np.ndarray:
         if states.size == 0:
             return np.zeros(0, dtype=np.float64)
         with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(model.observe(states), dtype=np.float32))
+            x = torch.from_numpy(np.ascontiguousarray(model.observe(states), dtype=np.float32)).to(dtype)
             return net(x).squeeze(-1).double().numpy()
 
     return value

@@ -1,0 +1,187 @@
+"""`dbql run`: the run directory contract, determinism, resume, and SIGKILL safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+from dbql_cli.agents.policy import load_checkpoint
+from dbql_cli.cli import main
+from dbql_cli.train import COLUMNS, is_run_dir
+
+DBQL = [sys.executable, "-m", "dbql_cli.cli"]
+FAST = ["env=cdrive2", "train.progress=none"]
+# Columns that must be reproduced exactly (wall_time differs between runs).
+REPRODUCIBLE = [c for c in COLUMNS if c != "wall_time"]
+
+
+def run(*args: str) -> None:
+    assert main(["run", *args]) == 0
+
+
+def episodes(run_dir: Path) -> pd.DataFrame:
+    return pd.read_csv(run_dir / "episodes.csv")
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+
+
+def test_run_directory_contract(tmp_path):
+    run(
+        "env=cdrive2",
+        "agent=dbql_dp",
+        "n=2",
+        "seed=3",
+        "train.episodes=60",
+        "train.checkpoint_every_episodes=25",
+        "train.progress=none",
+    )
+    dirs = list(tmp_path.glob("outputs/runs/*/*/*/*"))
+    assert len(dirs) == 1
+    d = dirs[0]
+    assert re.fullmatch(
+        r"outputs/runs/cdrive2/dbql_dp-egreedy-n2/seed3/\d{4}-\d\d-\d\d_\d\d-\d\d-\d\d",
+        str(d.relative_to(tmp_path)),
+    )
+    assert is_run_dir(d)
+
+    config = yaml.safe_load((d / "config.yaml").read_text())
+    assert {"env", "agent", "exploration", "n", "seed", "train"} <= set(config)
+    assert config["agent"]["name"] == "dbql_dp" and config["n"] == 2 and config["env"]["name"] == "cdrive2"
+    assert config["train"]["max_episode_steps"] == 100  # resolved interpolation
+
+    df = episodes(d)
+    assert list(df.columns) == list(COLUMNS)
+    assert df["episode"].tolist() == list(range(1, 61))
+    assert (df["global_step"] == df["length"].cumsum()).all()
+    assert ((df["terminated"] + df["truncated"]) <= 1).all()
+    assert (df["goal"] <= df["terminated"]).all()
+    assert df["epsilon"].iloc[0] == 1.0 and df["epsilon"].iloc[1] == pytest.approx(0.999)
+    assert df["wall_time"].is_monotonic_increasing
+
+    names = sorted(p.name for p in (d / "checkpoints").iterdir())
+    assert names == ["ckpt_0000025.pt", "ckpt_0000050.pt", "ckpt_0000060.pt"]
+    raw = torch.load(d / "checkpoints" / "ckpt_0000050.pt", weights_only=True)
+    assert raw["episode"] == 50 and raw["global_step"] == int(df["global_step"].iloc[49])
+    assert (
+        raw["agent"] == "dbql_dp"
+        and raw["network"]["kind"] == "value"
+        and raw["network"]["hidden"] == [64, 64]
+    )
+    assert raw["env"]["name"] == "cdrive2" and len(raw["feature_names"]) == raw["network"]["in_features"]
+    assert raw["wall_time"] == pytest.approx(df["wall_time"].iloc[49], abs=1e-3)
+
+    timers = json.loads((d / "timers.json").read_text())
+    assert {"episode", "acting", "learning_step", "target", "backprop", "soft_update"} <= set(timers["means"])
+    assert timers["counts"]["episode"] == 60 and timers["cache"]["misses"] > 0
+    assert 0 < timers["cache"]["hit_rate"] < 1
+
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["episodes"] == 60
+    assert summary["objective"] == pytest.approx(df["return"].tail(100).mean())
+
+
+def test_multirun_job_directories(tmp_path):
+    run("-m", *FAST, "train.episodes=5", "seed=1,2")
+    jobs = sorted(p for p in tmp_path.glob("outputs/multirun/*/*/*") if p.is_dir())
+    assert [j.name for j in jobs] == ["0", "1"]
+    assert re.fullmatch(
+        r"\d{4}-\d\d-\d\d/\d\d-\d\d-\d\d", str(jobs[0].parent.relative_to(tmp_path / "outputs/multirun"))
+    )
+    assert all(is_run_dir(j) for j in jobs)
+    assert [yaml.safe_load((j / "config.yaml").read_text())["seed"] for j in jobs] == [1, 2]
+
+
+def test_same_command_gives_identical_returns(tmp_path):
+    # The real command line, twice, in fresh processes.
+    args = ["run", *FAST, "agent=dbql_dp", "n=2", "train.episodes=150"]
+    env = os.environ | {"PYTHONHASHSEED": "random"}
+    for name in ("a", "b"):
+        subprocess.run([*DBQL, *args, f"hydra.run.dir={name}"], check=True, env=env, capture_output=True)
+    a, b = (episodes(tmp_path / n) for n in "ab")
+    assert a["return"].to_numpy().tobytes() == b["return"].to_numpy().tobytes()
+    pd.testing.assert_frame_equal(a[REPRODUCIBLE], b[REPRODUCIBLE])
+    c_args = [*FAST, "agent=dbql_dp", "n=2", "train.episodes=150", "seed=2", "hydra.run.dir=c"]
+    run(*c_args)
+    assert not episodes(tmp_path / "c")["return"].equals(a["return"])  # the seed matters
+
+
+@pytest.mark.parametrize("agent", [["agent=dbql_dp", "n=2"], ["agent=dqn"], ["agent=dbql_s", "n=3"]])
+def test_resume_reproduces_the_uninterrupted_run(tmp_path, agent):
+    common = [*FAST, *agent, "train.checkpoint_every_episodes=40"]
+    run(*common, "train.episodes=300", "hydra.run.dir=whole")
+    run(*common, "train.episodes=150", "hydra.run.dir=half")
+    assert main(["run", "--resume", str(tmp_path / "half"), "train.episodes=300"]) == 0
+    whole, resumed = episodes(tmp_path / "whole"), episodes(tmp_path / "half")
+    assert len(resumed) == 300
+    pd.testing.assert_frame_equal(whole[REPRODUCIBLE], resumed[REPRODUCIBLE])
+    assert resumed["wall_time"].iloc[150] >= resumed["wall_time"].iloc[149]  # time continues
+    ckpts = sorted(p.name for p in (tmp_path / "whole" / "checkpoints").iterdir())
+    # the same checkpoints, plus the one at the end of the first part's budget
+    assert sorted(p.name for p in (tmp_path / "half" / "checkpoints").iterdir()) == sorted(
+        [*ckpts, "ckpt_0000150.pt"]
+    )
+    for name in ckpts:  # same networks at every checkpoint
+        a = load_checkpoint(tmp_path / "whole" / "checkpoints" / name)["state_dict"]
+        b = load_checkpoint(tmp_path / "half" / "checkpoints" / name)["state_dict"]
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_train_resume_true_continues_the_latest_run_of_the_config(tmp_path):
+    run(*FAST, "train.episodes=20")
+    first = list(tmp_path.glob("outputs/runs/*/*/*/*"))
+    run(*FAST, "train.episodes=30", "train.resume=true")
+    assert list(tmp_path.glob("outputs/runs/*/*/*/*")) == first
+    assert len(episodes(first[0])) == 30
+
+
+def test_a_run_directory_is_not_overwritten(tmp_path, capsys):
+    run(*FAST, "train.episodes=5", "hydra.run.dir=r")
+    assert main(["run", *FAST, "train.episodes=5", "hydra.run.dir=r"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert len(episodes(tmp_path / "r")) == 5
+
+
+def test_sigkill_leaves_valid_files_and_resume_recovers(tmp_path):
+    args = [
+        *FAST,
+        "agent=dbql",
+        "train.episodes=1000",
+        "train.checkpoint_every_episodes=100",
+        "train.flush_every_seconds=0.05",
+    ]
+    run(*args, "hydra.run.dir=whole")
+    proc = subprocess.Popen(
+        [*DBQL, "run", *args, "hydra.run.dir=killed"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    killed = tmp_path / "killed"
+    deadline = time.monotonic() + 120
+    while not (killed / "checkpoints" / "ckpt_0000300.pt").exists() and proc.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+
+    df = episodes(killed)  # parseable, complete rows only
+    assert list(df.columns) == list(COLUMNS) and df.notna().all().all()
+    assert df["episode"].tolist() == list(range(1, len(df) + 1))
+    for ckpt in (killed / "checkpoints").iterdir():
+        assert load_checkpoint(ckpt)["episode"] == int(ckpt.stem.split("_")[1])
+    assert json.loads((killed / "summary.json").read_text())["status"] == "running"
+    assert main(["run", "--resume", str(killed)]) == 0
+    assert not list(killed.rglob(".*.tmp"))  # a killed writer's temporary files are cleaned up
+    pd.testing.assert_frame_equal(episodes(tmp_path / "whole")[REPRODUCIBLE], episodes(killed)[REPRODUCIBLE])

@@ -1,0 +1,40 @@
+"""Learning (fixed seed): DBQL and 2-step DBQL_DP learn gridworld and cdrive2; DQN runs.
+
+Thresholds sit between the uniformly random policy and the optimum (expected return of
+the initial state within 100 decisions, +100 goal / −20 bad): gridworld random 27.9,
+optimal 100; cdrive2 random 36.9, optimal 85.7 (ε = 0.1 around the optimal policy:
+≈ 80.7). ε decays ×0.99 per episode (instead of the thesis's ×0.999) so that the
+agents exploit within the test's budget; the SMA-100 return is that of training
+episodes, still with ε = 0.1 exploration.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from dbql_cli.run_app import train_in_process
+
+# (env, episodes, threshold for the SMA-100 training return)
+ENVS = {"gridworld": (1500, 60.0), "cdrive2": (800, 65.0)}
+LEARNERS = {"dbql": ["agent=dbql"], "dbql_dp2": ["agent=dbql_dp", "n=2"]}
+
+
+def train(tmp_path, env: str, agent: list[str], episodes: int) -> dict:
+    overrides = [f"env={env}", *agent, "seed=1", f"train.episodes={episodes}", "exploration.decay=0.99"]
+    return train_in_process(overrides, tmp_path / "run")
+
+
+@pytest.mark.parametrize("env", sorted(ENVS))
+@pytest.mark.parametrize("learner", sorted(LEARNERS))
+def test_dbql_learns(tmp_path, env, learner):
+    episodes, threshold = ENVS[env]
+    summary = train(tmp_path, env, LEARNERS[learner], episodes)
+    assert summary["episodes"] == episodes
+    assert summary["sma100_return"] > threshold, summary
+
+
+@pytest.mark.parametrize("env", sorted(ENVS))
+def test_dqn_runs(tmp_path, env):
+    summary = train(tmp_path, env, ["agent=dqn"], 200)
+    assert summary["status"] == "complete" and summary["episodes"] == 200
+    assert summary["sma100_return"] is not None
