@@ -160,3 +160,45 @@ def test_auto_backend_falls_back_to_onthefly_above_state_limit(tmp_path, monkeyp
     env.step(int(np.flatnonzero(info["action_mask"])[0]))
     with pytest.raises(DbqlError, match="more than 10"):
         registry.build(registry.env_config("cdrive3", state_limit=10, backend="compiled"))
+
+
+@pytest.mark.parametrize("name", ["gridworld", "cdrive2", "racetrack"])
+def test_fast_compiled_step_path_equals_generic_path(name):
+    """DbqlEnv's list-based path for compiled models against its array-based generic path
+    (used by the on-the-fly backend): same observations, rewards, flags, infos, draws."""
+    fast = dbql_cli.envs.make_env(name, max_steps=30)
+    slow = dbql_cli.envs.DbqlEnv(fast.model, 30)
+    slow._compiled = False  # force the generic path
+    pick = np.random.default_rng(3)
+    for episode in range(60):
+        seed = episode if episode % 3 == 0 else None
+        (o1, i1), (o2, i2) = fast.reset(seed=seed), slow.reset(seed=seed)
+        np.testing.assert_array_equal(o1, o2)
+        assert i1["state"] == i2["state"]
+        for _ in range(40):
+            mask = i1["action_mask"]
+            valid = pick.random() < 0.9
+            action = (
+                int(pick.choice(np.flatnonzero(mask))) if valid else int(pick.integers(fast.action_space.n))
+            )
+            x, y = fast.step(action), slow.step(action)
+            np.testing.assert_array_equal(x[0], y[0])
+            assert x[0].dtype == y[0].dtype == np.float32
+            assert x[1:4] == y[1:4]
+            assert x[4].keys() == y[4].keys() and x[4]["state"] == y[4]["state"]
+            np.testing.assert_array_equal(x[4]["action_mask"], y[4]["action_mask"])
+            i1 = x[4]
+            if x[2] or x[3]:
+                break
+    assert fast.np_random.random() == slow.np_random.random()
+
+
+def test_step_one_equals_batched_step():
+    model = registry.load_model("cdrive3")
+    states = np.flatnonzero(~model.terminal)
+    actions = np.array([model.pair_action[model.state_ptr[s]] for s in states])
+    nxt, rew = model.step(states, actions, np.random.default_rng(9))
+    rng = np.random.default_rng(9)
+    one = [model.step_one(int(s), int(a), rng) for s, a in zip(states, actions)]
+    assert [n for n, _ in one] == nxt.tolist()
+    assert [r for _, r in one] == rew.tolist()
