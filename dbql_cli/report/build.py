@@ -6,6 +6,7 @@ import dataclasses as d
 import os
 import shutil
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -25,6 +26,7 @@ class Result:
     tables: list[tables.Table]
     runs: int
     skipped: list[load.Skipped]
+    seconds: dict[str, float]  # wall time per stage: load, analyse, figures, tables, pages
 
 
 def default_out(paths: Sequence[Path]) -> Path:
@@ -78,19 +80,33 @@ def make_report(
     paths = [Path(p) for p in paths]
     filters = [load.Filter.parse(w) for w in where]
     say = progress or (lambda _msg: None)
+    seconds: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[stage] = now - clock
+        clock = now
+
     rs = load.load(paths, filters, group_by, include_incomplete)
+    lap("load")
     for s in rs.skipped:
         print(f"dbql: skipped {s.path}: {s.reason}", file=sys.stderr)
     if rs.empty:
         raise DbqlError(_nothing_message(paths, rs))
     say(f"{len(rs.runs)} runs loaded ({len(rs.skipped)} skipped)")
     a = analysis.analyse(rs, params)
+    lap("analyse")
     out = Path(out) if out is not None else default_out(paths)
     prepare_out(out)
     figs = figures.make_figures(a, out / "figures", kinds, axes, progress=say)
+    lap("figures")
     tabs = tables.build_tables(a)
     tables.write_tables(tabs, out / "tables")
+    lap("tables")
     ctx = html.Context(command=command or "dbql report " + " ".join(str(p) for p in paths))
     page = html.write_html(a, figs, tabs, out, ctx)
     md = html.write_markdown(a, figs, tabs, out, ctx)
-    return Result(out, page, md, figs, tabs, len(rs.runs), rs.skipped)
+    lap("pages")
+    return Result(out, page, md, figs, tabs, len(rs.runs), rs.skipped, seconds)

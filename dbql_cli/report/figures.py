@@ -22,7 +22,10 @@ uses all points.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses as d
+import multiprocessing as mp
+import os
 import re
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -356,8 +359,9 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
                 m = float(np.mean(vals))
                 xs.append(i + (j - (len(ns) - 1) / 2) * width)
                 heights.append(m)
-                lo.append(m - float(np.min(vals)))
-                hi.append(float(np.max(vals)) - m)
+                # max(0, ...): the mean of equal floats can exceed their min by rounding
+                lo.append(max(0.0, m - float(np.min(vals))))
+                hi.append(max(0.0, float(np.max(vals)) - m))
             if xs:
                 ax.bar(
                     xs, heights, width=width, color=n_colour(n), label=f"n = {n}", yerr=[lo, hi], capsize=2
@@ -387,33 +391,86 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     )
 
 
+def _tasks(
+    a: Analysis, kinds: Sequence[str], axes: Sequence[str], out: Path
+) -> list[tuple[str, Callable, tuple]]:
+    """(name, function, arguments after the Analysis) of every figure to draw, in report order."""
+    colours = variant_colours(a)
+    tasks: list[tuple[str, Callable, tuple]] = []
+    for env in envs(a):
+        if "training" in kinds:
+            tasks += [(f"training {env} {x}", training_figure, (env, x, out, colours)) for x in axes]
+        if "dsmc" in kinds:
+            for m in ("return", "grp"):
+                tasks += [(f"dsmc {m} {env} {x}", dsmc_figure, (env, m, x, out, colours)) for x in axes]
+        if "nstep" in kinds:
+            for key, fam in families(a):
+                if key[0] != env or fam["n"].nunique() < 2:
+                    continue
+                name = " ".join(map(str, key))
+                for m in ("train", "return", "grp"):
+                    tasks += [(f"nstep {name} {m} {x}", nstep_figure, (key, fam, m, x, out)) for x in axes]
+        if "timers" in kinds:
+            tasks.append((f"timers {env}", timers_figure, (env, out)))
+    return tasks
+
+
+# Set in the parent before forking workers, so that they inherit the analysis instead of
+# receiving it pickled (it holds every episode of every run).
+_SHARED: dict[str, object] = {}
+
+
+def _draw(index: int) -> tuple[Figure | None, str | None]:
+    """Draw task ``index`` of ``_SHARED``; a failure becomes a note, not an exception."""
+    a, tasks = _SHARED["analysis"], _SHARED["tasks"]
+    what, fn, args = tasks[index]  # type: ignore[index]
+    try:
+        with plt.rc_context(STYLE):
+            return fn(a, *args), None
+    except Exception as exc:
+        # One figure that cannot be drawn must not cost the whole report; it is reported.
+        if os.environ.get("DBQL_DEBUG"):
+            raise
+        plt.close("all")
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return None, f"figure {what} could not be drawn ({type(exc).__name__}: {msg})"
+
+
+def default_jobs() -> int:
+    """Worker processes for figures: the CPUs this process may use, at most 4."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cpus = os.cpu_count() or 1
+    return max(1, min(4, cpus))
+
+
 def make_figures(
     a: Analysis,
     out: Path,
     kinds: Sequence[str] = KINDS,
     axes: Sequence[str] = AXES,
     progress: Callable[[str], None] | None = None,
+    jobs: int | None = None,
 ) -> list[Figure]:
-    """Write every asked-for figure under ``out`` (PNG + PDF); returns them in report order."""
+    """Write every asked-for figure under ``out`` (PNG + PDF); returns them in report order.
+
+    Figures are independent, so with ``jobs`` > 1 they are drawn by forked worker
+    processes (matplotlib is single-threaded); the files are the same either way.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    colours = variant_colours(a)
-    made: list[Figure | None] = []
-    with plt.rc_context(STYLE):
-        for env in envs(a):
-            if progress:
-                progress(f"figures for {env}")
-            if "training" in kinds:
-                made += [training_figure(a, env, axis, out, colours) for axis in axes]
-            if "dsmc" in kinds:
-                made += [
-                    dsmc_figure(a, env, m, axis, out, colours) for m in ("return", "grp") for axis in axes
-                ]
-            if "nstep" in kinds:
-                for key, fam in families(a):
-                    if key[0] != env or fam["n"].nunique() < 2:
-                        continue
-                    for m in ("train", "return", "grp"):
-                        made += [nstep_figure(a, key, fam, m, axis, out) for axis in axes]
-            if "timers" in kinds:
-                made.append(timers_figure(a, env, out))
-    return [f for f in made if f is not None]
+    tasks = _tasks(a, kinds, axes, out)
+    jobs = default_jobs() if jobs is None else max(1, jobs)
+    if progress:
+        progress(f"{len(tasks)} figures ({min(jobs, len(tasks)) or 1} process(es))")
+    _SHARED.update(analysis=a, tasks=tasks)
+    try:
+        if jobs > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
+            with cf.ProcessPoolExecutor(min(jobs, len(tasks)), mp_context=mp.get_context("fork")) as pool:
+                results = list(pool.map(_draw, range(len(tasks))))
+        else:
+            results = [_draw(i) for i in range(len(tasks))]
+    finally:
+        _SHARED.clear()
+    a.rs.notes.extend(note for _, note in results if note)
+    return [f for f, _ in results if f is not None]

@@ -145,22 +145,27 @@ def match_checkpoints(
     (checkpoints every K episodes); otherwise by rank, the k-th checkpoint of every seed
     (checkpoints every X seconds, as in timeout experiments). Returns (x, mean, n_seeds).
     """
-    frames = [f.sort_values("episode") for f in seeds if len(f)]
-    if not frames:
+    # numpy, not pandas: this runs for every configuration, measure and axis on ~20 rows.
+    per_seed = []
+    for f in seeds:
+        if not len(f):
+            continue
+        e = f["episode"].to_numpy(float)
+        order = np.argsort(e, kind="stable")
+        e, xv, vv = e[order], f[x].to_numpy(float)[order], f[value].to_numpy(float)[order]
+        last = np.r_[e[1:] != e[:-1], True]  # a checkpoint evaluated twice: the later row
+        per_seed.append((e[last], xv[last], vv[last]))
+    if not per_seed:
         return np.empty(0), np.empty(0), np.empty(0)
-    sets = [set(f["episode"].tolist()) for f in frames]
-    common = sorted(set.intersection(*sets))
-    if len(common) >= 0.5 * min(len(s) for s in sets):
-        parts = [
-            f.drop_duplicates("episode", keep="last").set_index("episode").loc[common].reset_index()
-            for f in frames
-        ]
+    common = per_seed[0][0]
+    for e, _, _ in per_seed[1:]:
+        common = np.intersect1d(common, e)
+    if len(common) and len(common) >= 0.5 * min(len(e) for e, _, _ in per_seed):
+        idx = [np.searchsorted(e, common) for e, _, _ in per_seed]
     else:
-        m = min(len(f) for f in frames)
-        parts = [f.iloc[:m].reset_index(drop=True) for f in frames]
-    if not len(parts[0]):
-        return np.empty(0), np.empty(0), np.empty(0)
-    xs = np.mean(np.vstack([p[x].to_numpy(float) for p in parts]), axis=0)
-    ys = np.mean(np.vstack([p[value].to_numpy(float) for p in parts]), axis=0)
+        m = min(len(e) for e, _, _ in per_seed)
+        idx = [np.arange(m)] * len(per_seed)
+    xs = np.mean(np.vstack([xv[i] for (_, xv, _), i in zip(per_seed, idx, strict=True)]), axis=0)
+    ys = np.mean(np.vstack([vv[i] for (_, _, vv), i in zip(per_seed, idx, strict=True)]), axis=0)
     order = np.argsort(xs, kind="stable")
-    return xs[order], ys[order], np.full(len(xs), len(parts))
+    return xs[order], ys[order], np.full(len(xs), len(per_seed))
