@@ -92,24 +92,40 @@ def dsmc_rows(
     half_width: tuple[float, float] = (0.0, 0.0),
     optimal: tuple[float, float] | None = None,
 ) -> list[dict[str, Any]]:
-    """dsmc.csv rows: one per checkpoint (and an ``optimal`` row per checkpoint if given)."""
+    """dsmc.csv rows: one per checkpoint, and the ``optimal`` reference once (as `dbql dsmc`
+    writes it: no checkpoint, episode or wall time)."""
     rows = []
     wall_times = wall_times if wall_times is not None else [float(e) * 0.01 for e in episodes]
     hg, hr = half_width
-    for e, g, r, t in zip(episodes, grp, ret, wall_times, strict=True):
-        base = {
-            "checkpoint": f"ckpt_{int(e):07d}.pt",
-            "episode": int(e),
-            "global_step": int(e) * 10,
-            "wall_time": float(t),
-            "horizon": horizon,
-            "seconds": 0.01,
-            "eps": 0.01 if method == "smc" else "",
-            "delta": 0.05 if method == "smc" else "",
-        }
+    if optimal is not None:
+        og, orr = optimal
         rows.append(
             {
-                **base,
+                **dict.fromkeys(["checkpoint", "episode", "global_step", "wall_time", "eps", "delta"], ""),
+                "method": "optimal",
+                "horizon": horizon,
+                "grp": og,
+                "grp_low": og,
+                "grp_high": og,
+                "return": orr,
+                "return_low": orr,
+                "return_high": orr,
+                "n_runs": 0,
+                "cut_off": 0,
+                "seconds": 0.001,
+            }
+        )
+    for e, g, r, t in zip(episodes, grp, ret, wall_times, strict=True):
+        rows.append(
+            {
+                "checkpoint": f"ckpt_{int(e):07d}.pt",
+                "episode": int(e),
+                "global_step": int(e) * 10,
+                "wall_time": float(t),
+                "horizon": horizon,
+                "seconds": 0.01,
+                "eps": 0.01 if method == "smc" else "",
+                "delta": 0.05 if method == "smc" else "",
                 "method": method,
                 "grp": g,
                 "grp_low": max(0.0, g - hg),
@@ -121,22 +137,6 @@ def dsmc_rows(
                 "cut_off": 0,
             }
         )
-        if optimal is not None:
-            og, orr = optimal
-            rows.append(
-                {
-                    **base,
-                    "method": "optimal",
-                    "grp": og,
-                    "grp_low": og,
-                    "grp_high": og,
-                    "return": orr,
-                    "return_low": orr,
-                    "return_high": orr,
-                    "n_runs": 0,
-                    "cut_off": 0,
-                }
-            )
     return rows
 
 
@@ -268,7 +268,7 @@ def synthetic_sweep(
                     wall = np.maximum.accumulate(wall)
                     ck = np.arange(checkpoint_every, episodes + 1, checkpoint_every)
                     g = optimal[0] / (1 + np.exp(-(ck - mid) / (episodes / 15)))
-                    g = np.clip(g + rng.normal(0, 0.02, len(ck)), 0, 1)
+                    g = np.clip(g + rng.normal(0, 0.02, len(ck)), 0, optimal[0])
                     ret = -20 + 120 * g * optimal[1] / (100 * optimal[0]) * 0.96
                     rows = dsmc_rows(ck, g, ret, wall_times=wall[ck - 1], optimal=optimal)
                     jobs.append(

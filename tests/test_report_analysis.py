@@ -303,10 +303,14 @@ def test_timers_table(tmp_path):
         "means": {"episode": 0.004, "acting": 0.001},
         "totals": {},
         "counts": {},
-        "cache": {"hit_rate": 0.5},
+        "cache": {"hits": 1, "misses": 1, "hit_rate": 0.5},
     }
     write_run(tmp_path / "a", step(100, 10), seed=1, timers=t)
-    t2 = {**t, "means": {"episode": 0.006, "acting": 0.001}, "cache": {"hit_rate": 0.7}}
+    t2 = {
+        **t,
+        "means": {"episode": 0.006, "acting": 0.001},
+        "cache": {"hits": 7, "misses": 3, "hit_rate": 0.7},
+    }
     write_run(tmp_path / "b", step(100, 10), seed=2, timers=t2)
     tt = analysis.analyse(load.load([tmp_path])).timers
     assert tt["episode_ms"][0] == pytest.approx(5.0)

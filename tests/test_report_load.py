@@ -110,9 +110,27 @@ def test_dsmc_frame(tmp_path):
     rows = dsmc_rows([100, 200], [0.5, 0.6], [40.0, 50.0], optimal=(0.9, 80.0), horizon="inf")
     write_run(tmp_path / "r", [1.0], dsmc=rows)
     rs = load.load([tmp_path])
-    assert set(rs.dsmc["method"]) == {"exact", "optimal"}
+    # the optimal row has no checkpoint or episode and is kept
+    assert rs.dsmc["method"].tolist() == ["optimal", "exact", "exact"]
     assert set(rs.dsmc["horizon"]) == {"inf"}
     assert rs.runs["dsmc_checkpoints"][0] == 2
+    assert rs.notes == []
+
+
+def test_cache_rate_without_lookups_is_not_zero(tmp_path):
+    write_run(
+        tmp_path / "a",
+        [1.0],
+        timers={"means": {"episode": 0.1}, "cache": {"hits": 0, "misses": 0, "hit_rate": 0.0}},
+    )
+    write_run(
+        tmp_path / "b",
+        [1.0],
+        seed=2,
+        timers={"means": {}, "cache": {"hits": 3, "misses": 1, "hit_rate": 0.75}},
+    )
+    rates = load.load([tmp_path]).runs["cache_hit_rate"].tolist()
+    assert np.isnan(rates[0]) and rates[1] == 0.75
 
 
 def test_broken_dsmc_is_ignored_with_a_note(tmp_path):

@@ -229,9 +229,12 @@ def _read_dsmc(path: Path) -> tuple[pd.DataFrame, int]:
         if c not in df.columns:
             df[c] = np.nan
     total = len(df)
-    df = df.dropna(subset=["episode", "grp", "return", "method", "horizon"])
-    df["horizon"] = df["horizon"].map(_horizon_label)
+    df = df.dropna(subset=["grp", "return", "method", "horizon"])
     df["method"] = df["method"].str.strip().str.lower()
+    # The optimal reference belongs to the env, not to a checkpoint: `dbql dsmc` writes it
+    # once per horizon with an empty checkpoint/episode.
+    df = df[df["episode"].notna() | (df["method"] == "optimal")]
+    df["horizon"] = df["horizon"].map(_horizon_label)
     return df.reset_index(drop=True), total - len(df)
 
 
@@ -384,7 +387,9 @@ def load(
             try:
                 rows, cache = _read_timers(timers_path)
                 timer_rows.extend({**keys, **r} for r in rows)
-                if isinstance(cache.get("hit_rate"), int | float):
+                looked_up = (cache.get("hits") or 0) + (cache.get("misses") or 0)
+                # An agent without a cache reports 0 hits of 0 look-ups: no rate, not 0 %.
+                if isinstance(cache.get("hit_rate"), int | float) and looked_up:
                     row["cache_hit_rate"] = float(cache["hit_rate"])
             except (OSError, ValueError, TypeError) as exc:
                 notes.append(f"{rel}: timers.json ignored ({_first_line(exc)})")

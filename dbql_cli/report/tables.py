@@ -96,6 +96,7 @@ def learning_table(a: Analysis) -> Table:
                 "best SMA": _num(r.get("best_sma"), 1),
                 "episodes to thr.": _num(r.get("episodes_to_threshold"), 0),
                 "seconds to thr.": _num(r.get("seconds_to_threshold"), 1),
+                "DSMC H": a.horizon.get(r["env"], "—"),
                 "learned (DSMC return)": _yes(r.get("dsmc_return_learned")),
                 "learned (DSMC GRP)": _yes(r.get("dsmc_grp_learned")),
                 "GRP thr.: episodes": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
@@ -112,7 +113,9 @@ def learning_table(a: Analysis) -> Table:
         f"on at least the last {p.learned_min_tail:.0%} of its range. Thresholds (thr.): "
         f"{thr or 'none (no configuration learned)'}"
         + (f"; {grp}" if grp else "")
-        + f". Training threshold = {p.reach_fraction:.0%} of the best seed-mean SMA of the env."
+        + f". Training threshold = {p.reach_fraction:.0%} of the best seed-mean SMA of the env; seconds are "
+        "on the wall-time mean over seeds, which covers the time range every seed has (— : not reached "
+        "there). DSMC columns are within the horizon DSMC H (decisions)."
     )
     return Table("learning", "Learning: learned?, thresholds", _clean(a.learning), pd.DataFrame(rows), note)
 
@@ -197,15 +200,19 @@ def timers_table(a: Analysis) -> Table:
     t = a.timers
     rows = []
     present = [s for s in TIMER_SECTIONS if not t.empty and t[f"{s}_ms"].notna().any()]
+    if not t.empty:
+        t = t.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
     for _, r in t.iterrows():
-        row = {"env": r["env"], "agent": r["agent"], "exploration": r["exploration"], "n": int(r["n"])}
-        row["seeds"] = int(r["seeds"])
+        row = {**_keys(r, a.rs.group_by), "seeds": int(r["seeds"])}
         for s in present:
             row[f"{s} [ms]"] = _num(r[f"{s}_ms"], 3)
         row["cache hit rate"] = _num(r["cache_hit_rate"], 3)
         rows.append(row)
-    note = "Means over seeds of each run's mean time per call (timers.json), in milliseconds."
-    return Table("timers", "Timers", _clean(t), pd.DataFrame(rows), note)
+    note = (
+        "Means over seeds of each run's mean time per call (timers.json), in milliseconds; cache hit "
+        "rate: the share of value-cache look-ups that hit (— : the agent has no cache)."
+    )
+    return Table("timers", "Timers", _clean(a.timers), pd.DataFrame(rows), note)
 
 
 def runs_tables(a: Analysis) -> tuple[Table, Table]:
