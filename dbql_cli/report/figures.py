@@ -27,6 +27,7 @@ import dataclasses as d
 import multiprocessing as mp
 import os
 import re
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
@@ -465,7 +466,10 @@ def make_figures(
         progress(f"{len(tasks)} figures ({min(jobs, len(tasks)) or 1} process(es))")
     _SHARED.update(analysis=a, tasks=tasks)
     try:
-        if jobs > 1 and len(tasks) > 1 and "fork" in mp.get_all_start_methods():
+        # fork only where it is safe and cheap: not after torch started its thread pools
+        # (possible when a caller imported it; `dbql report` itself never does).
+        can_fork = "fork" in mp.get_all_start_methods() and "torch" not in sys.modules
+        if jobs > 1 and len(tasks) > 1 and can_fork:
             with cf.ProcessPoolExecutor(min(jobs, len(tasks)), mp_context=mp.get_context("fork")) as pool:
                 results = list(pool.map(_draw, range(len(tasks))))
         else:

@@ -163,7 +163,7 @@ def discover(paths: Sequence[Path]) -> tuple[list[Path], list[Skipped]]:
     return sorted(set(runs)), skipped
 
 
-def _key(flat: dict[str, Any], cfg: dict[str, Any], name: str) -> Any:
+def _key(cfg: dict[str, Any], name: str) -> Any:
     """A run key from the config: ``env: {name: x}`` or ``env: x``."""
     value = cfg.get(name)
     if isinstance(value, dict):
@@ -292,12 +292,12 @@ def load(
             skipped.append(Skipped(str(run), f"unreadable config.yaml ({_first_line(exc)})"))
             continue
         flat = flatten(cfg)
-        env, agent = _key(flat, cfg, "env"), _key(flat, cfg, "agent")
+        env, agent = _key(cfg, "env"), _key(cfg, "agent")
         if env is None or agent is None:
             what = "env.name" if env is None else "agent.name"
             skipped.append(Skipped(str(run), f"config.yaml has no {what}"))
             continue
-        exploration = _key(flat, cfg, "exploration") or "none"
+        exploration = _key(cfg, "exploration") or "none"
         n = cfg.get("n", flat.get("agent.n", 1))
         seed = cfg.get("seed")
         try:
