@@ -113,6 +113,7 @@ def test_report_html_embeds_and_references_everything(report):
         assert f"tables/{table.name}" in page, table.name
     assert "dbql report " in page and "k = 100" in page and "H = 100" in page and "frac = 0.6667" in page
     assert "no config.yaml or episodes.csv" in page  # the skipped job
+    assert "could not be drawn" not in page
 
 
 def test_report_md_references_every_figure(report):
@@ -221,3 +222,16 @@ def test_report_does_not_import_torch(sweep, tmp_path):
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert res.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_runs_without_wall_time_get_no_time_figures(tmp_path):
+    write_run(tmp_path / "a", np.r_[np.full(50, -20.0), np.full(150, 100.0)])
+    b = write_run(tmp_path / "b", np.r_[np.full(50, -20.0), np.full(150, 100.0)], agent="dqn")
+    frame = pd.read_csv(b / "episodes.csv").drop(columns=["wall_time"])
+    frame.to_csv(b / "episodes.csv", index=False)
+    assert main(["report", str(tmp_path), "-q", "--figures", "training"]) == 0
+    assert sorted(p.name for p in (tmp_path / "report" / "figures").glob("*.png")) == [
+        "training-gridworld-episodes.png",
+        "training-gridworld-time.png",  # the run that has wall times
+    ]
+    assert "could not be drawn" not in (tmp_path / "report" / "report.md").read_text()

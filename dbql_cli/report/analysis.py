@@ -289,6 +289,8 @@ def _train_curves(rs: RunSet, p: Params) -> dict[str, TrainCurves]:
         seeds: dict[int, SeedTrain] = {}
         for seed, f in frame.groupby("seed", sort=True):
             wt = f["wall_time"].to_numpy(float) if has_time else None
+            if wt is not None and np.isnan(wt).any():
+                wt = None  # this run's episodes.csv has no wall_time column
             if wt is not None and not np.all(np.diff(wt) >= 0):
                 wt = np.maximum.accumulate(wt)  # a resumed run's clock must not go back
             r = f["return"].to_numpy(float)
