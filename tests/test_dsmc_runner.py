@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_dsmc_fixtures import make_run, random_checkpoint, read_csv, training_checkpoints
+from test_dsmc_fixtures import env_and_model, make_run, random_checkpoint, read_csv, training_checkpoints
 
 from dbql_cli.cli import main
 from dbql_cli.dsmc.runner import DsmcOptions, evaluate_checkpoint, parse_horizon, run_dsmc
@@ -153,7 +153,7 @@ def test_evaluate_checkpoint_for_the_training_hook(tmp_path):
     }
     run = make_run(tmp_path / "run", "cdrive2", ckpts, dsmc=dsmc)
     path = run / "checkpoints" / f"ckpt_{ckpts[1]['episode']:07d}.pt"
-    rows = evaluate_checkpoint(run, path)
+    rows = evaluate_checkpoint(run, path, model=env_and_model("cdrive2")[1])
     assert {(r["method"], r["horizon"]) for r in rows} == {
         (m, h) for m in ("exact", "smc") for h in ("10", "inf")
     }

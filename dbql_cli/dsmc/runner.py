@@ -308,9 +308,13 @@ def _policy_api() -> tuple[Callable[[Path], dict], Callable[[dict, Any], Callabl
 _MODELS: dict[str, Any] = {}
 
 
+def _model_key(env: EnvConfig) -> str:
+    return json.dumps(d.asdict(env), sort_keys=True, default=str)
+
+
 def _model(env: EnvConfig) -> Any:
     """The env's compiled model, built once per process (models are cached on disk too)."""
-    key = json.dumps(d.asdict(env), sort_keys=True, default=str)
+    key = _model_key(env)
     if key not in _MODELS:
         try:
             built = registry.build(env)
@@ -352,6 +356,36 @@ def _reference_rows(task: Task) -> list[dict[str, Any]]:
     return rows
 
 
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    try:
+        import torch
+    except ImportError:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def checkpoint_actions(
+    ckpt: Mapping[str, Any], model: Any, greedy_policy: Callable | None = None
+) -> np.ndarray:
+    """The greedy action of every decision state: one batched pass of the checkpoint's network.
+
+    Runs torch on one thread: the network is a small MLP, and extra intra-op threads
+    mostly wait on each other (measured on firewire's 290,017 states on a busy 2-core
+    machine: 0.13–0.25 s on one thread, 0.36–0.65 s on two).
+    """
+    if greedy_policy is None:
+        greedy_policy = _policy_api()[1]
+    with _torch_threads(1):
+        return policy_actions(model, greedy_policy(dict(ckpt), model))
+
+
 def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
     assert task.checkpoint is not None
     load_checkpoint, greedy_policy = _policy_api()
@@ -375,7 +409,7 @@ def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
         )
     started = time.perf_counter()
     try:
-        actions = policy_actions(model, greedy_policy(ckpt, model))
+        actions = checkpoint_actions(ckpt, model, greedy_policy)
     except DbqlError:
         raise
     except Exception as exc:
@@ -585,15 +619,21 @@ def evaluate_checkpoint(
     run_dir: str | Path,
     ckpt_path: str | Path,
     options: DsmcOptions | Mapping[str, Any] | None = None,
+    *,
+    model: Any | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluate one checkpoint in this process and merge the rows into ``dsmc.csv``.
 
     For the training loop's ``dsmc.every_checkpoint`` hook. ``options=None`` reads the
-    run's ``dsmc`` config section. Already evaluated (method, horizon) pairs are skipped
-    unless ``force``; the optimal reference rows are added if missing. Returns the new
-    rows (checkpoint rows only); raises :class:`DbqlError` with a one-line message.
+    run's ``dsmc`` config section. ``model``: the run's compiled model, if the caller has
+    it in memory (else it is loaded from the compile cache once per process). Already
+    evaluated (method, horizon) pairs are skipped unless ``force``; the optimal reference
+    rows are added if missing. Returns the new rows (checkpoint rows only); raises
+    :class:`DbqlError` with a one-line message.
     """
     run_dir, ckpt_path = Path(run_dir), Path(ckpt_path)
+    if model is not None and is_run(run_dir):
+        _MODELS[_model_key(run_env(run_dir))] = model
     if options is None:
         options = DsmcOptions.from_mapping(run_options(run_dir))
     elif not isinstance(options, DsmcOptions):

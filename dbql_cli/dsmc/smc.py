@@ -205,12 +205,18 @@ def smc(
     seed: int | np.random.SeedSequence | list[int] = 0,
     max_run_length: int = DEFAULT_MAX_RUN_LENGTH,
     batch_size: int = DEFAULT_BATCH_SIZE,
+    detect_stuck: bool = True,
 ) -> SmcResult:
     """GRP and expected return of ``policy`` within ``horizon`` decisions (None: unbounded).
 
     Fixed mode runs the Okamoto N for ``precision``; sequential mode stops at the first
     look of :class:`SequentialSchedule` where the intervals are within ±ε (sound by a
-    union bound over the looks; see :mod:`dbql_cli.dsmc.bounds`).
+    union bound over the looks; see :mod:`dbql_cli.dsmc.bounds`). With ``detect_stuck``
+    (and a policy known in every state) runs are stopped once they enter a state from
+    which they can never terminate (:func:`never_terminating`): within a horizon the
+    results are the same in distribution, only faster; unbounded, such runs count as
+    ending without goal or reward (which they do) instead of as capped runs of unknown
+    outcome.
     """
     started = time.perf_counter()
     if getattr(model, "backend", "compiled") != "compiled":
@@ -223,7 +229,7 @@ def smc(
     max_steps = horizon if horizon is not None else int(max_run_length)
     unknown = horizon is None
     rng = np.random.default_rng(seed)
-    stuck = never_terminating(model, table.table) if table.complete else None
+    stuck = never_terminating(model, table.table) if detect_stuck and table.complete else None
     sim = dict(stuck=stuck, stuck_is_cut_off=horizon is not None)
     stats = RunStats()
     if not sequential:
