@@ -160,3 +160,30 @@ def test_sampled_successors_follow_probabilities(name):
         observed = np.array([counts[n] for n in model.out_next[lo:hi]])
         expected = model.out_prob[lo:hi] * observed.sum()
         assert stats.chisquare(observed, expected).pvalue > 1e-4
+
+
+def test_mogym_sampler_is_biased_and_ours_is_not():
+    """momba 0.6.12's ``Distribution.pick`` draws ``randint(0, D)`` (both ends), so an
+    outcome of probability 0.9 listed first is drawn with 10/11 ≈ 0.909. MoGym's sampled
+    dynamics therefore differ from the model; ours follow it (documented in the README)."""
+    from fractions import Fraction
+
+    from momba.utils.distribution import Distribution
+
+    random.seed(5)
+    dist = Distribution({"a": Fraction(9, 10), "b": Fraction(1, 10)})
+    draws = 20000
+    freq = sum(dist.pick() == "a" for _ in range(draws)) / draws
+    assert freq == pytest.approx(10 / 11, abs=0.006)
+    assert abs(freq - 0.9) > 0.004
+    model = registry.load_model("cdrive2")
+    pair = int(
+        np.flatnonzero(np.isclose(model.out_prob[model.pair_ptr[:-1]], 0.9) & (np.diff(model.pair_ptr) == 2))[
+            0
+        ]
+    )
+    states = np.full(draws, model.pair_state[pair])
+    actions = np.full(draws, model.pair_action[pair])
+    nxt, _ = model.step(states, actions, np.random.default_rng(5))
+    ours = np.mean(nxt == model.out_next[model.pair_ptr[pair]])
+    assert ours == pytest.approx(0.9, abs=0.006)
