@@ -18,8 +18,9 @@ install: $(BIN)/python
 	# Benchmark models: downloaded where the network allows (found on DBQL_MODEL_PATH otherwise).
 	-$(BIN)/dbql models fetch || echo "dbql: could not download every benchmark model; using DBQL_MODEL_PATH=$(DBQL_MODEL_PATH)"
 
+# The main job: 5,000 episodes of 3-step DBQL_DP on Racetrack (< 1 min; 10 checkpoints).
 run: install
-	$(BIN)/dbql models info racetrack
+	$(BIN)/dbql run agent=dbql_dp n=3 env=racetrack train.episodes=5000
 
 test: install
 	$(BIN)/python -m pytest -n 2 tests

@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from . import config as schema
+from .envs import registry
 from .envs.config import EnvConfig
 from .errors import DbqlError
 from .paths import CONF_DIR
@@ -39,6 +40,7 @@ def to_config(cfg: DictConfig) -> schema.Config:
     except OmegaConfBaseException as exc:
         raise DbqlError(explain(exc)) from None
     assert isinstance(obj, schema.Config)
+    registry.validate(obj.env)  # the env group's own checks (names of modes, ranges)
     return obj
 
 

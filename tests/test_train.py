@@ -185,3 +185,43 @@ def test_sigkill_leaves_valid_files_and_resume_recovers(tmp_path):
     assert main(["run", "--resume", str(killed)]) == 0
     assert not list(killed.rglob(".*.tmp"))  # a killed writer's temporary files are cleaned up
     pd.testing.assert_frame_equal(episodes(tmp_path / "whole")[REPRODUCIBLE], episodes(killed)[REPRODUCIBLE])
+
+
+def test_optuna_sweeper_optimises_the_returned_objective(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
+    run(
+        "-m",
+        *FAST,
+        "train.episodes=30",
+        "hydra/sweeper=optuna",
+        "hydra.sweeper.n_trials=2",
+        "hydra.sweeper.direction=maximize",
+        "agent.lr=interval(0.001,0.01)",
+    )
+    sweep = next(tmp_path.glob("outputs/multirun/*/*"))
+    best = yaml.safe_load((sweep / "optimization_results.yaml").read_text())["best_value"]
+    objectives = [
+        json.loads((j / "summary.json").read_text())["objective"] for j in sweep.iterdir() if j.is_dir()
+    ]
+    assert len(objectives) == 2 and best == pytest.approx(max(objectives))
+
+
+def test_budgets_and_time_based_checkpoints(tmp_path):
+    run(*FAST, "train.episodes=null", "train.steps=100", "hydra.run.dir=steps")
+    df = episodes(tmp_path / "steps")
+    assert df["global_step"].iloc[-1] >= 100 > df["global_step"].iloc[-2]  # stops at an episode's end
+
+    run(*FAST, "train.episodes=null", "train.seconds=0.3", "hydra.run.dir=seconds")
+    df = episodes(tmp_path / "seconds")
+    assert df["wall_time"].iloc[-1] >= 0.3 > df["wall_time"].iloc[-2]
+
+    run(
+        *FAST,
+        "train.episodes=4",
+        "train.checkpoint_every_episodes=null",
+        "train.checkpoint_every_seconds=1e-9",
+        "hydra.run.dir=t",
+    )
+    assert sorted(p.name for p in (tmp_path / "t" / "checkpoints").iterdir()) == [
+        f"ckpt_000000{i}.pt" for i in range(1, 5)
+    ]
