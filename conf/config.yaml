@@ -28,3 +28,20 @@ hydra:
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
+  help:
+    app_name: dbql run
+    template: |-
+      dbql run: train an agent on a JANI model (thesis Alg. 1–3; see docs/run-directory.md)
+
+      Usage: dbql run [--resume RUN_DIR] [-m] [group=option ...] [key=value ...]
+        e.g.  dbql run agent=dbql_dp n=3 env=racetrack seed=1
+              dbql run -m env=cdrive,racetrack agent=dbql,dbql_dp seed=1,2,3 hydra/launcher=joblib
+              dbql run --resume outputs/runs/racetrack/dbql_dp-egreedy-n3/seed1/<timestamp> train.episodes=20000
+
+      == Config groups (schema/* hold the structured-config schemas, not choices) ==
+      $APP_CONFIG_GROUPS
+
+      == Config (defaults; types and ranges are checked at start-up) ==
+      $CONFIG
+
+      Hydra's own options: dbql run --hydra-help

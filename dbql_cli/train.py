@@ -482,6 +482,12 @@ class Trainer:
         self.progress.close()
         self.write_logs(status)
         summary = self.summary(status)
+        if status == "interrupted":
+            log.warning(
+                "interrupted after episode %d; continue with: dbql run --resume %s",
+                self.episode,
+                self.run_dir,
+            )
         log.info(
             "%s: %d episodes, %d steps, %.1f s, sma100 return %s",
             status,
