@@ -1,0 +1,17 @@
+"""The project's own JANI model generators: name → ``generate(options) -> JANI text``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from . import gridworld, racetrack
+
+Generator = Callable[[Mapping[str, Any]], str]
+
+GENERATORS: dict[str, Generator] = {
+    "racetrack": racetrack.generate,
+    "gridworld": gridworld.generate,
+}
+
+__all__ = ["GENERATORS", "Generator", "gridworld", "racetrack"]

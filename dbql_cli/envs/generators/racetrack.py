@@ -1,0 +1,518 @@
+"""Racetrack JANI models generated from ASCII tracks (spec §2, "Racetrack semantics").
+
+The game is the one of MoGym's ``racetrack_barto_sml.jani``: the car has a position
+(``car_x``, ``car_y``; ``y`` grows downwards, row 0 is the first track row) and a
+velocity (``car_dx``, ``car_dy``). In every decision the controlled automaton ``car``
+picks one of nine edges, the acceleration (ax, ay) ∈ {-1, 0, 1}² in the order
+(-1,-1), (-1,0), (-1,1), (0,-1), …, (1,1); with probability ``1 - noise`` it is applied,
+with probability ``noise`` the velocity stays. The velocity is clamped to
+±``max_speed``. The car then moves in n = max(|dx|, |dy|) unit ticks: tick k goes to
+``start + floor(k * (d / n) + 0.5)`` (per axis, the same real-valued expression as the
+MoGym file, so the same cells are visited). After each tick, a position off the map or
+on a wall cell is a crash (a dead end: terminal, bad) and a goal cell ends the episode
+(terminal, goal). After the last tick the observation is refreshed.
+
+Observation: 15 non-transient global variables, with the MoGym file's names and bounds:
+``car_dx``, ``car_dy``, ``car_x``, ``car_y``, ``dist_<dir>`` for the eight compass
+directions and ``goal_dist``, ``goal_dist_x``, ``goal_dist_y``. As in the MoGym file,
+``dist_<dir>`` is the smallest k ≥ 0 such that the cell k steps from the car in that
+direction is a wall or off the map (so it counts the car's own cell: a car next to a
+wall has distance 1), and ``goal_dist`` is the Manhattan distance to the nearest goal
+cell with ``goal_dist_x = gx - car_x``, ``goal_dist_y = gy - car_y`` (ties: first goal
+cell in row-major order; the MoGym file orders its goal cells arbitrarily, which does not
+matter on barto-small, where the nearest goal cell is always unique). In a crash or goal
+state the position is the cell of the final tick and the other features are those of
+the decision state the move started from (they are refreshed only after a complete
+move) — again as in the MoGym file.
+
+Design for fast compilation: the MoGym file computes the distance features with a
+second automaton that walks outwards cell by cell (up to ~38 extra uncontrolled steps per
+decision) and checks every tick in a separate step. Here the generator precomputes the
+per-cell features and cell kinds into constant lookup expressions (balanced ``ite``
+trees on the position; plain JANI, which Storm parses too — array constants are not
+JANI, and transient lookup arrays, as in the MoGym file, make momba several times
+slower), and one uncontrolled step does a tick including its crash/goal check, so a move
+of n ticks has n intermediate states: barto-small compiles in ~3-4 s instead of ~19 s.
+The automaton ``environment`` keeps the MoGym file's local variables ``start_x``,
+``start_y`` (position before the move) and ``counter`` (ticks done): they make terminal
+states distinct per (start cell, velocity), and they make a decision state right after
+the start-cell draw (locals still 0) distinct from the same position reached with
+velocity 0 — which is exactly how the MoGym file's states are counted, so the
+decision-state counts agree (17,209 on barto-small with ``start: any_road``).
+
+Start cells — the one real difference to the MoGym file: the spec (and Barto et al.)
+start the car on a start cell ``s``, drawn uniformly; the MoGym file
+``racetrack_barto_sml.jani`` draws its start uniformly from *every* non-wall, non-goal
+cell (233 = 229 road + 4 start cells on barto-small). The default ``start: start_cells``
+follows the spec; ``start: any_road`` reproduces the MoGym file (same decision states,
+same transition probabilities, same optimal values).
+
+Options (all optional): ``track`` (path of a ``.track`` file, or the name of a bundled
+track in ``models/tracks``; default ``barto-small``), ``noise`` (probability that the
+acceleration fails, default 0.1), ``max_speed`` (velocity clamp, default 50 as in the
+MoGym file), ``start`` (``start_cells`` | ``any_road``).
+
+Track format: optional ``#`` comment lines and blank lines, a header ``dim: <rows>
+<cols>``, then ``rows`` lines of ``cols`` characters ``x`` (wall), ``.`` (road),
+``s`` (start), ``g`` (goal).
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import json
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ...errors import DbqlError
+
+TRACK_DIR = Path(__file__).resolve().parents[3] / "models" / "tracks"
+DEFAULT_TRACK = "barto-small"
+
+DEFAULTS: dict[str, Any] = {
+    "track": None,
+    "noise": 0.1,
+    "max_speed": 50,
+    "start": "start_cells",
+}
+START_MODES = ("start_cells", "any_road")
+
+# Directions of the distance features: name → (dx, dy); north is row - 1.
+DIRECTIONS: dict[str, tuple[int, int]] = {
+    "north": (0, -1),
+    "north_east": (1, -1),
+    "east": (1, 0),
+    "south_east": (1, 1),
+    "south": (0, 1),
+    "south_west": (-1, 1),
+    "west": (-1, 0),
+    "north_west": (-1, -1),
+}
+ACCELERATIONS = [(ax, ay) for ax in (-1, 0, 1) for ay in (-1, 0, 1)]
+
+
+# -- tracks -------------------------------------------------------------------------------
+
+
+@d.dataclass(frozen=True)
+class Track:
+    """A parsed ASCII track; ``rows[y][x]`` is one of ``x . s g``."""
+
+    rows: tuple[str, ...]
+    name: str = "track"
+
+    @property
+    def height(self) -> int:
+        return len(self.rows)
+
+    @property
+    def width(self) -> int:
+        return len(self.rows[0])
+
+    def cells(self, chars: str) -> list[tuple[int, int]]:
+        """(x, y) of the cells with one of ``chars``, in row-major order."""
+        return [(x, y) for y, row in enumerate(self.rows) for x, c in enumerate(row) if c in chars]
+
+    def blocked(self, x: int, y: int) -> bool:
+        return not (0 <= x < self.width and 0 <= y < self.height) or self.rows[y][x] == "x"
+
+
+_HEADER = re.compile(r"dim:\s*(\d+)\s+(\d+)\s*")
+
+
+def parse_track(text: str, source: str = "track") -> Track:
+    """Parse the ASCII track format; malformed input raises a one-line :class:`DbqlError`."""
+    lines = [
+        (no, line.rstrip())
+        for no, line in enumerate(text.splitlines(), start=1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
+    if not lines:
+        raise DbqlError(f"{source}: empty track (expected a header 'dim: <rows> <cols>')")
+    no, header = lines[0]
+    match = _HEADER.fullmatch(header.strip())
+    if match is None:
+        raise DbqlError(f"{source}:{no}: bad header {header.strip()!r}; expected 'dim: <rows> <cols>'")
+    height, width = int(match[1]), int(match[2])
+    if height < 1 or width < 1:
+        raise DbqlError(f"{source}:{no}: the track must have at least one row and one column")
+    body = lines[1:]
+    if len(body) != height:
+        raise DbqlError(f"{source}: the header says {height} rows, the track has {len(body)}")
+    for no, row in body:
+        if len(row) != width:
+            raise DbqlError(f"{source}:{no}: row has {len(row)} cells, the header says {width} columns")
+        bad = sorted(set(row) - set("x.sg"))
+        if bad:
+            raise DbqlError(
+                f"{source}:{no}: unknown cell character {bad[0]!r} (allowed: x wall, . road, s start, g goal)"
+            )
+    track = Track(rows=tuple(row for _, row in body), name=source)
+    if not track.cells("s"):
+        raise DbqlError(f"{source}: the track has no start cell 's'")
+    if not track.cells("g"):
+        raise DbqlError(f"{source}: the track has no goal cell 'g'")
+    return track
+
+
+def resolve_track_path(track: Any) -> Path:
+    """A track option as a file: a path, or the name of a bundled track."""
+    if track is None:
+        return TRACK_DIR / f"{DEFAULT_TRACK}.track"
+    path = Path(str(track)).expanduser()
+    if not path.exists() and path.parent == Path("."):
+        bundled = TRACK_DIR / (path.name if path.suffix else f"{path.name}.track")
+        if bundled.exists():
+            return bundled
+    return path
+
+
+def load_track(track: Any = None) -> Track:
+    path = resolve_track_path(track)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise DbqlError(f"cannot read track file {path}: {reason}") from None
+    # Named by the file's stem: the JANI text does not depend on where the track lives.
+    return d.replace(parse_track(text, source=str(path)), name=path.stem)
+
+
+# -- precomputed features -----------------------------------------------------------------
+
+
+def wall_distance(track: Track, x: int, y: int, direction: tuple[int, int]) -> int:
+    """Smallest k ≥ 0 such that the cell k steps away is a wall or off the map."""
+    k = 0
+    while not track.blocked(x + k * direction[0], y + k * direction[1]):
+        k += 1
+    return k
+
+
+def goal_vector(track: Track, x: int, y: int) -> tuple[int, int, int]:
+    """(Manhattan distance, gx - x, gy - y) of the nearest goal cell (first in row-major)."""
+    best: tuple[int, int, int] | None = None
+    for gx, gy in track.cells("g"):
+        dist = abs(gx - x) + abs(gy - y)
+        if best is None or dist < best[0]:
+            best = (dist, gx - x, gy - y)
+    assert best is not None
+    return best
+
+
+def cell_features(track: Track, x: int, y: int) -> dict[str, int]:
+    """The non-kinematic observation variables of a car at (x, y)."""
+    feats = {f"dist_{name}": wall_distance(track, x, y, vec) for name, vec in DIRECTIONS.items()}
+    feats["goal_dist"], feats["goal_dist_x"], feats["goal_dist_y"] = goal_vector(track, x, y)
+    return feats
+
+
+# -- JANI expression helpers --------------------------------------------------------------
+
+
+def _op(op: str, left: Any, right: Any) -> dict[str, Any]:
+    return {"op": op, "left": left, "right": right}
+
+
+def _add(a: Any, b: Any) -> dict[str, Any]:
+    return _op("+", a, b)
+
+
+def _and(*parts: Any) -> Any:
+    out = parts[0]
+    for p in parts[1:]:
+        out = _op("∧", out, p)
+    return out
+
+
+def _or(*parts: Any) -> Any:
+    out = parts[0]
+    for p in parts[1:]:
+        out = _op("∨", out, p)
+    return out
+
+
+def _not(e: Any) -> dict[str, Any]:
+    return {"op": "¬", "exp": e}
+
+
+def _ite(c: Any, t: Any, e: Any) -> dict[str, Any]:
+    return {"op": "ite", "if": c, "then": t, "else": e}
+
+
+def _bounded(low: int, high: int) -> dict[str, Any]:
+    return {"kind": "bounded", "base": "int", "lower-bound": low, "upper-bound": high}
+
+
+Grid = list[list[Any]]  # grid[y][x]: a value, or None where it does not matter
+
+
+class _Expr:
+    """Expressions over a track: lookups of per-cell values as decision trees.
+
+    A lookup is a balanced ``ite`` tree on y, then on x, whose leaves are constants;
+    ranges of cells with one value (ignoring "don't care" cells) become one leaf. Plain
+    JANI (no array constants), which momba evaluates in a few comparisons and Storm
+    can parse.
+    """
+
+    def __init__(self, track: Track) -> None:
+        self.track = track
+
+    def off_map(self, x: Any, y: Any) -> Any:
+        return _or(_op("<", x, 0), _op("≥", x, "WIDTH"), _op("<", y, 0), _op("≥", y, "HEIGHT"))
+
+    def lookup(self, grid: Grid, x: Any, y: Any, default: Any = 0) -> Any:
+        """The value of ``grid`` at (x, y), for (x, y) on the map."""
+
+        def values(y0: int, y1: int, x0: int, x1: int) -> set[Any]:
+            return {v for row in grid[y0:y1] for v in row[x0:x1] if v is not None}
+
+        def columns(row: int, x0: int, x1: int) -> Any:
+            found = values(row, row + 1, x0, x1)
+            if len(found) <= 1:
+                return found.pop() if found else default
+            mid = (x0 + x1) // 2
+            return _ite(_op("<", x, mid), columns(row, x0, mid), columns(row, mid, x1))
+
+        def rows(y0: int, y1: int) -> Any:
+            found = values(y0, y1, 0, self.track.width)
+            if len(found) <= 1:
+                return found.pop() if found else default
+            if y1 - y0 == 1:
+                return columns(y0, 0, self.track.width)
+            mid = (y0 + y1) // 2
+            return _ite(_op("<", y, mid), rows(y0, mid), rows(mid, y1))
+
+        return rows(0, self.track.height)
+
+    def cells_in(self, chars: str, x: Any, y: Any, *, off_map: bool) -> Any:
+        """Whether (x, y) is a cell with one of ``chars`` (``off_map`` off the map)."""
+        grid = [[c in chars for c in row] for row in self.track.rows]
+        return _ite(self.off_map(x, y), off_map, self.lookup(grid, x, y))
+
+    def stops(self, x: Any, y: Any) -> Any:
+        """Entering (x, y) ends the episode: off the map, a wall or a goal cell."""
+        return self.cells_in("xg", x, y, off_map=True)
+
+    def crashed(self, x: Any, y: Any) -> Any:
+        return self.cells_in("x", x, y, off_map=True)
+
+    def at_goal(self, x: Any, y: Any) -> Any:
+        return self.cells_in("g", x, y, off_map=False)
+
+
+# -- the model ----------------------------------------------------------------------------
+
+
+def _options(options: Mapping[str, Any]) -> dict[str, Any]:
+    unknown = sorted(set(options) - set(DEFAULTS))
+    if unknown:
+        raise DbqlError(f"unknown racetrack option(s) {', '.join(unknown)}; allowed: {', '.join(DEFAULTS)}")
+    opts = {**DEFAULTS, **{k: v for k, v in options.items() if v is not None}}
+    try:
+        noise = float(opts["noise"])
+    except (TypeError, ValueError):
+        raise DbqlError(f"racetrack noise must be a number, got {opts['noise']!r}") from None
+    if not 0.0 <= noise <= 1.0:
+        raise DbqlError(f"racetrack noise must be a probability in [0, 1], got {noise}")
+    max_speed = opts["max_speed"]
+    if isinstance(max_speed, bool) or not isinstance(max_speed, int) or max_speed < 1:
+        raise DbqlError(f"racetrack max_speed must be a positive integer, got {max_speed!r}")
+    if opts["start"] not in START_MODES:
+        raise DbqlError(f"racetrack start must be one of {', '.join(START_MODES)}, got {opts['start']!r}")
+    return {**opts, "noise": noise}
+
+
+def build_model(
+    track: Track, *, noise: float = 0.1, max_speed: int = 50, start: str = "start_cells"
+) -> dict[str, Any]:
+    """The racetrack JANI model of ``track`` as a JSON-able dict."""
+    W, H = track.width, track.height
+    ex = _Expr(track)
+    # Bounds as in the MoGym file (barto-small: velocity ±36, dist 0..38, goal_dist 0..49).
+    vmax = min(max_speed, max(W, H) + 1)  # a move of k cells fits on the map: |v| ≤ max(W, H)
+    dist_max = max(W, H) + 3
+    starts = track.cells("s") if start == "start_cells" else track.cells(".s")
+    features = {(x, y): cell_features(track, x, y) for x, y in track.cells(".s")}
+    feature_names = [f"dist_{n}" for n in DIRECTIONS] + ["goal_dist", "goal_dist_x", "goal_dist_y"]
+
+    def grid(name: str) -> Grid:
+        return [[features[(x, y)][name] if (x, y) in features else None for x in range(W)] for y in range(H)]
+
+    x0, y0 = starts[0]
+    variables: list[dict[str, Any]] = [
+        {"name": "car_dx", "type": _bounded(-vmax, vmax), "initial-value": 0},
+        {"name": "car_dy", "type": _bounded(-vmax, vmax), "initial-value": 0},
+        # Initially on a free cell, so that the state before the start draw is not "bad".
+        {"name": "car_x", "type": _bounded(-1, W), "initial-value": x0},
+        {"name": "car_y", "type": _bounded(-1, H), "initial-value": y0},
+    ]
+    bounds = {"goal_dist": (0, W + H + 2), "goal_dist_x": (-W - 1, W + 1), "goal_dist_y": (-H - 1, H + 1)}
+    for name in feature_names:
+        low, high = bounds.get(name, (0, dist_max))
+        variables.append({"name": name, "type": _bounded(low, high), "initial-value": 0})
+
+    def clamp(v: str, a: int) -> Any:
+        return {
+            "op": "max",
+            "left": {"op": "min", "left": _add(v, a), "right": max_speed},
+            "right": -max_speed,
+        }
+
+    def accelerate(ax: int, ay: int) -> dict[str, Any]:
+        applied = [
+            {"ref": "car_dx", "value": clamp("car_dx", ax)},
+            {"ref": "car_dy", "value": clamp("car_dy", ay)},
+        ]
+        destinations = [
+            {"location": "drive", "probability": {"exp": 1.0 - noise}, "assignments": applied},
+            {"location": "drive", "probability": {"exp": noise}, "assignments": []},
+        ]
+        if (ax, ay) == (0, 0) or noise == 0.0:  # one outcome (no zero-probability ones)
+            destinations = [{"location": "drive", "assignments": applied}]
+        elif noise == 1.0:
+            destinations = [{"location": "drive", "assignments": []}]
+        return {"location": "drive", "action": "accelerate", "destinations": destinations}
+
+    car = {
+        "name": "car",
+        "locations": [{"name": "drive"}],
+        "initial-locations": ["drive"],
+        "edges": [accelerate(ax, ay) for ax, ay in ACCELERATIONS],
+    }
+
+    # One tick of the move: tick k = counter + 1 of n = max(|dx|, |dy|).
+    n = {"op": "max", "left": {"op": "abs", "exp": "car_dx"}, "right": {"op": "abs", "exp": "car_dy"}}
+    tick = _add("counter", 1)
+
+    # momba evaluates every operand of a guard (no short-circuit): divide by max(n, 1),
+    # which equals n whenever a tick happens, so that a stopped car gives no 0/0.
+    safe_n = {"op": "max", "left": n, "right": 1}
+
+    def along(origin: str, v: str) -> Any:
+        return _add(origin, {"op": "floor", "exp": _add(_op("*", tick, _op("/", v, safe_n)), 0.5)})
+
+    nx, ny = along("start_x", "car_dx"), along("start_y", "car_dy")
+    # The last tick ends exactly at start + velocity.
+    fx, fy = _add("start_x", "car_dx"), _add("start_y", "car_dy")
+    move_assignments = [
+        {"ref": "counter", "value": tick},
+        {"ref": "car_x", "value": nx},
+        {"ref": "car_y", "value": ny},
+    ]
+    arrive_assignments = [
+        {"ref": "counter", "value": tick},
+        {"ref": "car_x", "value": fx},
+        {"ref": "car_y", "value": fy},
+    ] + [{"ref": name, "value": ex.lookup(grid(name), fx, fy)} for name in feature_names]
+
+    def place(x: int, y: int) -> dict[str, Any]:
+        assigns = [{"ref": "car_x", "value": x}, {"ref": "car_y", "value": y}]
+        assigns += [{"ref": k, "value": v} for k, v in features[(x, y)].items()]
+        return {
+            "location": "wait_for_car",
+            "probability": {"exp": _op("/", 1, len(starts))},
+            "assignments": assigns,
+        }
+
+    def edge(location: str, guard: Any, target: str, assignments: list[Any]) -> dict[str, Any]:
+        return {
+            "location": location,
+            "guard": {"exp": guard},
+            "destinations": [{"location": target, "assignments": assignments}],
+        }
+
+    environment = {
+        "name": "environment",
+        "variables": [
+            {"name": "start_x", "type": _bounded(-1, W), "initial-value": 0},
+            {"name": "start_y", "type": _bounded(-1, H), "initial-value": 0},
+            {"name": "counter", "type": _bounded(0, vmax), "initial-value": 0},
+        ],
+        "locations": [{"name": n} for n in ("initial", "wait_for_car", "move", "stopped")],
+        "initial-locations": ["initial"],
+        "edges": [
+            # The start cell: uniform, as the first (uncontrolled) step.
+            {"location": "initial", "destinations": [place(x, y) for x, y in starts]},
+            {
+                "location": "wait_for_car",
+                "action": "accelerate",
+                "destinations": [
+                    {
+                        "location": "move",
+                        "assignments": [
+                            {"ref": "counter", "value": 0},
+                            {"ref": "start_x", "value": "car_x"},
+                            {"ref": "start_y", "value": "car_y"},
+                        ],
+                    }
+                ],
+            },
+            # Velocity 0: the car stays, nothing to recompute.
+            edge("move", _op("=", n, 0), "wait_for_car", []),
+            # A tick into a wall, off the map or onto a goal: the episode ends there.
+            edge("move", _and(_op("<", "counter", n), ex.stops(nx, ny)), "stopped", move_assignments),
+            # An intermediate tick on free road.
+            edge(
+                "move",
+                _and(_op("<", tick, n), _not(ex.stops(nx, ny))),
+                "move",
+                move_assignments,
+            ),
+            # The last tick on free road: a new decision state with fresh features.
+            edge(
+                "move",
+                _and(_op("=", tick, n), _not(ex.stops(fx, fy))),
+                "wait_for_car",
+                arrive_assignments,
+            ),
+        ],
+    }
+
+    goal = ex.at_goal("car_x", "car_y")
+    safe = _not(ex.crashed("car_x", "car_y"))
+    return {
+        "jani-version": 1,
+        "name": f"racetrack {track.name}",
+        "type": "mdp",
+        "features": ["derived-operators"],
+        "metadata": {
+            "description": (
+                f"Racetrack on {track.name} ({H}x{W}), noise={noise}, max_speed={max_speed}, "
+                f"start={start}; generated by dbql"
+            )
+        },
+        "actions": [{"name": "accelerate"}],
+        "constants": [
+            {"name": "WIDTH", "type": "int", "value": W},
+            {"name": "HEIGHT", "type": "int", "value": H},
+        ],
+        "variables": variables,
+        "properties": [
+            {
+                "name": "goal",
+                "expression": {
+                    "op": "filter",
+                    "fun": "max",
+                    "values": {"op": "Pmax", "exp": {"op": "U", "left": safe, "right": goal}},
+                    "states": {"op": "initial"},
+                },
+            }
+        ],
+        "automata": [car, environment],
+        "system": {
+            "elements": [{"automaton": "car"}, {"automaton": "environment"}],
+            "syncs": [{"synchronise": ["accelerate", "accelerate"], "result": "accelerate"}],
+        },
+    }
+
+
+def generate(options: Mapping[str, Any] | None = None) -> str:
+    """JANI text of a racetrack model (options: track, noise, max_speed, start)."""
+    opts = _options(dict(options or {}))
+    track = load_track(opts["track"])
+    model = build_model(track, noise=opts["noise"], max_speed=opts["max_speed"], start=opts["start"])
+    return json.dumps(model, ensure_ascii=False, separators=(",", ":"))
