@@ -112,6 +112,7 @@ def test_checksum_mismatch_of_a_downloaded_model(capsys, monkeypatch, tmp_path):
 
 def test_fetch_without_network_fails_cleanly(capsys, monkeypatch, tmp_path):
     monkeypatch.setenv("DBQL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("DBQL_MODEL_PATH", "")  # not already available locally
     cfg = registry.env_config("cdrive2", url="http://127.0.0.1:9/cdrive.2.jani")
     with pytest.raises(registry.DbqlError, match="cannot download"):
         registry.fetch(cfg, timeout=2)
@@ -119,15 +120,23 @@ def test_fetch_without_network_fails_cleanly(capsys, monkeypatch, tmp_path):
 
 
 def test_fetch_rejects_wrong_checksum(monkeypatch, tmp_path):
-    monkeypatch.setenv("DBQL_CACHE_DIR", str(tmp_path / "cache"))
     src = tmp_path / "cdrive.2.jani"
     shutil.copy(model_file("cdrive.2.jani"), src)
+    monkeypatch.setenv("DBQL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("DBQL_MODEL_PATH", "")
     cfg = registry.env_config("cdrive2", url=src.as_uri(), sha256="0" * 64)
     with pytest.raises(registry.DbqlError, match="checksum mismatch"):
         registry.fetch(cfg)
     assert not (tmp_path / "cache" / "models" / "cdrive.2.jani").exists()
     good = registry.fetch(registry.env_config("cdrive2", url=src.as_uri()))
+    assert good == tmp_path / "cache" / "models" / "cdrive.2.jani"
     assert good.read_bytes() == src.read_bytes()
+
+
+def test_fetch_skips_a_model_already_on_the_search_path(monkeypatch, tmp_path):
+    monkeypatch.setenv("DBQL_CACHE_DIR", str(tmp_path))
+    found = registry.fetch(registry.env_config("cdrive2", url="http://127.0.0.1:9/unreachable"))
+    assert found == model_file("cdrive.2.jani")
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garbage", "wrong_key"])
