@@ -19,6 +19,16 @@ train:
   resume: false
   objective: sma100_return
 
+dsmc:                 # options of `dbql dsmc` for this run (see dbql dsmc --help)
+  every_checkpoint: false   # true: evaluate each checkpoint during training (time excluded from wall_time)
+  method: both              # exact | smc | both
+  eps_grp: 0.01
+  eps_return: 1.0
+  delta: 0.05
+  horizons: null            # e.g. [100, inf]; null: the step limit T and unbounded
+  sequential: false
+  seed: 0
+
 hydra:
   job:
     name: dbql

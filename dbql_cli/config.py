@@ -210,6 +210,24 @@ class TrainConfig:
 
 
 @d.dataclass
+class DsmcConfig:
+    """DSMC options stored with the run (``dbql dsmc`` reads them) and, with
+    ``every_checkpoint``, evaluation of each checkpoint during training (for sweeps)."""
+
+    every_checkpoint: bool = False
+    method: str = field("both", one_of("exact", "smc", "both"))
+    eps_grp: float = field(0.01, POSITIVE)
+    eps_return: float | None = field(1.0, POSITIVE)
+    delta: float = field(0.05, Rule(lambda v: 0.0 < v < 1.0, "a number in (0, 1)"))
+    horizons: list[Any] | None = None  # ints or "inf"; None: the step limit T and unbounded
+    sequential: bool = False
+    seed: int = field(0, at_least(0))
+
+    def __post_init__(self) -> None:
+        check(self, "dsmc")
+
+
+@d.dataclass
 class Config:
     env: EnvConfig = MISSING
     agent: AgentConfig = MISSING
@@ -217,6 +235,7 @@ class Config:
     n: int = field(1, at_least(1))
     seed: int = field(1, at_least(0))
     train: TrainConfig = d.field(default_factory=TrainConfig)
+    dsmc: DsmcConfig = d.field(default_factory=DsmcConfig)
 
     def __post_init__(self) -> None:
         check(self, "")

@@ -17,6 +17,7 @@ exactly (networks, optimizer, replay buffer, ε, RNG states, logged rows).
 from __future__ import annotations
 
 import contextlib
+import dataclasses as d
 import io
 import json
 import logging
@@ -345,6 +346,19 @@ class Trainer:
         torch.save(snapshot, buffer)
         atomic_write_bytes(self.run_dir / SNAPSHOT, buffer.getvalue())
         self.last_checkpoint_wall = wall
+        if self.cfg.dsmc.every_checkpoint:
+            self.evaluate(self.run_dir / "checkpoints" / name)
+
+    def evaluate(self, ckpt_path: Path) -> None:
+        """DSMC of a fresh checkpoint (``dsmc.every_checkpoint``); its time is not training
+        time, so it is taken out of the run's wall clock."""
+        from .dsmc.runner import evaluate_checkpoint
+
+        started = time.perf_counter()
+        self.write_logs("running")  # dsmc reads the run directory
+        options = d.asdict(self.cfg.dsmc)
+        evaluate_checkpoint(self.run_dir, ckpt_path, options, model=self.model)
+        self.wall_offset -= time.perf_counter() - started
 
     def resume(self) -> bool:
         """Continue from ``resume/state.pt`` if there is one; False for a fresh run."""
