@@ -35,7 +35,7 @@ def test_every_checkpoint_is_evaluated_during_training(tmp_path, capsys):
         assert row.wall_time == pytest.approx(episodes.wall_time[row.episode], abs=1e-3)
     before = (run_dir / "dsmc.csv").read_text()
     capsys.readouterr()
-    assert main(["dsmc", str(run_dir), "--no-progress"]) == 0
+    assert main(["dsmc", str(run_dir), "--horizon", "20", "--no-progress"]) == 0
     assert (run_dir / "dsmc.csv").read_text() == before  # nothing new to evaluate
 
 
