@@ -23,7 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
     __import__("dbql_cli.dsmc.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql dsmc
     __import__("dbql_cli.report.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql report
     # `dbql run` goes to its Hydra app before argparse (see main); listed here for --help.
-    sub.add_parser("run", help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False)
+    sub.add_parser(
+        "run", help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False
+    )
     return parser
 
 

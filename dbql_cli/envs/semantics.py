@@ -109,7 +109,9 @@ class StateKeyer:
 
     def __call__(self, raw: Any) -> StateKey:
         values = tuple(_freeze(raw.get_global_value(v)) for v in self.variables)
-        return values + tuple(names[raw.get_location_of(n)] for n, names in zip(self.instances, self.locations))
+        return values + tuple(
+            names[raw.get_location_of(n)] for n, names in zip(self.instances, self.locations)
+        )
 
 
 class MombaSemantics:
