@@ -503,11 +503,12 @@ class Trainer:
                 self.run_dir,
             )
         log.info(
-            "%s: %d episodes, %d steps, %.1f s, sma100 return %s",
+            "%s: %d episodes, %d steps, %.1f s, sma100 return %s; run directory %s",
             status,
             self.episode,
             self.global_step,
             summary["wall_time"],
             "n/a" if summary["sma100_return"] is None else f"{summary['sma100_return']:.2f}",
+            self.run_dir,
         )
         return summary
