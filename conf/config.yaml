@@ -19,7 +19,7 @@ train:
   resume: false
   objective: sma100_return
 
-dsmc:                 # options of `dbql dsmc` for this run (see dbql dsmc --help)
+dsmc:                 # evaluation during training (options as in `dbql dsmc --help`)
   every_checkpoint: false   # true: evaluate each checkpoint during training (time excluded from wall_time)
   method: both              # exact | smc | both
   eps_grp: 0.01

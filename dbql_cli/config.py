@@ -211,8 +211,8 @@ class TrainConfig:
 
 @d.dataclass
 class DsmcConfig:
-    """DSMC options stored with the run (``dbql dsmc`` reads them) and, with
-    ``every_checkpoint``, evaluation of each checkpoint during training (for sweeps)."""
+    """With ``every_checkpoint``: evaluate each checkpoint during training (for sweeps),
+    with these options (the defaults of ``dbql dsmc``; its own flags apply to later calls)."""
 
     every_checkpoint: bool = False
     method: str = field("both", one_of("exact", "smc", "both"))
