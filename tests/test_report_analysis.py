@@ -169,6 +169,23 @@ def test_learned_classification_and_threshold_on_known_returns(tmp_path):
     assert pd.isna(lt.loc["dqn", "episodes_to_threshold"])
 
 
+def test_a_lucky_first_episode_is_not_the_best_sma_nor_reaching_the_threshold(tmp_path):
+    # Episode 1 reaches the goal (SMA 100 over one return); then nothing until episode 501.
+    returns = step(1000, 500)
+    returns[0] = 100.0
+    write_run(tmp_path / "a", returns)
+    a = analysis.analyse(load.load([tmp_path]))
+    lt = a.learning.set_index("agent")
+    assert a.train_threshold["gridworld"] == pytest.approx(90.0)  # from the settled curve
+    assert lt.loc["dbql", "best_sma"] == pytest.approx(100.0)
+    assert lt.loc["dbql", "episodes_to_threshold"] == 592  # not 1
+    assert lt.loc["dbql", "seconds_to_threshold"] == pytest.approx(5.92, abs=0.03)
+    write_run(tmp_path / "b", np.r_[100.0, np.full(999, -20.0)], agent="dqn")
+    lt = analysis.analyse(load.load([tmp_path])).learning.set_index("agent")
+    assert lt.loc["dqn", "best_sma"] == pytest.approx(-18.8)  # episode 100: (100 - 99·20) / 100
+    assert pd.isna(lt.loc["dqn", "episodes_to_threshold"])
+
+
 def test_fewer_episodes_than_the_window(tmp_path):
     write_run(tmp_path / "r", [-20.0, 100.0, 100.0, 100.0])
     a = analysis.analyse(load.load([tmp_path]))

@@ -127,6 +127,14 @@ def is_learned(
     return span == 0 or (x[-1] - start) >= min_tail * span
 
 
+def settled(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """The part of an SMA curve whose window is full (episode >= k), if it has one: the
+    first points average only a few returns (one return of 100 is an SMA of 100), so
+    best values and threshold crossings are read from the rest."""
+    full = np.asarray(x) >= window
+    return (x[full], y[full]) if full.any() else (x, y)
+
+
 def first_reach(x: np.ndarray, y: np.ndarray, threshold: float) -> float | None:
     """The first x at which ``y >= threshold``; None if never."""
     hits = np.flatnonzero(np.asarray(y, dtype=float) >= threshold)
@@ -437,6 +445,16 @@ def _optimal(rs: RunSet, horizon: dict[str, str]) -> dict[str, dict[str, float]]
 # ---------------------------------------------------------------------------- tables
 
 
+def _time_of_episode(tc: TrainCurves, episode: float) -> float:
+    """The latest wall time (over seeds) at which ``episode`` was reached."""
+    times = [
+        float(s.wall_time[np.searchsorted(s.episode, episode)])
+        for s in tc.seeds.values()
+        if s.wall_time is not None and len(s.episode) and episode <= s.episode[-1]
+    ]
+    return max(times, default=-math.inf)
+
+
 def _learning_table(a: Analysis) -> pd.DataFrame:
     p = a.params
     rows = []
@@ -453,12 +471,16 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
                 for s in tc.seeds.values()
             )
             row["final_sma"] = float(y[-1]) if len(y) else math.nan
-            row["best_sma"] = float(np.max(y)) if len(y) else math.nan
+            sx, sy = settled(x, y, p.sma_window)
+            row["best_sma"] = float(np.max(sy)) if len(sy) else math.nan
             thr = a.train_threshold.get(c["env"])
-            row["episodes_to_threshold"] = first_reach(x, y, thr) if thr is not None and len(x) else None
-            if "time" in tc.mean and thr is not None:
+            row["episodes_to_threshold"] = first_reach(sx, sy, thr) if thr is not None and len(sx) else None
+            if "time" in tc.mean and thr is not None and len(sx):
+                # The wall-time curve from the time the episode curve settles.
                 tx, ty = tc.mean["time"]
-                row["seconds_to_threshold"] = first_reach(tx, ty, thr) if len(tx) else None
+                t0 = _time_of_episode(tc, float(sx[0]))
+                keep = tx >= t0
+                row["seconds_to_threshold"] = first_reach(tx[keep], ty[keep], thr) if keep.any() else None
             else:
                 row["seconds_to_threshold"] = None
         dc = a.dsmc.get(g, {})
@@ -662,7 +684,7 @@ def analyse(rs: RunSet, params: Params | None = None) -> Analysis:
     for env, f in configs.groupby("env"):
         best = max(
             (
-                float(np.max(train[g].mean["episodes"][1]))
+                float(np.max(settled(*train[g].mean["episodes"], p.sma_window)[1]))
                 for g in f["group"]
                 if len(train[g].mean["episodes"][1])
             ),
