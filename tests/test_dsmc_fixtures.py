@@ -9,7 +9,6 @@ agreement tests GRPs across [0, 1] instead of the 0 of nearly every random netwo
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses as d
 import functools
@@ -21,20 +20,10 @@ import yaml
 
 from dbql_cli.agents.networks import build_network, network_spec
 from dbql_cli.agents.policy import make_checkpoint, save_checkpoint
+from dbql_cli.dsmc.runner import torch_threads
 from dbql_cli.envs.model import CompiledModel
 from dbql_cli.envs.optimal import entry_values, pair_values
 from dbql_cli.envs.registry import build, env_config
-
-
-@contextlib.contextmanager
-def torch_threads(n: int = 1):
-    # Tiny networks: thread start-up dominates, and on a busy 2-core box extra threads thrash.
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
 
 
 @functools.cache

@@ -53,14 +53,19 @@ def numpy_value_function(net: torch.nn.Module, model) -> ValueFn:
 # -- reductions over the CSR groups of Successors --------------------------------------
 
 
+def _group_starts(group: np.ndarray, num_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """(non-empty groups, start of each of them) of a sorted group index array."""
+    counts = np.bincount(group, minlength=num_groups)
+    has = counts > 0
+    return has, np.concatenate([[0], np.cumsum(counts)[:-1]])[has]
+
+
 def max_per_group(values: np.ndarray, group: np.ndarray, num_groups: int, empty: float = 0.0) -> np.ndarray:
     """max of ``values`` within each group; ``group`` must be sorted (as ``pair_state`` is)."""
     result = np.full(num_groups, empty, dtype=np.float64)
     if values.size:
-        counts = np.bincount(group, minlength=num_groups)
-        has = counts > 0
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        result[has] = np.maximum.reduceat(values, starts[has])
+        has, starts = _group_starts(group, num_groups)
+        result[has] = np.maximum.reduceat(values, starts)
     return result
 
 
@@ -72,10 +77,8 @@ def argmax_per_group(values: np.ndarray, group: np.ndarray, num_groups: int) -> 
     candidates = np.where(values >= best[group], positions, values.size)
     choice = np.full(num_groups, -1, dtype=np.int64)
     if values.size:
-        counts = np.bincount(group, minlength=num_groups)
-        has = counts > 0
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        choice[has] = np.minimum.reduceat(candidates, starts[has])
+        has, starts = _group_starts(group, num_groups)
+        choice[has] = np.minimum.reduceat(candidates, starts)
     return choice
 
 

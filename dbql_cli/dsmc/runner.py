@@ -357,7 +357,7 @@ def _reference_rows(task: Task) -> list[dict[str, Any]]:
 
 
 @contextlib.contextmanager
-def _torch_threads(n: int) -> Iterator[None]:
+def torch_threads(n: int) -> Iterator[None]:
     try:
         import torch
     except ImportError:
@@ -382,7 +382,7 @@ def checkpoint_actions(
     """
     if greedy_policy is None:
         greedy_policy = _policy_api()[1]
-    with _torch_threads(1):
+    with torch_threads(1):
         return policy_actions(model, greedy_policy(dict(ckpt), model))
 
 
