@@ -25,12 +25,13 @@ from __future__ import annotations
 import dataclasses as d
 import math
 import random
-import sys
 import time
 import warnings
 from typing import Any
 
 import numpy as np
+
+from bench.common import measure_models
 
 MODELS = ("elevators", "firewire", "blocksworld", "cdrive", "racetrack_mogym")
 HORIZON = 100
@@ -285,19 +286,11 @@ def section(results: list[Result], quick: bool, seconds: float) -> str:
 
 def run(quick: bool = False) -> str:
     started = time.perf_counter()
-    results = []
-    for name in MODELS:
-        t0 = time.perf_counter()
-        try:
-            r = measure(name, quick)
-        except Exception as exc:  # one model failing (e.g. its file missing) must not hide the rest
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            r = Result(name, error=f"{type(exc).__name__}: {msg}")
-        results.append(r)
-        print(f"bench dsmc: {name} done in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    results = measure_models(
+        "dsmc",
+        MODELS,
+        lambda name: measure(name, quick),
+        lambda name, error: Result(name, error=error),
+        lambda r: "",
+    )
     return section(results, quick, time.perf_counter() - started)
-
-
-if __name__ == "__main__":
-    quick = "--quick" in sys.argv[1:]
-    print(run(quick=quick))

@@ -27,7 +27,6 @@ import dataclasses as d
 import os
 import random
 import statistics
-import sys
 import tempfile
 import time
 import warnings
@@ -35,6 +34,8 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
+
+from bench.common import measure_models
 
 MODELS = ("elevators", "firewire", "blocksworld", "cdrive", "racetrack_mogym")
 BATCH = 1024
@@ -508,19 +509,11 @@ def section(results: list[Result], quick: bool, seconds: float) -> str:
 
 def run(quick: bool = False) -> str:
     started = time.perf_counter()
-    results = []
-    for name in MODELS:
-        t0 = time.perf_counter()
-        try:
-            r = measure(name, quick)
-        except Exception as exc:  # one model failing (e.g. its file missing) must not hide the rest
-            msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            r = Result(name, error=f"{type(exc).__name__}: {msg}")
-        results.append(r)
-        print(
-            f"  envs {name}: {time.perf_counter() - t0:.1f} s"
-            + (f" — {r.error}" if r.error else f", env {_ratio(r.single_steps, r.mogym_steps)} MoGym"),
-            file=sys.stderr,
-            flush=True,
-        )
+    results = measure_models(
+        "envs",
+        MODELS,
+        lambda name: measure(name, quick),
+        lambda name, error: Result(name, error=error),
+        lambda r: f", env {_ratio(r.single_steps, r.mogym_steps)} MoGym",
+    )
     return section(results, quick, time.perf_counter() - started)

@@ -1,0 +1,37 @@
+"""Pieces shared by the benchmark modules."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+
+def error_text(exc: BaseException) -> str:
+    """One line naming an exception (for a table row of a model that could not be measured)."""
+    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return f"{type(exc).__name__}: {msg}"
+
+
+def measure_models(
+    label: str,
+    models: Iterable[str],
+    measure: Callable[[str], Any],
+    failed: Callable[[str, str], Any],
+    summary: Callable[[Any], str],
+) -> list[Any]:
+    """``measure(model)`` for each model; a model that fails (e.g. its file is missing)
+    becomes ``failed(model, error)`` instead of hiding the rest. Progress on stderr."""
+    results = []
+    for name in models:
+        t0 = time.perf_counter()
+        try:
+            result, note = measure(name), None
+        except Exception as exc:
+            result = failed(name, error_text(exc))
+            note = result.error
+        results.append(result)
+        tail = f" — {note}" if note else summary(result)
+        print(f"  {label} {name}: {time.perf_counter() - t0:.1f} s{tail}", file=sys.stderr, flush=True)
+    return results
