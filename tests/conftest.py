@@ -8,11 +8,18 @@ from pathlib import Path
 
 import pytest
 
+from dbql_cli.paths import cache_dir
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED_MODELS = REPO.parent / "shared" / "models"
 
-os.environ.setdefault("DBQL_MODEL_PATH", str(SHARED_MODELS))
-# A cache shared by the xdist workers of one session (writes are atomic), kept out of ~.
+# Benchmark models: DBQL_MODEL_PATH (CI: ../shared/models), else ../shared/models, plus
+# wherever `dbql models fetch` put them (the user's cache, which the line below replaces).
+_user_models = str(cache_dir() / "models")
+os.environ["DBQL_MODEL_PATH"] = os.pathsep.join(
+    [os.environ.get("DBQL_MODEL_PATH") or str(SHARED_MODELS), _user_models]
+)
+# A compile cache shared by the xdist workers of one session (writes are atomic), kept out of ~.
 os.environ.setdefault("DBQL_CACHE_DIR", str(Path(tempfile.gettempdir()) / "dbql-test-cache"))
 
 
