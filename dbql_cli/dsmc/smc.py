@@ -232,34 +232,30 @@ def smc(
     stuck = never_terminating(model, table.table) if detect_stuck and table.complete else None
     sim = dict(stuck=stuck, stuck_is_cut_off=horizon is not None)
     stats = RunStats()
-    if not sequential:
-        stats = simulate(model, table, p.fixed_n(), max_steps, rng, batch_size, **sim)
-        est = estimate(
+
+    def estimate_now(delta: float, **kwargs: bool) -> Estimate:
+        return estimate(
             stats.goals,
             stats.n,
             stats.return_sum,
             stats.return_sq_sum,
             stats.cut_off,
-            p.delta,
+            delta,
             p,
             unknown_cut_off=unknown,
+            **kwargs,
         )
+
+    if not sequential:
+        stats = simulate(model, table, p.fixed_n(), max_steps, rng, batch_size, **sim)
+        est = estimate_now(p.delta)
     else:
         schedule = SequentialSchedule.for_precision(p)
         for k, (look, delta_k) in enumerate(zip(schedule.looks, schedule.deltas)):
             stats.add(simulate(model, table, look - stats.n, max_steps, rng, batch_size, **sim))
             last = k == len(schedule.looks) - 1
-            est = estimate(
-                stats.goals,
-                stats.n,
-                stats.return_sum,
-                stats.return_sq_sum,
-                stats.cut_off,
-                delta_k,
-                p,
-                unknown_cut_off=unknown,
-                bernstein=not last,  # the last look's Hoeffding interval guarantees the stop
-            )
+            # The last look's Hoeffding interval guarantees the stop.
+            est = estimate_now(delta_k, bernstein=not last)
             if last or narrow_enough(est, p):
                 break
     return SmcResult(est, horizon, max_steps, p, sequential, time.perf_counter() - started)
