@@ -91,18 +91,21 @@ def dsmc_rows(
     horizon: int | str = 100,
     half_width: tuple[float, float] = (0.0, 0.0),
     optimal: tuple[float, float] | None = None,
+    random: tuple[float, float] | None = None,
 ) -> list[dict[str, Any]]:
-    """dsmc.csv rows: one per checkpoint, and the ``optimal`` reference once (as `dbql dsmc`
-    writes it: no checkpoint, episode or wall time)."""
+    """dsmc.csv rows: one per checkpoint, and the ``optimal`` and ``random`` references once
+    (as `dbql dsmc` writes them: no checkpoint, episode or wall time)."""
     rows = []
     wall_times = wall_times if wall_times is not None else [float(e) * 0.01 for e in episodes]
     hg, hr = half_width
-    if optimal is not None:
-        og, orr = optimal
+    for reference, ref in (("optimal", optimal), ("random", random)):
+        if ref is None:
+            continue
+        og, orr = ref
         rows.append(
             {
                 **dict.fromkeys(["checkpoint", "episode", "global_step", "wall_time", "eps", "delta"], ""),
-                "method": "optimal",
+                "method": reference,
                 "horizon": horizon,
                 "grp": og,
                 "grp_low": og,

@@ -48,9 +48,10 @@ def test_multirun_is_evaluated_completely_then_nothing_new(multirun):
         assert len(ckpts) == 3
         got = {(r["checkpoint"], r["method"], r["horizon"]) for r in rows}
         want = {(c, m, h) for c in ckpts for m in ("exact", "smc") for h in ("100", "inf")}
-        assert got == want | {("", "optimal", "100"), ("", "optimal", "inf")}
+        refs = {("", m, h) for m in ("optimal", "random") for h in ("100", "inf")}
+        assert got == want | refs
         for r in rows:
-            assert r["episode"] and r["global_step"] if r["method"] != "optimal" else True
+            assert r["episode"] and r["global_step"] if r["method"] not in ("optimal", "random") else True
         exact = {(r["checkpoint"], r["horizon"]): r for r in rows if r["method"] == "exact"}
         for r in rows:
             if r["method"] == "smc":
@@ -133,7 +134,9 @@ def test_earlier_rows_are_never_lost(tmp_path):
     # --force replaces exactly the recomputed rows.
     run_dsmc([run], DsmcOptions(jobs=1, method="exact", horizons=[100], force=True), progress=False)
     rows = read_csv(run / "dsmc.csv")
-    assert [r["checkpoint"] for r in rows].count("ckpt_0000005.pt") == 1 and len(rows) == 3
+    assert [r["checkpoint"] for r in rows].count("ckpt_0000005.pt") == 1 and len(
+        rows
+    ) == 4  # + optimal, random
     assert next(r for r in rows if r["checkpoint"] == "ckpt_0000005.pt")["grp"] == first["grp"]
     # An unreadable dsmc.csv is reported and left exactly as it is.
     (run / "dsmc.csv").write_bytes(b"\xff\xfe\x00garbage")

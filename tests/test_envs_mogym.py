@@ -22,6 +22,7 @@ from dbql_cli.envs import registry
 from dbql_cli.envs.compile import compile_with_index
 from dbql_cli.envs.gym_env import DbqlEnv
 from dbql_cli.envs.semantics import StateKeyer
+from dbql_cli.errors import DbqlError
 
 MODELS = [
     "elevators",
@@ -37,12 +38,21 @@ MODELS = [
 STATES_PER_MODEL = 200
 
 
+def _available(name: str) -> None:
+    """Skip only when the benchmark file is not there (as tests/test_envs_gym.py does): a
+    crash in parsing, semantics or compilation must fail the test, not skip it."""
+    try:
+        registry.model_text(registry.env_config(name))
+    except DbqlError as exc:
+        if "not found" not in str(exc):
+            raise
+        pytest.skip(str(exc))
+
+
 def _ours_and_mogym(name: str):
     cfg = registry.env_config(name)
-    try:
-        sem = registry.momba_semantics(cfg)
-    except Exception as exc:  # a missing benchmark file
-        pytest.skip(str(exc))
+    _available(name)
+    sem = registry.momba_semantics(cfg)
     model, index = registry_cached_compile(cfg, sem)
     text, _ = registry.model_text(cfg)
     with warnings.catch_warnings():
@@ -141,10 +151,8 @@ def test_transitions_equal_mogym_on_random_states(name):
 @pytest.mark.parametrize("name", ["cdrive2", "firewire", "gridworld"])
 def test_sampled_successors_follow_probabilities(name):
     cfg = registry.env_config(name)
-    try:
-        model = registry.build(cfg).model
-    except Exception as exc:
-        pytest.skip(str(exc))
+    _available(name)
+    model = registry.build(cfg).model
     env = DbqlEnv(model, max_steps=10**6)
     env.reset(seed=7)
     multi = np.flatnonzero(np.diff(model.pair_ptr) >= 2)[:5]
@@ -187,3 +195,28 @@ def test_mogym_sampler_is_biased_and_ours_is_not():
     nxt, _ = model.step(states, actions, np.random.default_rng(5))
     ours = np.mean(nxt == model.out_next[model.pair_ptr[pair]])
     assert ours == pytest.approx(0.9, abs=0.006)
+
+
+def _outcome(fn) -> str:
+    try:
+        fn()
+    except RuntimeError:
+        return "error"
+    except pytest.skip.Exception:
+        return "skipped"
+    return "ok"
+
+
+def test_a_crash_building_the_model_fails_instead_of_skipping(monkeypatch):
+    """Only a missing model file may skip an oracle test (issue 11, item 5)."""
+
+    def boom(*_args, **_kwargs):
+        raise RuntimeError("a bug in the semantics")
+
+    monkeypatch.setattr(registry, "momba_semantics", boom)
+    assert _outcome(lambda: _ours_and_mogym("gridworld")) == "error"
+    monkeypatch.setattr(registry, "build", boom)
+    assert _outcome(lambda: test_sampled_successors_follow_probabilities("gridworld")) == "error"
+    # ... while a missing benchmark file still skips
+    monkeypatch.setenv("DBQL_MODEL_PATH", "/nonexistent")
+    assert _outcome(lambda: _available("elevators")) == "skipped"

@@ -333,3 +333,89 @@ def test_timers_table(tmp_path):
     assert tt["episode_ms"][0] == pytest.approx(5.0)
     assert tt["cache_hit_rate"][0] == pytest.approx(0.6)
     assert math.isnan(tt["matrix_build_ms"][0])
+
+
+# ---------------------------------------------------------------------------- issue 11: verdicts from the data
+
+
+def _elevators_like(tmp_path, agent="dbql", n=1, seeds=None, optimal=(1.0, 100.0), random=None):
+    """3 seeds, 20 checkpoints (every 1,000 episodes); seed s reaches GRP 1 at 4,000/5,000/6,000.
+
+    Seed means: 0, 0, 0, 1/3, 2/3 at episodes 1,000-5,000, and 1 from 6,000 on (issue 11).
+    """
+    ck = np.arange(1000, 20001, 1000)
+    seeds = seeds or {1: 4000, 2: 5000, 3: 6000}
+    for s, at in seeds.items():
+        g = (ck >= at).astype(float)
+        rows = dsmc_rows(ck, g, [100.0 * v for v in g], optimal=optimal, random=random)
+        write_run(tmp_path / f"{agent}{n}s{s}", step(20000, 3000), agent=agent, n=n, seed=s, dsmc=rows)
+    return analysis.analyse(load.load([tmp_path]))
+
+
+def test_grp_threshold_is_reached_where_the_seed_means_reach_it(tmp_path):
+    a = _elevators_like(tmp_path)
+    lt = a.learning.iloc[0]
+    assert a.grp_threshold["gridworld"][0] == pytest.approx(0.9)
+    # the mean reaches 0.9 at 6,000 (where every seed does), never at 1,000
+    assert lt["dsmc_grp_episodes_to_threshold"] == 6000
+    assert lt["dsmc_grp_episodes_to_threshold_all_seeds"] == 6000
+    assert lt["dsmc_grp_seconds_to_threshold"] == pytest.approx(60.0)  # dsmc_rows: 0.01 s per episode
+
+
+def test_a_low_threshold_is_crossed_by_the_mean_at_4000(tmp_path):
+    # Optimal 0.3: threshold 0.27 < 1/3, so the mean crosses it at 4,000; all seeds at 6,000.
+    a = _elevators_like(tmp_path, optimal=(0.3, 30.0))
+    lt = a.learning.iloc[0]
+    assert a.grp_threshold["gridworld"][0] == pytest.approx(0.27)
+    assert lt["dsmc_grp_episodes_to_threshold"] == 4000
+    assert lt["dsmc_grp_episodes_to_threshold_all_seeds"] == 6000
+
+
+def test_dsmc_learned_from_the_data_not_from_loess(tmp_path):
+    # One seed at GRP 1 at the last checkpoint only: the seed mean is 1/3 there, 0 before.
+    ck = np.arange(1000, 20001, 1000)
+    for s in (1, 2, 3):
+        g = np.zeros(len(ck))
+        if s == 1:
+            g[-3:] = 1.0  # the last 3 of 20 checkpoints (> 10 % of the range: "learned")
+        write_run(tmp_path / f"s{s}", step(20000, 3000), seed=s, dsmc=dsmc_rows(ck, g, 100 * g))
+    a = analysis.analyse(load.load([tmp_path]))
+    assert bool(a.learning["dsmc_grp_learned"][0])
+    x, y = a.dsmc[a.configs["group"][0]]["grp"].mean["episodes"]
+    assert y[-1] == pytest.approx(1 / 3)
+
+
+def test_end_of_curve_rise_is_better_in_the_nstep_verdict_only_where_the_data_are(tmp_path):
+    """Racetrack case: the n = 1 curve rises at its end (0.296); the n = 2 curve is flat at
+    0.3 from the start. The data say n = 2 is better up to the end and equal at the end."""
+    ck = np.arange(1000, 20001, 1000)
+    n1 = np.r_[np.zeros(16), 0.02, 0.1, 0.2, 0.296]
+    n2 = np.full(20, 0.3)
+    for s in (1, 2, 3):
+        for n, g in ((1, n1), (2, n2)):
+            rows = dsmc_rows(ck, g, -20 + 120 * g, optimal=(1.0, 100.0))
+            write_run(tmp_path / f"n{n}s{s}", step(20000, 3000), agent="dbql_dp", n=n, seed=s, dsmc=rows)
+    a = analysis.analyse(load.load([tmp_path]))
+    imp = a.improvement.set_index(["measure", "timescale"])
+    row = imp.loc[("dsmc_grp", "episodes")]
+    assert row["curve"] == "seed means of the checkpoints"
+    assert row["at_end"] == "equal"  # 0.3 vs 0.296: within the tie 0.01
+    assert row["verdict"] == "strict"
+    assert imp.loc[("train_return", "episodes"), "curve"] == "seed-mean SMA (k = 100)"
+    # The n = 1 configuration is "learned" on the data (its last 10 %: 0.2, 0.296 > 0)
+    lt = a.learning.set_index("n")
+    assert bool(lt.loc[1, "dsmc_grp_learned"])
+
+
+def test_stability_share_of_the_last_k_checkpoints(tmp_path):
+    ck = np.arange(1000, 20001, 1000)
+    for s in (1, 2):
+        g = np.ones(20)
+        if s == 1:
+            g[-2] = 0.0  # one bad checkpoint between good ones (issue 11: DQN on elevators)
+        write_run(
+            tmp_path / f"s{s}", step(20000, 3000), seed=s, dsmc=dsmc_rows(ck, g, 100 * g, optimal=(1, 100))
+        )
+    lt = analysis.analyse(load.load([tmp_path])).learning.iloc[0]
+    assert lt["dsmc_grp_stable_share"] == pytest.approx((4 / 5 + 1) / 2)
+    assert lt["dsmc_grp_stable_share_min_seed"] == pytest.approx(4 / 5)

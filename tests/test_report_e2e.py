@@ -1,7 +1,7 @@
 """A real multirun → `dbql dsmc` → `dbql report`: every figure, table and page is there.
 
 2 agents × 2 seeds on gridworld, 200 episodes, a checkpoint every 50 episodes, exact and
-statistical DSMC. Skipped (with the reason) while `dbql run` or `dbql dsmc` is missing.
+statistical DSMC. (Both commands exist: a missing one fails these tests, it does not skip them.)
 """
 
 from __future__ import annotations
@@ -16,21 +16,7 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from dbql_cli.cli import build_parser
-
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _commands() -> set[str]:
-    parser = build_parser()
-    sub = next(a for a in parser._actions if a.dest == "command")
-    return set(sub.choices)
-
-
-MISSING = {"run", "dsmc"} - _commands()
-pytestmark = pytest.mark.skipif(
-    bool(MISSING), reason=f"dbql {' and '.join(sorted(MISSING))} not registered in dbql_cli/cli.py yet"
-)
 
 
 def _dbql(*args: str, cwd: Path) -> subprocess.CompletedProcess:

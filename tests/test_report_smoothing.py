@@ -57,14 +57,36 @@ def test_sma_se_is_window_sd_over_sqrt_n():
     np.testing.assert_allclose(smoothing.sma_se(rr, 50), want, atol=1e-9)
 
 
-def test_loess_is_statsmodels_lowess_with_default_frac():
+def test_loess_is_statsmodels_lowess_with_the_stated_defaults():
     rng = np.random.default_rng(1)
     x = np.arange(500.0, 10001.0, 500.0)
     y = 80 / (1 + np.exp(-(x - 4000) / 800)) + rng.normal(0, 3, x.size)
     got = smoothing.loess(x, y)
-    want = lowess(y, x, frac=2 / 3, it=3, return_sorted=False)
+    want = lowess(y, x, frac=0.25, it=0, return_sorted=False)
     np.testing.assert_allclose(got, want)
-    assert smoothing.LOESS_FRAC == pytest.approx(2 / 3)
+    assert (smoothing.LOESS_FRAC, smoothing.LOESS_IT) == (0.25, 0)
+
+
+# Issue 11: seed means of exact GRP at H = 100 on elevators (dbql, 3 seeds, 20 checkpoints).
+ELEVATORS_X = np.arange(1000.0, 20001.0, 1000.0)
+ELEVATORS_MEAN = np.r_[0.0, 0.0, 0.0, 1 / 3, 2 / 3, np.ones(15)]
+# The end of a racetrack curve (dbql_dp n = 1): flat at 0, rising to 0.296 at the last checkpoint.
+RACETRACK_MEAN = np.r_[np.zeros(16), 0.02, 0.1, 0.2, 0.296]
+
+
+def test_default_loess_keeps_the_phase_before_learning():
+    """Robust LOESS (it = 3) drew this curve at 1.0 from episode 1,000; the default may not."""
+    y = np.clip(smoothing.loess(ELEVATORS_X, ELEVATORS_MEAN), 0, 1)
+    assert np.all(y[:3] < 0.2)  # episodes 1,000-3,000: every seed at 0
+    assert np.all(y[5:] > 0.85)
+    assert np.max(np.abs(y - ELEVATORS_MEAN)) < 0.12  # never far from a seed mean
+
+
+def test_default_loess_keeps_the_end_of_the_curve():
+    """Robust LOESS ended this curve at 0; the default ends near the last seed mean 0.296."""
+    y = np.clip(smoothing.loess(ELEVATORS_X, RACETRACK_MEAN), 0, 1)
+    assert y[-1] == pytest.approx(0.296, abs=0.03)
+    assert np.max(np.abs(y - RACETRACK_MEAN)) < 0.05
 
 
 def test_loess_keeps_input_order_and_fits_a_line_exactly():

@@ -21,10 +21,10 @@ def test_every_checkpoint_is_evaluated_during_training(tmp_path, capsys):
     )
     (run_dir,) = tmp_path.glob("outputs/runs/*/*/*/*")
     rows = pd.read_csv(run_dir / "dsmc.csv")
-    evaluated = rows[rows.method != "optimal"]
+    evaluated = rows[~rows.method.isin(["optimal", "random"])]
     assert sorted(evaluated.checkpoint.unique()) == [f"ckpt_{e:07d}.pt" for e in (20, 40, 60)]
     assert set(evaluated.method) == {"exact", "smc"} and set(evaluated.horizon.astype(str)) == {"20"}
-    assert (rows.method == "optimal").sum() == 1
+    assert (rows.method == "optimal").sum() == 1 and (rows.method == "random").sum() == 1
     # Exact and statistical agree within ε on every checkpoint.
     for _, group in evaluated.groupby("checkpoint"):
         grp = group.set_index("method").grp

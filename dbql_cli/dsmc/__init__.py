@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from .bounds import Precision, clopper_pearson, okamoto_n
 from .exact import exact, policy_actions
-from .reference import optimal_policy, optimal_reference
+from .reference import optimal_policy, optimal_reference, random_reference
 from .runner import DsmcOptions, evaluate_checkpoint, run_dsmc
 from .smc import smc
 
@@ -22,6 +22,7 @@ __all__ = [
     "okamoto_n",
     "optimal_policy",
     "optimal_reference",
+    "random_reference",
     "policy_actions",
     "run_dsmc",
     "smc",

@@ -1,6 +1,12 @@
-"""The optimal reference: the best GRP / expected return within a horizon (spec §6).
+"""The references of every policy's numbers: the optimal (ceiling) and the uniform random
+(floor) GRP / expected return within a horizon (spec §6; issue 11).
 
-Computed by value iteration on the compiled MDP (:mod:`dbql_cli.envs.optimal`) and cached
+The optimal values come from value iteration on the compiled MDP
+(:mod:`dbql_cli.envs.optimal`). The random policy picks uniformly among the *available*
+actions of each state (as an agent that masks unavailable actions and knows nothing);
+it turns the MDP into a Markov chain whose values are exact: H averaged Bellman backups
+(bounded), or one sparse solve after the same graph pre-pass as a policy's (unbounded).
+Both are cached
 in ``<cache>/reference/<model fingerprint>.json``: the fingerprint hashes the model's
 arrays, so the cache is valid for exactly the model it was computed on (whatever config
 produced it), and firewire's unbounded optimum (seconds) is computed once per machine.
@@ -15,6 +21,9 @@ import time
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+from scipy.sparse.linalg import spsolve
 
 from ..atomic import atomic_write_text
 from ..envs.model import CompiledModel
@@ -76,6 +85,68 @@ def optimal_reference(
     result["seconds"] = time.perf_counter() - started
     if path is not None:
         # Read again right before writing: another process may have added horizons.
+        data = _read(path)
+        data[key] = result
+        with contextlib.suppress(OSError):
+            atomic_write_text(path, json.dumps(data, indent=1, sort_keys=True))
+    return result
+
+
+def random_values(model: CompiledModel, objective: ObjectiveName, horizon: int | None) -> np.ndarray:
+    """Exact value of every state under the uniform random policy over available actions."""
+    r = entry_values(model, objective)
+    counts = np.diff(model.state_ptr).astype(np.float64)  # available actions per state
+    weight = np.where(counts[model.pair_state] > 0, 1.0 / np.maximum(counts[model.pair_state], 1), 0.0)
+    if horizon is not None:
+        v = np.zeros(model.num_states)
+        for _ in range(horizon):
+            q = pair_values(model, r, v)
+            v = np.bincount(model.pair_state, weights=weight * q, minlength=model.num_states)
+        return v
+    # The chain: P(s, s') = Σ_a w(s, a)·p(s' | s, a); b(s) = expected reward of one step.
+    rows = model.pair_state[model.out_pair]
+    cols = model.out_next.astype(np.int64)
+    probs = weight[model.out_pair] * model.out_prob
+    b = np.bincount(rows, weights=probs * r[cols], minlength=model.num_states)
+    cont = ~model.terminal[cols]
+    n = model.num_states
+    a = sp.csr_matrix((probs[cont], (rows[cont], cols[cont])), shape=(n, n))
+    # Only states that can reach a rewarding step have a non-zero value; on them I − P is
+    # non-singular (as in envs.optimal's policy evaluation).
+    rewarding = np.flatnonzero(b != 0)
+    rev = sp.csr_matrix(
+        (
+            np.ones(rows.size + rewarding.size),
+            (np.concatenate([cols, np.full(rewarding.size, n)]), np.concatenate([rows, rewarding])),
+        ),
+        shape=(n + 1, n + 1),
+    )
+    reach = csgraph.breadth_first_order(rev, n, directed=True, return_predecessors=False)
+    live = np.sort(reach[reach != n])
+    v = np.zeros(n)
+    if live.size:
+        sub = a[live][:, live]
+        v[live] = spsolve((sp.identity(live.size, format="csc") - sub).tocsc(), b[live])
+    return v
+
+
+def random_reference(
+    model: CompiledModel, horizon: int | None, *, use_cache: bool = True
+) -> dict[str, float]:
+    """``{"grp", "return", "seconds"}`` of the uniform random policy from the initial distribution."""
+    key = "random:" + horizon_label(horizon)
+    path = _cache_path(model) if use_cache else None
+    if path is not None:
+        hit = _read(path).get(key)
+        if isinstance(hit, dict) and {"grp", "return", "seconds"} <= hit.keys():
+            return {k: float(hit[k]) for k in ("grp", "return", "seconds")}
+    started = time.perf_counter()
+    result = {
+        "grp": initial_value(model, random_values(model, "goal", horizon)),
+        "return": initial_value(model, random_values(model, "return", horizon)),
+    }
+    result["seconds"] = time.perf_counter() - started
+    if path is not None:
         data = _read(path)
         data[key] = result
         with contextlib.suppress(OSError):

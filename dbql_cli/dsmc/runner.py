@@ -41,7 +41,7 @@ from ..envs.config import EnvConfig
 from ..errors import DbqlError
 from .bounds import Precision
 from .exact import exact, policy_actions
-from .reference import optimal_reference
+from .reference import optimal_reference, random_reference
 from .smc import DEFAULT_MAX_RUN_LENGTH, horizon_label, smc
 
 # The contract's columns (docs/run-directory.md), then ours: `eps` is the GRP ε,
@@ -213,6 +213,11 @@ def read_rows(path: Path) -> list[dict[str, str]]:
     return rows
 
 
+#: Rows that belong to the env, not to a checkpoint (empty checkpoint/episode/wall_time):
+#: the optimal value (ceiling) and the uniform random policy's value (floor).
+REFERENCE_METHODS = ("optimal", "random")
+
+
 def row_key(row: Mapping[str, Any]) -> tuple[str, str, str]:
     return str(row.get("checkpoint", "")), str(row.get("method", "")), str(row.get("horizon", ""))
 
@@ -223,9 +228,9 @@ def _sort_key(row: Mapping[str, Any]) -> tuple:
         episode = float(row.get("episode") or -1)
     except ValueError:
         episode = -1.0
-    order = {"optimal": 0, "exact": 1, "smc": 2}.get(str(row.get("method")), 3)
+    order = {"optimal": 0, "random": 1, "exact": 2, "smc": 3}.get(str(row.get("method")), 4)
     return (
-        str(row.get("method")) != "optimal",
+        str(row.get("method")) not in REFERENCE_METHODS,
         episode,
         str(row.get("checkpoint", "")),
         math.inf if h == "inf" else float(h) if h.replace(".", "", 1).isdigit() else math.inf,
@@ -345,10 +350,10 @@ def _smc_seed(options: DsmcOptions, checkpoint: str, horizon: Horizon) -> list[i
 def _reference_rows(task: Task) -> list[dict[str, Any]]:
     model = _model(_env_from(task.env, str(task.run_dir)))
     rows = []
-    for _, h in task.items:
-        ref = optimal_reference(model, h)
+    for method, h in task.items:
+        ref = random_reference(model, h) if method == "random" else optimal_reference(model, h)
         rows.append(
-            {"checkpoint": "", "episode": "", "global_step": "", "wall_time": "", "method": "optimal",
+            {"checkpoint": "", "episode": "", "global_step": "", "wall_time": "", "method": method,
              "horizon": horizon_label(h), "grp": ref["grp"], "grp_low": ref["grp"], "grp_high": ref["grp"],
              "return": ref["return"], "return_low": ref["return"], "return_high": ref["return"],
              "n_runs": 0, "cut_off": 0, "seconds": ref["seconds"], "eps": "", "delta": "", "eps_return": ""}
@@ -501,7 +506,7 @@ def plan(run_dir: Path, options: DsmcOptions, only: Path | None = None) -> tuple
     done = set() if options.force else {row_key(r) for r in read_rows(run_dir / CSV_NAME)}
     env_dict = d.asdict(env)
     tasks, skipped = [], 0
-    ref_items = _todo("", horizons, ["optimal"], done)
+    ref_items = _todo("", horizons, list(REFERENCE_METHODS), done)
     if ref_items:
         tasks.append(Task(run_dir, None, env_dict, ref_items, options))
     for ckpt in [only] if only is not None else checkpoints(run_dir):

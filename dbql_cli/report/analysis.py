@@ -8,6 +8,12 @@ checkpoint. Per configuration (env · agent · exploration · n [· --group-by k
 mean over seeds (``smoothing``), and for DSMC the LOESS line through the seed means,
 clipped to the range the measure can take (GRP [0, 1], return [bad, goal reward]), as
 a local linear fit overshoots at the ends.
+
+**Verdicts come from the data, never from a smoothed line** (issue 11): every
+"learned?", threshold, first-reached episode/second, best value and n-step comparison
+of DSMC numbers is read from the *seed means of the checkpoints* (linear between
+checkpoints where a comparison needs a common grid); training verdicts from the seed-mean
+SMA. The LOESS line is drawn for the eye only.
 DSMC numbers use one horizon per env (``--horizon``, else the one most rows have) and,
 per run, the exact evaluation when there is one, else the statistical one.
 
@@ -17,19 +23,34 @@ onward"). A curve has *learned from x₀* if it stays strictly above
 ``LEARNED_THRESHOLD = 0`` from x₀ to its end. It counts as *learned* if that final
 stretch covers at least ``LEARNED_MIN_TAIL = 10 %`` of the curve's x-range (so one
 lucky last point is not "learning"; a curve with a single point counts if that point
-is above 0). Applied to the seed-mean training SMA, to the LOESS lines of the DSMC
+is above 0). Applied to the seed-mean training SMA, to the seed means of the DSMC
 return and GRP, and per seed (the "seeds learned" count).
+
+**Better than random** (issue 11; the thesis's "learned?" is kept for faithfulness, but
+a random policy already scores above 0 on e.g. elevators). The same test with the
+threshold set to the value of the uniform random policy over the available actions
+(``method=random`` rows of dsmc.csv: exact, within the same horizon) plus the tie
+tolerance: the curve stays above random + tie on the last ``LEARNED_MIN_TAIL`` of its
+range. For DSMC at the report's horizon; for the training SMA at the horizon T of
+training (the step limit), if dsmc.csv has random rows for it.
+
+**Stability** (issue 11, 2b). One final checkpoint is a fragile summary, so beside final
+and best the tables give, per seed, the share of its last ``STABLE_LAST_K = 5``
+checkpoints whose GRP is at or above the GRP threshold (mean over seeds, and the lowest
+seed).
 
 **Threshold ("episodes/seconds to reach").** Training: the first episode (and wall
 time) at which the seed-mean SMA reaches ``REACH_FRACTION = 90 %`` of the highest
 seed-mean SMA any configuration of the same env reached (if that is above 0). DSMC GRP:
-the first checkpoint at which the LOESS line reaches 90 % of the optimal GRP within the
-same horizon (the ``optimal`` rows of dsmc.csv), else of the best LOESS value on the env.
+90 % of the optimal GRP within the same horizon (the ``optimal`` rows of dsmc.csv), else
+of the best seed-mean GRP on the env; reported twice: the first checkpoint at which the
+seed mean reaches it, and the first at which every seed does.
 
 **Improvement between n-steps** (thesis §6.3). For each configuration with n > 1 and
 its n = 1 counterpart (same env, agent, exploration, --group-by keys), per measure
-(training return SMA, DSMC return LOESS, DSMC GRP LOESS) and timescale (episodes,
-wall time): both seed-mean curves are compared on a common grid of
+(training return: the seed-mean SMA; DSMC return and GRP: the seed means of the
+checkpoints, linear in between — curves that keep every phase; the ``curve`` column
+names it) and timescale (episodes, wall time): both seed-mean curves are compared on a common grid of
 ``COMPARE_POINTS`` points over the x-range both cover. The n-step curve is *better* at
 a point if it is higher by more than the tie tolerance (``TIE_RETURN = 1`` return unit,
 ``TIE_GRP = 0.01``: the DSMC precision ε the thesis uses), *worse* if lower by more,
@@ -77,11 +98,16 @@ MIN_SECTION = 0.05
 NOISE_Z = 2.0
 MIN_RUN = 0.01
 COMPARE_POINTS = 1000
+STABLE_LAST_K = 5
 
 MEASURES = ("return", "grp")
 AXES = ("episodes", "time")
 #: Preference order of DSMC methods for the policy's numbers.
 _METHOD_ORDER = ("exact", "smc")
+#: dsmc.csv rows of the env rather than of a checkpoint.
+REFERENCE_METHODS = ("optimal", "random")
+CURVE_TRAIN = "seed-mean SMA (k = {k})"
+CURVE_DSMC = "seed means of the checkpoints"
 
 
 @d.dataclass(frozen=True)
@@ -90,6 +116,7 @@ class Params:
 
     sma_window: int = smoothing.SMA_WINDOW
     loess_frac: float = smoothing.LOESS_FRAC
+    loess_it: int = smoothing.LOESS_IT
     horizon: str | None = None
     learned_threshold: float = LEARNED_THRESHOLD
     learned_min_tail: float = LEARNED_MIN_TAIL
@@ -97,6 +124,10 @@ class Params:
     tie_return: float = TIE_RETURN
     tie_grp: float = TIE_GRP
     min_section: float = MIN_SECTION
+    stable_last_k: int = STABLE_LAST_K
+    bootstrap_reps: int = 2000
+    bootstrap_seed: int = 0
+    budgets: tuple[float, ...] = (0.25, 0.5)
 
 
 # ---------------------------------------------------------------------------- primitives
@@ -279,12 +310,15 @@ class Analysis:
     horizon: dict[str, str]  # env -> horizon used
     horizons_present: dict[str, list[str]]  # env -> every policy horizon in dsmc.csv
     optimal: dict[str, dict[str, float]]  # env -> measure -> optimal value at the horizon
+    random: dict[str, dict[str, float]]  # env -> measure -> uniform random policy's value at the horizon
+    random_train: dict[str, float | None]  # env -> random policy's return within the training T
     train_threshold: dict[str, float | None]
     grp_threshold: dict[str, tuple[float, str] | None]  # env -> (value, what it is)
     learning: pd.DataFrame = d.field(default_factory=pd.DataFrame)
     dsmc_table: pd.DataFrame = d.field(default_factory=pd.DataFrame)
     improvement: pd.DataFrame = d.field(default_factory=pd.DataFrame)
     timers: pd.DataFrame = d.field(default_factory=pd.DataFrame)
+    seedstats: Any = None  # seedstats.SeedStats (rliable numbers), set by analyse
 
 
 def _train_curves(rs: RunSet, p: Params) -> dict[str, TrainCurves]:
@@ -330,7 +364,7 @@ def _choose_horizons(rs: RunSet, p: Params) -> tuple[dict[str, str], dict[str, l
     present: dict[str, list[str]] = {}
     if rs.dsmc.empty:
         return chosen, present
-    policy = rs.dsmc[rs.dsmc["method"] != "optimal"]
+    policy = rs.dsmc[~rs.dsmc["method"].isin(REFERENCE_METHODS)]
     for env, f in policy.groupby("env"):
         counts = f["horizon"].value_counts()
         present[str(env)] = sorted(counts.index, key=_horizon_sort)
@@ -354,7 +388,7 @@ def _horizon_sort(h: str) -> float:
 def _policy_rows(f: pd.DataFrame) -> tuple[pd.DataFrame, str | None]:
     """The rows of the preferred evaluation method of one run at one horizon."""
     methods = [m for m in _METHOD_ORDER if (f["method"] == m).any()]
-    others = sorted(set(f["method"]) - set(_METHOD_ORDER) - {"optimal"})
+    others = sorted(set(f["method"]) - set(_METHOD_ORDER) - set(REFERENCE_METHODS))
     for m in methods + others:
         return f[f["method"] == m], m
     return f.iloc[0:0], None
@@ -378,7 +412,7 @@ def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, di
     out: dict[str, dict[str, DsmcCurves]] = {}
     if rs.dsmc.empty:
         return out
-    ds = rs.dsmc[rs.dsmc["method"] != "optimal"]
+    ds = rs.dsmc[~rs.dsmc["method"].isin(REFERENCE_METHODS)]
     for group, frame in ds.groupby("group", sort=False):
         env = str(frame["env"].iloc[0])
         frame = frame[frame["horizon"] == horizon.get(env)]
@@ -415,12 +449,13 @@ def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, di
                 x, y, _ = smoothing.match_checkpoints(list(seeds.values()), col, "value")
                 mean[axis] = (x, y)
                 # A local linear fit overshoots at the ends; a GRP below 0 is not a result.
-                smooth[axis] = (x, np.clip(smoothing.loess(x, y, p.loess_frac), lo, hi))
+                smooth[axis] = (x, np.clip(smoothing.loess(x, y, p.loess_frac, p.loess_it), lo, hi))
                 for seed, s in seeds.items():
                     sx = s[col].to_numpy(float)
                     order = np.argsort(sx, kind="stable")
                     sx = sx[order]
-                    sy = np.clip(smoothing.loess(sx, s["value"].to_numpy(float)[order], p.loess_frac), lo, hi)
+                    sv = s["value"].to_numpy(float)[order]
+                    sy = np.clip(smoothing.loess(sx, sv, p.loess_frac, p.loess_it), lo, hi)
                     seed_smooth.setdefault(seed, {})[axis] = (sx, sy)
             per_measure[measure] = DsmcCurves(seeds, mean, smooth, seed_smooth, sorted(methods))
         if per_measure:
@@ -428,17 +463,39 @@ def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, di
     return out
 
 
-def _optimal(rs: RunSet, horizon: dict[str, str]) -> dict[str, dict[str, float]]:
+def _reference(rs: RunSet, horizon: dict[str, str], method: str = "optimal") -> dict[str, dict[str, float]]:
+    """Per env, the ``method`` reference row's values (``optimal`` or ``random``) at the horizon."""
     out: dict[str, dict[str, float]] = {}
     if rs.dsmc.empty:
         return out
-    opt = rs.dsmc[rs.dsmc["method"] == "optimal"]
+    opt = rs.dsmc[rs.dsmc["method"] == method]
     for env, f in opt.groupby("env"):
         f = f[f["horizon"] == horizon.get(str(env))]
         if not f.empty:
             # Every checkpoint row of every run repeats the same reference; the median
             # is robust to a stray row from a different model version.
             out[str(env)] = {m: float(f[m].median()) for m in MEASURES}
+    return out
+
+
+def _optimal(rs: RunSet, horizon: dict[str, str]) -> dict[str, dict[str, float]]:
+    return _reference(rs, horizon, "optimal")
+
+
+def _random_train(rs: RunSet) -> dict[str, float | None]:
+    """Per env, the random policy's expected return within the training step limit T."""
+    out: dict[str, float | None] = {}
+    if rs.runs.empty:
+        return out
+    for env, f in rs.runs.groupby("env"):
+        flat = f["config"].iloc[0]
+        t = flat.get("train.max_episode_steps", flat.get("env.max_steps"))
+        try:
+            label = str(int(t))
+        except (TypeError, ValueError):
+            out[str(env)] = None
+            continue
+        out[str(env)] = _reference(rs, {str(env): label}, "random").get(str(env), {}).get("return")
     return out
 
 
@@ -455,11 +512,60 @@ def _time_of_episode(tc: TrainCurves, episode: float) -> float:
     return max(times, default=-math.inf)
 
 
+def _above_from(x: np.ndarray, y: np.ndarray, floor: float | None, p: Params) -> tuple[Any, Any]:
+    """(is the curve above ``floor`` on its final stretch?, from which x) — None without a floor."""
+    if floor is None or not len(x):
+        return None, None
+    return is_learned(x, y, floor, p.learned_min_tail), learned_from(x, y, floor)
+
+
+def first_all_seeds(seeds: Sequence[pd.DataFrame], axis: str, threshold: float) -> float | None:
+    """The first checkpoint (matched across seeds) at which *every* seed is at or above
+    ``threshold``; on the time axis, the latest seed's wall time of that checkpoint."""
+    col = "episode" if axis == "episodes" else "wall_time"
+    x, lowest = _seed_extreme(seeds, col, np.min)
+    return first_reach(x, lowest, threshold) if len(x) else None
+
+
+def _seed_extreme(seeds: Sequence[pd.DataFrame], col: str, fn) -> tuple[np.ndarray, np.ndarray]:
+    """Per matched checkpoint: the x of ``col`` (latest seed) and ``fn`` over the seeds' values.
+
+    Checkpoints are matched as in ``smoothing.match_checkpoints``: by episode when the
+    seeds share at least half of them, else by rank.
+    """
+    per = [f.drop_duplicates("episode", keep="last").sort_values("episode") for f in seeds if len(f)]
+    if not per:
+        return np.empty(0), np.empty(0)
+    common = per[0]["episode"].to_numpy(float)
+    for f in per[1:]:
+        common = np.intersect1d(common, f["episode"].to_numpy(float))
+    if len(common) and len(common) >= 0.5 * min(len(f) for f in per):
+        per = [f.set_index("episode").loc[common].reset_index() for f in per]
+    else:
+        m = min(len(f) for f in per)
+        per = [f.iloc[:m] for f in per]
+    values = np.vstack([f["value"].to_numpy(float) for f in per])
+    xs = np.vstack([f[col].to_numpy(float) for f in per])
+    x = np.max(xs, axis=0)
+    order = np.argsort(x, kind="stable")
+    return x[order], fn(values, axis=0)[order]
+
+
+def stability(seeds: Sequence[pd.DataFrame], threshold: float | None, k: int) -> tuple[float, float]:
+    """(mean over seeds, lowest seed) of the share of a seed's last ``k`` checkpoints whose
+    value is at or above ``threshold``; NaN without a threshold."""
+    if threshold is None or not seeds:
+        return math.nan, math.nan
+    shares = [float(np.mean(s["value"].to_numpy(float)[-k:] >= threshold)) for s in seeds if len(s)]
+    return (float(np.mean(shares)), float(np.min(shares))) if shares else (math.nan, math.nan)
+
+
 def _learning_table(a: Analysis) -> pd.DataFrame:
     p = a.params
     rows = []
     for _, c in a.configs.iterrows():
         g = c["group"]
+        env = c["env"]
         tc = a.train.get(g)
         row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
         if tc is not None:
@@ -470,10 +576,14 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
                 is_learned(s.episode, s.sma, p.learned_threshold, p.learned_min_tail)
                 for s in tc.seeds.values()
             )
+            floor = a.random_train.get(env)
+            floor = None if floor is None else floor + p.tie_return
+            row["train_random_return"] = a.random_train.get(env)
+            row["better_than_random"], row["better_than_random_from_episode"] = _above_from(x, y, floor, p)
             row["final_sma"] = float(y[-1]) if len(y) else math.nan
             sx, sy = settled(x, y, p.sma_window)
             row["best_sma"] = float(np.max(sy)) if len(sy) else math.nan
-            thr = a.train_threshold.get(c["env"])
+            thr = a.train_threshold.get(env)
             row["episodes_to_threshold"] = first_reach(sx, sy, thr) if thr is not None and len(sx) else None
             if "time" in tc.mean and thr is not None and len(sx):
                 # The wall-time curve from the time the episode curve settles.
@@ -486,21 +596,35 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
         dc = a.dsmc.get(g, {})
         for measure in MEASURES:
             cur = dc.get(measure)
-            if cur is None or "episodes" not in cur.smooth:
+            if cur is None or "episodes" not in cur.mean:
                 row[f"dsmc_{measure}_learned"] = None
+                row[f"dsmc_{measure}_better_than_random"] = None
+                row[f"dsmc_{measure}_better_than_random_from_episode"] = None
                 continue
-            x, y = cur.smooth["episodes"]
+            x, y = cur.mean["episodes"]  # the data: seed means of the checkpoints
             row[f"dsmc_{measure}_learned"] = is_learned(x, y, p.learned_threshold, p.learned_min_tail)
+            rnd = a.random.get(env, {}).get(measure)
+            tie = p.tie_grp if measure == "grp" else p.tie_return
+            ok, start = _above_from(x, y, None if rnd is None else rnd + tie, p)
+            row[f"dsmc_{measure}_better_than_random"] = ok
+            row[f"dsmc_{measure}_better_than_random_from_episode"] = start
         cur = dc.get("grp")
-        thr = a.grp_threshold.get(c["env"])
+        thr = a.grp_threshold.get(env)
         for axis, col in (
             ("episodes", "dsmc_grp_episodes_to_threshold"),
             ("time", "dsmc_grp_seconds_to_threshold"),
         ):
-            if cur is not None and thr is not None and axis in cur.smooth:
-                row[col] = first_reach(*cur.smooth[axis], thr[0])
+            if cur is not None and thr is not None and axis in cur.mean:
+                row[col] = first_reach(*cur.mean[axis], thr[0])
+                row[col + "_all_seeds"] = first_all_seeds(list(cur.seeds.values()), axis, thr[0])
             else:
                 row[col] = None
+                row[col + "_all_seeds"] = None
+        share, lowest = stability(
+            list(cur.seeds.values()) if cur is not None else [], thr[0] if thr else None, p.stable_last_k
+        )
+        row["dsmc_grp_stable_share"] = share
+        row["dsmc_grp_stable_share_min_seed"] = lowest
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -509,6 +633,7 @@ _CONFIG_COLS = ["env", "agent", "exploration", "n", "variant", "group", "seeds",
 
 
 def _dsmc_table(a: Analysis) -> pd.DataFrame:
+    p = a.params
     rows = []
     for _, c in a.configs.iterrows():
         dc = a.dsmc.get(c["group"])
@@ -526,10 +651,20 @@ def _dsmc_table(a: Analysis) -> pd.DataFrame:
             for k, v in best.items():
                 row[f"best_{measure}{k}"] = v
             opt = a.optimal.get(env, {}).get(measure)
+            rnd = a.random.get(env, {}).get(measure)
             row[f"optimal_{measure}"] = opt
+            row[f"random_{measure}"] = rnd
             ok = opt is not None and opt > 0
             row[f"final_{measure}_ratio"] = row[f"final_{measure}"] / opt if ok else None
             row[f"best_{measure}_ratio"] = row[f"best_{measure}"] / opt if ok else None
+            # Share of the way from random (0) to optimal (1): the final seed mean.
+            span = None if opt is None or rnd is None else opt - rnd
+            good = span is not None and span > 1e-12
+            row[f"final_{measure}_normalised"] = (row[f"final_{measure}"] - rnd) / span if good else None
+            tie = p.tie_grp if measure == "grp" else p.tie_return
+            row[f"final_{measure}_better_than_random"] = (
+                None if rnd is None else bool(row[f"final_{measure}"] > rnd + tie)
+            )
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -574,7 +709,7 @@ def _improvement_table(a: Analysis) -> pd.DataFrame:
             continue
         b = base.iloc[0]
         for _, c in fam[fam["n"] > 1].iterrows():
-            for measure, axis, (ca, cb), tie, ses in _comparable(a, c["group"], b["group"], p):
+            for measure, axis, (ca, cb), tie, ses, curve in _comparable(a, c["group"], b["group"], p):
                 if ca is None or cb is None:
                     comp = NO_COMPARISON
                 else:
@@ -597,24 +732,28 @@ def _improvement_table(a: Analysis) -> pd.DataFrame:
                         "x_to": comp.x_to,
                         "converged_at": comp.converged_at,
                         "tie": tie,
+                        "curve": curve,
                     }
                 )
     return pd.DataFrame(rows)
 
 
 def _comparable(a: Analysis, ga: str, gb: str, p: Params):
-    """(measure, axis, (curve n>1, curve n=1), tie tolerance, (SE n>1, SE n=1)) per comparison."""
+    """(measure, axis, (curve n>1, curve n=1), tie, (SE n>1, SE n=1), curve name) per comparison.
+
+    The curves are the data: the seed-mean SMA and the seed means of the checkpoints,
+    never the LOESS line (which may drop a phase)."""
     for axis in AXES:
         ta, tb = a.train.get(ga), a.train.get(gb)
         pair = (ta.mean.get(axis) if ta else None, tb.mean.get(axis) if tb else None)
         ses = (ta.se.get(axis) if ta else None, tb.se.get(axis) if tb else None)
-        yield "train_return", axis, pair, p.tie_return, ses
+        yield "train_return", axis, pair, p.tie_return, ses, CURVE_TRAIN.format(k=p.sma_window)
     for measure in MEASURES:
         tie = p.tie_return if measure == "return" else p.tie_grp
         for axis in AXES:
             da, db = a.dsmc.get(ga, {}).get(measure), a.dsmc.get(gb, {}).get(measure)
-            pair = (da.smooth.get(axis) if da else None, db.smooth.get(axis) if db else None)
-            yield f"dsmc_{measure}", axis, pair, tie, (None, None)
+            pair = (da.mean.get(axis) if da else None, db.mean.get(axis) if db else None)
+            yield f"dsmc_{measure}", axis, pair, tie, (None, None), CURVE_DSMC
 
 
 TIMER_SECTIONS = (
@@ -677,6 +816,7 @@ def analyse(rs: RunSet, params: Params | None = None) -> Analysis:
     horizon, present = _choose_horizons(rs, p)
     dsmc = _dsmc_curves(rs, p, horizon)
     optimal = _optimal(rs, horizon)
+    rand = _reference(rs, horizon, "random")
     configs = _configs(rs)
 
     train_thr: dict[str, float | None] = {}
@@ -699,26 +839,31 @@ def analyse(rs: RunSet, params: Params | None = None) -> Analysis:
             )
         else:
             seen = [
-                float(np.max(dsmc[g]["grp"].smooth["episodes"][1]))
+                float(np.max(dsmc[g]["grp"].mean["episodes"][1]))
                 for g in f["group"]
-                if "grp" in dsmc.get(g, {}) and "episodes" in dsmc[g]["grp"].smooth
+                if "grp" in dsmc.get(g, {}) and len(dsmc[g]["grp"].mean.get("episodes", ((), ()))[1])
             ]
             top = max(seen, default=math.nan)
             grp_thr[str(env)] = (
                 (
                     p.reach_fraction * top,
-                    f"{p.reach_fraction:.0%} of the best LOESS GRP {top:.4g} (no optimal rows)",
+                    f"{p.reach_fraction:.0%} of the best seed-mean GRP {top:.4g} (no optimal rows)",
                 )
                 if top > 0
                 else None
             )
 
-    a = Analysis(rs, p, configs, train, dsmc, horizon, present, optimal, train_thr, grp_thr)
+    a = Analysis(
+        rs, p, configs, train, dsmc, horizon, present, optimal, rand, _random_train(rs), train_thr, grp_thr
+    )
     if not configs.empty:
         a.learning = _learning_table(a)
         a.dsmc_table = _dsmc_table(a)
         a.improvement = _improvement_table(a)
         a.timers = _timers_table(a)
+        from . import seedstats  # rliable's statistics over seeds
+
+        a.seedstats = seedstats.compute(a)
     return a
 
 

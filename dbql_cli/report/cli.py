@@ -8,7 +8,7 @@ import sys
 
 from ..errors import DbqlError
 
-_KINDS = ("training", "dsmc", "nstep", "timers")
+_KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -9,6 +9,9 @@ Kinds (``--figures``):
   the optimal value within the same horizon as a dashed ceiling;
 - ``nstep`` — per env · agent · exploration with several n: the same curves, one colour
   per n (training return, DSMC return, DSMC GRP);
+- ``seedstats`` — per env (rliable, ``seedstats``): the IQM of the final GRP and at the
+  budgets with stratified-bootstrap 95 % intervals, and the performance profile (share of
+  runs whose final GRP / optimal exceeds τ, with bootstrap bands);
 - ``timers`` — per env: bars of the mean section times (episode, acting, learning step,
   target computation, backprop, soft update, matrix building) and the cache hit rate,
   grouped by agent, one bar per n (mean over seeds; whiskers: the seeds' range).
@@ -40,7 +43,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 
 from .analysis import AXES, TIMER_SECTIONS, Analysis, envs, families  # noqa: E402
 
-KINDS = ("training", "dsmc", "nstep", "timers")
+KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
 MAX_LINE_POINTS = 2000
 STYLE = {
     "figure.figsize": (7.0, 4.3),
@@ -81,6 +84,24 @@ PALETTE = (
 N_COLOURS = {1: "#0072B2", 2: "#E69F00", 3: "#009E73", 4: "#D55E00", 5: "#CC79A7", 6: "#56B4E9", 7: "#000000"}
 AGENT_ORDER = ("dqn", "dbql_s", "dbql", "dbql_dp", "dbql_m")
 EXPLORATION_ORDER = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
+#: The exploration grid of the thesis, in its order: DQN+ε-greedy and DBQL × every technique.
+THESIS_GRID = (
+    ("dqn", "egreedy"),
+    ("dbql", "egreedy"),
+    ("dbql", "noisynet"),
+    ("dbql", "icm"),
+    ("dbql", "rnd"),
+    ("dbql", "goexplore_icm"),
+    ("dbql", "goexplore_rnd"),
+)
+#: Their fixed colours (Okabe–Ito, colourblind-safe; black for the DQN baseline).
+THESIS_COLOURS = dict(
+    zip(
+        THESIS_GRID,
+        ("#000000", "#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9"),
+        strict=True,
+    )
+)
 MEASURE_LABEL = {"return": "expected return", "grp": "goal-reaching probability (GRP)"}
 AXIS_LABEL = {"episodes": "episode", "time": "wall time [s]"}
 TIMER_LABEL = {
@@ -121,21 +142,48 @@ def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
     return (seq.index(value) if value in seq else len(seq), value)
 
 
+def config_sort_key(c) -> tuple:
+    """Legend order: the thesis's (DQN, then DBQL × egreedy, noisynet, icm, rnd, Go-Explore),
+    then the other agents and explorations, then n."""
+    pair = (c["agent"], c["exploration"])
+    thesis = THESIS_GRID.index(pair) if pair in THESIS_GRID else len(THESIS_GRID)
+    return (
+        thesis,
+        _order(AGENT_ORDER, c["agent"]),
+        _order(EXPLORATION_ORDER, c["exploration"]),
+        int(c["n"]),
+        str(c["variant"]),
+    )
+
+
+def ordered_configs(cfg):
+    """``cfg`` (a configs frame) in legend order."""
+    return sorted((c for _, c in cfg.iterrows()), key=config_sort_key)
+
+
 def variant_colours(a: Analysis) -> dict[str, str]:
-    """A fixed colour per configuration, by agent, exploration, n order."""
+    """A fixed colour per configuration, the same in every figure of the report.
+
+    The seven agents of the thesis's exploration grid keep their colour in every report
+    (``THESIS_COLOURS``, keyed by (agent, exploration): the first variant of that pair,
+    e.g. n = 1); every other configuration takes the next unused palette colour in
+    legend order.
+    """
     if a.configs.empty:
         return {}
-    cfg = a.configs.drop_duplicates("variant")
-    ordered = sorted(
-        cfg.itertuples(),
-        key=lambda r: (
-            _order(AGENT_ORDER, r.agent),
-            _order(EXPLORATION_ORDER, r.exploration),
-            r.n,
-            r.variant,
-        ),
-    )
-    return {r.variant: PALETTE[i % len(PALETTE)] for i, r in enumerate(ordered)}
+    ordered = ordered_configs(a.configs.drop_duplicates("variant"))
+    out: dict[str, str] = {}
+    for c in ordered:
+        fixed = THESIS_COLOURS.get((c["agent"], c["exploration"]))
+        if fixed is not None and fixed not in out.values():
+            out[c["variant"]] = fixed
+    spare = [p for p in PALETTE if p not in THESIS_COLOURS.values()]
+    i = 0
+    for c in ordered:
+        if c["variant"] not in out:
+            out[c["variant"]] = spare[i % len(spare)]
+            i += 1
+    return out
 
 
 def slug(*parts: object) -> str:
@@ -174,6 +222,14 @@ def _optimal_line(ax, a: Analysis, env: str, measure: str) -> None:
         )
 
 
+def _random_line(ax, a: Analysis, env: str, measure: str) -> None:
+    rnd = a.random.get(env, {}).get(measure)
+    if rnd is not None:
+        ax.axhline(
+            rnd, color="0.35", ls=":", lw=1.2, label=f"random policy within H={a.horizon.get(env)}: {rnd:.4g}"
+        )
+
+
 def _axis_ok(curves: Iterable[dict], axis: str) -> bool:
     return any(axis in c for c in curves)
 
@@ -184,7 +240,7 @@ def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[s
     if not curves or not _axis_ok([c.mean for c in curves], axis):
         return None
     fig, ax = plt.subplots()
-    for _, c in cfg.iterrows():
+    for c in ordered_configs(cfg):
         tc = a.train.get(c["group"])
         if tc is None or axis not in tc.mean:
             continue
@@ -219,26 +275,28 @@ def dsmc_figure(
         return None
     fig, ax = plt.subplots()
     col = "episode" if axis == "episodes" else "wall_time"
-    for _, c in cfg.iterrows():
+    for c in ordered_configs(cfg):
         cur = a.dsmc.get(c["group"], {}).get(measure)
         if cur is None or axis not in cur.smooth:
             continue
         colour = colours[c["variant"]]
-        for seed, s in cur.seeds.items():
-            ax.scatter(s[col], s["value"], s=9, color=colour, alpha=0.35, linewidths=0)
-            if axis in cur.seed_smooth.get(seed, {}) and len(s) > 1:
-                ax.plot(*cur.seed_smooth[seed][axis], color=colour, lw=0.7, alpha=0.35)
+        for s in cur.seeds.values():
+            ax.scatter(s[col], s["value"], s=7, color=colour, alpha=0.25, linewidths=0)
+        # The data the tables use: the seed means of the checkpoints, as points.
+        mx, my = cur.mean[axis]
+        ax.scatter(mx, my, s=22, color=colour, edgecolors="white", linewidths=0.5, zorder=3)
         x, y = cur.smooth[axis]
         ax.plot(
             x,
             y,
             color=colour,
-            lw=2.0,
+            lw=1.8,
             marker="o" if len(x) == 1 else None,
-            label=f"{c['variant']} (LOESS, mean)",
+            label=f"{c['variant']} (mean of {c['seeds']} seeds; line: LOESS)",
         )
-    _seed_proxy(ax)
+    ax.scatter([], [], s=7, color="0.45", alpha=0.4, label="small dots: single seeds")
     _optimal_line(ax, a, env, measure)
+    _random_line(ax, a, env, measure)
     if measure == "grp":
         ax.set_ylim(-0.03, 1.03)
     h = a.horizon.get(env)
@@ -253,9 +311,10 @@ def dsmc_figure(
         "dsmc",
         stem,
         f"{env}: DSMC {MEASURE_LABEL[measure]} by {AXIS_LABEL[axis]} (horizon {h})",
-        f"Dots: each seed's checkpoint estimates; thin lines: LOESS per seed; thick lines: LOESS "
-        f"(frac = {a.params.loess_frac:.3g}) through the mean over seeds; dashed: the optimal value "
-        f"within the same horizon H = {h}.",
+        f"Large dots: the mean over seeds of each checkpoint (the data every table uses); small dots: "
+        f"single seeds; lines: LOESS (frac = {a.params.loess_frac:.3g}, it = {a.params.loess_it}) through "
+        f"the seed means, for display only; dashed: the optimal value (ceiling), dotted: the uniform "
+        f"random policy (floor), both within the same horizon H = {h}.",
         env,
     )
 
@@ -307,6 +366,7 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         what = "training return"
     else:
         _optimal_line(ax, a, env, measure)
+        _random_line(ax, a, env, measure)
         if measure == "grp":
             ax.set_ylim(-0.03, 1.03)
         h = a.horizon.get(env)
@@ -318,12 +378,85 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         )
         caption = (
             f"Dots: DSMC {MEASURE_LABEL[measure]} (horizon H = {h}) of the checkpoints, mean over seeds; "
-            f"lines: LOESS (frac = {a.params.loess_frac:.3g}); dashed: optimal within H."
+            f"lines: LOESS (frac = {a.params.loess_frac:.3g}, it = {a.params.loess_it}), for display only; "
+            "dashed: optimal within H; dotted: the uniform random policy within H."
         )
         what = f"DSMC {MEASURE_LABEL[measure]} (H = {h})"
     stem = slug("nstep", env, agent, exploration, *extra, measure, axis)
     _finish(fig, ax, out, stem)
     return Figure("nstep", stem, f"{title}: {what} by n and {AXIS_LABEL[axis]}", caption, env)
+
+
+def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
+    st = a.seedstats
+    if st is None or st.iqm.empty or env not in set(st.iqm["env"]):
+        return None
+    f = st.iqm[st.iqm["env"] == env]
+    variants = list(dict.fromkeys(f["variant"]))
+    labels = list(dict.fromkeys(f["budget"]))
+    fig, ax = plt.subplots(figsize=(7.0, 0.5 + 0.45 * len(variants) * len(labels) ** 0.5 + 1.2))
+    height = 0.8 / max(1, len(labels))
+    markers = ("o", "s", "^", "D", "v")
+    for j, label in enumerate(labels):
+        for i, v in enumerate(variants):
+            r = f[(f["variant"] == v) & (f["budget"] == label)]
+            if r.empty:
+                continue
+            r = r.iloc[0]
+            y = i + (j - (len(labels) - 1) / 2) * height
+            ax.plot([r["iqm_low"], r["iqm_high"]], [y, y], color=colours.get(v, "0.3"), lw=5, alpha=0.45)
+            ax.plot([r["iqm"]], [y], marker=markers[j % len(markers)], color=colours.get(v, "0.3"), ms=6)
+    for j, label in enumerate(labels):
+        ax.plot([], [], marker=markers[j % len(markers)], color="0.3", ls="none", label=label)
+    ax.set_yticks(range(len(variants)))
+    ax.set_yticklabels(variants, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlim(-0.03, 1.03)
+    h = a.horizon.get(env)
+    ax.set(xlabel=f"IQM of the DSMC GRP over seeds (H = {h})", title=f"{env}: IQM with 95 % bootstrap CIs")
+    stem = slug("iqm", env)
+    _finish(fig, ax, out, stem)
+    runs = int(f["runs"].min())
+    return Figure(
+        "seedstats",
+        stem,
+        f"{env}: IQM of the GRP with stratified-bootstrap intervals (rliable)",
+        f"Markers: interquartile mean over seeds of the DSMC GRP (H = {h}) at the final checkpoint and at "
+        f"the budgets; bars: 95 % stratified-bootstrap percentile intervals ({st.reps} resamples). With "
+        f"{runs} runs per configuration the intervals are wide.",
+        env,
+    )
+
+
+def profile_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
+    from .seedstats import PROFILE_TAUS
+
+    st = a.seedstats
+    if st is None or not st.profiles.get(env):
+        return None
+    fig, ax = plt.subplots()
+    for variant, y, lo, hi in st.profiles[env]:
+        colour = colours.get(variant, "0.3")
+        ax.step(PROFILE_TAUS, y, where="post", color=colour, lw=1.8, label=variant)
+        ax.fill_between(PROFILE_TAUS, lo, hi, step="post", color=colour, alpha=0.12, linewidth=0)
+    opt = a.optimal.get(env, {}).get("grp")
+    what = "final GRP / optimal GRP" if opt is not None and opt > 0 else "final GRP"
+    ax.set(
+        xlabel=f"τ ({what}, H = {a.horizon.get(env)})",
+        ylabel="fraction of runs with score > τ",
+        title=f"{env}: performance profile",
+        ylim=(-0.03, 1.03),
+    )
+    stem = slug("profile", env)
+    _finish(fig, ax, out, stem)
+    return Figure(
+        "seedstats",
+        stem,
+        f"{env}: performance profile of the final policies (rliable)",
+        f"For each τ, the share of runs (seeds) whose {what} exceeds τ; bands: 95 % bootstrap intervals "
+        f"({st.reps} resamples). A curve above another is better for every threshold.",
+        env,
+    )
 
 
 def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
@@ -411,6 +544,9 @@ def _tasks(
                 name = " ".join(map(str, key))
                 for m in ("train", "return", "grp"):
                     tasks += [(f"nstep {name} {m} {x}", nstep_figure, (key, fam, m, x, out)) for x in axes]
+        if "seedstats" in kinds:
+            tasks.append((f"iqm {env}", iqm_figure, (env, out, colours)))
+            tasks.append((f"profile {env}", profile_figure, (env, out, colours)))
         if "timers" in kinds:
             tasks.append((f"timers {env}", timers_figure, (env, out)))
     return tasks

@@ -231,9 +231,9 @@ def _read_dsmc(path: Path) -> tuple[pd.DataFrame, int]:
     total = len(df)
     df = df.dropna(subset=["grp", "return", "method", "horizon"])
     df["method"] = df["method"].str.strip().str.lower()
-    # The optimal reference belongs to the env, not to a checkpoint: `dbql dsmc` writes it
-    # once per horizon with an empty checkpoint/episode.
-    df = df[df["episode"].notna() | (df["method"] == "optimal")]
+    # The optimal and random references belong to the env, not to a checkpoint: `dbql dsmc`
+    # writes them once per horizon with an empty checkpoint/episode.
+    df = df[df["episode"].notna() | df["method"].isin(["optimal", "random"])]
     df["horizon"] = df["horizon"].map(_horizon_label)
     return df.reset_index(drop=True), total - len(df)
 
@@ -376,7 +376,9 @@ def load(
                 if dropped:
                     notes.append(f"{rel}: ignored {dropped} dsmc.csv row(s) with missing values")
                 dsmc_frames.append(dsmc.assign(**keys))
-                row["dsmc_checkpoints"] = int(dsmc.loc[dsmc["method"] != "optimal", "episode"].nunique())
+                row["dsmc_checkpoints"] = int(
+                    dsmc.loc[~dsmc["method"].isin(["optimal", "random"]), "episode"].nunique()
+                )
             except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
                 notes.append(f"{rel}: dsmc.csv ignored ({_first_line(exc)})")
         else:

@@ -4,10 +4,17 @@ Fixed defaults, chosen before looking at any data (thesis §6.1.2):
 
 - training returns: a simple moving average over the *previous* ``k = 100`` returns,
   the current one included; the first ``k − 1`` episodes average all returns so far;
-- DSMC results: LOESS (``statsmodels.nonparametric.smoothers_lowess.lowess``) with the
-  statsmodels defaults ``frac = 2/3`` (share of the points in each local fit) and
-  ``it = 3`` robustifying iterations; fewer than three points are left unsmoothed, since
-  a local linear fit through one or two points is the points themselves;
+- DSMC results: LOESS (``statsmodels.nonparametric.smoothers_lowess.lowess``) with
+  ``frac = 1/4`` (share of the points in each local fit: 5 of 20 checkpoints) and
+  ``it = 0`` robustifying iterations. The line is for display only; no number of the
+  report is read from it (issue 11). ``it = 0`` makes LOESS a fixed weighted local
+  linear fit, so no checkpoint can be declared an outlier and ignored: the statsmodels
+  default ``it = 3`` (with ``frac = 2/3``) drew an elevators curve whose seed means were
+  0, 0, 0, 1/3, 2/3, 1, … at 1.0 from the first checkpoint, and the end of a racetrack
+  curve (last seed mean 0.296) at 0. ``frac = 1/4`` keeps a phase that spans a few
+  checkpoints visible (a larger window averages it away). Fewer than three points are
+  left unsmoothed, since a local linear fit through one or two points is the points
+  themselves;
 - means over seeds: taken only where *every* seed has data (training: up to the shortest
   run; DSMC: the checkpoints all seeds share), so a mean never silently changes which
   seeds it is made of. By wall time, each seed's value at time t is the value of its last
@@ -24,8 +31,8 @@ import numpy as np
 import pandas as pd
 
 SMA_WINDOW = 100
-LOESS_FRAC = 2.0 / 3.0
-LOESS_IT = 3
+LOESS_FRAC = 0.25
+LOESS_IT = 0
 TIME_GRID_POINTS = 500
 
 

@@ -8,6 +8,9 @@ Tables (one row per env · agent · exploration · n, or per n > 1 for ``improve
   the optimal value, horizon and method;
 - ``improvement`` — strict / partial / none for each n > 1 against n = 1, per measure and
   timescale (``improvement_detail.csv`` has the shares and ranges behind each verdict);
+- ``seedstats_iqm`` / ``seedstats_overall`` / ``seedstats_poi`` — rliable: IQM of the GRP
+  with stratified-bootstrap CIs (per env and configuration, final and at budgets; across
+  envs), and the probability of improvement between configurations;
 - ``timers`` — mean section times in ms and the cache hit rate;
 - ``runs`` / ``skipped`` — the runs included and skipped (CSV and Markdown only).
 
@@ -92,6 +95,7 @@ def learning_table(a: Analysis) -> Table:
                 "learned (training)": _yes(r.get("learned")),
                 "from episode": _num(r.get("learned_from_episode"), 0),
                 "seeds learned": f"{int(r.get('seeds_learned', 0))}/{int(r['seeds'])}",
+                "better than random (training)": _yes(r.get("better_than_random")),
                 "final SMA": _num(r.get("final_sma"), 1),
                 "best SMA": _num(r.get("best_sma"), 1),
                 "episodes to thr.": _num(r.get("episodes_to_threshold"), 0),
@@ -99,8 +103,14 @@ def learning_table(a: Analysis) -> Table:
                 "DSMC H": a.horizon.get(r["env"], "—"),
                 "learned (DSMC return)": _yes(r.get("dsmc_return_learned")),
                 "learned (DSMC GRP)": _yes(r.get("dsmc_grp_learned")),
-                "GRP thr.: episodes": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
-                "GRP thr.: seconds": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
+                "better than random (DSMC return)": _yes(r.get("dsmc_return_better_than_random")),
+                "better than random (DSMC GRP)": _yes(r.get("dsmc_grp_better_than_random")),
+                "GRP thr.: episodes (mean)": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
+                "GRP thr.: episodes (all seeds)": _num(r.get("dsmc_grp_episodes_to_threshold_all_seeds"), 0),
+                "GRP thr.: seconds (mean)": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
+                f"stable: last {a.params.stable_last_k} ≥ GRP thr.": _share(
+                    r.get("dsmc_grp_stable_share"), r.get("dsmc_grp_stable_share_min_seed")
+                ),
             }
         )
     p = a.params
@@ -108,9 +118,20 @@ def learning_table(a: Analysis) -> Table:
         f"{env}: training return {_num(v, 1)}" for env, v in a.train_threshold.items() if v is not None
     )
     grp = "; ".join(f"{env}: GRP {t[0]:.3g} ({t[1]})" for env, t in a.grp_threshold.items() if t is not None)
+    rnd = "; ".join(
+        f"{env}: GRP {v['grp']:.4g}, return {v['return']:.4g}" for env, v in a.random.items() if v
+    )
     note = (
-        f"Learned = the smoothed curve stays above {p.learned_threshold:g} from some point to the end, "
-        f"on at least the last {p.learned_min_tail:.0%} of its range. Thresholds (thr.): "
+        f"Every verdict is read from the data: the seed-mean training SMA and the seed means of the DSMC "
+        f"checkpoints — never from the LOESS line. Learned (thesis §6.2) = the curve stays above "
+        f"{p.learned_threshold:g} from some point to the end, on at least the last {p.learned_min_tail:.0%} of "
+        f"its range. Better than random = the same with the uniform random policy's value (within the same "
+        f"horizon; training: within the step limit T) plus the tie tolerance ({p.tie_grp:g} GRP, "
+        f"{p.tie_return:g} return) as the bar"
+        + (f" (random policy: {rnd})" if rnd else " (— : no method=random rows in dsmc.csv)")
+        + f". GRP thr.: the first checkpoint at which the seed mean (mean) or every seed (all seeds) reaches "
+        f"the threshold. Stable = the share of each seed's last {p.stable_last_k} checkpoints at or above the "
+        "GRP threshold: mean over seeds (lowest seed). Thresholds (thr.): "
         f"{thr or 'none (no configuration learned)'}"
         + (f"; {grp}" if grp else "")
         + f". Training threshold = {p.reach_fraction:.0%} of the best seed-mean SMA of the env; seconds are "
@@ -118,6 +139,12 @@ def learning_table(a: Analysis) -> Table:
         "there). DSMC columns are within the horizon DSMC H (decisions)."
     )
     return Table("learning", "Learning: learned?, thresholds", _clean(a.learning), pd.DataFrame(rows), note)
+
+
+def _share(v: Any, lowest: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "—"
+    return f"{v:.0%} (min {lowest:.0%})"
 
 
 def dsmc_table(a: Analysis) -> Table:
@@ -136,9 +163,14 @@ def dsmc_table(a: Analysis) -> Table:
                 "best GRP [CI]": _ci(r, "best_grp", 3),
                 "best at ep.": _num(r.get("best_grp_episode"), 0),
                 "GRP / optimal": _num(r.get("final_grp_ratio"), 3),
+                "random GRP": _num(r.get("random_grp"), 4),
+                "GRP better than random": _yes(r.get("final_grp_better_than_random")),
+                "GRP (random 0, optimal 1)": _num(r.get("final_grp_normalised"), 3),
                 "final return [CI]": _ci(r, "final_return", 1),
                 "best return [CI]": _ci(r, "best_return", 1),
                 "return / optimal": _num(r.get("final_return_ratio"), 3),
+                "random return": _num(r.get("random_return"), 2),
+                "return better than random": _yes(r.get("final_return_better_than_random")),
                 "optimal GRP": _num(r.get("optimal_grp"), 4),
                 "optimal return": _num(r.get("optimal_return"), 2),
             }
@@ -148,7 +180,9 @@ def dsmc_table(a: Analysis) -> Table:
         "seeds and [CI] the mean of the seeds' interval bounds (Clopper–Pearson for GRP, Hoeffding for "
         "returns; zero width for exact evaluation), which holds for the seed mean with confidence at least "
         "1 − seeds·δ. Every number is within the horizon H (decisions) of its row; ratios are final / "
-        "optimal within the same H."
+        "optimal within the same H; random = the uniform random policy over the available actions (exact); "
+        "better than random = final > random + tie; (random 0, optimal 1) = (final − random) / (optimal − "
+        "random), the share of the way from the floor to the ceiling."
     )
     return Table("dsmc", "DSMC: final and best policies", _clean(a.dsmc_table), pd.DataFrame(rows), note)
 
@@ -181,7 +215,8 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
         "Thesis §6.3: strict = the n-step curve is higher at every point until the curves converge "
         "(a final stretch where they are equal), partial = higher on some section of at least "
         f"{p.min_section:.0%} of the common range but not strictly, none = otherwise. Curves: seed means of "
-        "the training SMA and LOESS lines of the DSMC seed means; equal = within "
+        "the training SMA and the seed means of the DSMC checkpoints (linear in between; never the LOESS "
+        "line, which may drop a phase) — improvement_detail.csv names the curve of every verdict; equal = within "
         f"{p.tie_return:g} (returns) or {p.tie_grp:g} (GRP). 'at end' compares the last common point."
     )
     summary = Table("improvement", "n-step improvement over n = 1", _clean(imp), pd.DataFrame(rows), note)
@@ -194,6 +229,84 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
         latex=False,
     )
     return summary, detail
+
+
+def seedstats_tables(a: Analysis) -> list[Table]:
+    """rliable: IQM with stratified-bootstrap CIs, across envs, probability of improvement."""
+    from .seedstats import note as stats_note
+
+    st = a.seedstats
+    if st is None or st.iqm.empty:
+        return []
+    seeds = [int(v) for v in a.configs["seeds"]] if not a.configs.empty else []
+    base = stats_note(st, seeds)
+
+    def ci(v, lo, hi):
+        return f"{v:.3f} [{lo:.3f}, {hi:.3f}]"
+
+    rows = []
+    for (env, _variant), f in st.iqm.groupby(["env", "variant"], sort=False):
+        first = f.iloc[0]
+        row = {"env": env, "agent": first["agent"], "exploration": first["exploration"], "n": int(first["n"]),
+               "runs": int(first["runs"])}  # fmt: skip
+        for _, r in f.iterrows():
+            row[f"IQM GRP, {r['budget']}"] = ci(r["iqm"], r["iqm_low"], r["iqm_high"])
+        rows.append(row)
+    iqm = Table(
+        "seedstats_iqm",
+        "IQM of the DSMC GRP over seeds (rliable), final and at budgets",
+        st.iqm,
+        pd.DataFrame(rows),
+        base + " Budgets: shares of the episodes every configuration of the env reached.",
+    )
+    out = [iqm]
+    if not st.overall.empty:
+        disp = pd.DataFrame(
+            {
+                "configuration": st.overall["variant"],
+                "envs": st.overall["envs"],
+                "runs per env": st.overall["runs"],
+                "IQM of GRP / optimal [CI]": [
+                    ci(v, lo, hi)
+                    for v, lo, hi in zip(
+                        st.overall["iqm_normalised"], st.overall["iqm_low"], st.overall["iqm_high"]
+                    )
+                ],
+            }
+        )
+        out.append(
+            Table(
+                "seedstats_overall",
+                "IQM across envs (final GRP as a share of the optimal GRP)",
+                st.overall,
+                disp,
+                base + " Across envs: runs × envs, the runs of each env resampled separately (stratified).",
+            )
+        )
+    if not st.poi.empty:
+        disp = pd.DataFrame(
+            {
+                "env": st.poi["env"],
+                "X": st.poi["x"],
+                "Y": st.poi["y"],
+                "P(X > Y) [CI]": [
+                    ci(v, lo, hi)
+                    for v, lo, hi in zip(st.poi["p_x_better"], st.poi["p_low"], st.poi["p_high"])
+                ],
+            }
+        )
+        out.append(
+            Table(
+                "seedstats_poi",
+                "Probability of improvement (rliable), final GRP",
+                st.poi,
+                disp,
+                base
+                + " P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
+                "of Y (ties count ½); 0.5 = no difference; an interval containing 0.5 shows none.",
+            )
+        )
+    return out
 
 
 def timers_table(a: Analysis) -> Table:
@@ -339,4 +452,13 @@ def write_tables(tables: Sequence[Table], out: Path) -> None:
 def build_tables(a: Analysis) -> list[Table]:
     imp, detail = improvement_table(a)
     runs, skipped = runs_tables(a)
-    return [learning_table(a), dsmc_table(a), imp, detail, timers_table(a), runs, skipped]
+    return [
+        learning_table(a),
+        dsmc_table(a),
+        imp,
+        detail,
+        *seedstats_tables(a),
+        timers_table(a),
+        runs,
+        skipped,
+    ]

@@ -1,0 +1,233 @@
+"""Statistics over seeds that the RL community accepts (issue 11; Agarwal et al., "Deep RL
+at the edge of the statistical precipice", NeurIPS 2021, the ``rliable`` library).
+
+Scores are DSMC GRPs of the checkpoints (exact or statistical, at the report's horizon),
+one per seed:
+
+- **IQM** (interquartile mean, ``rliable.metrics.aggregate_iqm``: the mean of the middle
+  50 % of all runs × tasks) with a 95 % **stratified-bootstrap** percentile interval,
+  per env and per configuration (agent · exploration · n), at the final checkpoint and at
+  the budgets ``Params.budgets`` (shares of the episodes every configuration of the env
+  reached; each seed's last checkpoint at or before the budget). Across envs, per
+  configuration, on the GRP as a share of the optimal GRP within the same horizon (so
+  that envs are comparable), over the envs where the configuration has runs.
+- **Probability of improvement** P(X > Y) (``rliable.metrics.probability_of_improvement``:
+  the Mann–Whitney U statistic — the chance that a random run of X scores higher than a
+  random run of Y, ties count one half) per env for every pair of configurations, with
+  an independent-samples bootstrap interval.
+- **Performance profile**: the share of runs whose final GRP / optimal exceeds τ, for τ
+  on [0, 1], with bootstrap bands (the figure ``profile-<env>``).
+
+With 3 seeds the intervals are wide (a bootstrap of 3 values can only say so much), and
+the IQM of 3 runs on one task trims nothing (``scipy.stats.trim_mean`` cuts ⌊0.25·3⌋ = 0
+runs per end): it is the mean. The report says both.
+
+The bootstrap is implemented here, as rliable's ``StratifiedBootstrap`` does it (resample
+the runs of each task with replacement; percentile interval), because rliable 1.2.0's
+bootstrap classes (``rliable.library``) are built on ``arch``: the ``arch<8`` rliable
+pins does not import with pandas 3, and ``arch>=8`` renamed the ``random_state`` argument
+rliable passes. Only ``rliable.metrics`` (NumPy/SciPy) is imported. The bootstrap seed is
+fixed (``Params.bootstrap_seed``), so a report is reproducible.
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import scipy.stats
+from rliable import metrics
+
+CONFIDENCE = 0.95
+PROFILE_TAUS = np.linspace(0.0, 1.0, 51)
+
+
+def iqm(scores: np.ndarray) -> float:
+    """Interquartile mean of a (runs × tasks) score matrix (rliable)."""
+    return float(metrics.aggregate_iqm(np.asarray(scores, dtype=float)))
+
+
+def stratified_bootstrap(
+    func: Callable[[np.ndarray], float],
+    scores: np.ndarray,
+    reps: int,
+    seed: int,
+    size: float = CONFIDENCE,
+) -> tuple[float, float, float]:
+    """(point estimate, low, high): ``func`` on ``scores`` (runs × tasks) and its
+    stratified-bootstrap percentile interval (runs resampled within each task)."""
+    x = np.asarray(scores, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    point = float(func(x))
+    runs, tasks = x.shape
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, runs, size=(reps, runs, tasks))
+    resampled = x[idx, np.arange(tasks)[None, None, :]]  # (reps, runs, tasks)
+    if func is iqm:  # rliable's aggregate_iqm of every resample at once
+        stats = scipy.stats.trim_mean(resampled.reshape(reps, -1), proportiontocut=0.25, axis=1)
+    else:
+        stats = np.array([func(r) for r in resampled])
+    lo, hi = np.percentile(stats, [50 * (1 - size), 50 * (1 + size)])
+    return point, float(lo), float(hi)
+
+
+def poi_bootstrap(
+    x: np.ndarray, y: np.ndarray, reps: int, seed: int, size: float = CONFIDENCE
+) -> tuple[float, float, float]:
+    """P(X > Y) (rliable) with an interval from resampling the runs of X and of Y independently."""
+    x = np.asarray(x, dtype=float).reshape(len(x), -1)
+    y = np.asarray(y, dtype=float).reshape(len(y), -1)
+    point = float(metrics.probability_of_improvement(x, y))
+    rng = np.random.default_rng(seed)
+    ix = rng.integers(0, len(x), size=(reps, len(x)))
+    iy = rng.integers(0, len(y), size=(reps, len(y)))
+    stats = _poi_many(x[ix], y[iy])
+    lo, hi = np.percentile(stats, [50 * (1 - size), 50 * (1 + size)])
+    return point, float(lo), float(hi)
+
+
+def _poi_many(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """rliable's probability of improvement for a batch of resamples (reps, runs, tasks):
+    per task the Mann–Whitney share P(x > y) + ½·P(x = y), averaged over tasks."""
+    gt = (x[:, :, None, :] > y[:, None, :, :]).mean(axis=(1, 2))
+    eq = (x[:, :, None, :] == y[:, None, :, :]).mean(axis=(1, 2))
+    return (gt + 0.5 * eq).mean(axis=1)
+
+
+def profile(scores: np.ndarray, taus: np.ndarray, reps: int, seed: int) -> tuple[np.ndarray, ...]:
+    """Performance profile: share of runs with a score > τ, and its bootstrap band."""
+    x = np.asarray(scores, dtype=float).reshape(-1)
+    point = np.array([np.mean(x > t) for t in taus])
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(x), size=(reps, len(x)))
+    boot = (x[idx][:, :, None] > taus[None, None, :]).mean(axis=1)
+    lo, hi = np.percentile(boot, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)], axis=0)
+    return point, lo, hi
+
+
+@d.dataclass
+class SeedStats:
+    """rliable's numbers for the tables and figures."""
+
+    iqm: pd.DataFrame  # per env × configuration × budget
+    overall: pd.DataFrame  # per configuration, across envs (GRP / optimal)
+    poi: pd.DataFrame  # per env × pair of configurations
+    profiles: dict[str, list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]]  # env -> (variant, y, lo, hi)
+    reps: int
+    seed: int
+    budgets: dict[str, list[tuple[str, float]]]  # env -> (label, episode)
+
+
+def _value_at(seed: pd.DataFrame, episode: float | None) -> float:
+    """A seed's GRP at its last checkpoint at or before ``episode`` (None: its final one)."""
+    if episode is None:
+        return float(seed["value"].iloc[-1])
+    f = seed[seed["episode"] <= episode + 1e-9]
+    return float(f["value"].iloc[-1]) if len(f) else math.nan
+
+
+def _config_order(a: Any) -> list[pd.Series]:
+    from .figures import config_sort_key
+
+    return sorted((c for _, c in a.configs.iterrows()), key=config_sort_key)
+
+
+def compute(a: Any) -> SeedStats:
+    """IQM, probability of improvement and performance profiles of an ``Analysis``."""
+    p = a.params
+    reps, seed = int(p.bootstrap_reps), int(p.bootstrap_seed)
+    rows, poi_rows, overall_rows = [], [], []
+    profiles: dict[str, list] = {}
+    budgets: dict[str, list[tuple[str, float]]] = {}
+    finals: dict[str, dict[str, np.ndarray]] = {}  # variant -> env -> final GRP per seed
+    ordered = _config_order(a)
+    for env in dict.fromkeys(c["env"] for c in ordered):
+        cfgs = [c for c in ordered if c["env"] == env and "grp" in a.dsmc.get(c["group"], {})]
+        if not cfgs:
+            continue
+        reached = min(
+            min(s["episode"].iloc[-1] for s in a.dsmc[c["group"]]["grp"].seeds.values()) for c in cfgs
+        )
+        env_budgets = [(f"{b:.0%} ({int(round(b * reached))} ep.)", b * reached) for b in p.budgets]
+        budgets[env] = env_budgets
+        scores_final: dict[str, np.ndarray] = {}
+        for c in cfgs:
+            seeds = list(a.dsmc[c["group"]]["grp"].seeds.values())
+            for label, episode in [("final", None), *env_budgets]:
+                v = np.array([_value_at(s, episode) for s in seeds])
+                v = v[~np.isnan(v)]
+                if not len(v):
+                    continue
+                point, lo, hi = stratified_bootstrap(iqm, v, reps, seed)
+                rows.append(
+                    {
+                        "env": env,
+                        "agent": c["agent"],
+                        "exploration": c["exploration"],
+                        "n": int(c["n"]),
+                        "variant": c["variant"],
+                        "budget": label,
+                        "episode": math.nan if episode is None else float(episode),
+                        "runs": len(v),
+                        "iqm": point,
+                        "iqm_low": lo,
+                        "iqm_high": hi,
+                        "mean": float(np.mean(v)),
+                    }
+                )
+                if episode is None:
+                    scores_final[c["variant"]] = v
+        opt = a.optimal.get(env, {}).get("grp")
+        for variant, v in scores_final.items():
+            if opt is not None and opt > 0:
+                finals.setdefault(variant, {})[env] = v / opt
+        env_profiles = []
+        for variant, v in scores_final.items():
+            norm = v / opt if opt is not None and opt > 0 else v
+            y, lo, hi = profile(norm, PROFILE_TAUS, reps, seed)
+            env_profiles.append((variant, y, lo, hi))
+        profiles[env] = env_profiles
+        for (vx, x), (vy, y) in itertools.combinations(scores_final.items(), 2):
+            point, lo, hi = poi_bootstrap(x, y, reps, seed)
+            poi_rows.append(
+                {"env": env, "x": vx, "y": vy, "runs_x": len(x), "runs_y": len(y),
+                 "p_x_better": point, "p_low": lo, "p_high": hi}
+            )  # fmt: skip
+    for variant, per_env in finals.items():
+        envs = list(per_env)
+        runs = min(len(v) for v in per_env.values())
+        matrix = np.column_stack([per_env[e][:runs] for e in envs])
+        point, lo, hi = stratified_bootstrap(iqm, matrix, reps, seed)
+        overall_rows.append(
+            {"variant": variant, "envs": len(envs), "runs": runs, "iqm_normalised": point,
+             "iqm_low": lo, "iqm_high": hi}
+        )  # fmt: skip
+    return SeedStats(
+        pd.DataFrame(rows), pd.DataFrame(overall_rows), pd.DataFrame(poi_rows), profiles, reps, seed, budgets
+    )
+
+
+def note(stats: SeedStats | None, seeds: Sequence[int] = ()) -> str:
+    """What the numbers are, and the warning about few seeds."""
+    few = min(seeds) if len(seeds) else 0
+    text = (
+        f"rliable (Agarwal et al., NeurIPS 2021): IQM = interquartile mean over runs (rliable.metrics."
+        f"aggregate_iqm), [CI] = {CONFIDENCE:.0%} stratified-bootstrap percentile interval "
+        f"({stats.reps if stats else 0} resamples, seed {stats.seed if stats else 0}); score = DSMC GRP "
+        "of each seed's checkpoint at the report's horizon (final, or the last checkpoint at or before the "
+        "budget)."
+    )
+    if few and few < 10:
+        text += (
+            f" With {few} seeds these intervals are wide and unreliable: a bootstrap of {few} values "
+            "cannot resolve small differences"
+            + (", and the IQM of 3 runs on one env trims nothing (it is the mean)" if few <= 3 else "")
+            + "; read them as a statement of how little the seeds tell."
+        )
+    return text
