@@ -59,12 +59,12 @@ def parse_markdown_table(text: str) -> pd.DataFrame:
 def test_every_figure_is_a_valid_png_and_pdf(report):
     pngs = sorted((report / "figures").glob("*.png"))
     kinds = {p.name.split("-")[0] for p in pngs}
-    assert kinds == {"training", "dsmc", "nstep", "timers"}
+    assert kinds == {"training", "dsmc", "nstep", "iqm", "profile", "timers"}
     for png in pngs:
         check_png(png)
         check_pdf(png.with_suffix(".pdf"))
     # per env: training and DSMC (return, GRP) by episodes and time; per agent: 3 measures x 2 axes
-    assert len(pngs) == 2 + 4 + 2 * 6 + 1
+    assert len(pngs) == 2 + 4 + 2 * 6 + 2 + 1  # + IQM and performance profile (rliable)
 
 
 def test_tables_parse(report):
@@ -111,7 +111,9 @@ def test_report_html_embeds_and_references_everything(report):
     assert '<img src="figures/' not in page  # self-contained: no external images
     for table in (report / "tables").iterdir():
         assert f"tables/{table.name}" in page, table.name
-    assert "dbql report " in page and "k = 100" in page and "H = 100" in page and "frac = 0.6667" in page
+    assert (
+        "dbql report " in page and "k = 100" in page and "H = 100" in page and "frac = 0.25, it = 0" in page
+    )
     assert "no config.yaml or episodes.csv" in page  # the skipped job
     assert "could not be drawn" not in page
 

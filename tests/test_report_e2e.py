@@ -1,7 +1,9 @@
-"""A real multirun → `dbql dsmc` → `dbql report`: every figure, table and page is there.
+"""Real multiruns → `dbql dsmc` → `dbql report`: every figure, table and page is there, and
+the learning, DSMC and improvement tables agree with a reading of the raw rows (dsmc.csv,
+episodes.csv) in plain pandas (issue 11).
 
-2 agents × 2 seeds on gridworld, 200 episodes, a checkpoint every 50 episodes, exact and
-statistical DSMC. (Both commands exist: a missing one fails these tests, it does not skip them.)
+dqn and dbql, and dbql_dp n = 1, 2, × 3 seeds on gridworld, 200 episodes, a checkpoint
+every 50 episodes; exact and statistical DSMC on the first sweep, exact on the second. (Both commands exist: a missing one fails these tests, it does not skip them.)
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from PIL import Image
@@ -27,29 +30,45 @@ def _dbql(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory) -> Path:
+def root(tmp_path_factory) -> Path:
+    """Two real 3-seed sweeps (dqn/dbql; dbql_dp n = 1, 2), `dbql dsmc`, `dbql report`."""
     root = tmp_path_factory.mktemp("e2e")
     sweep = root / "multirun" / "2026-12-14" / "10-00-00"
-    run = _dbql(
-        "run", "-m", "env=gridworld", "agent=dqn,dbql", "seed=1,2", "train.episodes=200",
-        "train.checkpoint_every_episodes=50", "train.progress=none", f"hydra.sweep.dir={sweep}", cwd=root,
-    )  # fmt: skip
+    nstep = root / "multirun" / "2026-12-14" / "11-00-00"
+    common = ["env=gridworld", "seed=1,2,3", "train.episodes=200", "train.checkpoint_every_episodes=50",
+              "train.progress=none"]  # fmt: skip
+    run = _dbql("run", "-m", "agent=dqn,dbql", *common, f"hydra.sweep.dir={sweep}", cwd=root)
+    assert run.returncode == 0, run.stderr[-2000:]
+    run = _dbql("run", "-m", "agent=dbql_dp", "n=1,2", *common, f"hydra.sweep.dir={nstep}", cwd=root)
     assert run.returncode == 0, run.stderr[-2000:]
     dsmc = _dbql("dsmc", str(sweep), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5", cwd=root)
     assert dsmc.returncode == 0, dsmc.stderr[-2000:]
-    rep = _dbql("report", str(sweep), cwd=root)
+    dsmc = _dbql("dsmc", str(nstep), "--no-progress", "--method", "exact", cwd=root)
+    assert dsmc.returncode == 0, dsmc.stderr[-2000:]
+    rep = _dbql("report", str(root / "multirun"), cwd=root)
     assert rep.returncode == 0, rep.stderr[-2000:]
-    assert "4 runs, 0 skipped" in rep.stdout
-    return sweep / "report"
+    assert "12 runs, 0 skipped" in rep.stdout
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(root) -> Path:
+    return root / "multirun" / "report"
 
 
 def test_every_figure_exists_and_is_a_valid_image(report):
     pngs = sorted((report / "figures").glob("*.png"))
-    # training x2 axes, DSMC return and GRP x2 axes, timers (one n per agent: no by-n figures)
+    # training x2 axes, DSMC return and GRP x2 axes, dbql_dp by n (3 measures x 2 axes),
+    # rliable IQM and performance profile, timers
     assert [p.stem for p in pngs] == sorted(
         [f"training-gridworld-{x}" for x in ("episodes", "time")]
         + [f"dsmc-{m}-gridworld-{x}" for m in ("return", "grp") for x in ("episodes", "time")]
-        + ["timers-gridworld"]
+        + [
+            f"nstep-gridworld-dbql_dp-egreedy-{m}-{x}"
+            for m in ("train", "return", "grp")
+            for x in ("episodes", "time")
+        ]
+        + ["iqm-gridworld", "profile-gridworld", "timers-gridworld"]
     )
     for png in pngs:
         with Image.open(png) as im:
@@ -61,28 +80,118 @@ def test_every_figure_exists_and_is_a_valid_image(report):
 def test_tables_parse_and_hold_every_configuration(report):
     t = report / "tables"
     learning = pd.read_csv(t / "learning.csv")
-    assert sorted(learning["agent"]) == ["dbql", "dqn"] and set(learning["seeds"]) == {2}
+    assert sorted(learning["agent"]) == ["dbql", "dbql_dp", "dbql_dp", "dqn"] and set(learning["seeds"]) == {
+        3
+    }
     dsmc = pd.read_csv(t / "dsmc.csv")
-    assert sorted(dsmc["agent"]) == ["dbql", "dqn"]
     assert set(dsmc["horizon"].astype(str)) == {"100"}  # the run's step limit T, shown with every number
     assert (dsmc["method"] == "exact").all() and (dsmc["checkpoints"] == 4).all()
-    assert (dsmc["optimal_grp"] > 0).all()
+    assert (dsmc["optimal_grp"] > 0).all() and (dsmc["random_grp"] >= 0).all()
     assert ((dsmc["final_grp"] >= 0) & (dsmc["final_grp"] <= 1)).all()
     runs = pd.read_csv(t / "runs.csv")
-    assert len(runs) == 4 and (runs["dsmc_checkpoints"] == 4).all()
+    assert len(runs) == 12 and (runs["dsmc_checkpoints"] == 4).all()
     for name in ("learning", "dsmc", "timers"):
         md = (t / f"{name}.md").read_text()
         rows = [ln for ln in md.splitlines() if ln.startswith("|")]
-        assert len(rows) == 2 + 2 and len({ln.count("|") for ln in rows}) == 1
+        assert len(rows) == 2 + 4 and len({ln.count("|") for ln in rows}) == 1
         tex = (t / f"{name}.tex").read_text()
-        assert "\\begin{tabular}" in tex and tex.count("\\\\") == 1 + 2
+        assert "\\begin{tabular}" in tex and tex.count("\\\\") == 1 + 4
 
 
 def test_report_html_references_everything(report):
     page = (report / "report.html").read_text()
     for png in (report / "figures").glob("*.png"):
         assert f'data-file="figures/{png.name}"' in page and f'href="figures/{png.stem}.pdf"' in page
-    assert len(re.findall(r'<img src="data:image/png;base64,', page)) == 7
+    assert len(re.findall(r'<img src="data:image/png;base64,', page)) == 15
     for table in (report / "tables").iterdir():
         assert f"tables/{table.name}" in page
     assert "H = 100 decisions" in page and "dbql report " in page
+    assert "uniform random policy within H" in page
+
+
+# ---------------------------------------------------------------------------- by hand (issue 11)
+
+
+def _by_hand(root: Path) -> dict[tuple[str, int], dict[str, pd.DataFrame]]:
+    """Per (agent, n): every seed's episodes.csv and dsmc.csv, read with plain pandas."""
+    import yaml
+
+    out: dict[tuple[str, int], dict[str, list]] = {}
+    for cfg in sorted(root.glob("multirun/*/*/*/.hydra/config.yaml")):
+        run = cfg.parent.parent
+        c = yaml.safe_load((run / "config.yaml").read_text())
+        key = (c["agent"]["name"], int(c["n"]))
+        entry = out.setdefault(key, {"episodes": [], "dsmc": []})
+        entry["episodes"].append(pd.read_csv(run / "episodes.csv").assign(seed=c["seed"]))
+        entry["dsmc"].append(pd.read_csv(run / "dsmc.csv", dtype={"horizon": str}).assign(seed=c["seed"]))
+    return {k: {n: pd.concat(v) for n, v in e.items()} for k, e in out.items()}
+
+
+def _final_stretch_above(x, y, floor, tail=0.10) -> bool:
+    above = y > floor
+    if not above[-1]:
+        return False
+    start = len(y) - int(np.argmin(above[::-1])) if not above.all() else 0
+    return x[-1] == x[0] or (x[-1] - x[start]) >= tail * (x[-1] - x[0])
+
+
+def test_learning_and_dsmc_tables_agree_with_a_reading_of_the_raw_rows(root, report):
+    hand = _by_hand(root)
+    learning = pd.read_csv(report / "tables" / "learning.csv").set_index(["agent", "n"])
+    dsmc_t = pd.read_csv(report / "tables" / "dsmc.csv").set_index(["agent", "n"])
+    any_ds = next(iter(hand.values()))["dsmc"]
+    ref = any_ds[any_ds["horizon"] == "100"].set_index("method")
+    optimal, random_grp = float(ref.loc["optimal", "grp"].iloc[0]), float(ref.loc["random", "grp"].iloc[0])
+    threshold = 0.9 * optimal
+    for key, e in hand.items():
+        ds = e["dsmc"]
+        ds = ds[(ds["method"] == "exact") & (ds["horizon"] == "100")]
+        by_ck = ds.groupby("episode")["grp"]
+        mean, lowest = by_ck.mean(), by_ck.min()
+        x, y = mean.index.to_numpy(float), mean.to_numpy(float)
+        row, drow = learning.loc[key], dsmc_t.loc[key]
+        assert drow["final_grp"] == pytest.approx(y[-1]) and drow["best_grp"] == pytest.approx(y.max())
+        assert drow["random_grp"] == pytest.approx(random_grp)
+        assert bool(drow["final_grp_better_than_random"]) == (y[-1] > random_grp + 0.01)
+        assert bool(row["dsmc_grp_learned"]) == _final_stretch_above(x, y, 0.0)
+        assert bool(row["dsmc_grp_better_than_random"]) == _final_stretch_above(x, y, random_grp + 0.01)
+        reached = x[y >= threshold]
+        want = reached[0] if len(reached) else np.nan
+        assert row["dsmc_grp_episodes_to_threshold"] == pytest.approx(want, nan_ok=True)
+        all_seeds = x[lowest.to_numpy(float) >= threshold]
+        want = all_seeds[0] if len(all_seeds) else np.nan
+        assert row["dsmc_grp_episodes_to_threshold_all_seeds"] == pytest.approx(want, nan_ok=True)
+        last5 = (
+            ds.sort_values("episode").groupby("seed")["grp"].apply(lambda g: (g.tail(5) >= threshold).mean())
+        )
+        assert row["dsmc_grp_stable_share"] == pytest.approx(last5.mean())
+        # training: the SMA over the last 100 returns, mean over seeds
+        ep = e["episodes"]
+        sma = ep.groupby("seed")["return"].transform(lambda r: r.rolling(100, min_periods=1).mean())
+        per_episode = sma.groupby(ep["episode"]).mean()
+        assert row["final_sma"] == pytest.approx(per_episode.iloc[-1])
+        assert row["best_sma"] == pytest.approx(per_episode[per_episode.index >= 100].max())
+        assert bool(row["learned"]) == _final_stretch_above(
+            per_episode.index.to_numpy(float), per_episode.to_numpy(float), 0.0
+        )
+
+
+def test_improvement_table_agrees_with_a_reading_of_the_raw_rows(root, report):
+    hand = _by_hand(root)
+    imp = pd.read_csv(report / "tables" / "improvement_detail.csv")
+    row = imp[(imp["measure"] == "dsmc_grp") & (imp["timescale"] == "episodes")].iloc[0]
+    assert row["curve"] == "seed means of the checkpoints"
+
+    def means(n):
+        ds = hand[("dbql_dp", n)]["dsmc"]
+        return ds[(ds["method"] == "exact") & (ds["horizon"] == "100")].groupby("episode")["grp"].mean()
+
+    diff = (means(2) - means(1)).to_numpy(float)
+    state = np.where(diff > 0.01, "better", np.where(diff < -0.01, "worse", "equal"))
+    assert row["at_end"] == state[-1]
+    if (state == "better").all():
+        assert row["verdict"] == "strict"
+    if not (state == "better").any():
+        assert row["verdict"] == "none" and row["better_share"] == 0.0
+    if (state == "worse").any() and (state == "better").any():
+        assert row["verdict"] in ("partial", "none")
