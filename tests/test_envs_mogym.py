@@ -9,8 +9,10 @@ probabilities.
 
 from __future__ import annotations
 
+import math
 import random
 import warnings
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -170,31 +172,63 @@ def test_sampled_successors_follow_probabilities(name):
         assert stats.chisquare(observed, expected).pvalue > 1e-4
 
 
-def test_mogym_sampler_is_biased_and_ours_is_not():
-    """momba 0.6.12's ``Distribution.pick`` draws ``randint(0, D)`` (both ends), so an
-    outcome of probability 0.9 listed first is drawn with 10/11 ≈ 0.909. MoGym's sampled
-    dynamics therefore differ from the model; ours follow it (documented in the README)."""
-    from fractions import Fraction
+def _mogym_edges(mogym, want, limit: int = 3000):
+    """The first momba.gym edge distribution (``Transition.destinations``, built from the
+    engine's floats) whose probabilities in momba's order satisfy ``want``."""
+    key = StateKeyer(mogym.explorer._ctx.explorer._compiled.translation)
+    mogym.reset()
+    start = mogym.explorer.state
+    frontier, seen = [start], {key(start._state)}
+    while frontier and len(seen) < limit:
+        state = frontier.pop(0)
+        for t in state.transitions:
+            dist = t.destinations
+            probs = [float(dist.get_probability(x)) for x in dist.support]
+            if want(probs):
+                return dist
+            for x in dist.support:
+                k = key(x.state._state)
+                if k not in seen:
+                    seen.add(k)
+                    frontier.append(x.state)
+    raise AssertionError("no such edge in the first states")
 
-    from momba.utils.distribution import Distribution
 
-    random.seed(5)
-    dist = Distribution({"a": Fraction(9, 10), "b": Fraction(1, 10)})
-    draws = 20000
-    freq = sum(dist.pick() == "a" for _ in range(draws)) / draws
-    assert freq == pytest.approx(10 / 11, abs=0.006)
-    assert abs(freq - 0.9) > 0.004
-    model = registry.load_model("cdrive2")
-    pair = int(
-        np.flatnonzero(np.isclose(model.out_prob[model.pair_ptr[:-1]], 0.9) & (np.diff(model.pair_ptr) == 2))[
-            0
-        ]
-    )
-    states = np.full(draws, model.pair_state[pair])
-    actions = np.full(draws, model.pair_action[pair])
-    nxt, _ = model.step(states, actions, np.random.default_rng(5))
-    ours = np.mean(nxt == model.out_next[model.pair_ptr[pair]])
-    assert ours == pytest.approx(0.9, abs=0.006)
+def _pick_frequency(dist, draws: int, seed: int) -> float:
+    random.seed(seed)  # momba draws from Python's global `random`
+    first = dist.support[0]
+    return sum(dist.pick() == first for _ in range(draws)) / draws
+
+
+def test_mogym_sampler_is_biased_on_dyadic_edges_and_ours_is_not():
+    """momba 0.6.12's ``Distribution.pick`` (momba/utils/distribution.py, lines 60-72) draws
+    ``randint(0, D) / D``, both ends included, and momba.gym builds every distribution from
+    the engine's floats (momba/engine/explore.py, lines 183-190). So a 1/2 : 1/2 edge, as in
+    elevators (the float 0.5 is exactly 1/2: D = 2), is sampled 2/3 : 1/3, through momba.gym's
+    own step path (momba/gym/generic.py, lines 408 and 552: ``destinations.pick()``)."""
+    _, model, _, mogym = _ours_and_mogym("elevators")
+    dist = _mogym_edges(mogym, lambda p: p == [0.5, 0.5])
+    assert max(dist.get_probability(x).denominator for x in dist.support) == 2
+    assert _pick_frequency(dist, 20000, seed=5) == pytest.approx(2 / 3, abs=0.01)
+    # ours: a 1/2 : 1/2 pair of elevators is sampled 1/2 : 1/2
+    pair = int(np.flatnonzero((np.diff(model.pair_ptr) == 2) & (model.out_prob[model.pair_ptr[:-1]] == 0.5))[0])
+    states = np.full(20000, model.pair_state[pair])
+    nxt, _ = model.step(states, np.full(20000, model.pair_action[pair]), np.random.default_rng(5))
+    assert np.mean(nxt == model.out_next[model.pair_ptr[pair]]) == pytest.approx(0.5, abs=0.01)
+
+
+def test_mogym_samples_a_float_probability_like_0_9_without_bias():
+    """The README once said a 0.9 outcome is drawn with 10/11. Not through momba.gym: the
+    engine's float 0.9 becomes ``Fraction(0.9)`` with denominator 2^53 or more, so the
+    ``randint(0, D)`` bias is about 1e-17 (cdrive.3: 0.9 / 0.1 edges)."""
+    _, _, _, mogym = _ours_and_mogym("cdrive2")
+    dist = _mogym_edges(mogym, lambda p: len(p) == 2 and abs(p[0] - 0.9) < 1e-12)
+    d = max(dist.get_probability(x).denominator for x in dist.support)
+    assert d >= 2**53
+    p = dist.get_probability(dist.support[0])
+    picked = Fraction(math.floor(p * d) + 1, d + 1)  # outcomes m/D <= p, of D + 1
+    assert abs(picked - p) < 1e-15
+    assert _pick_frequency(dist, 20000, seed=5) == pytest.approx(0.9, abs=0.006)  # 10/11 = 0.909 is out
 
 
 def _outcome(fn) -> str:
