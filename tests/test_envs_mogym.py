@@ -211,7 +211,9 @@ def test_mogym_sampler_is_biased_on_dyadic_edges_and_ours_is_not():
     assert max(dist.get_probability(x).denominator for x in dist.support) == 2
     assert _pick_frequency(dist, 20000, seed=5) == pytest.approx(2 / 3, abs=0.01)
     # ours: a 1/2 : 1/2 pair of elevators is sampled 1/2 : 1/2
-    pair = int(np.flatnonzero((np.diff(model.pair_ptr) == 2) & (model.out_prob[model.pair_ptr[:-1]] == 0.5))[0])
+    pair = int(
+        np.flatnonzero((np.diff(model.pair_ptr) == 2) & (model.out_prob[model.pair_ptr[:-1]] == 0.5))[0]
+    )
     states = np.full(20000, model.pair_state[pair])
     nxt, _ = model.step(states, np.full(20000, model.pair_action[pair]), np.random.default_rng(5))
     assert np.mean(nxt == model.out_next[model.pair_ptr[pair]]) == pytest.approx(0.5, abs=0.01)
