@@ -145,6 +145,16 @@ def _fmt(f: Fraction) -> str:
     return f"{float(f):.17g}"
 
 
+def _show(fs: tuple[Fraction, ...]) -> str:
+    """``a : b : ...``; long distributions as ``first, then k × rest`` (e.g. uniform starts)."""
+    if len(fs) <= 4:
+        return " : ".join(_fmt(f) for f in fs)
+    rest = set(fs[1:])
+    if len(rest) == 1:
+        return f"{_fmt(fs[0])}, then {len(fs) - 1} × {_fmt(fs[1])}"
+    return f"{len(fs)} outcomes: {_fmt(fs[0])}, …"
+
+
 def table() -> str:
     lines = [
         "| env | file | edge distribution (model) | edges | momba.gym samples | largest error |",
@@ -158,8 +168,7 @@ def table() -> str:
             exact = tuple(Fraction(p) for p in probs)
             got = momba_pick_probabilities(probs)
             err = max(abs(a - b) for a, b in zip(exact, got, strict=True))
-            model = " : ".join(_fmt(f) for f in exact)
-            sampled = " : ".join(_fmt(f) for f in got)
+            model, sampled = _show(exact), _show(got)
             lines.append(f"| {name} | {file} | {model} | {count} | {sampled} | {float(err):.3g} |")
     return "\n".join(lines)
 

@@ -109,3 +109,15 @@ def test_report_has_rliable_tables_and_figures_in_html(tmp_path):
     md = (tmp_path / "out" / "tables" / "seedstats_poi.md").read_text()
     assert "0.000 [0.000, 0.000]" in md
     assert scipy.stats.trim_mean([0.2, 0.5, 0.8], 0.25) == pytest.approx(0.5)
+
+
+def test_float_noise_of_exact_evaluation_is_a_tie(tmp_path):
+    ck = np.arange(100, 501, 100)
+    for agent, last in (("dqn", 1.0 - 1e-15), ("dbql", 1.0)):
+        for s in (1, 2, 3):
+            g = np.r_[np.zeros(4), last]
+            write_run(
+                tmp_path / f"{agent}{s}", np.zeros(500), agent=agent, seed=s, dsmc=dsmc_rows(ck, g, 100 * g)
+            )
+    poi = analysis.analyse(load.load([tmp_path]), FAST).seedstats.poi.iloc[0]
+    assert (poi["p_x_better"], poi["p_low"], poi["p_high"]) == (0.5, 0.5, 0.5)

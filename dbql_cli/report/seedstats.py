@@ -18,7 +18,8 @@ one per seed:
 - **Performance profile**: the share of runs whose final GRP / optimal exceeds τ, for τ
   on [0, 1], with bootstrap bands (the figure ``profile-<env>``).
 
-With 3 seeds the intervals are wide (a bootstrap of 3 values can only say so much), and
+Scores are rounded to 1e-9 (float noise of exact evaluation is not a difference). With 3
+seeds the intervals are wide (a bootstrap of 3 values can only say so much), and
 the IQM of 3 runs on one task trims nothing (``scipy.stats.trim_mean`` cuts ⌊0.25·3⌋ = 0
 runs per end): it is the mean. The report says both.
 
@@ -44,6 +45,7 @@ import scipy.stats
 from rliable import metrics
 
 CONFIDENCE = 0.95
+SCORE_DECIMALS = 9
 PROFILE_TAUS = np.linspace(0.0, 1.0, 51)
 
 
@@ -160,7 +162,9 @@ def compute(a: Any) -> SeedStats:
         for c in cfgs:
             seeds = list(a.dsmc[c["group"]]["grp"].seeds.values())
             for label, episode in [("final", None), *env_budgets]:
-                v = np.array([_value_at(s, episode) for s in seeds])
+                # Rounded to 1e-9: exact evaluation gives 1 - 1e-15 for some GRPs of 1, and
+                # float noise must not count as an improvement (P(X > Y) compares runs).
+                v = np.round(np.array([_value_at(s, episode) for s in seeds]), SCORE_DECIMALS)
                 v = v[~np.isnan(v)]
                 if not len(v):
                     continue
