@@ -34,15 +34,8 @@ from dbql_cli.envs import registry
 from dbql_cli.envs.compile import compile_with_index
 from dbql_cli.envs.optimal import optimal_value
 
-MODELS = {
-    "elevators": "elevators.a-3-3.jani",
-    "blocksworld": "blocksworld.5.jani",
-    "cdrive": "cdrive.2.jani",
-    "cdrive2": "cdrive.3.jani",
-    "cdrive3": "cdrive.6.jani",
-    "firewire": "firewire_dl.jani",
-    "racetrack_mogym": "racetrack_barto_sml.jani",
-}
+#: The envs whose model is a shared benchmark file (/work/shared/models), in table order.
+MODELS = ("elevators", "blocksworld", "cdrive2", "cdrive3", "cdrive", "firewire", "racetrack_mogym")
 
 
 def momba_pick_probabilities(probs: tuple[float, ...]) -> tuple[Fraction, ...]:
@@ -160,7 +153,8 @@ def table() -> str:
         "| env | file | edge distribution (model) | edges | momba.gym samples | largest error |",
         "|---|---|---|--:|---|--:|",
     ]
-    for name, file in MODELS.items():
+    for name in MODELS:
+        file = registry.env_config(name).file
         seen = distributions(name)
         for probs, count in sorted(seen.items(), key=lambda kv: (-len(kv[0]), kv[0])):
             if len(probs) < 2:

@@ -222,7 +222,7 @@ def test_mogym_sampler_is_biased_on_dyadic_edges_and_ours_is_not():
 def test_mogym_samples_a_float_probability_like_0_9_without_bias():
     """The README once said a 0.9 outcome is drawn with 10/11. Not through momba.gym: the
     engine's float 0.9 becomes ``Fraction(0.9)`` with denominator 2^53 or more, so the
-    ``randint(0, D)`` bias is about 1e-17 (cdrive.3: 0.9 / 0.1 edges)."""
+    ``randint(0, D)`` bias is about 1e-17 (env cdrive2 = cdrive.2.jani: 0.9 / 0.1 edges)."""
     _, _, _, mogym = _ours_and_mogym("cdrive2")
     dist = _mogym_edges(mogym, lambda p: len(p) == 2 and abs(p[0] - 0.9) < 1e-12)
     d = max(dist.get_probability(x).denominator for x in dist.support)

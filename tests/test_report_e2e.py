@@ -3,7 +3,7 @@ the learning, DSMC and improvement tables agree with a reading of the raw rows (
 episodes.csv) in plain pandas (issue 11).
 
 dqn and dbql, and dbql_dp n = 1, 2, × 3 seeds on gridworld, 200 episodes, a checkpoint
-every 50 episodes; exact and statistical DSMC on the first sweep, exact on the second. (Both commands exist: a missing one fails these tests, it does not skip them.)
+every 50 episodes; exact and statistical DSMC. (Both commands exist: a missing one fails these tests, it does not skip them.)
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ def root(tmp_path_factory) -> Path:
     assert run.returncode == 0, run.stderr[-2000:]
     run = _dbql("run", "-m", "agent=dbql_dp", "n=1,2", *common, f"hydra.sweep.dir={nstep}", cwd=root)
     assert run.returncode == 0, run.stderr[-2000:]
-    dsmc = _dbql("dsmc", str(sweep), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5", cwd=root)
-    assert dsmc.returncode == 0, dsmc.stderr[-2000:]
-    dsmc = _dbql("dsmc", str(nstep), "--no-progress", "--method", "exact", cwd=root)
+    dsmc = _dbql(
+        "dsmc", str(root / "multirun"), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5", cwd=root
+    )
     assert dsmc.returncode == 0, dsmc.stderr[-2000:]
     rep = _dbql("report", str(root / "multirun"), cwd=root)
     assert rep.returncode == 0, rep.stderr[-2000:]
