@@ -80,6 +80,19 @@ PALETTE = (
     "#98DF8A",
     "#C5B0D5",
 )
+#: Colours of the configurations outside the thesis grid (dbql_dp by n, dbql_m, …), in
+#: legend order: distinct from the thesis colours, readable on white (yellow last).
+SPARE_PALETTE = (
+    "#9467BD",
+    "#8C564B",
+    "#17BECF",
+    "#BCBD22",
+    "#7F7F7F",
+    "#FF9896",
+    "#98DF8A",
+    "#C5B0D5",
+    "#F0E442",
+)
 #: One colour per n-step value, the same in every report.
 N_COLOURS = {1: "#0072B2", 2: "#E69F00", 3: "#009E73", 4: "#D55E00", 5: "#CC79A7", 6: "#56B4E9", 7: "#000000"}
 AGENT_ORDER = ("dqn", "dbql_s", "dbql", "dbql_dp", "dbql_m")
@@ -177,7 +190,7 @@ def variant_colours(a: Analysis) -> dict[str, str]:
         fixed = THESIS_COLOURS.get((c["agent"], c["exploration"]))
         if fixed is not None and fixed not in out.values():
             out[c["variant"]] = fixed
-    spare = [p for p in PALETTE if p not in THESIS_COLOURS.values()]
+    spare = [p for p in SPARE_PALETTE if p not in THESIS_COLOURS.values()]
     i = 0
     for c in ordered:
         if c["variant"] not in out:

@@ -209,6 +209,10 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
                 if cell in ("strict", "partial", "none") and r["at_end"] != "n/a":
                     cell = f"{cell} ({r['at_end']} at end)"
                 row[f"{_MEASURE_NAMES[r['measure']]}, {_AXIS_NAMES[r['timescale']]}"] = cell
+            curves = dict.fromkeys(
+                f"{_MEASURE_NAMES[m].split()[0]}: {c}" for m, c in zip(f["measure"], f["curve"])
+            )
+            row["curves compared"] = "; ".join(curves)
             rows.append(row)
     p = a.params
     note = (
