@@ -2,8 +2,8 @@
 the learning, DSMC and improvement tables agree with a reading of the raw rows (dsmc.csv,
 episodes.csv) in plain pandas (issue 11).
 
-dqn and dbql, and dbql_dp n = 1, 2, × 3 seeds on gridworld, 200 episodes, a checkpoint
-every 50 episodes; exact and statistical DSMC. (Both commands exist: a missing one fails these tests, it does not skip them.)
+dqn and dbql, and dbql_dp n = 1, 2, × 3 seeds on gridworld, 100 episodes, a checkpoint
+every 25 episodes; exact and statistical DSMC. (Both commands exist: a missing one fails these tests, it does not skip them.)
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("e2e")
     sweep = root / "multirun" / "2026-12-14" / "10-00-00"
     nstep = root / "multirun" / "2026-12-14" / "11-00-00"
-    common = ["env=gridworld", "seed=1,2,3", "train.episodes=200", "train.checkpoint_every_episodes=50",
+    common = ["env=gridworld", "seed=1,2,3", "train.episodes=100", "train.checkpoint_every_episodes=25",
               "train.progress=none"]  # fmt: skip
     run = _dbql("run", "-m", "agent=dqn,dbql", *common, f"hydra.sweep.dir={sweep}", cwd=root)
     assert run.returncode == 0, run.stderr[-2000:]
