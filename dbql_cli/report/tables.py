@@ -65,6 +65,15 @@ def _yes(v: Any) -> str:
     return "yes" if bool(v) else "no"
 
 
+def _yes_from(row: pd.Series, key: str) -> str:
+    """ "yes (from episode x)" / "no" / "—"."""
+    text = _yes(row.get(key))
+    start = row.get(f"{key}_from_episode")
+    if text == "yes" and start is not None and not (isinstance(start, float) and math.isnan(start)):
+        text += f" (from {_num(start, 0)})"
+    return text
+
+
 def _ci(row: pd.Series, key: str, digits: int) -> str:
     v = row.get(key)
     if v is None or (isinstance(v, float) and math.isnan(v)):
@@ -95,7 +104,7 @@ def learning_table(a: Analysis) -> Table:
                 "learned (training)": _yes(r.get("learned")),
                 "from episode": _num(r.get("learned_from_episode"), 0),
                 "seeds learned": f"{int(r.get('seeds_learned', 0))}/{int(r['seeds'])}",
-                "better than random (training)": _yes(r.get("better_than_random")),
+                "better than random (training)": _yes_from(r, "better_than_random"),
                 "final SMA": _num(r.get("final_sma"), 1),
                 "best SMA": _num(r.get("best_sma"), 1),
                 "episodes to thr.": _num(r.get("episodes_to_threshold"), 0),
@@ -103,8 +112,8 @@ def learning_table(a: Analysis) -> Table:
                 "DSMC H": a.horizon.get(r["env"], "—"),
                 "learned (DSMC return)": _yes(r.get("dsmc_return_learned")),
                 "learned (DSMC GRP)": _yes(r.get("dsmc_grp_learned")),
-                "better than random (DSMC return)": _yes(r.get("dsmc_return_better_than_random")),
-                "better than random (DSMC GRP)": _yes(r.get("dsmc_grp_better_than_random")),
+                "better than random (DSMC return)": _yes_from(r, "dsmc_return_better_than_random"),
+                "better than random (DSMC GRP)": _yes_from(r, "dsmc_grp_better_than_random"),
                 "GRP thr.: episodes (mean)": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
                 "GRP thr.: episodes (all seeds)": _num(r.get("dsmc_grp_episodes_to_threshold_all_seeds"), 0),
                 "GRP thr.: seconds (mean)": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
