@@ -106,6 +106,8 @@ def test_report_has_rliable_tables_and_figures_in_html(tmp_path):
     assert 'id="table-seedstats_iqm"' in page and 'id="profile-gridworld"' in page
     assert "1.000 [1.000, 1.000]" in page  # dbql's IQM and its zero-width interval
     assert "With 3 seeds these intervals are wide" in page
+    # the definitions table states and justifies the display-only LOESS
+    assert "frac = 0.25, it = 0" in page and "No number of the report is read from this line" in page
     md = (tmp_path / "out" / "tables" / "seedstats_poi.md").read_text()
     assert "0.000 [0.000, 0.000]" in md
     assert scipy.stats.trim_mean([0.2, 0.5, 0.8], 0.25) == pytest.approx(0.5)

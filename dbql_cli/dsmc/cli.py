@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Evaluate the greedy policy of every checkpoint of the runs under PATH (run "
             "directories or a multirun directory): exactly on the compiled model and/or by "
             "statistical model checking with N from the Okamoto bound. Results and the "
-            f"optimal reference go to {CSV_NAME} in each run directory; checkpoints already "
+            f"references (optimal and uniform random policy) go to {CSV_NAME} in each run directory; checkpoints already "
             "evaluated are skipped unless --force."
         ),
     )
