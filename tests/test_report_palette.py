@@ -63,3 +63,21 @@ def test_a_thesis_agent_keeps_its_colour_whatever_else_is_in_the_report(tmp_path
     assert more["dqn · egreedy · n=1"] == figures.THESIS_COLOURS[("dqn", "egreedy")]
     non_thesis = [v for k, v in more.items() if k.startswith("dbql_m")]
     assert non_thesis and non_thesis[0] not in figures.THESIS_COLOURS.values()
+
+
+def test_dsmc_figure_draws_the_seed_means_as_points_and_the_random_floor(tmp_path, monkeypatch):
+    a = _grid_runs(tmp_path, [("dbql", "egreedy")])
+    colours = figures.variant_colours(a)
+    drawn = {}
+
+    def capture(fig, ax, out, stem, legend=True):
+        drawn["points"] = [c.get_offsets() for c in ax.collections]
+        drawn["lines"] = [ln.get_ydata() for ln in ax.get_lines()]
+        figures.plt.close(fig)
+
+    monkeypatch.setattr(figures, "_finish", capture)
+    figures.dsmc_figure(a, "gridworld", "grp", "episodes", tmp_path, colours)
+    x, y = a.dsmc[a.configs["group"][0]]["grp"].mean["episodes"]
+    means = np.column_stack([x, y])
+    assert any(p.shape == means.shape and np.allclose(p, means) for p in drawn["points"])
+    assert any(np.allclose(line, 0.05) for line in drawn["lines"] if len(line) == 2)  # the floor
