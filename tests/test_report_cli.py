@@ -192,6 +192,7 @@ def test_refuses_to_write_into_a_foreign_directory(tmp_path, capsys):
     [
         (["--sma-window", "0"], "--sma-window"),
         (["--loess-frac", "1.5"], "--loess-frac"),
+        (["--bootstrap-reps", "5"], "--bootstrap-reps"),
         (["--figures", "pie"], "unknown kind pie"),
         (["--where", "envcdrive"], "KEY=VALUE"),
     ],

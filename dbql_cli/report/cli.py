@@ -54,7 +54,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="F",
-        help="LOESS fraction (default: 2/3, statsmodels')",
+        help="LOESS fraction of the display-only DSMC lines (default: 0.25; it = 0)",
+    )
+    p.add_argument(
+        "--bootstrap-reps",
+        type=int,
+        default=2000,
+        metavar="N",
+        help="bootstrap resamples of the rliable intervals (default: 2000, fixed seed 0)",
     )
     p.add_argument(
         "--horizon", metavar="H", help="DSMC horizon to report (default: the most common one per env)"
@@ -100,6 +107,8 @@ def _command(args: argparse.Namespace) -> str:
         words += ["--loess-frac", str(args.loess_frac)]
     if args.horizon:
         words += ["--horizon", args.horizon]
+    if args.bootstrap_reps != 2000:
+        words += ["--bootstrap-reps", str(args.bootstrap_reps)]
     if args.include_incomplete:
         words.append("--include-incomplete")
     return shlex.join(words)
@@ -112,7 +121,10 @@ def run(args: argparse.Namespace) -> int:
         raise DbqlError(f"--sma-window {args.sma_window}: must be >= 1")
     if args.loess_frac is not None and not 0.0 < args.loess_frac <= 1.0:
         raise DbqlError(f"--loess-frac {args.loess_frac}: must be in (0, 1]")
+    if args.bootstrap_reps < 100:
+        raise DbqlError(f"--bootstrap-reps {args.bootstrap_reps}: must be >= 100")
     params = analysis.Params(
+        bootstrap_reps=args.bootstrap_reps,
         sma_window=args.sma_window,
         loess_frac=args.loess_frac if args.loess_frac is not None else analysis.smoothing.LOESS_FRAC,
         horizon=args.horizon,
