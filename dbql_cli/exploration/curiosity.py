@@ -1,0 +1,276 @@
+"""Curiosity modules (spec §4): the Intrinsic Curiosity Module and Random Network
+Distillation behind one API, used by ``icm``/``rnd`` (a TD-target bonus) and by
+Stochastic Go-Explore (archive priorities).
+
+    module = build_curiosity("icm", cfg, model, generator)
+    r_i = module.intrinsic(states, actions, next_states)   # float64 per transition, no grad
+    module.update(states, actions, next_states)            # one Adam step on the batch
+
+States are state *indices* of ``model`` (as everywhere in the agents); the module looks
+their features up with ``model.observe`` and scales them to [0, 1] with the model's
+declared feature ranges, so that the small networks see inputs of one scale on every
+model (a fixed normalisation: unlike Burda et al.'s running observation statistics it
+needs no warm-up and never changes the meaning of an earlier reward).
+
+Rewards are computed in NumPy on views of the torch parameters (like
+:func:`~dbql_cli.agents.networks.numpy_forward`): the training loop asks for one
+transition's reward per step, where torch's per-call overhead would dominate.
+
+* ICM (Pathak et al. 2017): encoder φ, inverse model (φ(s), φ(s')) → logits over |A|,
+  forward model (φ(s), one-hot a) → φ̂(s'); r_i = η/2·‖φ̂(s') − φ(s')‖²;
+  loss = β·L_F + (1 − β)·L_I with L_F = ½·mean ‖φ̂(s') − φ(s')‖², L_I the cross-entropy of
+  the taken action. The forward loss's target φ(s') is detached: the encoder learns its
+  features from the inverse loss (action-relevant features, the point of ICM) and cannot
+  shrink the forward error by collapsing φ.
+* RND (Burda et al. 2019): a fixed random target network g and a trained predictor ĝ of
+  the same shape; r_i = ‖ĝ(s') − g(s')‖² (it ignores s and a). Loss = mean r_i.
+
+Normalisation (``normalize``): off by default, i.e. the raw error (times η for ICM, times
+``scale`` for RND). With ``normalize=true`` rewards are divided by a running standard
+deviation of the raw rewards of the batches seen by :meth:`CuriosityModule.update`
+(Welford's algorithm; Burda et al.'s reward normalisation without the return filter).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+CURIOSITY_KINDS = ("icm", "rnd")
+
+
+def _mlp(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
+    """Linear → ReLU → … → Linear, initialised like torch's default (U(±1/√fan_in)) but
+    from ``generator`` so a module's weights do not depend on the global torch RNG."""
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        linear = nn.Linear(fan_in, fan_out)
+        bound = 1.0 / math.sqrt(fan_in)
+        with torch.no_grad():
+            linear.weight.uniform_(-bound, bound, generator=generator)
+            linear.bias.uniform_(-bound, bound, generator=generator)
+        layers.append(linear)
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def _numpy_mlp(net: nn.Sequential):
+    """The MLP as a NumPy function on views of its parameters (follows in-place updates)."""
+    weights = [
+        (m.weight.detach().numpy(), m.bias.detach().numpy()) if isinstance(m, nn.Linear) else None
+        for m in net
+    ]
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        for wb in weights:
+            x = np.maximum(x, 0.0) if wb is None else x @ wb[0].T + wb[1]
+        return x
+
+    return forward
+
+
+class RunningStd:
+    """Running variance of a stream of scalars (Welford / Chan's parallel update)."""
+
+    def __init__(self) -> None:
+        self.count, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def update(self, values: np.ndarray) -> None:
+        values = np.asarray(values, dtype=np.float64)
+        if values.size == 0:
+            return
+        n, mean = values.size, float(values.mean())
+        m2 = float(((values - mean) ** 2).sum())
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean += delta * n / total
+        self.m2 += m2 + delta**2 * self.count * n / total
+        self.count = total
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.m2 / self.count) if self.count > 1 else 1.0
+
+    def state_dict(self) -> dict[str, float]:
+        return {"count": self.count, "mean": self.mean, "m2": self.m2}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        self.count, self.mean, self.m2 = int(state["count"]), float(state["mean"]), float(state["m2"])
+
+
+class CuriosityModule:
+    """The shared API of ICM and RND (see the module docstring)."""
+
+    kind = "curiosity"
+
+    def __init__(self, cfg: Any, model: Any, generator: torch.Generator) -> None:
+        self.cfg, self.model = cfg, model
+        self.num_actions = int(model.num_actions)
+        low = np.asarray(getattr(model, "feature_low", np.zeros(model.num_features)), dtype=np.float32)
+        high = np.asarray(getattr(model, "feature_high", np.ones(model.num_features)), dtype=np.float32)
+        span = high - low
+        self._low = low
+        self._inv_span = np.where(span > 0, 1.0 / np.where(span > 0, span, 1.0), 1.0).astype(np.float32)
+        self.normalize = bool(getattr(cfg, "normalize", False))
+        self.reward_std = RunningStd()
+        self.build(int(model.num_features), generator)
+        self.optimizer = torch.optim.Adam(self.trained_parameters(), lr=float(cfg.lr), foreach=True)
+
+    # -- provided by ICM / RND -------------------------------------------------------------
+
+    def build(self, in_features: int, generator: torch.Generator) -> None:
+        raise NotImplementedError
+
+    def trained_parameters(self) -> list[nn.Parameter]:
+        raise NotImplementedError
+
+    def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+        """Unnormalised reward of feature batches (NumPy, float32)."""
+        raise NotImplementedError
+
+    def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def networks(self) -> dict[str, nn.Module]:
+        raise NotImplementedError
+
+    # -- shared ------------------------------------------------------------------------------
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        """Network input of state indices: features scaled to [0, 1] by the model's ranges."""
+        x = np.asarray(self.model.observe(np.asarray(states, dtype=np.int64)), dtype=np.float32)
+        return (x - self._low) * self._inv_span
+
+    def intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """Intrinsic reward of each transition (s, a, s') under the current module (no grad)."""
+        states = np.asarray(states, dtype=np.int64).reshape(-1)
+        if states.size == 0:
+            return np.zeros(0, dtype=np.float64)
+        raw = self.raw_intrinsic(
+            self.features(states),
+            np.asarray(actions, dtype=np.int64).reshape(-1),
+            self.features(np.asarray(next_states, dtype=np.int64).reshape(-1)),
+        ).astype(np.float64)
+        return raw / self.reward_std.std if self.normalize else raw
+
+    def update(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> None:
+        """One Adam step on the batch (and, with ``normalize``, the reward statistics)."""
+        states = np.asarray(states, dtype=np.int64).reshape(-1)
+        if states.size == 0:
+            return
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        x, x_next = self.features(states), self.features(np.asarray(next_states, dtype=np.int64).reshape(-1))
+        if self.normalize:
+            self.reward_std.update(self.raw_intrinsic(x, actions, x_next))
+        loss = self.loss(torch.from_numpy(x), torch.from_numpy(actions), torch.from_numpy(x_next))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "networks": {name: net.state_dict() for name, net in self.networks().items()},
+            "optimizer": self.optimizer.state_dict(),
+            "reward_std": self.reward_std.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        # In place (copy_), so the NumPy views of the parameters stay valid.
+        for name, net in self.networks().items():
+            net.load_state_dict(state["networks"][name])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.reward_std.load_state_dict(state["reward_std"])
+
+
+class ICM(CuriosityModule):
+    """Intrinsic Curiosity Module (Pathak et al. 2017)."""
+
+    kind = "icm"
+
+    def build(self, in_features: int, generator: torch.Generator) -> None:
+        h, k, A = int(self.cfg.hidden), int(self.cfg.feature_dim), self.num_actions
+        self.encoder = _mlp([in_features, h, k], generator)
+        self.inverse = _mlp([2 * k, h, A], generator)
+        self.forward_model = _mlp([k + A, h, k], generator)
+        self._encode = _numpy_mlp(self.encoder)
+        # Forward model's first layer split into its φ(s) and one-hot(a) columns: the
+        # one-hot product is a column lookup.
+        first = self.forward_model[0]
+        self._fw_phi = first.weight.detach().numpy()[:, :k]
+        self._fw_act = first.weight.detach().numpy()[:, k:]
+        self._fw_b = first.bias.detach().numpy()
+        self._fw_rest = _numpy_mlp(self.forward_model[1:])
+
+    def networks(self) -> dict[str, nn.Module]:
+        return {"encoder": self.encoder, "inverse": self.inverse, "forward": self.forward_model}
+
+    def trained_parameters(self) -> list[nn.Parameter]:
+        return [p for net in self.networks().values() for p in net.parameters()]
+
+    def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+        phi, phi_next = self._encode(x), self._encode(x_next)
+        hidden = phi @ self._fw_phi.T + self._fw_act.T[actions] + self._fw_b
+        predicted = self._fw_rest(hidden)
+        return 0.5 * float(self.cfg.eta) * ((predicted - phi_next) ** 2).sum(axis=1)
+
+    def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
+        phi, phi_next = self.encoder(x), self.encoder(x_next)
+        logits = self.inverse(torch.cat([phi, phi_next], dim=1))
+        inverse_loss = F.cross_entropy(logits, actions)
+        one_hot = F.one_hot(actions, self.num_actions).to(phi.dtype)
+        predicted = self.forward_model(torch.cat([phi, one_hot], dim=1))
+        forward_loss = 0.5 * ((predicted - phi_next.detach()) ** 2).sum(dim=1).mean()
+        beta = float(self.cfg.beta)
+        return beta * forward_loss + (1.0 - beta) * inverse_loss
+
+    @torch.no_grad()
+    def predict_actions(self, states: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """The inverse model's most likely action of each (s, s') (for tests and analysis)."""
+        x = torch.from_numpy(self.features(states))
+        x_next = torch.from_numpy(self.features(next_states))
+        logits = self.inverse(torch.cat([self.encoder(x), self.encoder(x_next)], dim=1))
+        return logits.argmax(dim=1).numpy()
+
+
+class RND(CuriosityModule):
+    """Random Network Distillation (Burda et al. 2019)."""
+
+    kind = "rnd"
+
+    def build(self, in_features: int, generator: torch.Generator) -> None:
+        h, k = int(self.cfg.hidden), int(self.cfg.feature_dim)
+        self.target_net = _mlp([in_features, h, h, k], generator).requires_grad_(False)
+        self.predictor = _mlp([in_features, h, h, k], generator)
+        self._target = _numpy_mlp(self.target_net)
+        self._predict = _numpy_mlp(self.predictor)
+
+    def networks(self) -> dict[str, nn.Module]:
+        return {"target": self.target_net, "predictor": self.predictor}
+
+    def trained_parameters(self) -> list[nn.Parameter]:
+        return list(self.predictor.parameters())
+
+    def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+        error = self._predict(x_next) - self._target(x_next)
+        return float(self.cfg.scale) * (error**2).sum(axis=1)
+
+    def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            target = self.target_net(x_next)
+        return ((self.predictor(x_next) - target) ** 2).sum(dim=1).mean()
+
+
+def build_curiosity(kind: str, cfg: Any, model: Any, generator: torch.Generator) -> CuriosityModule:
+    """``kind`` ∈ {"icm", "rnd"}; ``cfg`` needs ``lr``, ``hidden``, ``feature_dim``,
+    ``normalize`` and ``eta``/``beta`` (ICM) or ``scale`` (RND); weights come from
+    ``generator``."""
+    classes: dict[str, type[CuriosityModule]] = {"icm": ICM, "rnd": RND}
+    if kind not in classes:
+        raise ValueError(f"unknown curiosity module {kind!r}; allowed: {', '.join(CURIOSITY_KINDS)}")
+    return classes[kind](cfg, model, generator)
