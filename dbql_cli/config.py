@@ -176,7 +176,53 @@ class EGreedyConfig(ExplorationConfig):
     decay: float = field(0.999, UNIT)
 
 
-EXPLORATIONS: dict[str, type[ExplorationConfig]] = {"egreedy": EGreedyConfig}
+# -- noisynet, icm, rnd (issue 8) --
+
+
+@d.dataclass
+class NoisyNetConfig(ExplorationConfig):
+    """Factorized Gaussian noisy layers (Fortunato et al. 2018); no ε. σ0 = 0.5 as in the
+    paper (many implementations use 0.1)."""
+
+    name: str = "noisynet"
+    sigma0: float = field(0.5, POSITIVE)
+
+
+@d.dataclass
+class CuriosityConfig(EGreedyConfig):
+    """ε-greedy acting plus a curiosity bonus in every TD target (ICM, RND). The module is
+    trained with one Adam step on each ``update_every`` consecutive observed transitions."""
+
+    lr: float = field(0.005, POSITIVE)
+    hidden: int = field(64, at_least(1))  # width of the module's hidden layers
+    feature_dim: int = field(32, at_least(1))  # ICM: size of φ(s); RND: output size
+    update_every: int = field(20, at_least(1))  # transitions per update (one batch)
+    normalize: bool = False  # divide rewards by their running standard deviation
+
+
+@d.dataclass
+class ICMConfig(CuriosityConfig):
+    """Intrinsic Curiosity Module (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖²."""
+
+    name: str = "icm"
+    eta: float = field(1.0, POSITIVE)
+    beta: float = field(0.25, UNIT)  # loss = β·L_forward + (1 − β)·L_inverse
+
+
+@d.dataclass
+class RNDConfig(CuriosityConfig):
+    """Random Network Distillation (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖²."""
+
+    name: str = "rnd"
+    scale: float = field(1.0, at_least(0, "a number"))
+
+
+EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
+    "egreedy": EGreedyConfig,
+    "noisynet": NoisyNetConfig,
+    "icm": ICMConfig,
+    "rnd": RNDConfig,
+}
 
 
 # -- training run (spec §5) --------------------------------------------------------------------

@@ -253,6 +253,7 @@ class Trainer:
             self.streams.replay,
             timers=self.timers,
             noisy=self.exploration.noisy,
+            sigma0=self.exploration.sigma0,
             bonus_fn=self.exploration.bonus_fn,
         )
         self.rows: list[tuple] = []

@@ -30,10 +30,14 @@ def build_agent(
     *,
     timers: Timers | None = None,
     noisy: bool = False,
+    sigma0: float = 0.5,
     bonus_fn: BonusFn | None = None,
 ) -> Agent:
-    """The agent ``cfg.name`` on ``model`` (its networks drawn from torch's global RNG)."""
-    return AGENT_CLASSES[cfg.name](cfg, model, n, rng, timers=timers, noisy=noisy, bonus_fn=bonus_fn)
+    """The agent ``cfg.name`` on ``model`` (its networks drawn from torch's global RNG);
+    ``noisy``: NoisyNet layers with ``sigma0``; ``bonus_fn``: intrinsic reward in TD targets."""
+    return AGENT_CLASSES[cfg.name](
+        cfg, model, n, rng, timers=timers, noisy=noisy, sigma0=sigma0, bonus_fn=bonus_fn
+    )
 
 
 __all__ = ["AGENT_CLASSES", "Agent", "build_agent"]

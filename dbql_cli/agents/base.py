@@ -13,7 +13,7 @@ import torch.nn.functional as F
 
 from ..config import AgentConfig
 from ..timers import Timers
-from .networks import build_network, network_spec, soft_update
+from .networks import build_network, network_spec, resample_noise, soft_update
 from .targets import BonusFn, CacheStats
 
 
@@ -33,6 +33,7 @@ class Agent:
         *,
         timers: Timers | None = None,
         noisy: bool = False,
+        sigma0: float = 0.5,
         bonus_fn: BonusFn | None = None,
     ) -> None:
         self.cfg, self.model, self.n, self.rng = cfg, model, int(n), rng
@@ -42,10 +43,16 @@ class Agent:
         self.bonus_fn = bonus_fn  # intrinsic reward of (s, a, s') for TD targets (ICM/RND)
         self.cache = CacheStats()
         out = 1 if self.kind == "value" else model.num_actions
-        self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy)
+        self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy, sigma0)
         self.online = build_network(self.spec)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
+        self.noisy = bool(noisy)
+        # NoisyNet: one generator for the noise of both networks (in the resume snapshot).
+        self.noise = torch.Generator().manual_seed(int(rng.integers(2**63))) if self.noisy else None
+        if self.noisy:
+            self.resample_noise()
+            resample_noise(self.target, self.noise)
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=cfg.lr, foreach=True
         )  # one kernel per group: faster for tiny nets
@@ -71,12 +78,25 @@ class Agent:
     def end_episode(self, last_state: int, terminated: bool) -> None:
         """Hook for n-step windows (the NBuffer); nothing by default."""
 
+    def resample_noise(self) -> None:
+        """NoisyNet: a new noise sample for the online network, used by every forward pass
+        until the next call. The ``noisynet`` exploration calls it once per decision, so
+        all successors (DBQL) or action values (DQN) of one decision share a sample;
+        :meth:`learn` draws fresh noise for both networks. A no-op for plain networks."""
+        if self.noise is not None:
+            resample_noise(self.online, self.noise)
+
     def can_learn(self, global_step: int) -> bool:
         return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
 
     def learn(self) -> None:
-        """One learning step: loss on a minibatch, an Adam step, the soft target update."""
+        """One learning step: loss on a minibatch, an Adam step, the soft target update.
+        Noisy networks draw independent noise for online and target first (one sample
+        for the whole minibatch)."""
         with self.timers.section("learning_step"):
+            if self.noise is not None:
+                resample_noise(self.online, self.noise)
+                resample_noise(self.target, self.noise)
             loss = self.loss()
             with self.timers.section("backprop"):
                 self.optimizer.zero_grad(set_to_none=True)
@@ -102,6 +122,7 @@ class Agent:
             "optimizer": self.optimizer.state_dict(),
             "buffer": self.buffer.state_dict(),
             "cache": {"hits": self.cache.hits, "misses": self.cache.misses},
+            "noise": None if self.noise is None else self.noise.get_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -110,3 +131,5 @@ class Agent:
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state_dict(state["buffer"])
         self.cache = CacheStats(**state["cache"])
+        if self.noise is not None:
+            self.noise.set_state(state["noise"])

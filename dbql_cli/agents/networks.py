@@ -2,10 +2,15 @@
 
 A network is described by a small JSON-able *spec* (stored in every checkpoint), so that
 ``build_network(spec)`` rebuilds it for loading without knowing which agent trained it.
+
+With ``spec["noisy"]`` (exploration ``noisynet``) every linear layer is a factorized
+Gaussian :class:`NoisyLinear` (Fortunato et al. 2018); :func:`mean_network` turns such a
+network into the plain MLP of its mean weights μ (checkpoints are evaluated that way).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -15,18 +20,76 @@ from torch import nn
 
 
 def network_spec(
-    kind: str, in_features: int, out_features: int, hidden: Sequence[int] = (64, 64), noisy: bool = False
+    kind: str,
+    in_features: int,
+    out_features: int,
+    hidden: Sequence[int] = (64, 64),
+    noisy: bool = False,
+    sigma0: float = 0.5,
 ) -> dict[str, Any]:
-    """The checkpoint's ``network`` entry: ``kind`` is ``"value"`` (V(s)) or ``"q"`` (Q(s, ·))."""
+    """The checkpoint's ``network`` entry: ``kind`` is ``"value"`` (V(s)) or ``"q"`` (Q(s, ·));
+    noisy networks also record their ``sigma0``."""
     if kind not in ("value", "q"):
         raise ValueError(f"network kind {kind!r}; allowed: value, q")
-    return {
+    spec = {
         "kind": kind,
         "in_features": int(in_features),
         "out_features": int(out_features),
         "hidden": [int(h) for h in hidden],
         "noisy": bool(noisy),
     }
+    if noisy:
+        spec["sigma0"] = float(sigma0)
+    return spec
+
+
+def scaled_noise(size: int, generator: torch.Generator) -> torch.Tensor:
+    """f(x) = sgn(x)·√|x| of x ~ N(0, 1)^size (the factorization's noise transform)."""
+    x = torch.randn(size, generator=generator)
+    return x.sign() * x.abs().sqrt()
+
+
+class NoisyLinear(nn.Module):
+    """Factorized Gaussian noisy linear layer (Fortunato et al. 2018, §3.2):
+
+        y = (μ_w + σ_w ⊙ ε_w) x + μ_b + σ_b ⊙ ε_b,   ε_w = f(ε_out) ⊗ f(ε_in),  ε_b = f(ε_out)
+
+    with p = ``in_features`` + q = ``out_features`` Gaussian draws per sample instead of p·q.
+    Init: μ ~ U(−1/√p, 1/√p) (torch's global RNG, like the plain layers), σ = σ0/√p.
+
+    The noise is a buffer that changes only in :meth:`resample` (the agent decides when:
+    once per decision and once per learning step), so every forward pass between two
+    resamples — e.g. all successors scored in one decision — uses the same sample. In
+    eval mode the layer uses μ only.
+    """
+
+    def __init__(self, in_features: int, out_features: int, sigma0: float = 0.5) -> None:
+        super().__init__()
+        self.in_features, self.out_features = int(in_features), int(out_features)
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight_mu = nn.Parameter(torch.empty(out_features, in_features).uniform_(-bound, bound))
+        self.bias_mu = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+        self.weight_sigma = nn.Parameter(torch.full((out_features, in_features), sigma0 * bound))
+        self.bias_sigma = nn.Parameter(torch.full((out_features,), sigma0 * bound))
+        # f(ε_in), f(ε_out): the factors of ε_w (persistent: a resume restores the sample).
+        self.register_buffer("eps_in", torch.zeros(in_features))
+        self.register_buffer("eps_out", torch.zeros(out_features))
+
+    @torch.no_grad()
+    def resample(self, generator: torch.Generator) -> None:
+        """Draw a new noise sample in place (ε_in first, then ε_out)."""
+        self.eps_in.copy_(scaled_noise(self.in_features, generator))
+        self.eps_out.copy_(scaled_noise(self.out_features, generator))
+
+    def weight_epsilon(self) -> torch.Tensor:
+        return torch.outer(self.eps_out, self.eps_in)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return nn.functional.linear(x, self.weight_mu, self.bias_mu)
+        weight = self.weight_mu + self.weight_sigma * self.weight_epsilon()
+        bias = self.bias_mu + self.bias_sigma * self.eps_out
+        return nn.functional.linear(x, weight, bias)
 
 
 def mlp(in_features: int, out_features: int, hidden: Sequence[int] = (64, 64)) -> nn.Sequential:
@@ -40,11 +103,49 @@ def mlp(in_features: int, out_features: int, hidden: Sequence[int] = (64, 64)) -
     return nn.Sequential(*layers)
 
 
+def noisy_mlp(
+    in_features: int, out_features: int, hidden: Sequence[int] = (64, 64), sigma0: float = 0.5
+) -> nn.Sequential:
+    """:func:`mlp` with :class:`NoisyLinear` layers (the output layer too, as in the paper)."""
+    layers: list[nn.Module] = []
+    width = in_features
+    for h in hidden:
+        layers += [NoisyLinear(width, h, sigma0), nn.ReLU()]
+        width = h
+    layers.append(NoisyLinear(width, out_features, sigma0))
+    return nn.Sequential(*layers)
+
+
 def build_network(spec: dict[str, Any]) -> nn.Module:
     """The module a spec describes (fresh weights; load a ``state_dict`` into it)."""
     if spec.get("noisy"):
-        raise ValueError("noisy networks are not available yet (exploration=noisynet)")
+        return noisy_mlp(spec["in_features"], spec["out_features"], spec["hidden"], spec.get("sigma0", 0.5))
     return mlp(spec["in_features"], spec["out_features"], spec["hidden"])
+
+
+def resample_noise(net: nn.Module, generator: torch.Generator) -> None:
+    """New noise for every noisy layer of ``net`` (a no-op for plain networks)."""
+    for module in net.modules():
+        if isinstance(module, NoisyLinear):
+            module.resample(generator)
+
+
+def mean_network(net: nn.Module) -> nn.Module:
+    """The plain MLP with the mean weights μ of a noisy network (``net`` itself if plain)."""
+    if not any(isinstance(m, NoisyLinear) for m in net.modules()):
+        return net
+    layers: list[nn.Module] = []
+    for m in net.children():
+        if isinstance(m, NoisyLinear):
+            # skip_init: no draw from torch's global RNG (training may call this mid-run).
+            linear = nn.utils.skip_init(nn.Linear, m.in_features, m.out_features)
+            with torch.no_grad():
+                linear.weight.copy_(m.weight_mu)
+                linear.bias.copy_(m.bias_mu)
+            layers.append(linear)
+        else:
+            layers.append(m)
+    return nn.Sequential(*layers)
 
 
 @torch.no_grad()
@@ -61,19 +162,41 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
     time: torch's per-call overhead (~60 µs for 3 layers) dominates at ~10 input rows.
 
     It reads the parameters through NumPy views of the tensors, so it follows every
-    in-place update (Adam steps, ``load_state_dict``) without copying.
+    in-place update (Adam steps, ``load_state_dict``, noise resamples) without copying.
+    A :class:`NoisyLinear` layer computes its noisy weight μ + σ⊙(ε_out ⊗ ε_in) for the
+    current sample in factorized form, x·μᵀ + ((x⊙ε_in)·σᵀ)⊙ε_out, without building it.
     """
     layers = list(net.children()) if isinstance(net, nn.Sequential) else []
-    if not layers or not all(isinstance(m, (nn.Linear, nn.ReLU)) for m in layers):
+    if not layers or not all(isinstance(m, (nn.Linear, nn.ReLU, NoisyLinear)) for m in layers):
         return lambda x: net(torch.from_numpy(x)).detach().numpy()  # other kinds: torch
-    weights = [
-        (m.weight.detach().numpy(), m.bias.detach().numpy()) if isinstance(m, nn.Linear) else None
-        for m in layers
-    ]
+
+    def view(t: torch.Tensor) -> np.ndarray:
+        return t.detach().numpy()
+
+    steps: list[Callable[[np.ndarray], np.ndarray]] = []
+    for m in layers:
+        if isinstance(m, nn.ReLU):
+            steps.append(lambda x: np.maximum(x, 0.0))
+        elif isinstance(m, nn.Linear):
+            w, b = view(m.weight), view(m.bias)
+            steps.append(lambda x, w=w, b=b: x @ w.T + b)
+        else:
+            mu_w, sig_w, mu_b, sig_b = (
+                view(m.weight_mu),
+                view(m.weight_sigma),
+                view(m.bias_mu),
+                view(m.bias_sigma),
+            )
+            e_in, e_out = view(m.eps_in), view(m.eps_out)
+            steps.append(
+                lambda x, mu_w=mu_w, sig_w=sig_w, mu_b=mu_b, sig_b=sig_b, e_in=e_in, e_out=e_out: (
+                    x @ mu_w.T + ((x * e_in) @ sig_w.T) * e_out + mu_b + sig_b * e_out
+                )
+            )
 
     def forward(x: np.ndarray) -> np.ndarray:
-        for wb in weights:
-            x = np.maximum(x, 0.0) if wb is None else x @ wb[0].T + wb[1]
+        for step in steps:
+            x = step(x)
         return x
 
     return forward

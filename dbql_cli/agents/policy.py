@@ -16,7 +16,7 @@ import torch
 
 from ..atomic import atomic_write_bytes
 from ..errors import DbqlError
-from .networks import build_network
+from .networks import build_network, mean_network
 from .targets import greedy_actions, value_function
 
 FORMAT = "dbql-checkpoint/1"
@@ -96,7 +96,8 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
 
 
 def network_from_checkpoint(checkpoint: dict[str, Any]) -> torch.nn.Module:
-    """The online network of a checkpoint, in eval mode."""
+    """The online network of a checkpoint, in eval mode; for a NoisyNet checkpoint the
+    plain MLP of its mean weights μ (evaluation, greedy policies and dsmc use μ)."""
     net = build_network(checkpoint["network"])
     try:
         net.load_state_dict(checkpoint["state_dict"])
@@ -104,7 +105,7 @@ def network_from_checkpoint(checkpoint: dict[str, Any]) -> torch.nn.Module:
         raise DbqlError(
             f"checkpoint weights do not match its network spec: {str(exc).splitlines()[0]}"
         ) from None
-    return net.eval()
+    return mean_network(net).eval()
 
 
 def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], np.ndarray]:

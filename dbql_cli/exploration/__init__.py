@@ -10,9 +10,17 @@ from ..config import ExplorationConfig
 from ..timers import Timers
 from .base import Exploration
 from .egreedy import EGreedy
+from .icm import ICMExploration
+from .noisynet import NoisyNet
+from .rnd import RNDExploration
 
 #: exploration name (conf/exploration/<name>.yaml) → class
-EXPLORATION_CLASSES: dict[str, type[Exploration]] = {"egreedy": EGreedy}
+EXPLORATION_CLASSES: dict[str, type[Exploration]] = {
+    "egreedy": EGreedy,
+    "noisynet": NoisyNet,
+    "icm": ICMExploration,
+    "rnd": RNDExploration,
+}
 
 
 def build_exploration(

@@ -24,6 +24,8 @@ class Exploration:
     name = "greedy"
     #: agents build NoisyNet layers instead of plain linear ones
     noisy = False
+    #: σ0 of those layers (``exploration.sigma0`` of noisynet)
+    sigma0 = 0.5
 
     def __init__(
         self, cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
