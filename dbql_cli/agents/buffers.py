@@ -13,12 +13,18 @@ import numpy as np
 
 
 class ReplayBuffer:
-    """A circular buffer of named scalar fields, e.g. ``{"state": np.int64}``."""
+    """A circular buffer of named fields: a dtype for a scalar field, e.g.
+    ``{"state": np.int64}``, or ``(dtype, shape)`` for a fixed-size array per entry."""
 
     def __init__(self, capacity: int, fields: dict[str, Any]) -> None:
         self.capacity = int(capacity)
         # np.zeros is lazily backed by the OS: untouched pages of a large buffer cost nothing.
-        self.data = {name: np.zeros(self.capacity, dtype=dtype) for name, dtype in fields.items()}
+        self.data = {
+            name: np.zeros((self.capacity, *spec[1]), dtype=spec[0])
+            if isinstance(spec, tuple)
+            else np.zeros(self.capacity, dtype=spec)
+            for name, spec in fields.items()
+        }
         self.pos = 0
         self.size = 0
 
@@ -50,6 +56,20 @@ class ReplayBuffer:
             self.data[name][: self.size] = np.asarray(values)
 
 
+class Window(tuple):
+    """One n-step window: compares equal to its summary tuple
+    ``(s_t, R_t^n, s_{t+k}, γ^k·(1 − terminated))`` and carries its raw ``steps``
+    ``(states, actions, rewards, next_states)`` (arrays of length k), so that a learning-time
+    bonus can be added to each step (``NStepBuffer``)."""
+
+    steps: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+    def __new__(cls, summary: tuple[int, float, int, float], steps: tuple) -> Window:
+        window = super().__new__(cls, summary)
+        window.steps = steps
+        return window
+
+
 class NStepWindow:
     """The FIFO cache of the Rainbow n-step buffer ("NBuffer", spec §3 item 4).
 
@@ -57,18 +77,21 @@ class NStepWindow:
     (s_t, R_t^n, s_{t+k}, discount) with R_t^n = Σ_{j<k} γ^j r_{t+j+1} over k ≤ n steps and
     discount = γ^k·(1 − terminated): full windows while the episode runs, and at its end
     the remaining partial ones. Windows never cross episodes; a time-limit cut is not
-    termination (the window bootstraps).
+    termination (the window bootstraps). Each window also keeps its k raw steps
+    (:class:`Window`), because R_t^n must not be frozen when rewards get a bonus that
+    changes over time (ICM/RND): :class:`NStepBuffer` stores the steps and sums them at
+    learning time.
     """
 
     def __init__(self, n: int, gamma: float) -> None:
         self.n, self.gamma = int(n), float(gamma)
-        self.pending: deque[tuple[int, float]] = deque()  # (s_t, r_{t+1}) not yet emitted
+        self.pending: deque[tuple[int, int, float, int]] = deque()  # (s_t, a_t, r_{t+1}, s_{t+1})
 
     def push(
-        self, state: int, reward: float, next_state: int, terminated: bool
-    ) -> list[tuple[int, float, int, float]]:
-        """Add (s_t, r_{t+1}, s_{t+1}); return the windows that are complete now."""
-        self.pending.append((int(state), float(reward)))
+        self, state: int, reward: float, next_state: int, terminated: bool, action: int = -1
+    ) -> list[Window]:
+        """Add (s_t, a_t, r_{t+1}, s_{t+1}); return the windows that are complete now."""
+        self.pending.append((int(state), int(action), float(reward), int(next_state)))
         if terminated:
             return self._flush(next_state, terminated=True)
         if len(self.pending) == self.n:
@@ -77,18 +100,20 @@ class NStepWindow:
             return [window]
         return []
 
-    def end_episode(self, last_state: int) -> list[tuple[int, float, int, float]]:
+    def end_episode(self, last_state: int) -> list[Window]:
         """Windows still open when the episode is cut by the step limit (bootstrapped)."""
         return self._flush(last_state, terminated=False)
 
-    def _window(self, last_state: int, terminated: float) -> tuple[int, float, int, float]:
+    def _window(self, last_state: int, terminated: float) -> Window:
         ret = 0.0
-        for j, (_, r) in enumerate(self.pending):
+        for j, (_, _, r, _) in enumerate(self.pending):
             ret += self.gamma**j * r
         k = len(self.pending)
-        return self.pending[0][0], ret, int(last_state), self.gamma**k * (1.0 - terminated)
+        states, actions, rewards, nexts = (np.asarray(c) for c in zip(*self.pending))
+        summary = (self.pending[0][0], ret, int(last_state), self.gamma**k * (1.0 - terminated))
+        return Window(summary, (states, actions, rewards.astype(np.float64), nexts))
 
-    def _flush(self, last_state: int, terminated: bool) -> list[tuple[int, float, int, float]]:
+    def _flush(self, last_state: int, terminated: bool) -> list[Window]:
         windows = []
         while self.pending:
             windows.append(self._window(last_state, float(terminated)))
@@ -99,4 +124,65 @@ class NStepWindow:
         return {"pending": list(self.pending)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.pending = deque((int(s), float(r)) for s, r in state["pending"])
+        self.pending = deque((int(s), int(a), float(r), int(s2)) for s, a, r, s2 in state["pending"])
+
+
+class NStepBuffer(ReplayBuffer):
+    """The NBuffer's replay part: each entry is a window's k ≤ n raw steps (fixed-size
+    arrays of length n, padded), k, its last state and its bootstrap discount. The n-step
+    return is summed when a batch is sampled,
+
+        R_t^n = Σ_{j<k} γ^j·(r_{t+j+1} + b(s_{t+j}, a_{t+j}, s_{t+j+1})),
+
+    so an intrinsic bonus ``b`` (ICM/RND) is the current module's at learning time. Without
+    a bonus the sum is the same floating-point sum as :class:`NStepWindow`'s.
+    """
+
+    def __init__(self, capacity: int, n: int, gamma: float) -> None:
+        self.n = int(n)
+        self.discounts = [float(gamma) ** j for j in range(self.n)]
+        super().__init__(
+            capacity,
+            {
+                "state": np.int64,
+                "last_state": np.int64,
+                "discount": np.float64,
+                "k": np.int64,
+                "step_state": (np.int64, (self.n,)),
+                "step_action": (np.int64, (self.n,)),
+                "step_reward": (np.float64, (self.n,)),
+                "step_next": (np.int64, (self.n,)),
+            },
+        )
+
+    def add_window(self, window: Window) -> None:
+        s, _, last, discount = window
+        states, actions, rewards, nexts = window.steps
+        k, i = states.size, self.pos
+        d = self.data
+        d["state"][i], d["last_state"][i], d["discount"][i], d["k"][i] = s, last, discount, k
+        for name, values in (
+            ("step_state", states),
+            ("step_action", actions),
+            ("step_reward", rewards),
+            ("step_next", nexts),
+        ):
+            d[name][i, :k] = values
+            d[name][i, k:] = 0  # a reused slot must not keep an older window's steps
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def returns(self, batch: dict[str, np.ndarray], bonus_fn: Any = None) -> np.ndarray:
+        """R_t^n of a sampled batch, with ``bonus_fn(s, a, s')`` added to every real step."""
+        rewards = batch["step_reward"]
+        if bonus_fn is not None:
+            valid = np.arange(self.n) < batch["k"][:, None]  # padding gets no bonus
+            rewards = rewards.copy()
+            rewards[valid] += np.asarray(
+                bonus_fn(batch["step_state"][valid], batch["step_action"][valid], batch["step_next"][valid]),
+                dtype=np.float64,
+            )
+        ret = np.zeros(rewards.shape[0], dtype=np.float64)
+        for j, g in enumerate(self.discounts):  # left to right, as NStepWindow sums
+            ret = ret + g * rewards[:, j]
+        return ret

@@ -8,6 +8,8 @@ and learns from one of two targets:
 * ``DBQLSample`` (``dbql_s``): sample updates on stored transitions,
   y = r + γ·V_θ'(s'); with n > 1 also n-step windows from the NBuffer,
   yⁿ = R_t^n + γ^k·V_θ'(s_{t+k}), loss = (y − V_θ(s))² + (yⁿ − V_θ(s))²   (Alg. 2).
+  The NBuffer keeps each window's raw steps and sums R_t^n at learning time, so an
+  intrinsic bonus (ICM/RND) enters every step with the module's current value.
 * ``DBQLExpected`` (``dbql``, ``dbql_dp``): expected updates on stored states,
   y = DP(s, n), the exact n-step expected target by dynamic programming      (Alg. 3).
 """
@@ -18,7 +20,7 @@ import numpy as np
 import torch
 
 from .base import Agent
-from .buffers import NStepWindow, ReplayBuffer
+from .buffers import NStepBuffer, NStepWindow, ReplayBuffer
 from .targets import dp_targets, greedy_action, numpy_value_function, sample_targets, value_function
 
 
@@ -75,10 +77,7 @@ class DBQLSample(ValueAgent):
         super().__init__(*args, **kwargs)
         if self.n > 1:
             self.window = NStepWindow(self.n, self.gamma)
-            self.nbuffer = ReplayBuffer(
-                self.cfg.buffer_capacity,
-                {"state": np.int64, "ret": np.float64, "last_state": np.int64, "discount": np.float64},
-            )
+            self.nbuffer = NStepBuffer(self.cfg.buffer_capacity, self.n, self.gamma)
 
     def make_buffer(self) -> ReplayBuffer:
         fields = {
@@ -93,13 +92,13 @@ class DBQLSample(ValueAgent):
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
         if self.n > 1:
-            for s, ret, last, discount in self.window.push(state, reward, next_state, terminated):
-                self.nbuffer.add(state=s, ret=ret, last_state=last, discount=discount)
+            for window in self.window.push(state, reward, next_state, terminated, action):
+                self.nbuffer.add_window(window)
 
     def end_episode(self, last_state: int, terminated: bool) -> None:
         if self.n > 1:
-            for s, ret, last, discount in self.window.end_episode(last_state):
-                self.nbuffer.add(state=s, ret=ret, last_state=last, discount=discount)
+            for window in self.window.end_episode(last_state):
+                self.nbuffer.add_window(window)
 
     def can_learn(self, global_step: int) -> bool:
         return super().can_learn(global_step) and (self.n == 1 or len(self.nbuffer) > 0)
@@ -116,9 +115,8 @@ class DBQLSample(ValueAgent):
             nbatch = self.nbuffer.sample(self.cfg.batch_size, self.rng)
             with self.timers.section("target"):
                 done = nbatch["discount"] == 0.0
-                yn = sample_targets(
-                    nbatch["ret"], nbatch["last_state"], done, self.v_target, nbatch["discount"]
-                )
+                ret = self.nbuffer.returns(nbatch, self.bonus_fn)
+                yn = sample_targets(ret, nbatch["last_state"], done, self.v_target, nbatch["discount"])
             loss = loss + self.mse(self.predict(nbatch["state"]), yn)
         return loss
 
