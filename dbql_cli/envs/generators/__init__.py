@@ -5,13 +5,14 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from . import gridworld, racetrack
+from . import chain, gridworld, racetrack
 
 Generator = Callable[[Mapping[str, Any]], str]
 
 GENERATORS: dict[str, Generator] = {
     "racetrack": racetrack.generate,
     "gridworld": gridworld.generate,
+    "chain": chain.generate,
 }
 
-__all__ = ["GENERATORS", "Generator", "gridworld", "racetrack"]
+__all__ = ["GENERATORS", "Generator", "chain", "gridworld", "racetrack"]

@@ -1,0 +1,113 @@
+"""Hard-exploration demonstration (issue 8): Stochastic Go-Explore vs ε-greedy on the
+combination-lock chain (``env=chain``, dbql_cli/envs/generators/chain.py).
+
+The chain has 12 positions and 3 actions; the wrong action sends the agent back to the
+start, the observation is one-hot (nothing grows along the chain) and the key fails to
+advance with probability 0.05. A uniformly random walk needs ~3^12 ≈ 5·10^5 decisions to
+see the goal once; the best policy reaches it within T = 100 with probability ≈ 1.
+
+For each technique and seed 1, 2, 3, ``dbql run env=chain agent=dbql exploration=<t>``
+trains ``EPISODES`` episodes (the budget; thesis defaults otherwise), then the final
+checkpoint's greedy policy is evaluated exactly (``dbql_cli.dsmc.exact``, horizon T).
+Claim: ``goexplore_icm`` and ``goexplore_rnd`` reach GRP ≥ 0.9 on at least 2 of 3 seeds,
+``egreedy`` stays near 0.
+
+    python -m bench.bench_hardexplore [--quick]
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+TECHNIQUES = ("egreedy", "goexplore_icm", "goexplore_rnd")
+SEEDS = (1, 2, 3)
+EPISODES = {False: 1000, True: 300}
+THRESHOLD = 0.9
+
+
+def final_grp(run_dir: Path) -> float:
+    """Exact GRP (horizon T) of the run's last checkpoint's greedy policy."""
+    from dbql_cli.agents.policy import greedy_policy, load_checkpoint
+    from dbql_cli.dsmc.exact import exact, policy_actions
+    from dbql_cli.dsmc.runner import run_env
+    from dbql_cli.envs import registry
+
+    cfg = run_env(run_dir)
+    model = registry.build(cfg).model
+    ckpt = load_checkpoint(sorted((run_dir / "checkpoints").glob("ckpt_*.pt"))[-1])
+    actions = policy_actions(model, greedy_policy(ckpt, model))
+    return float(exact(model, actions, cfg.max_steps).grp)
+
+
+def measure(technique: str, seed: int, episodes: int, root: Path) -> dict:
+    from dbql_cli.run_app import train_in_process
+
+    run_dir = root / f"{technique}-seed{seed}"
+    started = time.perf_counter()
+    summary = train_in_process(
+        [
+            "env=chain",
+            "agent=dbql",
+            f"exploration={technique}",
+            f"seed={seed}",
+            f"train.episodes={episodes}",
+            f"train.checkpoint_every_episodes={episodes}",
+        ],
+        run_dir,
+    )
+    seconds = time.perf_counter() - started
+    episodes_df = pd.read_csv(run_dir / "episodes.csv")
+    goals = episodes_df["goal"].to_numpy()
+    first = int(episodes_df["episode"][goals.argmax()]) if goals.any() else None
+    archive = summary.get("archive", {})
+    return {
+        "technique": technique,
+        "seed": seed,
+        "grp": final_grp(run_dir),
+        "goal episodes": int(goals.sum()),
+        "first goal": first if first is not None else "never",
+        "archive size": archive.get("size", ""),
+        "seconds": round(seconds, 1),
+    }
+
+
+def run(quick: bool = False) -> str:
+    episodes = EPISODES[quick]
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = [measure(t, s, episodes, Path(tmp)) for t in TECHNIQUES for s in SEEDS]
+    df = pd.DataFrame(rows)
+    lines = [
+        "## Hard exploration: Go-Explore vs ε-greedy on the chain (issue 8)",
+        "",
+        f"`dbql run env=chain agent=dbql exploration=<t> seed=<s> train.episodes={episodes}` "
+        "(12-position combination lock, 3 actions, wrong action → start, one-hot observation, "
+        "noise 0.05; see dbql_cli/envs/generators/chain.py); exact GRP (horizon T = 100) of "
+        "the final checkpoint's greedy policy.",
+        "",
+        "| technique | seed | exact GRP | goal episodes | first goal | archive size | seconds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['technique']} | {r['seed']} | {r['grp']:.3f} | {r['goal episodes']} | {r['first goal']} "
+            f"| {r['archive size']} | {r['seconds']} |"
+        )
+    lines += ["", "| technique | seeds with GRP ≥ 0.9 | claim |", "|---|---|---|"]
+    for t in TECHNIQUES:
+        hits = int((df[df.technique == t].grp >= THRESHOLD).sum())
+        if t == "egreedy":
+            ok = bool((df[df.technique == t].grp <= 0.1).all())
+            claim = "near 0 on every seed" + (" ✓" if ok else " ✗")
+        else:
+            claim = "≥ 2 of 3" + (" ✓" if hits >= 2 else " ✗")
+        lines.append(f"| {t} | {hits} / {len(SEEDS)} | {claim} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(run(quick="--quick" in sys.argv))

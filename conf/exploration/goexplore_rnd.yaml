@@ -1,0 +1,13 @@
+# Stochastic Go-Explore with RND (thesis Alg. 5): the `rnd` technique (its settings, from
+# rnd.yaml) + an archive of trajectories sampled ∝ priority to return to before exploring
+defaults:
+  - rnd@_here_
+  - /schema/exploration/goexplore_rnd@_here_
+  - _self_
+
+name: goexplore_rnd
+capacity: 100000       # archive entries (trie nodes); when full the lowest-priority leaf is evicted
+min_size: 50           # explore directly while the archive holds fewer entries
+return_epsilon: null   # probability of a return at episode start; null: the ε-greedy ε
+return_weight: 0.01    # priority = intrinsic + return_weight·max(return, 0) − replay_penalty·replays
+replay_penalty: 0.0
