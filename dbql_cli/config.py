@@ -217,11 +217,42 @@ class RNDConfig(CuriosityConfig):
     scale: float = field(1.0, at_least(0, "a number"))
 
 
+# -- goexplore_icm, goexplore_rnd (issue 8) --
+
+
+@d.dataclass
+class GoExploreFields:
+    """Stochastic Go-Explore's archive (thesis Alg. 5), on top of the icm/rnd settings."""
+
+    capacity: int = field(100_000, at_least(1))  # archive entries (trie nodes)
+    min_size: int = field(50, at_least(1))  # P: explore directly while the archive holds fewer
+    # Probability of returning at an episode's start; null: the ε-greedy ε (thesis Alg. 5).
+    return_epsilon: float | None = field(None, UNIT)
+    return_weight: float = field(0.01, at_least(0, "a number"))  # priority += w·max(return, 0)
+    replay_penalty: float = field(0.0, at_least(0, "a number"))  # priority −= penalty·replays
+
+
+@d.dataclass
+class GoExploreICMConfig(GoExploreFields, ICMConfig):
+    """Stochastic Go-Explore with ICM: the ``icm`` technique + a trajectory archive."""
+
+    name: str = "goexplore_icm"
+
+
+@d.dataclass
+class GoExploreRNDConfig(GoExploreFields, RNDConfig):
+    """Stochastic Go-Explore with RND: the ``rnd`` technique + a trajectory archive."""
+
+    name: str = "goexplore_rnd"
+
+
 EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
     "egreedy": EGreedyConfig,
     "noisynet": NoisyNetConfig,
     "icm": ICMConfig,
     "rnd": RNDConfig,
+    "goexplore_icm": GoExploreICMConfig,
+    "goexplore_rnd": GoExploreRNDConfig,
 }
 
 

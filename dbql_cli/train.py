@@ -56,6 +56,9 @@ COLUMNS = (
     "epsilon",
     "intrinsic_reward",
     "wall_time",
+    "returned",
+    "return_length",
+    "derailed",
 )
 RESUME_FORMAT = "dbql-resume/1"
 SNAPSHOT = Path("resume") / "state.pt"
@@ -67,8 +70,11 @@ def is_run_dir(path: Path) -> bool:
 
 
 def format_row(row: tuple) -> str:
-    ep, step, ret, length, goal, term, trunc, eps, intr, wall = row
-    return f"{ep},{step},{ret:.10g},{length},{goal:d},{term:d},{trunc:d},{eps:.6g},{intr:.6g},{wall:.3f}\n"
+    ep, step, ret, length, goal, term, trunc, eps, intr, wall, returned, ret_len, derailed = row
+    return (
+        f"{ep},{step},{ret:.10g},{length},{goal:d},{term:d},{trunc:d},{eps:.6g},{intr:.6g},{wall:.3f},"
+        f"{returned:d},{ret_len},{derailed:d}\n"
+    )
 
 
 # -- seeding ------------------------------------------------------------------------------------
@@ -307,6 +313,7 @@ class Trainer:
             "final_epsilon": self.exploration.epsilon,
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
+            **self.exploration.stats(),
         }
 
     def checkpoint(self) -> None:
@@ -378,7 +385,8 @@ class Trainer:
         self.exploration.load_state_dict(snap["exploration"])
         self.streams.load_state_dict(snap["streams"])
         self.timers.load_state_dict(snap["timers"])
-        self.rows = [tuple(r) for r in snap["rows"]]
+        # Rows of snapshots from before the Go-Explore columns get their zeros.
+        self.rows = [tuple(r) + (False, 0, False)[: len(COLUMNS) - len(r)] for r in snap["rows"]]
         self.lines = [format_row(r) for r in self.rows]
         self.episode, self.global_step = int(snap["episode"]), int(snap["global_step"])
         self.wall_offset = self.last_checkpoint_wall = float(snap["wall_time"])
@@ -435,6 +443,7 @@ class Trainer:
         timers.add("episode", time.perf_counter() - started)
         self.episode += 1
         truncated = not terminated and length >= T
+        returned, return_length, derailed = exploration.episode_stats()
         return (
             self.episode,
             self.global_step,
@@ -446,6 +455,9 @@ class Trainer:
             epsilon,
             intrinsic,
             self.wall(),
+            returned,
+            return_length,
+            derailed,
         )
 
     def run(self) -> dict[str, Any]:

@@ -10,6 +10,7 @@ from ..config import ExplorationConfig
 from ..timers import Timers
 from .base import Exploration
 from .egreedy import EGreedy
+from .goexplore import GoExplore
 from .icm import ICMExploration
 from .noisynet import NoisyNet
 from .rnd import RNDExploration
@@ -20,7 +21,10 @@ EXPLORATION_CLASSES: dict[str, type[Exploration]] = {
     "noisynet": NoisyNet,
     "icm": ICMExploration,
     "rnd": RNDExploration,
+    "goexplore_icm": GoExplore,
+    "goexplore_rnd": GoExplore,
 }
+GoExplore.inner_classes.update(icm=ICMExploration, rnd=RNDExploration)
 
 
 def build_exploration(

@@ -56,6 +56,15 @@ class Exploration:
     def end_episode(self) -> None:
         pass
 
+    def episode_stats(self) -> tuple[bool, int, bool]:
+        """(returned, return length, derailed) of the episode just run (Go-Explore's
+        episodes.csv columns; no returns for other techniques)."""
+        return False, 0, False
+
+    def stats(self) -> dict[str, Any]:
+        """Technique statistics for summary.json (e.g. Go-Explore's archive)."""
+        return {}
+
     def random_action(self, state: int) -> int:
         """A uniformly random available action."""
         available = np.flatnonzero(self.model.masks(np.asarray([state]))[0])
