@@ -119,20 +119,43 @@ def test_same_command_gives_identical_returns(tmp_path):
     assert not episodes(tmp_path / "c")["return"].equals(a["return"])  # the seed matters
 
 
-@pytest.mark.parametrize("agent", [["agent=dbql_dp", "n=2"], ["agent=dqn"], ["agent=dbql_s", "n=3"]])
-def test_resume_reproduces_the_uninterrupted_run(tmp_path, agent):
-    common = [*FAST, *agent, "train.checkpoint_every_episodes=40"]
-    run(*common, "train.episodes=300", "hydra.run.dir=whole")
-    run(*common, "train.episodes=150", "hydra.run.dir=half")
-    assert main(["run", "--resume", str(tmp_path / "half"), "train.episodes=300"]) == 0
+AGENT_ARGS = [
+    ["agent=dqn"],
+    ["agent=dbql_s"],
+    ["agent=dbql_s", "n=3"],
+    ["agent=dbql"],
+    ["agent=dbql_dp", "n=2"],
+]
+#: (overrides, episodes): egreedy on cdrive2, and every exploration × every agent on the
+#: gridworld (short: noise generators, curiosity modules and their optimizers must resume).
+RESUME_CASES = [
+    ([*FAST, *a], 300) for a in (["agent=dbql_dp", "n=2"], ["agent=dqn"], ["agent=dbql_s", "n=3"])
+] + [
+    (["env=gridworld", "train.progress=none", f"exploration={x}", *a], 16)
+    for x in ("noisynet", "icm", "rnd")
+    for a in AGENT_ARGS
+]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "total"),
+    RESUME_CASES,
+    ids=[" ".join(o[2:] if "env=gridworld" in o else o[1:]) for o, _ in RESUME_CASES],
+)
+def test_resume_reproduces_the_uninterrupted_run(tmp_path, overrides, total):
+    half = total // 2
+    common = [*overrides, f"train.checkpoint_every_episodes={max(total // 8, 1)}"]
+    run(*common, f"train.episodes={total}", "hydra.run.dir=whole")
+    run(*common, f"train.episodes={half}", "hydra.run.dir=half")
+    assert main(["run", "--resume", str(tmp_path / "half"), f"train.episodes={total}"]) == 0
     whole, resumed = episodes(tmp_path / "whole"), episodes(tmp_path / "half")
-    assert len(resumed) == 300
+    assert len(resumed) == total
     pd.testing.assert_frame_equal(whole[REPRODUCIBLE], resumed[REPRODUCIBLE])
-    assert resumed["wall_time"].iloc[150] >= resumed["wall_time"].iloc[149]  # time continues
+    assert resumed["wall_time"].iloc[half] >= resumed["wall_time"].iloc[half - 1]  # time continues
     ckpts = sorted(p.name for p in (tmp_path / "whole" / "checkpoints").iterdir())
     # the same checkpoints, plus the one at the end of the first part's budget
     assert sorted(p.name for p in (tmp_path / "half" / "checkpoints").iterdir()) == sorted(
-        [*ckpts, "ckpt_0000150.pt"]
+        {*ckpts, f"ckpt_{half:07d}.pt"}
     )
     for name in ckpts:  # same networks at every checkpoint
         a = load_checkpoint(tmp_path / "whole" / "checkpoints" / name)["state_dict"]
