@@ -13,7 +13,7 @@ import torch.nn.functional as F
 
 from ..config import AgentConfig
 from ..timers import Timers
-from .networks import build_network, network_spec, resample_noise, soft_update
+from .networks import NoiseSampler, build_network, network_spec, soft_update
 from .targets import BonusFn, CacheStats
 
 
@@ -50,9 +50,11 @@ class Agent:
         self.noisy = bool(noisy)
         # NoisyNet: one generator for the noise of both networks (in the resume snapshot).
         self.noise = torch.Generator().manual_seed(int(rng.integers(2**63))) if self.noisy else None
-        if self.noisy:
-            self.resample_noise()
-            resample_noise(self.target, self.noise)
+        if self.noise is not None:
+            self._online_noise = NoiseSampler(self.online, self.noise)
+            self._target_noise = NoiseSampler(self.target, self.noise)
+            self._online_noise()
+            self._target_noise()
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=cfg.lr, foreach=True
         )  # one kernel per group: faster for tiny nets
@@ -84,7 +86,7 @@ class Agent:
         all successors (DBQL) or action values (DQN) of one decision share a sample;
         :meth:`learn` draws fresh noise for both networks. A no-op for plain networks."""
         if self.noise is not None:
-            resample_noise(self.online, self.noise)
+            self._online_noise()
 
     def can_learn(self, global_step: int) -> bool:
         return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
@@ -95,8 +97,8 @@ class Agent:
         for the whole minibatch)."""
         with self.timers.section("learning_step"):
             if self.noise is not None:
-                resample_noise(self.online, self.noise)
-                resample_noise(self.target, self.noise)
+                self._online_noise()
+                self._target_noise()
             loss = self.loss()
             with self.timers.section("backprop"):
                 self.optimizer.zero_grad(set_to_none=True)

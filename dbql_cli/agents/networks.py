@@ -123,11 +123,34 @@ def build_network(spec: dict[str, Any]) -> nn.Module:
     return mlp(spec["in_features"], spec["out_features"], spec["hidden"])
 
 
+class NoiseSampler:
+    """Resamples all noisy layers of one network with a single draw: one ``torch.randn``
+    of Σ(p + q) values, f applied once in NumPy, written into the layers' ε buffers through
+    NumPy views (per decision this is the whole cost of NoisyNet's exploration, so it
+    avoids ~6 small torch calls per layer). Layer order: ε_in, ε_out of each layer in turn."""
+
+    def __init__(self, net: nn.Module, generator: torch.Generator) -> None:
+        self.generator = generator
+        self.views: list[np.ndarray] = []
+        for module in net.modules():
+            if isinstance(module, NoisyLinear):
+                self.views += [module.eps_in.numpy(), module.eps_out.numpy()]
+        self.total = sum(v.size for v in self.views)
+
+    def __call__(self) -> None:
+        if not self.total:
+            return
+        x = torch.randn(self.total, generator=self.generator).numpy()
+        x = np.sign(x) * np.sqrt(np.abs(x))  # f(x) = sgn(x)·√|x|
+        start = 0
+        for view in self.views:
+            view[:] = x[start : start + view.size]
+            start += view.size
+
+
 def resample_noise(net: nn.Module, generator: torch.Generator) -> None:
     """New noise for every noisy layer of ``net`` (a no-op for plain networks)."""
-    for module in net.modules():
-        if isinstance(module, NoisyLinear):
-            module.resample(generator)
+    NoiseSampler(net, generator)()
 
 
 def mean_network(net: nn.Module) -> nn.Module:

@@ -117,10 +117,14 @@ class CuriosityModule:
         span = high - low
         self._low = low
         self._inv_span = np.where(span > 0, 1.0 / np.where(span > 0, span, 1.0), 1.0).astype(np.float32)
+        # Compiled models: the scaled feature table once (a row lookup per call after that).
+        table = getattr(model, "features", None)
+        self._table = self._scale(table) if isinstance(table, np.ndarray) else None
         self.normalize = bool(getattr(cfg, "normalize", False))
         self.reward_std = RunningStd()
         self.build(int(model.num_features), generator)
-        self.optimizer = torch.optim.Adam(self.trained_parameters(), lr=float(cfg.lr), foreach=True)
+        # fused: one kernel for all tensors (the update is the module's main cost)
+        self.optimizer = torch.optim.Adam(self.trained_parameters(), lr=float(cfg.lr), fused=True)
 
     # -- provided by ICM / RND -------------------------------------------------------------
 
@@ -142,10 +146,14 @@ class CuriosityModule:
 
     # -- shared ------------------------------------------------------------------------------
 
+    def _scale(self, x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray((np.asarray(x, dtype=np.float32) - self._low) * self._inv_span)
+
     def features(self, states: np.ndarray) -> np.ndarray:
         """Network input of state indices: features scaled to [0, 1] by the model's ranges."""
-        x = np.asarray(self.model.observe(np.asarray(states, dtype=np.int64)), dtype=np.float32)
-        return (x - self._low) * self._inv_span
+        if self._table is not None:
+            return self._table[states]
+        return self._scale(self.model.observe(np.asarray(states, dtype=np.int64)))
 
     def intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
         """Intrinsic reward of each transition (s, a, s') under the current module (no grad)."""
@@ -214,17 +222,21 @@ class ICM(CuriosityModule):
         return [p for net in self.networks().values() for p in net.parameters()]
 
     def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
-        phi, phi_next = self._encode(x), self._encode(x_next)
+        both = self._encode(np.concatenate([x, x_next]))  # one pass for s and s'
+        phi, phi_next = both[: x.shape[0]], both[x.shape[0] :]
         hidden = phi @ self._fw_phi.T + self._fw_act.T[actions] + self._fw_b
         predicted = self._fw_rest(hidden)
         return 0.5 * float(self.cfg.eta) * ((predicted - phi_next) ** 2).sum(axis=1)
 
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
-        phi, phi_next = self.encoder(x), self.encoder(x_next)
+        both = self.encoder(torch.cat([x, x_next]))  # one pass for s and s'
+        phi, phi_next = both[: x.shape[0]], both[x.shape[0] :]
         logits = self.inverse(torch.cat([phi, phi_next], dim=1))
         inverse_loss = F.cross_entropy(logits, actions)
-        one_hot = F.one_hot(actions, self.num_actions).to(phi.dtype)
-        predicted = self.forward_model(torch.cat([phi, one_hot], dim=1))
+        # forward_model(cat(φ, one-hot a)) with the one-hot product as a column lookup
+        first, k = self.forward_model[0], phi.shape[1]
+        hidden = F.linear(phi, first.weight[:, :k], first.bias) + first.weight[:, k:].t()[actions]
+        predicted = self.forward_model[1:](hidden)
         forward_loss = 0.5 * ((predicted - phi_next.detach()) ** 2).sum(dim=1).mean()
         beta = float(self.cfg.beta)
         return beta * forward_loss + (1.0 - beta) * inverse_loss

@@ -1,0 +1,168 @@
+"""Exploration benchmark (issue 8): ms/episode of every exploration technique against
+``egreedy`` in the same run, ``agent=dbql``, on elevators and firewire.
+
+Every technique registered in ``dbql_cli.exploration.EXPLORATION_CLASSES`` is measured
+(so new techniques join automatically). Each configuration trains from scratch with the
+same seed and hyperparameters for the same number of episodes, in process
+(:func:`dbql_cli.run_app.train_in_process`, wall time of the training loop including its
+file writes); configurations are run round-robin ``REPEATS`` times and the best is kept,
+so that load on the machine hits all of them alike.
+
+Two regimes, because the cost of ε-greedy depends on ε (a random action is free, a
+greedy one scores every successor) while NoisyNet always acts greedily:
+
+- *start*: the defaults (ε from 1.0), i.e. the first episodes of a run, mostly random
+  actions for the ε-greedy techniques;
+- *late*: ε-greedy techniques at ε = 0.1 (``exploration.start=0.1``, the floor that the
+  default decay reaches after ~2,300 episodes), i.e. the bulk of a 10,000-episode run.
+
+Targets (issue 8): noisynet, icm, rnd ≤ 2× egreedy's ms/episode; Go-Explore ≤ 3×.
+
+    python -m bench.bench_exploration [--quick]
+"""
+
+from __future__ import annotations
+
+import dataclasses as d
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from bench.common import error_text
+
+MODELS = ("elevators", "firewire")
+AGENT = "dbql"
+EPISODES = {False: 100, True: 15}
+REPEATS = {False: 3, True: 1}
+SEED = 1
+REGIMES = {"start": [], "late": ["exploration.start=0.1"]}
+
+
+def target_of(name: str) -> float | None:
+    if name == "egreedy":
+        return None
+    return 3.0 if name.startswith("goexplore") else 2.0
+
+
+@d.dataclass
+class Measure:
+    episodes: int = 0
+    steps: int = 0
+    seconds: float = float("inf")
+
+    @property
+    def ms_per_episode(self) -> float:
+        return 1000.0 * self.seconds / self.episodes if self.episodes else float("nan")
+
+    @property
+    def ms_per_step(self) -> float:
+        return 1000.0 * self.seconds / self.steps if self.steps else float("nan")
+
+
+def train(model: str, technique: str, regime: str, episodes: int) -> Measure:
+    from dbql_cli.run_app import train_in_process
+
+    overrides = [
+        f"env={model}",
+        f"agent={AGENT}",
+        f"exploration={technique}",
+        f"seed={SEED}",
+        f"train.episodes={episodes}",
+        "train.checkpoint_every_episodes=null",
+    ]
+    if technique != "noisynet":  # noisynet has no ε
+        overrides += REGIMES[regime]
+    with tempfile.TemporaryDirectory() as tmp:
+        s = train_in_process(overrides, Path(tmp) / "run")
+    return Measure(s["episodes"], s["global_step"], s["wall_time"])
+
+
+def measure_model(model: str, techniques: list[str], quick: bool) -> dict[str, dict[str, Measure]]:
+    """{regime: {technique: best Measure}}; round-robin over techniques, REPEATS times."""
+    best: dict[str, dict[str, Measure]] = {r: {} for r in REGIMES}
+    for _ in range(REPEATS[quick]):
+        for regime in REGIMES:
+            for technique in techniques:
+                m = train(model, technique, regime, EPISODES[quick])
+                old = best[regime].get(technique)
+                if old is None or m.seconds < old.seconds:
+                    best[regime][technique] = m
+    return best
+
+
+def section(
+    results: dict[str, dict], errors: list[str], techniques: list[str], quick: bool, seconds: float
+) -> str:
+    E = EPISODES[quick]
+    lines = [
+        "## Exploration: ms/episode of each technique vs `egreedy` (issue 8)",
+        "",
+        f"`agent={AGENT}`, seed {SEED}, {E} episodes from scratch per configuration, in process (wall time of "
+        f"the training loop with its file writes; best of {REPEATS[quick]}, configurations interleaved). "
+        "*start*: default ε schedule (ε from 1.0: the ε-greedy techniques act mostly at random, which costs "
+        "nothing, while `noisynet` always scores every successor); *late*: ε-greedy techniques at "
+        "ε = 0.1 (`exploration.start=0.1`), the floor the default decay reaches after ~2,300 episodes. "
+        "Episode lengths differ between techniques (different policies), hence ms/step too. "
+        "Targets: `noisynet`, `icm`, `rnd` ≤ 2× egreedy; Go-Explore ≤ 3×. "
+        f"Whole benchmark: {seconds:.0f} s.",
+        "",
+        "| model | regime | technique | ms/episode | ms/step | × egreedy (ms/episode) | target |",
+        "|---|---|---|--:|--:|--:|:-:|",
+    ]
+    verdicts: list[str] = []
+    for model, by_regime in results.items():
+        for regime, rows in by_regime.items():
+            base = rows.get("egreedy")
+            for technique in techniques:
+                m = rows.get(technique)
+                if m is None:
+                    continue
+                ratio = m.ms_per_episode / base.ms_per_episode if base else float("nan")
+                target = target_of(technique)
+                mark = ""
+                if target is not None:
+                    ok = ratio <= target
+                    mark = f"≤ {target:g}× {'✅' if ok else '❌'}"
+                    if not ok:
+                        verdicts.append(f"{model}/{regime}/{technique} {ratio:.2f}×")
+                lines.append(
+                    f"| {model} | {regime} | {technique} | {m.ms_per_episode:.2f} | {m.ms_per_step:.3f} "
+                    f"| {ratio:.2f}× | {mark} |"
+                )
+    lines += ["", "Missed targets: " + ("; ".join(verdicts) if verdicts else "none") + "."]
+    for e in errors:
+        lines += ["", f"**not measured** — {e}"]
+    return "\n".join(lines)
+
+
+def run(quick: bool = False) -> str:
+    from dbql_cli.exploration import EXPLORATION_CLASSES
+
+    techniques = ["egreedy", *sorted(n for n in EXPLORATION_CLASSES if n != "egreedy")]
+    started = time.perf_counter()
+    results, errors = {}, []
+    for model in MODELS:
+        t0 = time.perf_counter()
+        try:
+            results[model] = measure_model(model, techniques, quick)
+        except Exception as exc:  # a missing model file must not hide the rest
+            errors.append(f"{model}: {error_text(exc)}")
+            print(f"  exploration {model}: {errors[-1]}", file=sys.stderr, flush=True)
+            continue
+        summary = ", ".join(f"{t} {m.ms_per_episode:.1f}" for t, m in results[model]["start"].items())
+        print(
+            f"  exploration {model}: {time.perf_counter() - t0:.0f} s (start, ms/ep: {summary})",
+            file=sys.stderr,
+            flush=True,
+        )
+    return section(results, errors, techniques, quick, time.perf_counter() - started)
+
+
+if __name__ == "__main__":
+    import logging
+    import warnings
+
+    warnings.simplefilter("ignore")
+    logging.basicConfig(level=logging.WARNING)
+    print(run(quick="--quick" in sys.argv[1:]))
