@@ -1,9 +1,10 @@
-# Combination-lock chain (hard exploration, issue 8): 12 positions, 3 actions, the wrong
-# one resets to the start; one-hot observation (no feature grows along it; generators/chain.py)
+# Combination lock (hard exploration, issue 8): 15 positions, 4 actions; the wrong one ends
+# the episode with a small decoy reward; one-hot observation (generators/chain.py)
 name: chain
 generator: chain
 noise: 0.05
 property: goal
 automaton: agent
 actions: label
+bad_reward: 1.0   # a decoy: failing pays a little, so a greedy agent that has not seen the goal prefers it
 max_steps: 100

@@ -66,14 +66,7 @@ class _Tree:
             self.nodes[node] = self._combine(self.nodes[2 * node], self.nodes[2 * node + 1])
 
     def _update_one(self, index: int, value: float) -> None:
-        if not 0 <= index < self.capacity:
-            raise IndexError(f"sum tree index {index} out of range [0, {self.capacity})")
-        nodes, node = self.nodes, self.size + index
-        nodes[node] = value
-        node //= 2
-        while node >= 1:
-            nodes[node] = self._combine(nodes[2 * node], nodes[2 * node + 1])
-            node //= 2
+        raise NotImplementedError
 
     def rebuild(self) -> None:
         """Recompute every inner node from the leaves (bottom-up, level by level)."""
@@ -112,9 +105,24 @@ class SumTree(_Tree):
         return float(self.nodes[1])
 
     def update(self, index: int | np.ndarray, value: float | np.ndarray) -> None:
-        if np.any(np.asarray(value) < 0) or not np.all(np.isfinite(value)):
+        if isinstance(value, float):
+            if not 0.0 <= value < np.inf:  # also rejects NaN
+                raise ValueError(f"sum tree priorities must be finite and >= 0, got {value}")
+        elif np.any(np.asarray(value) < 0) or not np.all(np.isfinite(value)):
             raise ValueError("sum tree priorities must be finite and >= 0")
         super().update(index, value)
+
+    def _update_one(self, index: int, value: float) -> None:
+        # The archive's hot path (several updates per environment step): plain Python
+        # floats along one root path, no NumPy ufunc calls.
+        if not 0 <= index < self.capacity:
+            raise IndexError(f"sum tree index {index} out of range [0, {self.capacity})")
+        nodes, node = self.nodes, self.size + index
+        nodes[node] = value
+        node >>= 1
+        while node:
+            nodes[node] = nodes[2 * node] + nodes[2 * node + 1]
+            node >>= 1
 
     def find(self, mass: float | np.ndarray) -> int | np.ndarray:
         """The leaf whose prefix-sum interval contains ``mass`` ∈ [0, total) (batched)."""
@@ -150,6 +158,20 @@ class MinTree(_Tree):
     @staticmethod
     def _combine(left: np.ndarray, right: np.ndarray) -> np.ndarray:
         return np.minimum(left, right)
+
+    def _update_one(self, index: int, value: float) -> None:
+        if not 0 <= index < self.capacity:
+            raise IndexError(f"min tree index {index} out of range [0, {self.capacity})")
+        nodes, node = self.nodes, self.size + index
+        nodes[node] = value
+        node >>= 1
+        while node:
+            left, right = nodes[2 * node], nodes[2 * node + 1]
+            smaller = left if left <= right else right
+            if nodes[node] == smaller:
+                break  # the minimum above is unchanged
+            nodes[node] = smaller
+            node >>= 1
 
     @property
     def min(self) -> float:

@@ -1,0 +1,346 @@
+"""Stochastic Go-Explore (issue 8): the sum tree, the trajectory archive, return and
+derailment, the memory bound, resume, and the episodes.csv columns."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from scipy import stats
+
+from dbql_cli.cli import main
+from dbql_cli.config import GoExploreICMConfig, GoExploreRNDConfig
+from dbql_cli.envs import registry
+from dbql_cli.exploration import build_exploration
+from dbql_cli.exploration.goexplore import Archive, GoExplore
+from dbql_cli.exploration.sumtree import MinTree, SumTree
+from dbql_cli.report.load import load
+from dbql_cli.train import COLUMNS, Stepper
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Like ``dbql run`` (train.torch_threads=1): the curiosity module's small updates."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+# -- sum tree -------------------------------------------------------------------------------
+
+
+def test_sum_tree_samples_proportionally_to_priority():
+    rng = np.random.default_rng(0)
+    n = 500
+    priorities = rng.gamma(0.7, size=n)
+    priorities[rng.choice(n, 50, replace=False)] = 0.0  # never drawn
+    tree = SumTree(n)
+    tree.update(np.arange(n), priorities)
+    draws = tree.sample(np.random.default_rng(1), 200_000)
+    counts = np.bincount(draws, minlength=n)
+    assert counts[priorities == 0].sum() == 0
+    live = priorities > 0
+    expected = priorities[live] / priorities.sum() * draws.size
+    assert stats.chisquare(counts[live], expected).pvalue > 1e-3
+    # a single draw is the batched draw of the same uniform number
+    assert tree.sample(np.random.default_rng(1)) == tree.sample(np.random.default_rng(1), 1)[0]
+
+
+def test_sum_tree_chi_square_detects_a_skewed_sampler():
+    """The oracle can fail: sampling ∝ sqrt(priority) is rejected."""
+    rng = np.random.default_rng(0)
+    priorities = rng.gamma(0.7, size=300) + 1e-3
+    skewed = SumTree(300)
+    skewed.update(np.arange(300), np.sqrt(priorities))
+    counts = np.bincount(skewed.sample(rng, 100_000), minlength=300)
+    assert stats.chisquare(counts, priorities / priorities.sum() * 100_000).pvalue < 1e-6
+
+
+def test_sum_tree_totals_after_single_and_batch_updates():
+    rng = np.random.default_rng(2)
+    n = 1000  # not a power of two
+    tree, reference = SumTree(n), np.zeros(n)
+    for _ in range(200):
+        i = int(rng.integers(n))
+        p = float(rng.random())
+        tree.update(i, p)
+        reference[i] = p
+        idx = rng.integers(n, size=20)  # with repeats: the last write wins
+        vals = rng.random(20)
+        tree.update(idx, vals)
+        for j, v in zip(idx, vals):
+            reference[j] = v
+    assert tree.total == pytest.approx(reference.sum(), rel=1e-12)
+    np.testing.assert_array_equal(tree.leaves, reference)
+    for node in range(1, tree.size):  # every inner node is exactly left + right
+        assert tree.nodes[node] == tree.nodes[2 * node] + tree.nodes[2 * node + 1]
+    # prefix-sum search agrees with a cumulative sum
+    masses = rng.random(2000) * tree.total
+    np.testing.assert_array_equal(
+        tree.find(masses), np.minimum(np.searchsorted(np.cumsum(reference), masses, side="right"), n - 1)
+    )
+    restored = SumTree(n)
+    restored.load_state_dict(tree.state_dict())
+    np.testing.assert_array_equal(restored.nodes, tree.nodes)
+    with pytest.raises(ValueError):
+        tree.update(0, -1.0)
+
+
+def test_min_tree_argmin():
+    rng = np.random.default_rng(3)
+    tree, ref = MinTree(77), np.full(77, np.inf)
+    assert tree.argmin() == -1
+    for _ in range(300):
+        i, v = int(rng.integers(77)), float(rng.random()) if rng.random() < 0.8 else np.inf
+        tree.update(i, v)
+        ref[i] = v
+        assert tree.argmin() == (int(np.argmin(ref)) if np.isfinite(ref).any() else -1)
+
+
+# -- the archive --------------------------------------------------------------------------
+
+
+def _check_trie(archive: Archive) -> None:
+    live = np.flatnonzero(archive.live)
+    assert live.size == archive.size == len(archive.index)
+    parents = archive.parent[live]
+    assert archive.live[parents[parents >= 0]].all()  # no entry lost a prefix
+    counts = np.bincount(parents[parents >= 0], minlength=archive.capacity)
+    np.testing.assert_array_equal(counts[live], archive.children[live])
+    np.testing.assert_array_equal(archive.priorities.leaves[~archive.live], 0.0)
+
+
+def test_archive_shares_prefixes_and_finds_existing_trajectories():
+    archive = Archive(100)
+    a = archive.add(-1, 7, 0, 8, 0.0, 0.5)
+    b = archive.add(a, 7, 1, 9, 0.0, 0.4)
+    c = archive.add(b, 7, 2, 10, 100.0, 0.3)
+    assert archive.trajectory(c) == [(7, 0, 8), (8, 1, 9), (9, 2, 10)]
+    assert archive.ret[c] == 100.0 and archive.depth[c] == 3
+    assert archive.add(-1, 7, 0, 8, 0.0, 0.1) == a and archive.intrinsic[a] == 0.1  # same trajectory
+    assert archive.add(-1, 6, 0, 8, 0.0, 0.1) != a  # another start state: another trajectory
+    assert len(archive) == 4
+    # priority: intrinsic + return term (goal trajectories keep being sampled) − penalty
+    assert archive.priorities[c] == pytest.approx(0.3 + 0.01 * 100.0)
+    _check_trie(archive)
+
+
+def test_archive_memory_is_bounded_and_evicts_the_lowest_priority_leaf():
+    capacity = 64
+    archive = Archive(capacity)
+    rng = np.random.default_rng(4)
+    goal = None
+    for episode in range(400):
+        node, start = -1, int(rng.integers(3))
+        for _ in range(int(rng.integers(1, 30))):
+            leaves = np.flatnonzero(archive.live & (archive.children == 0))
+            full = archive.size == capacity
+            lowest = leaves[np.argmin(archive.priorities.leaves[leaves])] if full and leaves.size else None
+            before = set(np.flatnonzero(archive.live))
+            node = archive.add(
+                node, start, int(rng.integers(4)), int(rng.integers(40)), 0.0, float(rng.random())
+            )
+            evicted = before - set(np.flatnonzero(archive.live))
+            if evicted and lowest is not None and node != lowest:
+                # the victim is the lowest-priority leaf (ties: the lowest index)
+                (victim,) = evicted
+                assert archive.priorities.leaves[leaves].min() >= 0
+                assert victim == lowest or archive.priority(victim) == archive.priority(lowest)
+            assert archive.size <= capacity
+        if episode == 10:  # one goal trajectory: the return term keeps it
+            goal = archive.add(node, start, 0, 99, 100.0, 0.0)
+        if episode == 20:
+            bound = archive.memory_bytes()
+    _check_trie(archive)
+    assert archive.evictions > 0 and archive.live[goal] and archive.state[goal] == 99
+    assert archive.memory_bytes() <= bound * 1.05  # constant once full
+
+
+# -- return and derailment on real models -------------------------------------------------------
+
+
+class RandomAgent:
+    """Stands in for an agent: ε = 1 makes every exploring decision random anyway."""
+
+    def greedy_action(self, state: int) -> int:
+        raise AssertionError("ε = 1: the greedy action is never asked for")
+
+
+def _technique(model, **kw) -> GoExplore:
+    cfg = GoExploreICMConfig(start=1.0, end=1.0, min_size=1, return_epsilon=1.0, **kw)
+    return build_exploration(cfg, model, np.random.default_rng(5))
+
+
+def _episode(ge: GoExplore, env: Stepper, start: int | None = None, steps: int = 100) -> list[tuple]:
+    """The training loop's hooks (train.Trainer.run_episode) without an agent."""
+    s = env.reset() if start is None else start
+    ge.start_episode(s)
+    path = []
+    for _ in range(steps):
+        if env.is_terminal(s):
+            break
+        a = ge.select_action(RandomAgent(), s)
+        s2, r = env.step(s, a)
+        ge.observe(s, a, r, s2, env.is_terminal(s2))
+        path.append((s, a, s2))
+        s = s2
+    ge.end_episode()
+    return path
+
+
+def test_return_reproduces_a_stored_trajectory_exactly_on_a_deterministic_model():
+    model = registry.load_model("gridworld", noise=0.0)
+    ge = _technique(model)
+    env = Stepper(model, np.random.default_rng(6))
+    _episode(ge, env, steps=30)
+    archive = ge.archive
+    deepest = int(np.argmax(np.where(archive.live, archive.depth, -1)))
+    stored = archive.trajectory(deepest)
+    assert len(stored) > 10
+    for _ in range(5):
+        archive.sample = lambda rng: deepest  # the entry to return to
+        path = _episode(ge, env, steps=len(stored) + 5)
+        assert path[: len(stored)] == stored
+        assert ge.episode_stats() == (True, len(stored), False)
+        assert archive.replays[deepest] >= 1
+        # after the return, exploration extends the stored trajectory
+        assert archive.parent[ge.node] >= 0 and archive.depth[ge.node] == len(stored) + 5
+
+
+def test_return_detects_derailment_on_a_stochastic_model():
+    model = registry.load_model("gridworld", noise=0.5)
+    ge = _technique(model)
+    env = Stepper(model, np.random.default_rng(7))
+    _episode(ge, env, steps=40)
+    archive = ge.archive
+    deepest = int(np.argmax(np.where(archive.live, archive.depth, -1)))
+    stored = archive.trajectory(deepest)
+    outcomes = []
+    for _ in range(30):
+        archive.sample = lambda rng: deepest
+        path = _episode(ge, env, steps=len(stored))
+        returned, length, derailed = ge.episode_stats()
+        # independent oracle: the first step whose state differs from the stored one
+        mismatch = next((k for k, (p, q) in enumerate(zip(path, stored)) if p[2] != q[2]), None)
+        assert path[:length] == stored[:length]  # the stored actions, while on the path
+        if mismatch is None:
+            assert (length, derailed) == (len(stored), False)
+        else:
+            assert (length, derailed) == (mismatch, True)
+            assert path[mismatch][1] == stored[mismatch][1]  # the stored action was taken
+        outcomes.append(derailed)
+    assert any(outcomes)  # noise 0.5 over >5 steps derails
+
+
+def test_a_random_start_state_is_a_derailment_at_step_0():
+    model = registry.load_model("gridworld", noise=0.0)
+    ge = _technique(model)
+    env = Stepper(model, np.random.default_rng(8))
+    first = _episode(ge, env, steps=10)
+    s0 = first[0][0]
+    other = first[-1][2] if first[-1][2] != s0 else first[1][2]
+    archive = ge.archive
+    target = int(np.argmax(np.where(archive.live, archive.depth, -1)))
+    archive.sample = lambda rng: target
+    path = _episode(ge, env, start=other, steps=3)
+    assert ge.episode_stats() == (True, 0, True)
+    assert ge.counts["derailed_at_start"] == 1
+    node = archive.index[archive._key(-1, other, path[0][1], path[0][2])]
+    assert archive.start[node] == other and archive.depth[node] == 1  # a trajectory from `other`
+
+
+def test_archive_memory_stays_bounded_in_training():
+    model = registry.load_model("gridworld")
+    ge = build_exploration(
+        GoExploreRNDConfig(capacity=300, start=1.0, end=1.0), model, np.random.default_rng(9)
+    )
+    env = Stepper(model, np.random.default_rng(10))
+    sizes = []
+    for _ in range(60):
+        _episode(ge, env)
+        sizes.append(ge.archive.memory_bytes())
+    assert len(ge.archive) == 300 and ge.archive.evictions > 0
+    assert max(sizes[30:]) <= sizes[30] * 1.05
+    _check_trie(ge.archive)
+
+
+# -- the training loop: columns, summary, determinism, resume --------------------------------------
+
+
+@pytest.fixture
+def _in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+
+
+def _run(*args: str) -> None:
+    assert main(["run", "env=gridworld", "train.progress=none", *args]) == 0
+
+
+REPRODUCIBLE = [c for c in COLUMNS if c != "wall_time"]
+
+
+@pytest.mark.parametrize(
+    "agent",
+    [["agent=dqn"], ["agent=dbql_s"], ["agent=dbql_s", "n=3"], ["agent=dbql"], ["agent=dbql_dp", "n=2"]],
+    ids=lambda a: "-".join(x.split("=")[1] for x in a),
+)
+def test_goexplore_composes_with_every_agent_and_resumes_exactly(tmp_path, _in_tmp, agent):
+    common = [
+        *agent,
+        "exploration=goexplore_icm",
+        "exploration.min_size=5",
+        "train.checkpoint_every_episodes=15",
+    ]
+    _run(*common, "train.episodes=30", "hydra.run.dir=whole")
+    _run(*common, "train.episodes=15", "hydra.run.dir=half")
+    assert main(["run", "--resume", str(tmp_path / "half"), "train.episodes=30"]) == 0
+    whole, resumed = (pd.read_csv(tmp_path / d / "episodes.csv") for d in ("whole", "half"))
+    assert list(whole.columns) == list(COLUMNS)
+    pd.testing.assert_frame_equal(whole[REPRODUCIBLE], resumed[REPRODUCIBLE])
+    assert whole["returned"].sum() > 0  # returns happened, in both halves
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text())["archive"] for d in ("whole", "half"))
+    assert {k: v for k, v in a.items() if k != "memory_bytes"} == {
+        k: v for k, v in b.items() if k != "memory_bytes"
+    }
+
+
+def test_goexplore_columns_and_summary(tmp_path, _in_tmp):
+    _run("agent=dbql", "exploration=goexplore_rnd", "train.episodes=40", "hydra.run.dir=ge")
+    _run("agent=dbql", "exploration=egreedy", "train.episodes=5", "hydra.run.dir=eg")
+    ge = pd.read_csv(tmp_path / "ge" / "episodes.csv")
+    assert ge["returned"].sum() > 0 and ge["return_length"].max() > 0
+    assert (ge.loc[ge["returned"] == 0, ["return_length", "derailed"]] == 0).all().all()
+    assert (ge["derailed"] <= ge["returned"]).all()
+    archive = json.loads((tmp_path / "ge" / "summary.json").read_text())["archive"]
+    assert archive["size"] > 50 and archive["returns"] == ge["returned"].sum()
+    assert archive["derailments"] == ge["derailed"].sum() and archive["memory_bytes"] > 0
+    eg = pd.read_csv(tmp_path / "eg" / "episodes.csv")
+    assert (eg[["returned", "return_length", "derailed"]] == 0).all().all()
+    assert "archive" not in json.loads((tmp_path / "eg" / "summary.json").read_text())
+
+
+def test_report_reads_runs_with_and_without_the_goexplore_columns(tmp_path, _in_tmp):
+    _run("agent=dbql", "exploration=goexplore_rnd", "train.episodes=5", "hydra.run.dir=runs/new")
+    _run("agent=dbql", "train.episodes=5", "seed=2", "hydra.run.dir=runs/old")
+    old = tmp_path / "runs" / "old" / "episodes.csv"
+    df = pd.read_csv(old)
+    df.drop(columns=["returned", "return_length", "derailed"]).to_csv(old, index=False)  # a pre-issue-8 file
+    loaded = load([tmp_path / "runs"])
+    assert len(loaded.runs) == 2 and len(loaded.episodes) == 10 and not loaded.skipped
+
+
+def test_invalid_goexplore_values_fail_with_one_line(tmp_path, _in_tmp, capsys):
+    assert main(["run", "env=gridworld", "exploration=goexplore_icm", "exploration.min_size=0"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("invalid value exploration.min_size=0; allowed: an integer >= 1") or any(
+        "exploration.min_size=0" in line for line in err
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-q"]))
