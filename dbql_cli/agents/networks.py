@@ -87,8 +87,8 @@ class NoisyLinear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training:
             return nn.functional.linear(x, self.weight_mu, self.bias_mu)
-        weight = self.weight_mu + self.weight_sigma * self.weight_epsilon()
-        bias = self.bias_mu + self.bias_sigma * self.eps_out
+        weight = torch.addcmul(self.weight_mu, self.weight_sigma, self.weight_epsilon())
+        bias = torch.addcmul(self.bias_mu, self.bias_sigma, self.eps_out)
         return nn.functional.linear(x, weight, bias)
 
 
