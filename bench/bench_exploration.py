@@ -33,7 +33,7 @@ from bench.common import error_text
 
 MODELS = ("elevators", "firewire")
 AGENT = "dbql"
-EPISODES = {False: 100, True: 15}
+EPISODES = {False: 80, True: 15}
 REPEATS = {False: 3, True: 1}
 SEED = 1
 REGIMES = {"start": [], "late": ["exploration.start=0.1"]}
