@@ -1,10 +1,11 @@
 """Hard-exploration demonstration (issue 8): Stochastic Go-Explore vs ε-greedy on the
 combination-lock chain (``env=chain``, dbql_cli/envs/generators/chain.py).
 
-The chain has 12 positions and 3 actions; the wrong action sends the agent back to the
-start, the observation is one-hot (nothing grows along the chain) and the key fails to
-advance with probability 0.05. A uniformly random walk needs ~3^12 ≈ 5·10^5 decisions to
-see the goal once; the best policy reaches it within T = 100 with probability ≈ 1.
+The chain has 10 positions and 4 actions; a wrong action ends the episode with a decoy
+reward of 1 (the goal pays 100), the observation is one-hot (nothing grows along the
+chain) and the key fails to advance with probability 0.05. A random walk reaches the goal
+with probability 4^-10 ≈ 10^-6 per episode, and a greedy agent that has not seen the goal
+takes the decoy; the best policy reaches the goal within T = 100 with probability ≈ 1.
 
 For each technique and seed 1, 2, 3, ``dbql run env=chain agent=dbql exploration=<t>``
 trains ``EPISODES`` episodes (the budget; thesis defaults otherwise), then the final
@@ -26,7 +27,15 @@ import pandas as pd
 
 TECHNIQUES = ("egreedy", "goexplore_icm", "goexplore_rnd")
 SEEDS = (1, 2, 3)
-EPISODES = {False: 1000, True: 300}
+EPISODES = {False: 800, True: 300}
+#: The stated configuration (besides thesis defaults): learning every 2 steps for every
+#: technique (a chain episode is a few steps long, so the default 20 would give only a few
+#: hundred learning steps in the budget), and for Go-Explore sampling from 10 entries on
+#: (the chain has few distinct trajectories: the archive shares prefixes) and a return
+#: weight that keeps the decoy's return (+1) below the intrinsic values while a goal
+#: trajectory (+100) still dominates.
+COMMON = ["agent.learn_every=2"]
+GOEXPLORE = ["exploration.min_size=10", "exploration.return_weight=0.001"]
 THRESHOLD = 0.9
 
 
@@ -57,6 +66,8 @@ def measure(technique: str, seed: int, episodes: int, root: Path) -> dict:
             f"seed={seed}",
             f"train.episodes={episodes}",
             f"train.checkpoint_every_episodes={episodes}",
+            *COMMON,
+            *(GOEXPLORE if technique.startswith("goexplore") else []),
         ],
         run_dir,
     )
@@ -84,10 +95,11 @@ def run(quick: bool = False) -> str:
     lines = [
         "## Hard exploration: Go-Explore vs ε-greedy on the chain (issue 8)",
         "",
-        f"`dbql run env=chain agent=dbql exploration=<t> seed=<s> train.episodes={episodes}` "
-        "(12-position combination lock, 3 actions, wrong action → start, one-hot observation, "
-        "noise 0.05; see dbql_cli/envs/generators/chain.py); exact GRP (horizon T = 100) of "
-        "the final checkpoint's greedy policy.",
+        f"`dbql run env=chain agent=dbql exploration=<t> seed=<s> train.episodes={episodes} "
+        f"{' '.join(COMMON)}` (+ `{' '.join(GOEXPLORE)}` for Go-Explore): a 10-position combination "
+        "lock with 4 actions (a wrong action ends the episode with a decoy reward of 1, the goal pays 100), "
+        "one-hot observation, noise 0.05 (dbql_cli/envs/generators/chain.py). Exact GRP (horizon T = 100) "
+        "of the final checkpoint's greedy policy (`dbql_cli.dsmc.exact`); the optimal GRP is ≈ 1.",
         "",
         "| technique | seed | exact GRP | goal episodes | first goal | archive size | seconds |",
         "|---|---|---|---|---|---|---|",

@@ -1,4 +1,4 @@
-# Combination lock (hard exploration, issue 8): 15 positions, 4 actions; the wrong one ends
+# Combination lock (hard exploration, issue 8): 10 positions, 4 actions; the wrong one ends
 # the episode with a small decoy reward; one-hot observation (generators/chain.py)
 name: chain
 generator: chain

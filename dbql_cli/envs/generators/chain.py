@@ -37,7 +37,7 @@ import numpy as np
 
 from ...errors import DbqlError
 
-LENGTH = 15
+LENGTH = 10
 ACTIONS = 4
 KEY_SEED = 20261215
 DEFAULTS: dict[str, Any] = {"noise": 0.05}
