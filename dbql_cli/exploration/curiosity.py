@@ -75,6 +75,14 @@ def _numpy_mlp(net: nn.Sequential):
     return forward
 
 
+def _distinct(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distinct states, index of each input in them); small batches (a training-loop
+    step) skip the sort: it costs more than the repeats it would save."""
+    if states.size <= 16:
+        return states, np.arange(states.size)
+    return np.unique(states, return_inverse=True)
+
+
 class RunningStd:
     """Running variance of a stream of scalars (Welford / Chan's parallel update)."""
 
@@ -134,8 +142,8 @@ class CuriosityModule:
     def trained_parameters(self) -> list[nn.Parameter]:
         raise NotImplementedError
 
-    def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
-        """Unnormalised reward of feature batches (NumPy, float32)."""
+    def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """Unnormalised reward of transitions given by state indices (NumPy, float32)."""
         raise NotImplementedError
 
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
@@ -161,9 +169,9 @@ class CuriosityModule:
         if states.size == 0:
             return np.zeros(0, dtype=np.float64)
         raw = self.raw_intrinsic(
-            self.features(states),
+            states,
             np.asarray(actions, dtype=np.int64).reshape(-1),
-            self.features(np.asarray(next_states, dtype=np.int64).reshape(-1)),
+            np.asarray(next_states, dtype=np.int64).reshape(-1),
         ).astype(np.float64)
         return raw / self.reward_std.std if self.normalize else raw
 
@@ -173,9 +181,10 @@ class CuriosityModule:
         if states.size == 0:
             return
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
-        x, x_next = self.features(states), self.features(np.asarray(next_states, dtype=np.int64).reshape(-1))
+        next_states = np.asarray(next_states, dtype=np.int64).reshape(-1)
+        x, x_next = self.features(states), self.features(next_states)
         if self.normalize:
-            self.reward_std.update(self.raw_intrinsic(x, actions, x_next))
+            self.reward_std.update(self.raw_intrinsic(states, actions, next_states))
         loss = self.loss(torch.from_numpy(x), torch.from_numpy(actions), torch.from_numpy(x_next))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -221,10 +230,14 @@ class ICM(CuriosityModule):
     def trained_parameters(self) -> list[nn.Parameter]:
         return [p for net in self.networks().values() for p in net.parameters()]
 
-    def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
-        both = self._encode(np.concatenate([x, x_next]))  # one pass for s and s'
-        phi, phi_next = both[: x.shape[0]], both[x.shape[0] :]
-        hidden = phi @ self._fw_phi.T + self._fw_act.T[actions] + self._fw_b
+    def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        # φ and its forward-model projection once per distinct state (a DP target asks
+        # for every outcome of every action of a few states: many repeats).
+        uniq, inv = _distinct(np.concatenate([states, next_states]))
+        phi = self._encode(self.features(uniq))
+        inv_s, inv_next = inv[: states.size], inv[states.size :]
+        hidden = (phi @ self._fw_phi.T)[inv_s] + self._fw_act.T[actions] + self._fw_b
+        phi_next = phi[inv_next]
         predicted = self._fw_rest(hidden)
         return 0.5 * float(self.cfg.eta) * ((predicted - phi_next) ** 2).sum(axis=1)
 
@@ -268,9 +281,11 @@ class RND(CuriosityModule):
     def trained_parameters(self) -> list[nn.Parameter]:
         return list(self.predictor.parameters())
 
-    def raw_intrinsic(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
-        error = self._predict(x_next) - self._target(x_next)
-        return float(self.cfg.scale) * (error**2).sum(axis=1)
+    def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        uniq, inv = _distinct(next_states)  # once per distinct s'
+        x = self.features(uniq)
+        error = self._predict(x) - self._target(x)
+        return (float(self.cfg.scale) * (error**2).sum(axis=1))[inv]
 
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
