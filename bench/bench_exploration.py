@@ -24,6 +24,7 @@ Targets (issue 8): noisynet, icm, rnd ≤ 2× egreedy's ms/episode; Go-Explore �
 from __future__ import annotations
 
 import dataclasses as d
+import os
 import sys
 import tempfile
 import time
@@ -91,8 +92,15 @@ def measure_model(model: str, techniques: list[str], quick: bool) -> dict[str, d
     return best
 
 
+def load_average() -> str:
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except (AttributeError, OSError):  # not on this platform
+        return "n/a"
+
+
 def section(
-    results: dict[str, dict], errors: list[str], techniques: list[str], quick: bool, seconds: float
+    results: dict[str, dict], errors: list[str], techniques: list[str], quick: bool, seconds: float, load: str
 ) -> str:
     E = EPISODES[quick]
     lines = [
@@ -105,7 +113,9 @@ def section(
         "ε = 0.1 (`exploration.start=0.1`), the floor the default decay reaches after ~2,300 episodes. "
         "Episode lengths differ between techniques (different policies), hence ms/step too. "
         "Targets: `noisynet`, `icm`, `rnd` ≤ 2× egreedy; Go-Explore ≤ 3×. "
-        f"Whole benchmark: {seconds:.0f} s.",
+        f"Whole benchmark: {seconds:.0f} s; 1-minute load average at its start / end: {load} on "
+        f"{os.cpu_count()} CPUs (ratios compare configurations interleaved under the same load, but a "
+        "loaded machine penalises the techniques with more small NumPy/torch calls per step most).",
         "",
         "| model | regime | technique | ms/episode | ms/step | × egreedy (ms/episode) | target |",
         "|---|---|---|--:|--:|--:|:-:|",
@@ -140,7 +150,7 @@ def run(quick: bool = False) -> str:
     from dbql_cli.exploration import EXPLORATION_CLASSES
 
     techniques = ["egreedy", *sorted(n for n in EXPLORATION_CLASSES if n != "egreedy")]
-    started = time.perf_counter()
+    started, load_start = time.perf_counter(), load_average()
     results, errors = {}, []
     for model in MODELS:
         t0 = time.perf_counter()
@@ -156,7 +166,8 @@ def run(quick: bool = False) -> str:
             file=sys.stderr,
             flush=True,
         )
-    return section(results, errors, techniques, quick, time.perf_counter() - started)
+    load = f"{load_start} / {load_average()}"
+    return section(results, errors, techniques, quick, time.perf_counter() - started, load)
 
 
 if __name__ == "__main__":
