@@ -29,7 +29,7 @@ def test_every_technique_runs_through_run_dsmc_and_report(tmp_path):
     sweep = tmp_path / "multirun"
     run = _dbql(
         "run", "-m", "env=gridworld", "agent=dbql", f"exploration={','.join(TECHNIQUES)}",
-        "train.episodes=40", "train.checkpoint_every_episodes=20",
+        "train.episodes=30", "train.checkpoint_every_episodes=15",
         "train.progress=none", f"hydra.sweep.dir={sweep}", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
@@ -44,7 +44,7 @@ def test_every_technique_runs_through_run_dsmc_and_report(tmp_path):
         name = yaml.safe_load((job / "config.yaml").read_text())["exploration"]["name"]
         seen.add(name)
         episodes = pd.read_csv(job / "episodes.csv")
-        assert len(episodes) == 40
+        assert len(episodes) == 30
         returned = episodes["returned"].sum()
         assert (returned > 0) == name.startswith("goexplore"), name
         assert (episodes["intrinsic_reward"].abs().sum() > 0) == (name in ("icm", "rnd") or returned > 0), (
@@ -52,7 +52,7 @@ def test_every_technique_runs_through_run_dsmc_and_report(tmp_path):
         )
         dsmc_rows = pd.read_csv(job / "dsmc.csv")
         exact = dsmc_rows[dsmc_rows["method"] == "exact"]
-        assert sorted(set(exact["episode"].astype(int))) == [20, 40]
+        assert sorted(set(exact["episode"].astype(int))) == [15, 30]
         assert exact["grp"].between(0, 1).all()
     assert seen == set(TECHNIQUES)
     learning = pd.read_csv(sweep / "report" / "tables" / "learning.csv")

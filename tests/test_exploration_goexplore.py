@@ -269,6 +269,44 @@ def test_archive_memory_stays_bounded_in_training():
     _check_trie(ge.archive)
 
 
+# -- the hard-exploration model --------------------------------------------------------------
+
+
+def test_chain_is_a_combination_lock_with_one_hot_observations():
+    from scipy.stats import binom
+
+    from dbql_cli.dsmc.exact import exact
+    from dbql_cli.envs.generators import chain
+    from dbql_cli.envs.optimal import optimal_value
+
+    model = registry.load_model("chain")
+    L, k = chain.LENGTH, chain.ACTIONS
+    assert model.num_states == L + 2 and model.num_actions == k  # positions 0..L and dead
+    x = model.observe(np.arange(model.num_states))
+    at = np.asarray([n.startswith("at_") for n in model.feature_names])
+    np.testing.assert_array_equal(x[:, at].sum(axis=1), ~np.asarray(x[:, ~at][:, 0], bool))  # one-hot
+    # best policy: every key; P[Binomial(T, 1 − noise) ≥ L] (a failed key just stays)
+    assert optimal_value(model, "goal", 100) == pytest.approx(binom.sf(L - 1, 100, 0.95), abs=1e-9)
+    # walking the keys reaches the goal (a failed key just stays) ...
+    keys, rng = chain.keys(), np.random.default_rng(0)
+    s = int(model.init_states[0])
+    for p in range(L):
+        s2, r = s, 0.0
+        while s2 == s:
+            s2, r = model.step_one(s, int(keys[p]), rng)
+        s = s2
+    assert model.is_goal(np.asarray([s]))[0] and r == 100.0
+    # ... any wrong action ends the episode with the decoy reward, and a uniformly random
+    # policy reaches the goal with probability ≈ (1/k)^L
+    s0 = int(model.init_states[0])
+    dead, decoy = model.step_one(s0, (int(keys[0]) + 1) % k, rng)
+    assert (
+        model.is_terminal(np.asarray([dead]))[0] and not model.is_goal(np.asarray([dead]))[0] and decoy == 1.0
+    )
+    wrong = np.where(model.terminal, -1, (int(keys[0]) + 1) % k)
+    assert exact(model, wrong, 100).grp == 0.0
+
+
 # -- the training loop: columns, summary, determinism, resume --------------------------------------
 
 
