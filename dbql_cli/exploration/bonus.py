@@ -49,9 +49,7 @@ class CuriosityBonus(EGreedy):
     def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
         """The step's intrinsic reward (before the module learns from it); every
         ``update_every`` steps one update on the steps since the last one."""
-        r_i = float(
-            self.module.intrinsic(np.asarray([state]), np.asarray([action]), np.asarray([next_state]))[0]
-        )
+        r_i = self.module.intrinsic_one(state, action, next_state)
         i = self._count
         self._pending["states"][i] = state
         self._pending["actions"][i] = action

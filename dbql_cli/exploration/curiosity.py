@@ -175,6 +175,15 @@ class CuriosityModule:
         ).astype(np.float64)
         return raw / self.reward_std.std if self.normalize else raw
 
+    def intrinsic_one(self, state: int, action: int, next_state: int) -> float:
+        """:meth:`intrinsic` of one transition, with fewer NumPy calls (the training loop
+        asks for one per step)."""
+        raw = self.raw_one(int(state), int(action), int(next_state))
+        return raw / self.reward_std.std if self.normalize else raw
+
+    def raw_one(self, state: int, action: int, next_state: int) -> float:
+        return float(self.raw_intrinsic(np.array([state]), np.array([action]), np.array([next_state]))[0])
+
     def update(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> None:
         """One Adam step on the batch (and, with ``normalize``, the reward statistics)."""
         states = np.asarray(states, dtype=np.int64).reshape(-1)
@@ -241,6 +250,12 @@ class ICM(CuriosityModule):
         predicted = self._fw_rest(hidden)
         return 0.5 * float(self.cfg.eta) * ((predicted - phi_next) ** 2).sum(axis=1)
 
+    def raw_one(self, state: int, action: int, next_state: int) -> float:
+        phi = self._encode(self.features(np.array([state, next_state])))
+        hidden = phi[0] @ self._fw_phi.T + self._fw_act[:, action] + self._fw_b
+        error = self._fw_rest(hidden) - phi[1]
+        return 0.5 * float(self.cfg.eta) * float(error @ error)
+
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         both = self.encoder(torch.cat([x, x_next]))  # one pass for s and s'
         phi, phi_next = both[: x.shape[0]], both[x.shape[0] :]
@@ -286,6 +301,11 @@ class RND(CuriosityModule):
         x = self.features(uniq)
         error = self._predict(x) - self._target(x)
         return (float(self.cfg.scale) * (error**2).sum(axis=1))[inv]
+
+    def raw_one(self, state: int, action: int, next_state: int) -> float:
+        x = self.features(np.array([next_state]))
+        error = (self._predict(x) - self._target(x))[0]
+        return float(self.cfg.scale) * float(error @ error)
 
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
