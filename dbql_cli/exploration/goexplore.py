@@ -209,7 +209,10 @@ class Archive:
             self.live,
         )
         fixed = sum(a.nbytes for a in arrays) + self.priorities.nbytes + self.leaf_priorities.nbytes
-        keys = sum(sys.getsizeof(k) for k in self.index) + sum(sys.getsizeof(v) for v in self.index.values())
+        # Every key is a packed int of about the same size, every value a node index: O(1),
+        # so summary.json can report it at every flush.
+        per_entry = sys.getsizeof(self._key(self.capacity, 0, 0, 0)) + sys.getsizeof(self.capacity)
+        keys = len(self.index) * per_entry
         return int(fixed + sys.getsizeof(self.index) + keys + sys.getsizeof(self.free))
 
     def stats(self) -> dict[str, Any]:
@@ -281,7 +284,8 @@ class GoExplore(Exploration):
         self, cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
     ) -> None:
         super().__init__(cfg, model, rng, timers)
-        self.kind = str(cfg.name).removeprefix("goexplore_")
+        self.name = str(cfg.name)
+        self.kind = self.name.removeprefix("goexplore_")
         self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers)
         self.archive = Archive(
             int(cfg.capacity),
