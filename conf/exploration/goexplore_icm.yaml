@@ -1,5 +1,6 @@
-# Stochastic Go-Explore with ICM (thesis Alg. 5): the `icm` technique (its settings, from
-# icm.yaml) + an archive of trajectories sampled ∝ priority to return to before exploring
+# Stochastic Go-Explore with ICM (thesis Alg. 5): the `icm` technique (its keys and defaults,
+# as in icm.yaml; the schema below restates them, so override them here or on the command line)
+# + an archive of trajectories sampled ∝ priority to return to before exploring
 defaults:
   - icm@_here_
   - /schema/exploration/goexplore_icm@_here_

@@ -1,5 +1,6 @@
-# Stochastic Go-Explore with RND (thesis Alg. 5): the `rnd` technique (its settings, from
-# rnd.yaml) + an archive of trajectories sampled ∝ priority to return to before exploring
+# Stochastic Go-Explore with RND (thesis Alg. 5): the `rnd` technique (its keys and defaults,
+# as in rnd.yaml; the schema below restates them, so override them here or on the command line)
+# + an archive of trajectories sampled ∝ priority to return to before exploring
 defaults:
   - rnd@_here_
   - /schema/exploration/goexplore_rnd@_here_
