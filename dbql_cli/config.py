@@ -176,7 +176,84 @@ class EGreedyConfig(ExplorationConfig):
     decay: float = field(0.999, UNIT)
 
 
-EXPLORATIONS: dict[str, type[ExplorationConfig]] = {"egreedy": EGreedyConfig}
+# -- noisynet, icm, rnd (issue 8) --
+
+
+@d.dataclass
+class NoisyNetConfig(ExplorationConfig):
+    """Factorized Gaussian noisy layers (Fortunato et al. 2018); no ε. σ0 = 0.5 as in the
+    paper (many implementations use 0.1)."""
+
+    name: str = "noisynet"
+    sigma0: float = field(0.5, POSITIVE)
+
+
+@d.dataclass
+class CuriosityConfig(EGreedyConfig):
+    """ε-greedy acting plus a curiosity bonus in every TD target (ICM, RND). The module is
+    trained with one Adam step on each ``update_every`` consecutive observed transitions."""
+
+    lr: float = field(0.005, POSITIVE)
+    hidden: int = field(64, at_least(1))  # width of the module's hidden layers
+    feature_dim: int = field(32, at_least(1))  # ICM: size of φ(s); RND: output size
+    update_every: int = field(20, at_least(1))  # transitions per update (one batch)
+    normalize: bool = False  # divide rewards by their running standard deviation
+
+
+@d.dataclass
+class ICMConfig(CuriosityConfig):
+    """Intrinsic Curiosity Module (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖²."""
+
+    name: str = "icm"
+    eta: float = field(1.0, POSITIVE)
+    beta: float = field(0.25, UNIT)  # loss = β·L_forward + (1 − β)·L_inverse
+
+
+@d.dataclass
+class RNDConfig(CuriosityConfig):
+    """Random Network Distillation (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖²."""
+
+    name: str = "rnd"
+    scale: float = field(1.0, at_least(0, "a number"))
+
+
+# -- goexplore_icm, goexplore_rnd (issue 8) --
+
+
+@d.dataclass
+class GoExploreFields:
+    """Stochastic Go-Explore's archive (thesis Alg. 5), on top of the icm/rnd settings."""
+
+    capacity: int = field(100_000, at_least(1))  # archive entries (trie nodes)
+    min_size: int = field(50, at_least(1))  # P: explore directly while the archive holds fewer
+    # Probability of returning at an episode's start; null: the ε-greedy ε (thesis Alg. 5).
+    return_epsilon: float | None = field(None, UNIT)
+    return_weight: float = field(0.01, at_least(0, "a number"))  # priority += w·max(return, 0)
+    replay_penalty: float = field(0.0, at_least(0, "a number"))  # priority −= penalty·replays
+
+
+@d.dataclass
+class GoExploreICMConfig(GoExploreFields, ICMConfig):
+    """Stochastic Go-Explore with ICM: the ``icm`` technique + a trajectory archive."""
+
+    name: str = "goexplore_icm"
+
+
+@d.dataclass
+class GoExploreRNDConfig(GoExploreFields, RNDConfig):
+    """Stochastic Go-Explore with RND: the ``rnd`` technique + a trajectory archive."""
+
+    name: str = "goexplore_rnd"
+
+
+EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
+    "egreedy": EGreedyConfig,
+    "noisynet": NoisyNetConfig,
+    "icm": ICMConfig,
+    "rnd": RNDConfig,
+    "goexplore_icm": GoExploreICMConfig,
+    "goexplore_rnd": GoExploreRNDConfig,
+}
 
 
 # -- training run (spec §5) --------------------------------------------------------------------

@@ -24,6 +24,8 @@ class Exploration:
     name = "greedy"
     #: agents build NoisyNet layers instead of plain linear ones
     noisy = False
+    #: σ0 of those layers (``exploration.sigma0`` of noisynet)
+    sigma0 = 0.5
 
     def __init__(
         self, cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
@@ -53,6 +55,15 @@ class Exploration:
 
     def end_episode(self) -> None:
         pass
+
+    def episode_stats(self) -> tuple[bool, int, bool]:
+        """(returned, return length, derailed) of the episode just run (Go-Explore's
+        episodes.csv columns; no returns for other techniques)."""
+        return False, 0, False
+
+    def stats(self) -> dict[str, Any]:
+        """Technique statistics for summary.json (e.g. Go-Explore's archive)."""
+        return {}
 
     def random_action(self, state: int) -> int:
         """A uniformly random available action."""
