@@ -6,7 +6,7 @@ defaults:
   - exploration: egreedy
   - _self_
 
-n: 1        # n-step parameter (dbql_dp, dbql_s); dqn and dbql are 1-step
+n: 1        # n-step parameter (dbql_dp, dbql_s, dbql_m); dqn and dbql are 1-step
 seed: 1     # seeds Python, NumPy, torch and the env
 
 train:

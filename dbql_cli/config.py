@@ -103,7 +103,11 @@ def _type_phrase(annotation: Any) -> str:
 
 @d.dataclass
 class AgentConfig:
-    """Hyperparameters shared by all agents; defaults from the thesis §9.1."""
+    """Hyperparameters shared by all agents; defaults from the thesis §9.1.
+
+    These dataclass defaults are the one source of the shared values: ``conf/agent/*.yaml``
+    state only the agent's name and what differs from here.
+    """
 
     name: str = MISSING
     gamma: float = field(0.99, UNIT)
@@ -121,7 +125,12 @@ class AgentConfig:
 
 @d.dataclass
 class DQNConfig(AgentConfig):
+    """``mask=true``: the max in action selection, ε-greedy and the target runs over the
+    available actions. ``mask=false`` is MoGym's DQN: all |A| actions, an unavailable one
+    costs ``env.invalid_action_reward`` and leaves the state unchanged (docs/baselines.md)."""
+
     name: str = "dqn"
+    mask: bool = True
 
 
 @d.dataclass
@@ -145,11 +154,24 @@ class DBQLDPConfig(AgentConfig):
     name: str = "dbql_dp"
 
 
+@d.dataclass
+class DBQLMConfig(AgentConfig):
+    """The matrix agent (spec §3.6, thesis Alg. 4): max over all paths of length ≤ n of
+    R̂ + C·V_θ'(leaf). ``weighted=false`` uses plain path returns (overestimates).
+    ``cache_mb`` bounds the memory of the per-state path cache (a state that does not fit
+    is rebuilt each time it is sampled)."""
+
+    name: str = "dbql_m"
+    weighted: bool = True
+    cache_mb: float = field(512.0, Rule(lambda v: v >= 0, "a number >= 0 (0: no cache)"))
+
+
 AGENTS: dict[str, type[AgentConfig]] = {
     "dqn": DQNConfig,
     "dbql_s": DBQLSConfig,
     "dbql": DBQLConfig,
     "dbql_dp": DBQLDPConfig,
+    "dbql_m": DBQLMConfig,
 }
 #: Agents that only have a 1-step form.
 ONE_STEP_AGENTS = ("dqn", "dbql")

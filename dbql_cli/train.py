@@ -108,10 +108,17 @@ class Streams:
 
 class Stepper:
     """Scalar reset/step on a model; the compiled backend's ``*_one`` methods make the same
-    random draws as the batched ones without building temporary arrays."""
+    random draws as the batched ones without building temporary arrays.
 
-    def __init__(self, model: Any, rng: np.random.Generator) -> None:
+    An unavailable action (only agents that choose among all actions take one, e.g. dqn
+    with ``agent.mask=false``) is handled as in the Gymnasium env and momba.gym: the state
+    stays, the reward is ``invalid_action_reward``, no random draw is made, and the loop
+    counts the decision toward T.
+    """
+
+    def __init__(self, model: Any, rng: np.random.Generator, invalid_action_reward: float = -100.0) -> None:
         self.model, self.rng = model, rng
+        self.invalid_action_reward = float(invalid_action_reward)
         self.fast = hasattr(model, "step_one")
         if self.fast:
             self._terminal, self._goal = model.scalar.terminal, model.scalar.goal
@@ -123,8 +130,13 @@ class Stepper:
 
     def step(self, state: int, action: int) -> tuple[int, float]:
         if self.fast:
-            s2, r = self.model.step_one(state, action, self.rng)
+            try:
+                s2, r = self.model.step_one(state, action, self.rng)
+            except ValueError:  # unavailable action (checked before any draw)
+                return int(state), self.invalid_action_reward
             return int(s2), float(r)
+        if not self.model.masks(np.asarray([state]))[0][int(action)]:
+            return int(state), self.invalid_action_reward
         nxt, rew = self.model.step(np.asarray([state]), np.asarray([action]), self.rng)
         return int(nxt[0]), float(rew[0])
 
@@ -240,7 +252,7 @@ class Trainer:
         torch.set_num_threads(cfg.train.torch_threads)
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
-        self.env = Stepper(self.model, self.streams.env)
+        self.env = Stepper(self.model, self.streams.env, cfg.env.invalid_action_reward)
         self.timers = Timers()
         # Exploration first: it may ask the agent for noisy networks or give it a bonus.
         self.exploration: Exploration = build_exploration(

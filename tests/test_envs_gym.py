@@ -73,13 +73,29 @@ def test_episode_truncates_after_max_steps_and_terminal_rewards():
             assert truncated == (t == 3)
 
 
-def test_invalid_action_leaves_state_unchanged():
-    env = dbql_cli.envs.make_env("gridworld")
-    _, info = env.reset(seed=0)
+@pytest.mark.parametrize("backend", ["compiled", "onthefly"])
+def test_invalid_action_leaves_state_unchanged(backend):
+    """momba.gym semantics: same state and observation, the invalid-action reward (momba's
+    default -100), and the decision counts toward the step limit."""
+    env = dbql_cli.envs.make_env("gridworld", backend=backend, max_steps=2)
+    obs, info = env.reset(seed=0)
     invalid = int(np.flatnonzero(~info["action_mask"])[0])
     before = env.state
-    _, reward, terminated, truncated, info = env.step(invalid)
-    assert env.state == before and reward == 0.0 and info["invalid_action"]
+    obs2, reward, terminated, truncated, info = env.step(invalid)
+    assert env.state == before and np.array_equal(obs2, obs) and info["invalid_action"]
+    assert reward == -100.0 and not terminated and not truncated
+    _, reward, terminated, truncated, _ = env.step(invalid)
+    assert reward == -100.0 and not terminated and truncated  # 2 decisions = T
+
+
+def test_gym_make_passes_env_options():
+    env = gym.make("dbql/Gridworld-v0", invalid_action_reward=-20, max_steps=7)
+    assert env.unwrapped.invalid_action_reward == -20.0 and env.unwrapped.max_steps == 7
+    _, info = env.reset(seed=0)
+    _, reward, *_ = env.step(int(np.flatnonzero(~info["action_mask"])[0]))
+    assert reward == -20.0
+    with pytest.raises(DbqlError, match="invalid_action_rewrd"):
+        gym.make("dbql/Gridworld-v0", invalid_action_rewrd=-20)
 
 
 def test_transitions_exposed_for_dbql():

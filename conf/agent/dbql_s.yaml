@@ -1,13 +1,8 @@
 # DBQL with sample updates y = r + γ·V_θ'(s'); n > 1 adds the Rainbow n-step buffer
+# Shared hyperparameters (γ, lr, τ, learn_every, buffer, batch, hidden): the defaults of
+# AgentConfig in dbql_cli/config.py (thesis §9.1); override e.g. agent.lr=0.01.
 defaults:
   - /schema/agent/dbql_s@_here_
   - _self_
 
 name: dbql_s
-gamma: 0.99
-lr: 0.005
-tau: 0.005            # soft update θ' ← τθ + (1−τ)θ'
-learn_every: 20       # environment steps between learning steps
-buffer_capacity: 1000000
-batch_size: 25
-hidden: [64, 64]

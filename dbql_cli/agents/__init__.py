@@ -1,4 +1,5 @@
-"""Agents (spec §3): DQN and the DBQL family, on shared networks, buffers and targets."""
+"""Agents (spec §3): DQN and the DBQL family (incl. the matrix agent dbql_m), on shared
+networks, buffers and targets."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from ..timers import Timers
 from .base import Agent
 from .dbql import DBQLExpected, DBQLSample
 from .dqn import DQN
+from .nstep_matrix import DBQLMatrix
 from .targets import BonusFn
 
 #: agent name (conf/agent/<name>.yaml) → class
@@ -19,6 +21,7 @@ AGENT_CLASSES: dict[str, type[Agent]] = {
     "dbql_s": DBQLSample,
     "dbql": DBQLExpected,  # = dbql_dp with n = 1
     "dbql_dp": DBQLExpected,
+    "dbql_m": DBQLMatrix,
 }
 
 

@@ -59,6 +59,12 @@ class Agent:
     def greedy_action(self, state: int) -> int:
         raise NotImplementedError
 
+    def action_mask(self, state: int) -> np.ndarray:
+        """The actions this agent chooses among in ``state`` (bool per action): the
+        available ones; all of them for an agent that ignores availability (dqn with
+        ``agent.mask=false``). Exploration draws its random actions from here."""
+        return self.model.masks(np.asarray([state]))[0]
+
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         raise NotImplementedError
 

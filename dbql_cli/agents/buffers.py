@@ -7,9 +7,12 @@ in ``model.features``), so a 10^6-entry buffer costs a few MB.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from .targets import Paths
 
 
 class ReplayBuffer:
@@ -48,6 +51,85 @@ class ReplayBuffer:
         self.pos, self.size = int(state["pos"]), int(state["size"])
         for name, values in state["data"].items():
             self.data[name][: self.size] = np.asarray(values)
+
+
+class PathCache:
+    """The matrix agent's per-state path matrices (R̂, C, leaves; thesis Alg. 4 stores them
+    in the replay buffer), built once per state by ``build`` (a batched enumeration) and
+    kept while they fit into ``limit_bytes``.
+
+    When the cache is full (or one state's paths alone exceed the bound), a new state is
+    not cached: its paths are rebuilt each time it is sampled (counted in ``uncached``),
+    so results never depend on the bound, only speed does. Nothing is evicted. The
+    contents are not part of a resume snapshot (they are rebuilt on demand); the counters
+    are.
+    """
+
+    def __init__(self, limit_bytes: int, build: Callable[[np.ndarray], Paths]) -> None:
+        self.limit_bytes = int(limit_bytes)
+        self.build = build
+        self.entries: dict[int, tuple[np.ndarray, ...]] = {}
+        self.bytes = 0
+        self.hits = self.misses = self.uncached = 0
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def get(self, states: np.ndarray) -> Paths:
+        """The paths of every state of the batch (duplicates included), in batch order."""
+        states = np.asarray(states, dtype=np.int64)
+        entries = self.entries
+        keys = states.tolist()
+        missing = sorted({s for s in keys if s not in entries})
+        cached_before = sum(1 for s in keys if s in entries)
+        self.hits += cached_before
+        self.misses += len(keys) - cached_before
+        fresh: dict[int, tuple[np.ndarray, ...]] = {}
+        if missing:
+            built = self.build(np.asarray(missing, dtype=np.int64))
+            fields = [f for f in built[1:] if f is not None]
+            for i, s in enumerate(missing):
+                lo, hi = built.ptr[i], built.ptr[i + 1]
+                entry = tuple(f[lo:hi].copy() for f in fields)
+                size = sum(a.nbytes for a in entry)
+                if self.bytes + size <= self.limit_bytes:
+                    entries[s] = entry
+                    self.bytes += size
+                else:
+                    fresh[s] = entry
+                    self.uncached += 1
+        parts = [entries[s] if s in entries else fresh[s] for s in keys]
+        lengths = np.fromiter((p[0].size for p in parts), dtype=np.int64, count=len(parts))
+        ptr = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+        columns = [np.concatenate(col) if parts else np.zeros(0) for col in zip(*parts)]
+        if not parts:
+            return Paths(ptr, np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
+        return Paths(ptr, *columns)
+
+    @property
+    def hit_rate(self) -> float:
+        total = self.hits + self.misses
+        return self.hits / total if total else 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        """timers.json's ``cache`` entry (docs/run-directory.md)."""
+        return {
+            "hits": self.hits,
+            "misses": self.misses,
+            "hit_rate": self.hit_rate,
+            "entries": len(self.entries),
+            "paths": int(sum(e[0].size for e in self.entries.values())),
+            "bytes": self.bytes,
+            "limit_bytes": self.limit_bytes,
+            "uncached": self.uncached,
+        }
+
+    def counters(self) -> dict[str, int]:
+        return {"hits": self.hits, "misses": self.misses, "uncached": self.uncached}
+
+    def load_counters(self, state: dict[str, int]) -> None:
+        self.hits, self.misses = int(state["hits"]), int(state["misses"])
+        self.uncached = int(state.get("uncached", 0))
 
 
 class NStepWindow:

@@ -4,6 +4,11 @@ Q_θ(s, ·) over all actions; action selection and the target mask out unavailab
 
     y = r + γ · max_{a' ∈ A(s')} Q_θ'(s', a')      (y = r if s' is terminal)
     loss = (y − Q_θ(s, a))²
+
+With ``agent.mask=false`` (MoGym's DQN, docs/baselines.md) every max, and ε-greedy's
+random draw, runs over all |A| actions; an unavailable action is a decision with reward
+``env.invalid_action_reward`` that leaves the state unchanged (the training loop's
+``Stepper``), so it enters the replay buffer as (s, a, r_invalid, s, not done).
 """
 
 from __future__ import annotations
@@ -33,11 +38,21 @@ class DQN(Agent):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self.masked = bool(getattr(self.cfg, "mask", True))
+        # The checkpoint's network entry says how to act with it (agents/policy.py).
+        self.spec = {**self.spec, "masked": self.masked}
         self.q_acting = numpy_forward(self.online)  # Q_θ(s, ·), one state at a time
+
+    def action_mask(self, state: int) -> np.ndarray:
+        if self.masked:
+            return super().action_mask(state)
+        return np.ones(self.model.num_actions, dtype=bool)
 
     def greedy_action(self, state: int) -> int:
         s = np.asarray([state])
         q = self.q_acting(np.ascontiguousarray(self.model.observe(s), dtype=np.float32))[0]
+        if not self.masked:
+            return int(np.argmax(q))
         return int(np.argmax(np.where(self.model.masks(s)[0], q, -np.inf)))
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
@@ -54,7 +69,13 @@ class DQN(Agent):
             if self.bonus_fn is not None:
                 rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
             td_target = dqn_targets(
-                rewards, batch["next_state"], batch["done"], self._target_q, self.model, self.gamma
+                rewards,
+                batch["next_state"],
+                batch["done"],
+                self._target_q,
+                self.model,
+                self.gamma,
+                masked=self.masked,
             )
         q = self.online(self.observe(batch["state"]))
         q_taken = q.gather(1, torch.from_numpy(batch["action"]).unsqueeze(1)).squeeze(1)

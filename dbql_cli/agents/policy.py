@@ -112,6 +112,9 @@ def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], n
 
     DBQL agents act through the transition function, argmax_a Σ p·[r + γ·V(s')] with
     V(terminal) = 0; DQN by the masked argmax of Q. Ties go to the first available action.
+    A DQN trained with ``agent.mask=false`` (network entry ``"masked": false``) acts by the
+    argmax over all actions, which may be unavailable: dsmc evaluates such an action as
+    momba.gym steps it, a self-loop (dsmc/stuck.py).
     """
     if list(checkpoint["feature_names"]) != list(model.feature_names):
         raise DbqlError(
@@ -135,6 +138,8 @@ def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], n
 
         return policy
 
+    use_mask = bool(checkpoint["network"].get("masked", True))
+
     def q_policy(states: np.ndarray) -> np.ndarray:
         states = np.asarray(states, dtype=np.int64)
         out = np.full(states.size, -1, dtype=np.int64)
@@ -143,7 +148,7 @@ def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], n
             with torch.no_grad():
                 q = net(torch.from_numpy(np.ascontiguousarray(model.observe(s), dtype=np.float32))).numpy()
             mask = model.masks(s)
-            masked = np.where(mask, q, -math.inf)
+            masked = np.where(mask, q, -math.inf) if use_mask else q
             out[i : i + chunk] = np.where(mask.any(axis=1), masked.argmax(axis=1), -1)
         return out
 

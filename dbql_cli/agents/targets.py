@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses as d
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -205,6 +206,142 @@ def dp_targets(
     return values[root_inv]
 
 
+# -- the matrix agent's paths (spec §3.6, thesis Alg. 4) -----------------------------------
+
+
+class Paths(NamedTuple):
+    """All outgoing paths of length ≤ n of a batch of root states, grouped by root (CSR).
+
+    Path ``i`` of root ``b`` (``ptr[b] <= i < ptr[b+1]``) has the discounted reward
+    ``ret[i]`` (R̂_i, or the plain Σ γ^k r_k), the leaf weight ``coef[i]`` (C_i; 0 if the
+    path ended in a terminal state) and the leaf state ``leaf[i]``. With ``steps``, also
+    its transitions (s_k, a_k, s_{k+1}) per step and their reward weights
+    γ^k·Π_{j≤k} p_j (or γ^k), -1 / 0 after a terminal: what an intrinsic bonus computed
+    at learning time needs.
+    """
+
+    ptr: np.ndarray  # int64 [B+1]
+    ret: np.ndarray  # float64 [P]
+    coef: np.ndarray  # float64 [P]
+    leaf: np.ndarray  # int64 [P]
+    step_state: np.ndarray | None = None  # int64 [P, n]
+    step_action: np.ndarray | None = None  # int64 [P, n]
+    step_next: np.ndarray | None = None  # int64 [P, n]
+    step_weight: np.ndarray | None = None  # float64 [P, n]
+
+    @property
+    def root(self) -> np.ndarray:
+        """Position in the batch of every path's root state."""
+        return np.repeat(np.arange(self.ptr.size - 1, dtype=np.int64), np.diff(self.ptr))
+
+
+def enumerate_paths(
+    states: np.ndarray, model, gamma: float, n: int, *, weighted: bool = True, steps: bool = False
+) -> Paths:
+    """Every path of ``n`` decisions (actions and outcomes) from each of ``states``, a
+    path ending early when it enters a terminal state:
+
+        R̂ = Σ_k γ^k·(Π_{j≤k} p_j)·r_k,   C = γ^n·Π_j p_j (0 after a terminal),
+
+    or, with ``weighted=False``, R = Σ_k γ^k·r_k and C = γ^n (0 after a terminal).
+
+    Level by level, like :func:`dp_targets`: one ``successors`` call expands the live
+    ends of all paths of all roots; paths that have ended are carried along. A stable sort
+    by the parent path keeps the paths grouped by root, so a root's paths (and their
+    order) do not depend on the other roots of the batch.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    states = np.asarray(states, dtype=np.int64)
+    root = np.flatnonzero(~np.asarray(model.is_terminal(states), dtype=bool))  # terminal: no paths
+    end = states[root]
+    prob = np.ones(root.size)
+    ret = np.zeros(root.size)
+    alive = np.ones(root.size, dtype=bool)
+    cols: list[list[np.ndarray]] = [[], [], [], []]  # per-step state, action, next, weight
+    for k in range(n):
+        live = np.flatnonzero(alive)
+        dead = np.flatnonzero(~alive)
+        succ = model.successors(end[live])
+        parent = live[succ.pair_state[succ.out_pair]]
+        p = prob[parent] * succ.out_prob
+        weight = gamma**k * (p if weighted else np.ones(p.size))
+        origin = np.concatenate([dead, parent])
+        order = np.argsort(origin, kind="stable")
+        origin = origin[order]
+
+        if steps:
+            for c in range(4):
+                cols[c] = [col[origin] for col in cols[c]]
+            cols[0].append(_merge(order, np.full(dead.size, -1), end[parent]))
+            cols[1].append(
+                _merge(order, np.full(dead.size, -1), succ.pair_action[succ.out_pair].astype(np.int64))
+            )
+            cols[2].append(_merge(order, np.full(dead.size, -1), succ.out_next.astype(np.int64)))
+            cols[3].append(_merge(order, np.zeros(dead.size), weight))
+        ret = _merge(order, ret[dead], ret[parent] + weight * succ.out_reward)
+        prob = _merge(order, prob[dead], p)
+        end = _merge(order, end[dead], succ.out_next.astype(np.int64))
+        alive = _merge(order, np.zeros(dead.size, dtype=bool), ~succ.out_terminal)
+        root = root[origin]
+    coef = np.where(alive, gamma**n * (prob if weighted else 1.0), 0.0)
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(root, minlength=states.size))]).astype(np.int64)
+    if not steps:
+        return Paths(ptr, ret, coef, end)
+    stacked = [np.stack(c, axis=1) for c in cols]
+    return Paths(ptr, ret, coef, end, *stacked)
+
+
+def _merge(order: np.ndarray, carried: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """Ended paths (carried over) and new ones, in the order of their parents."""
+    return np.concatenate([carried, new])[order]
+
+
+def prune_paths(paths: Paths) -> Paths:
+    """The same targets from fewer paths, for any V: of the paths of a root with the same
+    leaf and the same C only the one with the largest R̂ can be the max, and of those
+    ended in a terminal (C = 0, leaf irrelevant) only one. Not for paths whose rewards
+    still change (an intrinsic bonus): those keep every path."""
+    root = paths.root
+    leaf = np.where(paths.coef > 0, paths.leaf, -1)
+    order = np.lexsort((-paths.ret, paths.coef, leaf, root))
+    r, lf, c = root[order], leaf[order], paths.coef[order]
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = (r[1:] != r[:-1]) | (lf[1:] != lf[:-1]) | (c[1:] != c[:-1])
+    keep = order[first]
+    counts = np.bincount(root[keep], minlength=paths.ptr.size - 1)
+    ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return Paths(ptr, paths.ret[keep], paths.coef[keep], leaf[keep])
+
+
+def path_bonus(paths: Paths, bonus_fn: BonusFn) -> np.ndarray:
+    """Σ_k w_k·bonus(s_k, a_k, s_{k+1}) per path, the bonus evaluated once per distinct
+    transition of the batch (with the current ICM/RND module)."""
+    assert paths.step_state is not None, "paths enumerated without steps"
+    valid = paths.step_state >= 0
+    s, a, s2 = paths.step_state[valid], paths.step_action[valid], paths.step_next[valid]
+    key = np.stack([s, a, s2], axis=1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    bonus = np.zeros(paths.step_state.shape)
+    if uniq.size:
+        values = np.asarray(bonus_fn(uniq[:, 0], uniq[:, 1], uniq[:, 2]), dtype=np.float64)
+        bonus[valid] = values[inv.reshape(-1)]
+    return (paths.step_weight * bonus).sum(axis=1)
+
+
+def matrix_targets(paths: Paths, value_fn: ValueFn, *, bonus: np.ndarray | None = None) -> np.ndarray:
+    """y = max_i (R̂_i + C_i·V_θ'(S_i)) per root (spec §3.6), V on the unique live leaves
+    of the whole batch in one forward pass; ``bonus`` is added to R̂ per path. A root
+    without paths (a terminal state) gets 0."""
+    ret = paths.ret if bonus is None else paths.ret + bonus
+    live = paths.coef > 0
+    values = np.zeros(ret.size)
+    if live.any():
+        uniq, inv = np.unique(paths.leaf[live], return_inverse=True)
+        values[live] = value_fn(uniq)[inv]
+    return max_per_group(ret + paths.coef * values, paths.root, paths.ptr.size - 1)
+
+
 def sample_targets(
     rewards: np.ndarray,
     next_states: np.ndarray,
@@ -231,10 +368,17 @@ def dqn_targets(
     q_fn: Callable[[np.ndarray], np.ndarray],
     model,
     gamma: float,
+    *,
+    masked: bool = True,
 ) -> np.ndarray:
-    """DQN target y = r + γ·max_{a' available in s'} Q_θ'(s', a'), r only after termination."""
+    """DQN target y = r + γ·max_{a' available in s'} Q_θ'(s', a'), r only after termination;
+    ``masked=False`` (MoGym's DQN) takes the max over all actions."""
     next_states = np.asarray(next_states, dtype=np.int64)
     q = q_fn(next_states)
+    if not masked:
+        best = q.max(axis=1)
+        live = ~np.asarray(done, dtype=bool)
+        return np.asarray(rewards, dtype=np.float64) + gamma * np.where(live, best, 0.0)
     mask = model.masks(next_states)
     best = np.where(mask, q, -np.inf).max(axis=1, initial=-np.inf)
     live = ~np.asarray(done, dtype=bool) & np.isfinite(best)

@@ -42,6 +42,7 @@ from ..errors import DbqlError
 from .bounds import Precision
 from .exact import exact, policy_actions
 from .reference import optimal_reference
+from .selfloops import with_self_loops
 from .smc import DEFAULT_MAX_RUN_LENGTH, horizon_label, smc
 
 # The contract's columns (docs/run-directory.md), then ours: `eps` is the GRP ε,
@@ -414,6 +415,8 @@ def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
         raise
     except Exception as exc:
         raise DbqlError(f"cannot compute the greedy policy ({_one_line(exc)})") from None
+    # A DQN trained with agent.mask=false may pick unavailable actions: self-loops (momba.gym).
+    model = with_self_loops(model, actions)
     policy_seconds = time.perf_counter() - started
     o = task.options
     base = {

@@ -12,13 +12,24 @@ from .model import CompiledModel
 __all__ = ["CompiledModel", "DbqlEnv", "make_env", "register_envs"]
 
 
-def make_env(name: str = "racetrack", **overrides: Any) -> DbqlEnv:
-    """A Gymnasium env for a registered env name (or a JANI file path)."""
+def make_env(name: str = "racetrack", *, render_mode: str | None = None, **overrides: Any) -> DbqlEnv:
+    """A Gymnasium env for a registered env name (or a JANI file path).
+
+    ``overrides`` are ``EnvConfig`` keys (``env.*`` of ``dbql run``), so the env's own
+    options reach ``gym.make``: e.g. ``gym.make("dbql/Elevators-v0",
+    invalid_action_reward=-20, max_steps=50)``.
+    """
     from .registry import build, env_config
 
-    cfg = env_config(name, **{k: v for k, v in overrides.items() if k != "render_mode"})
+    cfg = env_config(name, **overrides)
     built = build(cfg)
-    return DbqlEnv(built.model, cfg.max_steps, render_mode=overrides.get("render_mode"), name=cfg.name)
+    return DbqlEnv(
+        built.model,
+        cfg.max_steps,
+        invalid_action_reward=cfg.invalid_action_reward,
+        render_mode=render_mode,
+        name=cfg.name,
+    )
 
 
 def register_envs() -> None:

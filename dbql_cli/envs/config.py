@@ -29,6 +29,10 @@ class EnvConfig:
     observations: str = "global"  # global | local | all
     goal_reward: float = 100.0
     bad_reward: float = -20.0
+    # Reward of an unavailable action (the state stays, the decision counts toward T).
+    # Only agents that choose among all actions (dqn with agent.mask=false) and raw
+    # Gymnasium users see it; momba.gym's default (Rewards.invalid_action) is -100.
+    invalid_action_reward: float = -100.0
     max_steps: int = 100  # T: decisions per episode before truncation
     backend: str = "auto"  # auto | compiled | onthefly
     state_limit: int = 5_000_000  # auto: compile up to this many decision states

@@ -17,7 +17,8 @@ class DbqlEnv(gym.Env):
     (``terminated``) or ``max_steps`` decisions (``truncated``).
 
     ``info["action_mask"]`` marks the available actions; an unavailable action leaves
-    the state unchanged with reward ``invalid_action_reward`` (as MoGym does). The known
+    the state unchanged with reward ``invalid_action_reward`` and counts as a decision
+    toward ``max_steps`` (as momba.gym does; its default reward is -100). The known
     transition function is :meth:`transitions` (one state) and :meth:`successors`
     (a batch of states), used by the DBQL agents.
     """
@@ -29,7 +30,7 @@ class DbqlEnv(gym.Env):
         model: Any,
         max_steps: int = 100,
         *,
-        invalid_action_reward: float = 0.0,
+        invalid_action_reward: float = -100.0,
         render_mode: str | None = None,
         name: str = "dbql",
     ) -> None:

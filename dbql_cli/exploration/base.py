@@ -54,10 +54,12 @@ class Exploration:
     def end_episode(self) -> None:
         pass
 
-    def random_action(self, state: int) -> int:
-        """A uniformly random available action."""
-        available = np.flatnonzero(self.model.masks(np.asarray([state]))[0])
-        return int(available[self.rng.integers(available.size)])
+    def random_action(self, state: int, agent: Any = None) -> int:
+        """A uniformly random action among those ``agent`` chooses from
+        (``agent.action_mask``: the available ones, or all for dqn with mask=false)."""
+        mask = agent.action_mask(state) if agent is not None else self.model.masks(np.asarray([state]))[0]
+        choices = np.flatnonzero(mask)
+        return int(choices[self.rng.integers(choices.size)])
 
     def state_dict(self) -> dict[str, Any]:
         return {}

@@ -20,7 +20,7 @@ class EGreedy(Exploration):
 
     def select_action(self, agent: Any, state: int) -> int:
         if self.rng.random() < self._epsilon:
-            return self.random_action(state)
+            return self.random_action(state, agent)
         return agent.greedy_action(state)
 
     def end_episode(self) -> None:

@@ -1,0 +1,78 @@
+"""DBQL_M^n, the matrix agent (spec §3 agent 6, thesis §4.3 and Alg. 4).
+
+For a stored state s the agent knows all outgoing paths of length ≤ n (actions and
+outcomes; a path ends early in a terminal state) as three m × 1 matrices: the
+probability-weighted discounted rewards R̂, the leaf weights C and the leaf states S.
+Its target is the largest weighted return of any path,
+
+    y = max(R̂ + C ⊙ V_θ'(S)),   loss = (y − V_θ(s))²,
+
+with V_θ' evaluated on all leaves of the minibatch in one forward pass. The max runs over
+paths, not over actions: this is not the Bellman optimality target (thesis Fig. 4.2:
+DP target 10, matrix target 5; with ``agent.weighted=false``, plain path returns, 100).
+
+The matrices are built once per state, for the sampled states of a minibatch in one
+batched enumeration (``targets.enumerate_paths``), and kept in a memory-bounded
+``PathCache`` (``agent.cache_mb``; timer ``matrix_build``, its usage in timers.json's
+``cache``). Without an intrinsic bonus the cache keeps only the paths that can be the max
+(``targets.prune_paths``); with one (ICM/RND) every path keeps its transitions, and the
+bonus of each step is added to R̂ at learning time with the current module.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from .buffers import PathCache, ReplayBuffer
+from .dbql import ValueAgent
+from .targets import Paths, enumerate_paths, matrix_targets, path_bonus, prune_paths
+
+
+class DBQLMatrix(ValueAgent):
+    """``dbql_m``: the replay buffer holds visited states; their path matrices live in the
+    path cache (Alg. 4 stores them with the state)."""
+
+    name = "dbql_m"
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.weighted = bool(getattr(self.cfg, "weighted", True))
+        limit = int(float(getattr(self.cfg, "cache_mb", 512.0)) * 2**20)
+        self.paths = PathCache(limit, self.build_matrices)
+        self.cache = self.paths  # timers.json "cache": the path cache's usage
+
+    def make_buffer(self) -> ReplayBuffer:
+        return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
+
+    def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
+        self.buffer.add(state=state)
+
+    def build_matrices(self, states: np.ndarray) -> Paths:
+        """R̂, C, S (Alg. 4 line 14 ``update_matrices``) of a batch of states."""
+        with_bonus = self.bonus_fn is not None
+        paths = enumerate_paths(
+            states, self.model, self.gamma, self.n, weighted=self.weighted, steps=with_bonus
+        )
+        return paths if with_bonus else prune_paths(paths)
+
+    def loss(self) -> torch.Tensor:
+        states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
+        with self.timers.section("matrix_build"):
+            paths = self.paths.get(states)
+        with self.timers.section("target"):
+            bonus = path_bonus(paths, self.bonus_fn) if self.bonus_fn is not None else None
+            td_target = matrix_targets(paths, self.v_target, bonus=bonus)
+        return self.mse(self.predict(states), td_target)
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["cache"] = self.paths.counters()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.cache = self.paths
+        self.paths.load_counters(state["cache"])
