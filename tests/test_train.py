@@ -119,7 +119,16 @@ def test_same_command_gives_identical_returns(tmp_path):
     assert not episodes(tmp_path / "c")["return"].equals(a["return"])  # the seed matters
 
 
-@pytest.mark.parametrize("agent", [["agent=dbql_dp", "n=2"], ["agent=dqn"], ["agent=dbql_s", "n=3"]])
+@pytest.mark.parametrize(
+    "agent",
+    [
+        ["agent=dbql_dp", "n=2"],
+        ["agent=dqn"],
+        ["agent=dqn", "agent.mask=false"],
+        ["agent=dbql_s", "n=3"],
+        ["agent=dbql_m", "n=3"],
+    ],
+)
 def test_resume_reproduces_the_uninterrupted_run(tmp_path, agent):
     common = [*FAST, *agent, "train.checkpoint_every_episodes=40"]
     run(*common, "train.episodes=300", "hydra.run.dir=whole")

@@ -73,6 +73,7 @@ class DBQLMatrix(ValueAgent):
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.cache = self.paths
-        self.paths.load_counters(state["cache"])
+        counters = state["cache"]
+        super().load_state_dict({**state, "cache": {k: counters[k] for k in ("hits", "misses")}})
+        self.cache = self.paths  # the base class restores a DP CacheStats here
+        self.paths.load_counters(counters)
