@@ -14,7 +14,6 @@ from dbql_cli.agents.targets import (
     enumerate_paths,
     matrix_targets,
     path_bonus,
-    prune_paths,
     value_function,
 )
 from dbql_cli.envs.model import CompiledModel
@@ -95,7 +94,7 @@ def test_figure_4_2_dp_10_unweighted_matrix_100_weighted_matrix_5():
         weighted = enumerate_paths(s, m, 0.9, n)
         assert matrix_targets(unweighted, v)[0] == pytest.approx(100.0)
         assert matrix_targets(weighted, v)[0] == pytest.approx(5.0)
-        assert matrix_targets(prune_paths(weighted), v)[0] == pytest.approx(5.0)
+        assert matrix_targets(enumerate_paths(s, m, 0.9, n, prune=True), v)[0] == pytest.approx(5.0)
 
 
 def two_step_model() -> CompiledModel:
@@ -140,8 +139,10 @@ def test_target_equals_max_over_paths_by_hand():
 def test_pruned_paths_give_the_same_targets(model, n, weighted):
     states = np.flatnonzero(~model.terminal)[:60]
     full = enumerate_paths(states, model, 0.99, n, weighted=weighted)
-    pruned = prune_paths(full)
+    pruned = enumerate_paths(states, model, 0.99, n, weighted=weighted, prune=True)
     assert pruned.ret.size <= full.ret.size
+    if n > 1:
+        assert pruned.ret.size < full.ret.size
     for seed in (0, 1):
         v = value_function(random_value_net(model, seed, torch.float64), model)
         np.testing.assert_allclose(matrix_targets(pruned, v), matrix_targets(full, v), rtol=0, atol=1e-9)
@@ -168,7 +169,7 @@ def test_bonus_enters_every_step_of_every_path(model):
 
 def test_path_cache_respects_its_memory_bound(model):
     def build(states):
-        return prune_paths(enumerate_paths(states, model, 0.99, 3))
+        return enumerate_paths(states, model, 0.99, 3, prune=True)
 
     states = np.flatnonzero(~model.terminal)
     unbounded = PathCache(1 << 40, build)

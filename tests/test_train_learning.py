@@ -1,4 +1,6 @@
-"""Learning (fixed seed): DBQL and 2-step DBQL_DP learn gridworld and cdrive2; DQN runs.
+"""Learning: DBQL and 2-step DBQL_DP learn gridworld and cdrive2 (fixed seed); the matrix
+agent DBQL_M^2 learns both and DBQL_S with n = 1 and n = 3 learns gridworld, each for 3
+seeds; DQN runs.
 
 Thresholds sit between the uniformly random policy and the optimum (expected return of
 the initial state within 100 decisions, +100 goal / −20 bad): gridworld random 27.9,
@@ -19,9 +21,28 @@ ENVS = {"gridworld": (1500, 60.0), "cdrive2": (800, 65.0)}
 LEARNERS = {"dbql": ["agent=dbql"], "dbql_dp2": ["agent=dbql_dp", "n=2"]}
 
 
-def train(tmp_path, env: str, agent: list[str], episodes: int) -> dict:
-    overrides = [f"env={env}", *agent, "seed=1", f"train.episodes={episodes}", "exploration.decay=0.99"]
+#: (agent overrides, env, episodes, threshold), learnt for seeds 1, 2, 3. Budgets from
+#: measured runs: all three seeds above 88 at these budgets (dbql_s n=1 is the slowest
+#: learner: SMA 32–84 at 1,000 episodes, 95–100 at 1,500).
+THREE_SEEDS = {
+    "dbql_m2-gridworld": (["agent=dbql_m", "n=2"], "gridworld", 600, 60.0),
+    "dbql_m2-cdrive2": (["agent=dbql_m", "n=2"], "cdrive2", 500, 65.0),
+    "dbql_s1-gridworld": (["agent=dbql_s", "n=1"], "gridworld", 1500, 60.0),
+    "dbql_s3-gridworld": (["agent=dbql_s", "n=3"], "gridworld", 700, 60.0),
+}
+
+
+def train(tmp_path, env: str, agent: list[str], episodes: int, seed: int = 1) -> dict:
+    overrides = [f"env={env}", *agent, f"seed={seed}", f"train.episodes={episodes}", "exploration.decay=0.99"]
     return train_in_process(overrides, tmp_path / "run")
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("case", sorted(THREE_SEEDS))
+def test_learns_for_three_seeds(tmp_path, case, seed):
+    agent, env, episodes, threshold = THREE_SEEDS[case]
+    summary = train(tmp_path, env, agent, episodes, seed)
+    assert summary["sma100_return"] > threshold, summary
 
 
 @pytest.mark.parametrize("env", sorted(ENVS))

@@ -15,7 +15,7 @@ The matrices are built once per state, for the sampled states of a minibatch in 
 batched enumeration (``targets.enumerate_paths``), and kept in a memory-bounded
 ``PathCache`` (``agent.cache_mb``; timer ``matrix_build``, its usage in timers.json's
 ``cache``). Without an intrinsic bonus the cache keeps only the paths that can be the max
-(``targets.prune_paths``); with one (ICM/RND) every path keeps its transitions, and the
+(``enumerate_paths(..., prune=True)``); with one (ICM/RND) every path keeps its transitions, and the
 bonus of each step is added to R̂ at learning time with the current module.
 """
 
@@ -28,7 +28,7 @@ import torch
 
 from .buffers import PathCache, ReplayBuffer
 from .dbql import ValueAgent
-from .targets import Paths, enumerate_paths, matrix_targets, path_bonus, prune_paths
+from .targets import Paths, enumerate_paths, matrix_targets, path_bonus
 
 
 class DBQLMatrix(ValueAgent):
@@ -53,10 +53,15 @@ class DBQLMatrix(ValueAgent):
     def build_matrices(self, states: np.ndarray) -> Paths:
         """R̂, C, S (Alg. 4 line 14 ``update_matrices``) of a batch of states."""
         with_bonus = self.bonus_fn is not None
-        paths = enumerate_paths(
-            states, self.model, self.gamma, self.n, weighted=self.weighted, steps=with_bonus
+        return enumerate_paths(
+            states,
+            self.model,
+            self.gamma,
+            self.n,
+            weighted=self.weighted,
+            steps=with_bonus,  # the bonus of each step is added at learning time
+            prune=not with_bonus,
         )
-        return paths if with_bonus else prune_paths(paths)
 
     def loss(self) -> torch.Tensor:
         states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]

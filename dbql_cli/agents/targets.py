@@ -236,7 +236,14 @@ class Paths(NamedTuple):
 
 
 def enumerate_paths(
-    states: np.ndarray, model, gamma: float, n: int, *, weighted: bool = True, steps: bool = False
+    states: np.ndarray,
+    model,
+    gamma: float,
+    n: int,
+    *,
+    weighted: bool = True,
+    steps: bool = False,
+    prune: bool = False,
 ) -> Paths:
     """Every path of ``n`` decisions (actions and outcomes) from each of ``states``, a
     path ending early when it enters a terminal state:
@@ -245,73 +252,96 @@ def enumerate_paths(
 
     or, with ``weighted=False``, R = Σ_k γ^k·r_k and C = γ^n (0 after a terminal).
 
-    Level by level, like :func:`dp_targets`: one ``successors`` call expands the live
-    ends of all paths of all roots; paths that have ended are carried along. A stable sort
-    by the parent path keeps the paths grouped by root, so a root's paths (and their
-    order) do not depend on the other roots of the batch.
+    Level by level, like :func:`dp_targets`: one ``successors`` call expands the open
+    ends of all paths of all roots; paths entering a terminal state are set aside. At the
+    end one stable sort groups the paths by root, so a root's paths (and their order) do
+    not depend on the other roots of the batch.
+
+    ``prune=True`` keeps only paths that can be the max, for any V (not with ``steps``:
+    rewards that still change, e.g. an intrinsic bonus, need every path): two open paths
+    of a root that end in the same state with the same probability (weighted) — or just in
+    the same state (unweighted) — have the same continuations and the same C, so only the
+    one with the larger R̂ can win; of the paths ended in a terminal (C = 0) only the best
+    one per root. Done after every level, this keeps the enumeration close to the size of
+    the DP's tree instead of |A|^n·|outcomes|^n.
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    if prune and steps:
+        raise ValueError("prune=True drops paths whose per-step transitions steps=True asks for")
     states = np.asarray(states, dtype=np.int64)
     root = np.flatnonzero(~np.asarray(model.is_terminal(states), dtype=bool))  # terminal: no paths
     end = states[root]
     prob = np.ones(root.size)
     ret = np.zeros(root.size)
-    alive = np.ones(root.size, dtype=bool)
-    cols: list[list[np.ndarray]] = [[], [], [], []]  # per-step state, action, next, weight
+    step_cols: list[list[np.ndarray]] = [[], [], [], []]  # per-step state, action, next, weight
+    done: list[tuple[np.ndarray, ...]] = []  # paths ended in a terminal: (root, ret, leaf, *steps)
+    num_states = int(getattr(model, "num_states", 0)) or int(end.max(initial=0)) + 1
     for k in range(n):
-        live = np.flatnonzero(alive)
-        dead = np.flatnonzero(~alive)
-        succ = model.successors(end[live])
-        parent = live[succ.pair_state[succ.out_pair]]
+        succ = model.successors(end)
+        parent = succ.pair_state[succ.out_pair]
         p = prob[parent] * succ.out_prob
         weight = gamma**k * (p if weighted else np.ones(p.size))
-        origin = np.concatenate([dead, parent])
-        order = np.argsort(origin, kind="stable")
-        origin = origin[order]
-
         if steps:
-            for c in range(4):
-                cols[c] = [col[origin] for col in cols[c]]
-            cols[0].append(_merge(order, np.full(dead.size, -1), end[parent]))
-            cols[1].append(
-                _merge(order, np.full(dead.size, -1), succ.pair_action[succ.out_pair].astype(np.int64))
-            )
-            cols[2].append(_merge(order, np.full(dead.size, -1), succ.out_next.astype(np.int64)))
-            cols[3].append(_merge(order, np.zeros(dead.size), weight))
-        ret = _merge(order, ret[dead], ret[parent] + weight * succ.out_reward)
-        prob = _merge(order, prob[dead], p)
-        end = _merge(order, end[dead], succ.out_next.astype(np.int64))
-        alive = _merge(order, np.zeros(dead.size, dtype=bool), ~succ.out_terminal)
-        root = root[origin]
-    coef = np.where(alive, gamma**n * (prob if weighted else 1.0), 0.0)
-    ptr = np.concatenate([[0], np.cumsum(np.bincount(root, minlength=states.size))]).astype(np.int64)
+            step_cols = [[col[parent] for col in cols] for cols in step_cols]
+            step_cols[0].append(end[parent])
+            step_cols[1].append(succ.pair_action[succ.out_pair].astype(np.int64))
+            step_cols[2].append(succ.out_next.astype(np.int64))
+            step_cols[3].append(weight)
+        root, ret, prob = root[parent], ret[parent] + weight * succ.out_reward, p
+        end = succ.out_next.astype(np.int64)
+        term = succ.out_terminal
+        if term.any():
+            cols = [np.stack(c, axis=1)[term] for c in step_cols] if steps else []
+            done.append((root[term], ret[term], end[term], *cols))
+            live = ~term
+            root, ret, prob, end = root[live], ret[live], prob[live], end[live]
+            step_cols = [[col[live] for col in cols] for cols in step_cols]
+        if prune and root.size:
+            code = np.unique(prob, return_inverse=True)[1].reshape(-1) if weighted else 0
+            key = (root * num_states + end) * (int(np.max(code)) + 1 if weighted else 1) + code
+            keep = _best_per_key(key, ret)
+            root, ret, prob, end = root[keep], ret[keep], prob[keep], end[keep]
+    coef = gamma**n * (prob if weighted else np.ones(prob.size))
+    parts = [(root, ret, coef, end)] + [(r, v, np.zeros(r.size), lf) for r, v, lf, *_ in done]
+    all_root, all_ret, all_coef, all_leaf = (np.concatenate(c) for c in zip(*parts))
+    if prune and done:  # one terminal-ended path per root
+        ended = all_coef == 0.0
+        best = np.flatnonzero(ended)[_best_per_key(all_root[ended], all_ret[ended])]
+        keep = np.concatenate([np.flatnonzero(~ended), best])
+        all_root, all_ret, all_coef, all_leaf = all_root[keep], all_ret[keep], all_coef[keep], all_leaf[keep]
+    order = np.argsort(all_root, kind="stable")
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(all_root, minlength=states.size))]).astype(np.int64)
+    paths = Paths(ptr, all_ret[order], all_coef[order], all_leaf[order])
     if not steps:
-        return Paths(ptr, ret, coef, end)
-    stacked = [np.stack(c, axis=1) for c in cols]
-    return Paths(ptr, ret, coef, end, *stacked)
+        return paths
+    stacked = []
+    for c, cols in enumerate(step_cols):
+        fill = 0.0 if c == 3 else -1
+        open_part = np.stack(cols, axis=1)
+        ended = [_pad(d[3 + c], n, fill) for d in done]
+        stacked.append(np.concatenate([open_part, *ended])[order])
+    return paths._replace(
+        step_state=stacked[0], step_action=stacked[1], step_next=stacked[2], step_weight=stacked[3]
+    )
 
 
-def _merge(order: np.ndarray, carried: np.ndarray, new: np.ndarray) -> np.ndarray:
-    """Ended paths (carried over) and new ones, in the order of their parents."""
-    return np.concatenate([carried, new])[order]
+def _pad(columns: np.ndarray, n: int, fill: float) -> np.ndarray:
+    """Per-step columns of paths that ended after k < n steps, padded to n."""
+    out = np.full((columns.shape[0], n), fill, dtype=columns.dtype)
+    out[:, : columns.shape[1]] = columns
+    return out
 
 
-def prune_paths(paths: Paths) -> Paths:
-    """The same targets from fewer paths, for any V: of the paths of a root with the same
-    leaf and the same C only the one with the largest R̂ can be the max, and of those
-    ended in a terminal (C = 0, leaf irrelevant) only one. Not for paths whose rewards
-    still change (an intrinsic bonus): those keep every path."""
-    root = paths.root
-    leaf = np.where(paths.coef > 0, paths.leaf, -1)
-    order = np.lexsort((-paths.ret, paths.coef, leaf, root))
-    r, lf, c = root[order], leaf[order], paths.coef[order]
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = (r[1:] != r[:-1]) | (lf[1:] != lf[:-1]) | (c[1:] != c[:-1])
-    keep = order[first]
-    counts = np.bincount(root[keep], minlength=paths.ptr.size - 1)
-    ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    return Paths(ptr, paths.ret[keep], paths.coef[keep], leaf[keep])
+def _best_per_key(key: np.ndarray, ret: np.ndarray) -> np.ndarray:
+    """Indices of the first element with the largest ``ret`` of each distinct ``key``,
+    in the order of the elements."""
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    starts = np.flatnonzero(np.concatenate([[True], sorted_key[1:] != sorted_key[:-1]]))
+    group = np.repeat(np.arange(starts.size), np.diff(np.concatenate([starts, [key.size]])))
+    pick = argmax_per_group(ret[order], group, starts.size)
+    return np.sort(order[pick])
 
 
 def path_bonus(paths: Paths, bonus_fn: BonusFn) -> np.ndarray:
