@@ -189,6 +189,16 @@ def test_path_cache_respects_its_memory_bound(model):
     assert stats["bytes"] == sum(a.nbytes for e in bounded.entries.values() for a in e) <= limit
     assert stats["uncached"] > 0 and stats["entries"] < unbounded.as_dict()["entries"]
     assert unbounded.as_dict()["hit_rate"] > 0 and unbounded.as_dict()["uncached"] == 0
+    # With every state prefetched at the first build, later batches are all hits.
+    eager = PathCache(1 << 40, build)
+    eager.get(states[:3], prefetch=set(states.tolist()))
+    eager.get(rng.choice(states, size=25))
+    assert len(eager) == states.size and eager.builds == 1 and eager.hits == 25
+    # Prefetching more states with a build stays within the bound too.
+    prefetching = PathCache(limit, build)
+    for _ in range(5):
+        prefetching.get(rng.choice(states, size=25), prefetch=set(states.tolist()))
+        assert prefetching.bytes <= limit
     nothing = PathCache(0, build)
-    nothing.get(states[:5])
+    nothing.get(states[:5], prefetch=set(states.tolist()))  # full: no prefetch
     assert len(nothing) == 0 and nothing.bytes == 0 and nothing.uncached == 5

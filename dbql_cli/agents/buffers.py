@@ -70,22 +70,33 @@ class PathCache:
         self.build = build
         self.entries: dict[int, tuple[np.ndarray, ...]] = {}
         self.bytes = 0
-        self.hits = self.misses = self.uncached = 0
+        self.hits = self.misses = self.uncached = self.builds = 0
 
     def __len__(self) -> int:
         return len(self.entries)
 
-    def get(self, states: np.ndarray) -> Paths:
-        """The paths of every state of the batch (duplicates included), in batch order."""
+    def get(self, states: np.ndarray, prefetch: set[int] | None = None) -> Paths:
+        """The paths of every state of the batch (duplicates included), in batch order.
+
+        When some are missing, the uncached states of ``prefetch`` (e.g. those stored in
+        the replay buffer since the last build) are built in the same call while the cache
+        has room: one batched enumeration instead of one per learning step, and later
+        samples of them are hits. Returns the paths; ``builds`` counts the calls to
+        ``build``.
+        """
         states = np.asarray(states, dtype=np.int64)
         entries = self.entries
         keys = states.tolist()
-        missing = sorted({s for s in keys if s not in entries})
+        missing = {s for s in keys if s not in entries}
         cached_before = sum(1 for s in keys if s in entries)
         self.hits += cached_before
         self.misses += len(keys) - cached_before
         fresh: dict[int, tuple[np.ndarray, ...]] = {}
         if missing:
+            if prefetch and self.bytes < self.limit_bytes:
+                missing |= {s for s in prefetch if s not in entries}
+            missing = sorted(missing)
+            self.builds += 1
             built = self.build(np.asarray(missing, dtype=np.int64))
             fields = [f for f in built[1:] if f is not None]
             for i, s in enumerate(missing):
@@ -96,7 +107,7 @@ class PathCache:
                     entries[s] = entry
                     self.bytes += size
                 else:
-                    fresh[s] = entry
+                    fresh[s] = entry  # not cached: rebuilt when sampled again
                     self.uncached += 1
         parts = [entries[s] if s in entries else fresh[s] for s in keys]
         lengths = np.fromiter((p[0].size for p in parts), dtype=np.int64, count=len(parts))
@@ -122,14 +133,16 @@ class PathCache:
             "bytes": self.bytes,
             "limit_bytes": self.limit_bytes,
             "uncached": self.uncached,
+            "builds": self.builds,
         }
 
     def counters(self) -> dict[str, int]:
-        return {"hits": self.hits, "misses": self.misses, "uncached": self.uncached}
+        return {"hits": self.hits, "misses": self.misses, "uncached": self.uncached, "builds": self.builds}
 
     def load_counters(self, state: dict[str, int]) -> None:
         self.hits, self.misses = int(state["hits"]), int(state["misses"])
         self.uncached = int(state.get("uncached", 0))
+        self.builds = int(state.get("builds", 0))
 
 
 class NStepWindow:

@@ -11,8 +11,10 @@ with V_θ' evaluated on all leaves of the minibatch in one forward pass. The max
 paths, not over actions: this is not the Bellman optimality target (thesis Fig. 4.2:
 DP target 10, matrix target 5; with ``agent.weighted=false``, plain path returns, 100).
 
-The matrices are built once per state, for the sampled states of a minibatch in one
-batched enumeration (``targets.enumerate_paths``), and kept in a memory-bounded
+The matrices are built once per state, in one batched enumeration
+(``targets.enumerate_paths``) when a minibatch samples a state without them — together
+with every state stored since the previous build, so that builds are rare once the
+replay buffer is large — and kept in a memory-bounded
 ``PathCache`` (``agent.cache_mb``; timer ``matrix_build``, its usage in timers.json's
 ``cache``). Without an intrinsic bonus the cache keeps only the paths that can be the max
 (``enumerate_paths(..., prune=True)``); with one (ICM/RND) every path keeps its transitions, and the
@@ -43,12 +45,15 @@ class DBQLMatrix(ValueAgent):
         limit = int(float(getattr(self.cfg, "cache_mb", 512.0)) * 2**20)
         self.paths = PathCache(limit, self.build_matrices)
         self.cache = self.paths  # timers.json "cache": the path cache's usage
+        self.unbuilt: set[int] = set()  # states stored since the last build (prefetched then)
 
     def make_buffer(self) -> ReplayBuffer:
         return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         self.buffer.add(state=state)
+        if state not in self.paths.entries:
+            self.unbuilt.add(state)
 
     def build_matrices(self, states: np.ndarray) -> Paths:
         """R̂, C, S (Alg. 4 line 14 ``update_matrices``) of a batch of states."""
@@ -66,7 +71,10 @@ class DBQLMatrix(ValueAgent):
     def loss(self) -> torch.Tensor:
         states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
         with self.timers.section("matrix_build"):
-            paths = self.paths.get(states)
+            builds = self.paths.builds
+            paths = self.paths.get(states, prefetch=self.unbuilt)
+            if self.paths.builds != builds:
+                self.unbuilt.clear()
         with self.timers.section("target"):
             bonus = path_bonus(paths, self.bonus_fn) if self.bonus_fn is not None else None
             td_target = matrix_targets(paths, self.v_target, bonus=bonus)

@@ -298,9 +298,7 @@ def enumerate_paths(
             root, ret, prob, end = root[live], ret[live], prob[live], end[live]
             step_cols = [[col[live] for col in cols] for cols in step_cols]
         if prune and root.size:
-            code = np.unique(prob, return_inverse=True)[1].reshape(-1) if weighted else 0
-            key = (root * num_states + end) * (int(np.max(code)) + 1 if weighted else 1) + code
-            keep = _best_per_key(key, ret)
+            keep = _best_per_key(root * num_states + end, ret, prob if weighted else None)
             root, ret, prob, end = root[keep], ret[keep], prob[keep], end[keep]
     coef = gamma**n * (prob if weighted else np.ones(prob.size))
     parts = [(root, ret, coef, end)] + [(r, v, np.zeros(r.size), lf) for r, v, lf, *_ in done]
@@ -333,15 +331,21 @@ def _pad(columns: np.ndarray, n: int, fill: float) -> np.ndarray:
     return out
 
 
-def _best_per_key(key: np.ndarray, ret: np.ndarray) -> np.ndarray:
-    """Indices of the first element with the largest ``ret`` of each distinct ``key``,
-    in the order of the elements."""
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    starts = np.flatnonzero(np.concatenate([[True], sorted_key[1:] != sorted_key[:-1]]))
-    group = np.repeat(np.arange(starts.size), np.diff(np.concatenate([starts, [key.size]])))
-    pick = argmax_per_group(ret[order], group, starts.size)
-    return np.sort(order[pick])
+def _best_per_key(key: np.ndarray, ret: np.ndarray, prob: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the first element with the largest ``ret`` of each distinct ``key``
+    (and ``prob``, compared exactly), in the order of the elements."""
+    if prob is None:
+        order = np.lexsort((-ret, key))
+        first = np.empty(order.size, dtype=bool)
+        first[:1] = True
+        first[1:] = np.diff(key[order]) != 0
+    else:
+        order = np.lexsort((-ret, prob, key))
+        k, p = key[order], prob[order]
+        first = np.empty(order.size, dtype=bool)
+        first[:1] = True
+        first[1:] = (k[1:] != k[:-1]) | (p[1:] != p[:-1])
+    return np.sort(order[first])
 
 
 def path_bonus(paths: Paths, bonus_fn: BonusFn) -> np.ndarray:
