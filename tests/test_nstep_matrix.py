@@ -202,3 +202,31 @@ def test_path_cache_respects_its_memory_bound(model):
     nothing = PathCache(0, build)
     nothing.get(states[:5], prefetch=set(states.tolist()))  # full: no prefetch
     assert len(nothing) == 0 and nothing.bytes == 0 and nothing.uncached == 5
+
+
+def test_agent_with_a_zero_bonus_learns_exactly_as_without(model):
+    """The bonus path (every path with its steps, R̂ + Σ w·bonus at learning time) and the
+    pruned no-bonus path give the same targets when the bonus is 0."""
+    from dbql_cli.agents import build_agent
+    from dbql_cli.config import AGENTS
+
+    losses = []
+    for bonus_fn in (None, lambda s, a, s2: np.zeros(np.size(s))):
+        torch.manual_seed(0)
+        agent = build_agent(
+            AGENTS["dbql_m"](batch_size=16), model, 2, np.random.default_rng(0), bonus_fn=bonus_fn
+        )
+        for s in np.flatnonzero(~model.terminal)[:40]:
+            agent.remember(int(s), 0, 0.0, int(s), False)
+        losses.append([agent.loss().item() for _ in range(3)])
+    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-6)
+
+
+def test_dsmc_evaluates_a_dbql_m_checkpoint(tmp_path):
+    from dbql_cli.dsmc.runner import evaluate_checkpoint
+    from dbql_cli.run_app import train_in_process
+
+    train_in_process(["env=cdrive2", "agent=dbql_m", "n=2", "train.episodes=30"], tmp_path / "run")
+    ckpt = sorted((tmp_path / "run" / "checkpoints").iterdir())[-1]
+    rows = evaluate_checkpoint(tmp_path / "run", ckpt, {"method": "exact", "horizons": [100]})
+    assert len(rows) == 1 and 0.0 <= rows[0]["grp"] <= 1.0
