@@ -125,11 +125,19 @@ AGENT_ARGS = [
     ["agent=dbql_s", "n=3"],
     ["agent=dbql"],
     ["agent=dbql_dp", "n=2"],
+    ["agent=dbql_m", "n=2"],
 ]
 #: (overrides, episodes): egreedy on cdrive2, and every exploration × every agent on the
 #: gridworld (short: noise generators, curiosity modules and their optimizers must resume).
 RESUME_CASES = [
-    ([*FAST, *a], 300) for a in (["agent=dbql_dp", "n=2"], ["agent=dqn"], ["agent=dbql_s", "n=3"])
+    ([*FAST, *a], 300)
+    for a in (
+        ["agent=dbql_dp", "n=2"],
+        ["agent=dqn"],
+        ["agent=dqn", "agent.mask=false"],
+        ["agent=dbql_s", "n=3"],
+        ["agent=dbql_m", "n=3"],
+    )
 ] + [
     (["env=gridworld", "train.progress=none", f"exploration={x}", *a], 16)
     for x in ("noisynet", "icm", "rnd")

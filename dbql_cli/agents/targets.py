@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses as d
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -205,6 +206,176 @@ def dp_targets(
     return values[root_inv]
 
 
+# -- the matrix agent's paths (spec §3.6, thesis Alg. 4) -----------------------------------
+
+
+class Paths(NamedTuple):
+    """All outgoing paths of length ≤ n of a batch of root states, grouped by root (CSR).
+
+    Path ``i`` of root ``b`` (``ptr[b] <= i < ptr[b+1]``) has the discounted reward
+    ``ret[i]`` (R̂_i, or the plain Σ γ^k r_k), the leaf weight ``coef[i]`` (C_i; 0 if the
+    path ended in a terminal state) and the leaf state ``leaf[i]``. With ``steps``, also
+    its transitions (s_k, a_k, s_{k+1}) per step and their reward weights
+    γ^k·Π_{j≤k} p_j (or γ^k), -1 / 0 after a terminal: what an intrinsic bonus computed
+    at learning time needs.
+    """
+
+    ptr: np.ndarray  # int64 [B+1]
+    ret: np.ndarray  # float64 [P]
+    coef: np.ndarray  # float64 [P]
+    leaf: np.ndarray  # int64 [P]
+    step_state: np.ndarray | None = None  # int64 [P, n]
+    step_action: np.ndarray | None = None  # int64 [P, n]
+    step_next: np.ndarray | None = None  # int64 [P, n]
+    step_weight: np.ndarray | None = None  # float64 [P, n]
+
+    @property
+    def root(self) -> np.ndarray:
+        """Position in the batch of every path's root state."""
+        return np.repeat(np.arange(self.ptr.size - 1, dtype=np.int64), np.diff(self.ptr))
+
+
+def enumerate_paths(
+    states: np.ndarray,
+    model,
+    gamma: float,
+    n: int,
+    *,
+    weighted: bool = True,
+    steps: bool = False,
+    prune: bool = False,
+) -> Paths:
+    """Every path of ``n`` decisions (actions and outcomes) from each of ``states``, a
+    path ending early when it enters a terminal state:
+
+        R̂ = Σ_k γ^k·(Π_{j≤k} p_j)·r_k,   C = γ^n·Π_j p_j (0 after a terminal),
+
+    or, with ``weighted=False``, R = Σ_k γ^k·r_k and C = γ^n (0 after a terminal).
+
+    Level by level, like :func:`dp_targets`: one ``successors`` call expands the open
+    ends of all paths of all roots; paths entering a terminal state are set aside. At the
+    end one stable sort groups the paths by root, so a root's paths (and their order) do
+    not depend on the other roots of the batch.
+
+    ``prune=True`` keeps only paths that can be the max, for any V (not with ``steps``:
+    rewards that still change, e.g. an intrinsic bonus, need every path): two open paths
+    of a root that end in the same state with the same probability (weighted) — or just in
+    the same state (unweighted) — have the same continuations and the same C, so only the
+    one with the larger R̂ can win; of the paths ended in a terminal (C = 0) only the best
+    one per root. Done after every level, this keeps the enumeration close to the size of
+    the DP's tree instead of |A|^n·|outcomes|^n.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if prune and steps:
+        raise ValueError("prune=True drops paths whose per-step transitions steps=True asks for")
+    states = np.asarray(states, dtype=np.int64)
+    root = np.flatnonzero(~np.asarray(model.is_terminal(states), dtype=bool))  # terminal: no paths
+    end = states[root]
+    prob = np.ones(root.size)
+    ret = np.zeros(root.size)
+    step_cols: list[list[np.ndarray]] = [[], [], [], []]  # per-step state, action, next, weight
+    done: list[tuple[np.ndarray, ...]] = []  # paths ended in a terminal: (root, ret, leaf, *steps)
+    num_states = int(getattr(model, "num_states", 0)) or int(end.max(initial=0)) + 1
+    for k in range(n):
+        succ = model.successors(end)
+        parent = succ.pair_state[succ.out_pair]
+        p = prob[parent] * succ.out_prob
+        weight = gamma**k * (p if weighted else np.ones(p.size))
+        if steps:
+            step_cols = [[col[parent] for col in cols] for cols in step_cols]
+            step_cols[0].append(end[parent])
+            step_cols[1].append(succ.pair_action[succ.out_pair].astype(np.int64))
+            step_cols[2].append(succ.out_next.astype(np.int64))
+            step_cols[3].append(weight)
+        root, ret, prob = root[parent], ret[parent] + weight * succ.out_reward, p
+        end = succ.out_next.astype(np.int64)
+        term = succ.out_terminal
+        if term.any():
+            cols = [np.stack(c, axis=1)[term] for c in step_cols] if steps else []
+            done.append((root[term], ret[term], end[term], *cols))
+            live = ~term
+            root, ret, prob, end = root[live], ret[live], prob[live], end[live]
+            step_cols = [[col[live] for col in cols] for cols in step_cols]
+        if prune and root.size:
+            keep = _best_per_key(root * num_states + end, ret, prob if weighted else None)
+            root, ret, prob, end = root[keep], ret[keep], prob[keep], end[keep]
+    coef = gamma**n * (prob if weighted else np.ones(prob.size))
+    parts = [(root, ret, coef, end)] + [(r, v, np.zeros(r.size), lf) for r, v, lf, *_ in done]
+    all_root, all_ret, all_coef, all_leaf = (np.concatenate(c) for c in zip(*parts))
+    if prune and done:  # one terminal-ended path per root
+        ended = all_coef == 0.0
+        best = np.flatnonzero(ended)[_best_per_key(all_root[ended], all_ret[ended])]
+        keep = np.concatenate([np.flatnonzero(~ended), best])
+        all_root, all_ret, all_coef, all_leaf = all_root[keep], all_ret[keep], all_coef[keep], all_leaf[keep]
+    order = np.argsort(all_root, kind="stable")
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(all_root, minlength=states.size))]).astype(np.int64)
+    paths = Paths(ptr, all_ret[order], all_coef[order], all_leaf[order])
+    if not steps:
+        return paths
+    stacked = []
+    for c, cols in enumerate(step_cols):
+        fill = 0.0 if c == 3 else -1
+        open_part = np.stack(cols, axis=1)
+        ended = [_pad(d[3 + c], n, fill) for d in done]
+        stacked.append(np.concatenate([open_part, *ended])[order])
+    return paths._replace(
+        step_state=stacked[0], step_action=stacked[1], step_next=stacked[2], step_weight=stacked[3]
+    )
+
+
+def _pad(columns: np.ndarray, n: int, fill: float) -> np.ndarray:
+    """Per-step columns of paths that ended after k < n steps, padded to n."""
+    out = np.full((columns.shape[0], n), fill, dtype=columns.dtype)
+    out[:, : columns.shape[1]] = columns
+    return out
+
+
+def _best_per_key(key: np.ndarray, ret: np.ndarray, prob: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the first element with the largest ``ret`` of each distinct ``key``
+    (and ``prob``, compared exactly), in the order of the elements."""
+    if prob is None:
+        order = np.lexsort((-ret, key))
+        first = np.empty(order.size, dtype=bool)
+        first[:1] = True
+        first[1:] = np.diff(key[order]) != 0
+    else:
+        order = np.lexsort((-ret, prob, key))
+        k, p = key[order], prob[order]
+        first = np.empty(order.size, dtype=bool)
+        first[:1] = True
+        first[1:] = (k[1:] != k[:-1]) | (p[1:] != p[:-1])
+    return np.sort(order[first])
+
+
+def path_bonus(paths: Paths, bonus_fn: BonusFn) -> np.ndarray:
+    """Σ_k w_k·bonus(s_k, a_k, s_{k+1}) per path, the bonus evaluated once per distinct
+    transition of the batch (with the current ICM/RND module)."""
+    assert paths.step_state is not None, "paths enumerated without steps"
+    valid = paths.step_state >= 0
+    s, a, s2 = paths.step_state[valid], paths.step_action[valid], paths.step_next[valid]
+    key = np.stack([s, a, s2], axis=1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    bonus = np.zeros(paths.step_state.shape)
+    if uniq.size:
+        values = np.asarray(bonus_fn(uniq[:, 0], uniq[:, 1], uniq[:, 2]), dtype=np.float64)
+        bonus[valid] = values[inv.reshape(-1)]
+    return (paths.step_weight * bonus).sum(axis=1)
+
+
+def matrix_targets(paths: Paths, value_fn: ValueFn, *, bonus: np.ndarray | None = None) -> np.ndarray:
+    """y = max_i (R̂_i + C_i·V_θ'(S_i)) per root (spec §3.6), V on the unique live leaves
+    of the whole batch in one forward pass; ``bonus`` is added to R̂ per path. A root
+    without paths (a terminal state) gets 0."""
+    ret = paths.ret if bonus is None else paths.ret + bonus
+    live = paths.coef > 0
+    values = np.zeros(ret.size)
+    if live.any():
+        uniq, inv = np.unique(paths.leaf[live], return_inverse=True)
+        values[live] = value_fn(uniq)[inv]
+    return max_per_group(ret + paths.coef * values, paths.root, paths.ptr.size - 1)
+
+
 def sample_targets(
     rewards: np.ndarray,
     next_states: np.ndarray,
@@ -231,10 +402,17 @@ def dqn_targets(
     q_fn: Callable[[np.ndarray], np.ndarray],
     model,
     gamma: float,
+    *,
+    masked: bool = True,
 ) -> np.ndarray:
-    """DQN target y = r + γ·max_{a' available in s'} Q_θ'(s', a'), r only after termination."""
+    """DQN target y = r + γ·max_{a' available in s'} Q_θ'(s', a'), r only after termination;
+    ``masked=False`` (MoGym's DQN) takes the max over all actions."""
     next_states = np.asarray(next_states, dtype=np.int64)
     q = q_fn(next_states)
+    if not masked:
+        best = q.max(axis=1)
+        live = ~np.asarray(done, dtype=bool)
+        return np.asarray(rewards, dtype=np.float64) + gamma * np.where(live, best, 0.0)
     mask = model.masks(next_states)
     best = np.where(mask, q, -np.inf).max(axis=1, initial=-np.inf)
     live = ~np.asarray(done, dtype=bool) & np.isfinite(best)
