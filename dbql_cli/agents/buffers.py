@@ -149,6 +149,8 @@ class PathCache:
         self.hits, self.misses = int(state["hits"]), int(state["misses"])
         self.uncached = int(state.get("uncached", 0))
         self.builds = int(state.get("builds", 0))
+
+
 class Window(tuple):
     """One n-step window: compares equal to its summary tuple
     ``(s_t, R_t^n, s_{t+k}, γ^k·(1 − terminated))`` and carries its raw ``steps``
