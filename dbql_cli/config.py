@@ -9,11 +9,12 @@ naming the key and its allowed values (see :func:`explain` for Hydra's own error
 from __future__ import annotations
 
 import dataclasses as d
+import math
 import re
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 from .envs.config import EnvConfig
 from .errors import DbqlError
@@ -75,6 +76,7 @@ def allowed_values(full_key: str) -> str | None:
         "exploration": list(EXPLORATIONS.values()),
         "train": [TrainConfig],
         "env": [EnvConfig],
+        "experiment": [ExperimentConfig],
     }
     classes, name = (groups.get(head, []), rest) if rest else ([Config], head)
     for cls in classes:
@@ -202,6 +204,10 @@ class TrainConfig:
     log_every_seconds: float = field(30.0, POSITIVE)
     flush_every_seconds: float = field(2.0, POSITIVE)  # episodes.csv / timers.json rewrites
     torch_threads: int = field(1, at_least(1))
+    # Several seeds in one job, one after another (for tuning: the objective returned to the
+    # sweeper is their mean, so one lucky seed cannot win); each seed trains in the job
+    # directory's subdirectory seed<k>/. None: one run with ``seed``.
+    seeds: list[int] | None = field(None, at_least(0))
 
     def __post_init__(self) -> None:
         check(self, "train")
@@ -228,6 +234,23 @@ class DsmcConfig:
 
 
 @d.dataclass
+class ExperimentConfig:
+    """A preset of ``conf/experiment/`` (``+experiment=NAME``, see docs/reproduce.md).
+
+    ``scale`` multiplies the preset's budgets and checkpoint cadences (episodes, steps,
+    seconds), so ``experiment.scale=0.05`` is a 5 % reproduction with the same number of
+    checkpoints. The presets apply it with the ``${scaled:VALUE,${experiment.scale}}``
+    resolver (:func:`scaled`).
+    """
+
+    name: str | None = None
+    scale: float = field(1.0, POSITIVE)
+
+    def __post_init__(self) -> None:
+        check(self, "experiment")
+
+
+@d.dataclass
 class Config:
     env: EnvConfig = MISSING
     agent: AgentConfig = MISSING
@@ -236,6 +259,7 @@ class Config:
     seed: int = field(1, at_least(0))
     train: TrainConfig = d.field(default_factory=TrainConfig)
     dsmc: DsmcConfig = d.field(default_factory=DsmcConfig)
+    experiment: ExperimentConfig = d.field(default_factory=ExperimentConfig)
 
     def __post_init__(self) -> None:
         check(self, "")
@@ -244,8 +268,27 @@ class Config:
             raise ConfigError(f"invalid value n={self.n} for agent={self.agent.name}; allowed: 1{alt}")
 
 
+def scaled(value: Any, scale: Any) -> int | float:
+    """``${scaled:VALUE,${experiment.scale}}``: a preset's budget times the scale knob
+    (integers stay integers, at least 1; seconds stay seconds)."""
+    try:
+        factor = float(scale)
+    except (TypeError, ValueError):
+        factor = math.nan
+    if not factor > 0 or math.isinf(factor):
+        raise ConfigError(f"invalid value experiment.scale={scale!r}; allowed: a number > 0")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"scaled: expected a number to scale, got {value!r}")
+    if isinstance(value, int):
+        return max(1, round(value * factor))
+    return float(value) * factor
+
+
 def register() -> None:
-    """Put the schemas into Hydra's ConfigStore (``conf/`` files extend them)."""
+    """Put the schemas into Hydra's ConfigStore (``conf/`` files extend them) and the
+    presets' ``scaled`` resolver into OmegaConf."""
+    if not OmegaConf.has_resolver("scaled"):
+        OmegaConf.register_new_resolver("scaled", scaled)
     cs = ConfigStore.instance()
     cs.store(name="dbql_schema", node=Config)
     for name, node in AGENTS.items():

@@ -8,7 +8,9 @@ Hydra's multi-line errors become one-line :class:`DbqlError`s (see :func:`explai
 
 from __future__ import annotations
 
+import copy
 import dataclasses as d
+import json
 import logging
 import os
 import re
@@ -16,6 +18,7 @@ import sys
 from pathlib import Path
 
 import hydra
+import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from hydra.types import RunMode
@@ -23,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from . import config as schema
+from .atomic import atomic_write_text
 from .envs import registry
 from .envs.config import EnvConfig
 from .errors import DbqlError
@@ -62,12 +66,37 @@ def task(cfg: DictConfig) -> float:
 
 
 def train_job(cfg: DictConfig) -> float:
+    """The job's run, or with ``train.seeds`` one run per seed in ``seed<k>/`` (their mean)."""
     obj = to_config(cfg)
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     progress = obj.train.progress
     if progress == "auto" and hc.mode == RunMode.MULTIRUN:
         progress = "log"  # parallel jobs: periodic log lines, no live line
+    if not obj.train.seeds:
+        return train_run(cfg, obj, run_dir, progress)
+    objectives = []
+    for seed in obj.train.seeds:
+        one = copy.deepcopy(cfg)
+        one.seed, one.train.seeds = seed, None
+        objectives.append(train_run(one, to_config(one), run_dir / f"seed{seed}", progress))
+    mean = float(np.mean(objectives))  # NaN if any seed has no objective
+    result = {"seeds": list(obj.train.seeds), "objectives": objectives, "objective": mean}
+    atomic_write_text(run_dir / SEEDS_FILE, json.dumps(result, indent=2) + "\n")
+    log.info("seeds %s: objectives %s, mean %.4g", obj.train.seeds, objectives, mean)
+    return mean
+
+
+#: A ``train.seeds`` job's per-seed objectives and their mean (in the job directory).
+SEEDS_FILE = "objective.json"
+
+
+def train_run(cfg: DictConfig, obj: schema.Config, run_dir: Path, progress: str) -> float:
+    """Train one run into ``run_dir``; returns its objective (NaN if undefined)."""
+    done = complete_objective(run_dir, obj)
+    if done is not None:
+        log.info("%s is complete; skipped", run_dir)
+        return done
     trainer = Trainer(
         obj,
         run_dir,
@@ -75,8 +104,25 @@ def train_job(cfg: DictConfig) -> float:
         config_text=OmegaConf.to_yaml(cfg, resolve=True),
         progress=progress,
     )
-    summary = trainer.run()
-    objective = summary["objective"]
+    objective = trainer.run()["objective"]
+    return float("nan") if objective is None else float(objective)
+
+
+def complete_objective(run_dir: Path, obj: schema.Config) -> float | None:
+    """With ``train.resume``: the objective of a run in ``run_dir`` that already finished
+    the same budgets (so a resumed multirun skips it), else None (train or continue it)."""
+    if not obj.train.resume or not (run_dir / "summary.json").is_file():
+        return None
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        saved = OmegaConf.load(run_dir / "config.yaml").train
+    except Exception:  # unreadable: the Trainer's resume reports it
+        return None
+    if summary.get("status") != "complete":
+        return None
+    if any(saved.get(key) != getattr(obj.train, key) for key in ("episodes", "steps", "seconds")):
+        return None  # a larger budget: continue the run
+    objective = summary.get("objective")
     return float("nan") if objective is None else float(objective)
 
 
@@ -116,6 +162,29 @@ def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
     return _merge_overrides(saved, extra) + [f"hydra.run.dir='{quoted}'", "train.resume=true"]
 
 
+def agent_file_overrides(args: list[str]) -> list[str]:
+    """``agent=PATH.yaml`` (e.g. the tuned preset that ``thesis_tuning`` writes) → that
+    file's directory on Hydra's search path and ``agent=<its name>``. The file must lie in
+    a directory called ``agent/`` (a config group)."""
+    out, searchpath = [], []
+    for a in args:
+        key, _, value = a.partition("=")
+        if key == "agent" and value.endswith((".yaml", ".yml")):
+            path = Path(value).expanduser().resolve()
+            if not path.is_file():
+                raise DbqlError(f"agent={value}: no such file")
+            if path.parent.name != "agent":
+                raise DbqlError(f"agent={value}: an agent preset file must lie in a directory named agent/")
+            searchpath.append(f"file://{path.parent.parent}")
+            a = f"agent={path.stem}"
+        out.append(a)
+    if searchpath:
+        if any(a.startswith("hydra.searchpath=") for a in out):
+            raise DbqlError("agent=PATH.yaml cannot be combined with hydra.searchpath=")
+        out.append(f"hydra.searchpath=[{','.join(searchpath)}]")
+    return out
+
+
 def latest_resumable(overrides: list[str]) -> Path | None:
     """For ``train.resume=true`` without a run dir: the newest run of the same
     env/agent/exploration/n/seed (the run-dir layout is predictable from the overrides)."""
@@ -135,14 +204,22 @@ def latest_resumable(overrides: list[str]) -> Path | None:
 
 
 def main(argv: list[str]) -> int:
-    """``dbql run [--resume RUN_DIR] [Hydra overrides and flags]``."""
+    """``dbql run [--resume RUN_DIR|MULTIRUN_DIR] [--dry-run] [Hydra overrides and flags]``."""
+    from . import sweeps
+
     args = list(argv)
+    dry_run = "--dry-run" in args
+    args = [a for a in args if a != "--dry-run"]
     if "--resume" in args:
         i = args.index("--resume")
         if i + 1 >= len(args) or args[i + 1].startswith("-") or "=" in args[i + 1]:
             raise DbqlError("--resume needs a run directory: dbql run --resume RUN_DIR [overrides]")
         run_dir = Path(args[i + 1])
-        args = resume_overrides(run_dir, args[:i] + args[i + 2 :])
+        rest = args[:i] + args[i + 2 :]
+        if sweeps.is_multirun_dir(run_dir):
+            args = sweeps.resume_overrides(run_dir, [a for a in rest if a not in ("-m", "--multirun")])
+        else:
+            args = resume_overrides(run_dir, rest)
     elif "train.resume=true" in [a.lower() for a in args] and not any(
         a.startswith("hydra.run.dir=") for a in args
     ):
@@ -154,8 +231,17 @@ def main(argv: list[str]) -> int:
                 log.warning(
                     "train.resume=true: no earlier run of this configuration to resume; starting a new one"
                 )
-    if not any(a.startswith("-") for a in args):
-        compose_config(args)  # a single run: reject bad input before Hydra makes the run dir
+    args = agent_file_overrides(args)
+    flags = {a for a in args if a.startswith("-")}
+    if flags <= {"-m", "--multirun"}:
+        # Reject bad input before Hydra makes a run dir; for a multirun, compose every job
+        # first, so that a missing agent or technique fails before the first job starts.
+        plan = sweeps.plan([a for a in args if not a.startswith("-")], multirun=bool(flags))
+        if dry_run:
+            print(sweeps.describe(plan))
+            return 0
+    elif dry_run:
+        raise DbqlError("--dry-run cannot be combined with Hydra's flags (" + ", ".join(sorted(flags)) + ")")
     # Hydra re-raises instead of printing multi-line reports; we turn them into one line.
     os.environ["HYDRA_FULL_ERROR"] = "1"
     saved_argv = sys.argv
@@ -183,6 +269,7 @@ def _group_keys(head: str) -> list[str]:
         "exploration": list(schema.EXPLORATIONS.values()),
         "train": [schema.TrainConfig],
         "env": [EnvConfig],
+        "experiment": [schema.ExperimentConfig],
         "": [schema.Config],
     }
     return sorted({f.name for cls in classes.get(head, []) for f in d.fields(cls)})
@@ -194,6 +281,11 @@ def explain(exc: BaseException) -> str:
         group, _, option = exc.missing_cfg_file.rpartition("/")
         options = sorted(o for o in exc.options if not o.startswith("schema"))
         return f"unknown {group} {option!r}; allowed: {', '.join(options)}"
+    inner: BaseException | None = exc
+    while inner is not None:  # raised by our resolvers (e.g. experiment.scale), wrapped by OmegaConf
+        if isinstance(inner, DbqlError):
+            return str(inner)
+        inner = inner.__cause__ or inner.__context__
     cause = exc.__cause__ if exc.__cause__ is not None else exc
     if isinstance(cause, ValidationError) and getattr(cause, "full_key", None):
         allowed = schema.allowed_values(str(cause.full_key))
@@ -204,7 +296,7 @@ def explain(exc: BaseException) -> str:
         match = re.search(r"Could not override '([^']+)'", str(exc))
         key = match.group(1) if match else str(getattr(cause, "full_key", "") or "")
         head = key.rpartition(".")[0]
-        known = _group_keys(head if head in ("agent", "exploration", "train", "env") else "")
+        known = _group_keys(head if head in ("agent", "exploration", "train", "env", "experiment") else "")
         where = f"keys of {head}" if head else "top-level keys"
         return f"unknown config key {key!r}; {where}: {', '.join(known)}"
     if isinstance(exc, OverrideParseException):

@@ -1,0 +1,6 @@
+# @package _global_
+# One cell of thesis_exploration: agent=dbql with exploration=rnd (one choice, since the
+# thesis's grid is not a product: DQN runs only with ε-greedy).
+defaults:
+  - override /agent: dbql
+  - override /exploration: rnd

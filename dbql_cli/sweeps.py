@@ -1,0 +1,221 @@
+"""Multiruns before Hydra launches them: the job list, its validation, and resume.
+
+Hydra's basic sweeper launches the product of the sweep overrides (the command line's and
+a preset's ``hydra.sweeper.params``). :func:`plan` computes the same list of jobs, in the
+same order (so job ``k`` of a resumed multirun is job ``k`` of the original), and
+composes every job's config, so that a preset naming an agent or exploration technique
+that does not exist yet fails at start-up with one line instead of after hours of other
+jobs. ``dbql run --dry-run`` prints the plan.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses as d
+import logging
+from pathlib import Path
+from typing import Any
+
+from hydra.errors import HydraException
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from . import config as schema
+from .errors import DbqlError
+
+log = logging.getLogger("dbql.run")
+
+BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+MULTIRUN_FILE = "multirun.yaml"  # written into the sweep dir by Hydra's sweepers
+
+
+@d.dataclass
+class Job:
+    """One job: its sweep overrides (what distinguishes it) and its validated config."""
+
+    num: int
+    overrides: list[str]
+    config: schema.Config
+
+    @property
+    def cell(self) -> tuple[str, str, str, int, int]:
+        """(env, agent, exploration, n, seed), the identity of a run in reports."""
+        c = self.config
+        return (c.env.name, c.agent.name, c.exploration.name, c.n, c.seed)
+
+
+@d.dataclass
+class Plan:
+    multirun: bool
+    sweeper: str  # the sweeper's _target_
+    sweep_dir: str
+    jobs: list[Job]  # basic sweeper: every job; other sweepers (optuna): the base config
+
+    @property
+    def is_grid(self) -> bool:
+        return self.sweeper == BASIC_SWEEPER
+
+
+def _compose(overrides: list[str], hydra_config: bool = False) -> DictConfig:
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from .paths import CONF_DIR
+    from .run_app import explain
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return compose("config", overrides=overrides, return_hydra_config=hydra_config)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise DbqlError(explain(exc)) from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], parser: Any) -> DictConfig:
+    """The job's config. Hydra's compose takes ~0.2 s, so jobs that differ only in plain
+    values (``seed=2``, ``n=3``, ``train.episodes=…``) share one composition of their
+    group choices, with the values set on a copy (the schema checks their types)."""
+    from .paths import CONF_DIR
+
+    groups = {p.name for p in CONF_DIR.iterdir() if p.is_dir()}
+    structure, values = [], []
+    for override in parser.parse_overrides(job):
+        key = override.key_or_group
+        plain = (
+            not (override.is_add() or override.is_delete() or override.is_force_add())
+            and key.split(".")[0] not in groups
+            and override.package is None
+        )
+        (values if plain and "/" not in key else structure).append(override)
+    key = tuple(o.input_line for o in structure)
+    if key not in composed:
+        composed[key] = _compose(list(key))
+    cfg = copy.deepcopy(composed[key])
+    for override in values:
+        try:
+            OmegaConf.update(cfg, override.key_or_group, override.value(), merge=True)
+        except OmegaConfBaseException:  # e.g. an unknown key: Hydra's own message
+            return _compose(job)
+    return cfg
+
+
+def _is_hydra_key(key: str) -> bool:
+    return key == "hydra" or key.startswith(("hydra.", "hydra/"))
+
+
+def plan(overrides: list[str], multirun: bool = False) -> Plan:
+    """The jobs of ``dbql run [-m] <overrides>``, each composed and validated.
+
+    Raises :class:`DbqlError` (one line, naming the job) for the first job whose config
+    does not compose, e.g. ``agent=dbql_m`` before that agent exists.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.types import RunMode
+
+    from .run_app import explain, to_config
+
+    parser = OverridesParser.create()
+    try:
+        parsed = parser.parse_overrides(overrides)
+    except HydraException as exc:
+        raise DbqlError(explain(exc)) from None
+    base = [o.input_line for o in parsed if not o.is_sweep_override()]
+    hcfg = _compose(base, hydra_config=True)
+    multirun = multirun or hcfg.hydra.mode == RunMode.MULTIRUN
+    sweeper = str(hcfg.hydra.sweeper._target_)
+    preset = OmegaConf.select(hcfg, "experiment.name")
+    label = f"+experiment={preset}: " if preset else ""
+    sweep_dir = str(OmegaConf.select(hcfg, "hydra.sweep.dir", default=""))
+    if not multirun or sweeper != BASIC_SWEEPER:
+        # One config (a single run, or the base of an optuna search: its trials differ
+        # only in sampled numbers, which the schema's ranges check in each trial).
+        job_lists = [[o for o in base if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))]]
+    else:
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+        params = hcfg.hydra.sweeper.get("params") or {}
+        lines = [f"{k}={v}" for k, v in params.items()] + list(overrides)
+        try:
+            batches = BasicSweeper.split_arguments(parser.parse_overrides(lines), None)
+        except HydraException as exc:
+            raise DbqlError(f"{label}{explain(exc)}") from None
+        job_lists = [
+            [o for o in job if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))] for job in batches[0]
+        ]
+    sweep_keys = {
+        o.get_key_element() for o in parser.parse_overrides(list(overrides)) if o.is_sweep_override()
+    }
+    sweep_keys |= {str(k) for k in (hcfg.hydra.sweeper.get("params") or {})}
+    jobs = []
+    composed: dict[tuple[str, ...], DictConfig] = {}
+    for num, job in enumerate(job_lists):
+        distinct = [o for o in job if o.split("=", 1)[0] in sweep_keys]
+        try:
+            jobs.append(Job(num, distinct, to_config(_compose_job(job, composed, parser))))
+        except DbqlError as exc:
+            where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
+            raise DbqlError(f"{label}{exc}{where}") from None
+    return Plan(multirun, sweeper, sweep_dir, jobs)
+
+
+def describe(p: Plan) -> str:
+    """The ``--dry-run`` table: one line per job."""
+    if not p.multirun:
+        head = "a single run"
+    elif p.is_grid:
+        head = f"{len(p.jobs)} job(s) in {p.sweep_dir}"
+    else:
+        head = f"a {p.sweeper.rsplit('.', 1)[-1]} search in {p.sweep_dir}; its base config"
+    lines = [f"dbql run: {head}", "job  env  agent  exploration  n  seed  budget  overrides"]
+    for job in p.jobs:
+        t = job.config.train
+        budget = ", ".join(
+            f"{v:g} {k}" for k, v in (("episodes", t.episodes), ("steps", t.steps), ("s", t.seconds)) if v
+        )
+        if t.seeds:
+            budget += f" × seeds {','.join(map(str, t.seeds))}"
+        env, agent, exploration, n, seed = job.cell
+        lines.append(
+            f"{job.num}  {env}  {agent}  {exploration}  {n}  {seed}  {budget}  {' '.join(job.overrides)}"
+        )
+    return "\n".join(lines)
+
+
+# -- resume a whole multirun ------------------------------------------------------------------
+
+
+def is_multirun_dir(path: Path) -> bool:
+    return (path / MULTIRUN_FILE).is_file()
+
+
+def resume_overrides(sweep_dir: Path, extra: list[str]) -> list[str]:
+    """``dbql run -m`` arguments that relaunch the multirun in ``sweep_dir`` into the same
+    directory with ``train.resume=true``: every job gets its old number and directory, so
+    complete jobs are skipped, killed ones continue from their last snapshot (or restart
+    if they had none), and jobs that never started run now."""
+    from .run_app import _merge_overrides
+
+    try:
+        saved = OmegaConf.load(sweep_dir / MULTIRUN_FILE)
+        task = [str(o) for o in saved.hydra.overrides.task]
+        hydra_overrides = [str(o) for o in saved.hydra.overrides.hydra]
+    except Exception as exc:
+        raise DbqlError(f"cannot resume {sweep_dir}: unreadable {MULTIRUN_FILE} ({exc})") from None
+    if str(OmegaConf.select(saved, "hydra.sweeper._target_")) != BASIC_SWEEPER:
+        raise DbqlError(
+            f"cannot resume {sweep_dir}: only grid multiruns (Hydra's basic sweeper) can be resumed as a whole; "
+            "resume a single trial with dbql run --resume TRIAL_DIR"
+        )
+    drop = ("hydra.sweep.dir=", "hydra.mode=", "train.resume=")
+    task = [o for o in task if not o.startswith(drop)]
+    hydra_overrides = [o for o in hydra_overrides if not o.startswith(drop)]
+    quoted = str(sweep_dir).replace("\\", "\\\\").replace("'", "\\'")
+    return [
+        "-m",
+        *hydra_overrides,
+        *_merge_overrides(task, extra),
+        f"hydra.sweep.dir='{quoted}'",
+        "train.resume=true",
+    ]
