@@ -10,15 +10,20 @@
         log the episode; checkpoint every K episodes / X seconds
 
 The run directory (docs/run-directory.md) is written atomically throughout, so a killed
-run leaves parseable files; ``resume/state.pt`` holds everything needed to continue
-exactly (networks, optimizer, replay buffer, ε, RNG states, logged rows).
+run leaves parseable files; ``resume/`` holds everything needed to continue exactly
+(networks, optimizer, replay buffer, ε, RNG states, logged rows), written incrementally
+(``snapshot.py``) so that its cost stays bounded as the run grows.
+
+Honest wall clock: ``wall_time`` (the rows' time axis, the ``train.seconds`` budget and
+the ``checkpoint_every_seconds`` cadence) counts training only. Writing checkpoints,
+resume snapshots and logs is timed as ``io`` and DSMC during training as ``dsmc``
+(timers.json ``totals``; summary.json ``io_seconds``/``dsmc_seconds``), both off the clock.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses as d
-import io
 import json
 import logging
 import math
@@ -36,11 +41,12 @@ import torch
 
 from .agents import Agent, build_agent
 from .agents.policy import checkpoint_name, make_checkpoint, save_checkpoint
-from .atomic import atomic_write_bytes, atomic_write_text
+from .atomic import atomic_write_text
 from .config import Config
 from .envs import registry
 from .errors import DbqlError
 from .exploration import Exploration, build_exploration
+from .snapshot import AppendOnly, SnapshotStore
 from .timers import Timers
 
 log = logging.getLogger("dbql.train")
@@ -57,8 +63,7 @@ COLUMNS = (
     "intrinsic_reward",
     "wall_time",
 )
-RESUME_FORMAT = "dbql-resume/1"
-SNAPSHOT = Path("resume") / "state.pt"
+SNAPSHOT = Path("resume") / "state.pt"  # the snapshot's manifest (snapshot.py)
 
 
 def is_run_dir(path: Path) -> bool:
@@ -261,6 +266,8 @@ class Trainer:
         self.wall_offset = 0.0  # wall time before a resume
         self.last_checkpoint_wall = 0.0
         self.checkpoints: list[str] = []
+        self.snapshots = SnapshotStore(self.run_dir / SNAPSHOT.parent, SNAPSHOT.name)
+        self._off_clock_depth = 0
         t = cfg.train
         self.progress = Progress(
             progress or t.progress,
@@ -274,13 +281,31 @@ class Trainer:
     def wall(self) -> float:
         return self.wall_offset + (time.perf_counter() - self.started)
 
+    @contextlib.contextmanager
+    def off_the_clock(self, section: str) -> Iterator[None]:
+        """Time a block as ``section`` and take it out of the run's wall clock; nested blocks
+        (a log flush inside a DSMC evaluation) count once, for the outermost section."""
+        self._off_clock_depth += 1
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._off_clock_depth -= 1
+            if self._off_clock_depth == 0:
+                seconds = time.perf_counter() - started
+                self.wall_offset -= seconds
+                self.timers.add(section, seconds)
+
     def write_logs(self, status: str) -> None:
-        atomic_write_text(self.run_dir / "episodes.csv", ",".join(COLUMNS) + "\n" + "".join(self.lines))
-        atomic_write_text(
-            self.run_dir / "timers.json",
-            json.dumps(self.timers.as_dict(self.agent.cache.as_dict()), indent=2) + "\n",
-        )
-        atomic_write_text(self.run_dir / "summary.json", json.dumps(self.summary(status), indent=2) + "\n")
+        with self.off_the_clock("io"):
+            atomic_write_text(self.run_dir / "episodes.csv", ",".join(COLUMNS) + "\n" + "".join(self.lines))
+            atomic_write_text(
+                self.run_dir / "timers.json",
+                json.dumps(self.timers.as_dict(self.agent.cache.as_dict()), indent=2) + "\n",
+            )
+            atomic_write_text(
+                self.run_dir / "summary.json", json.dumps(self.summary(status), indent=2) + "\n"
+            )
         self.last_flush = time.monotonic()
 
     def summary(self, status: str) -> dict[str, Any]:
@@ -306,12 +331,22 @@ class Trainer:
             "final_epsilon": self.exploration.epsilon,
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
+            # Off the clock (not in wall_time): file writes, and DSMC during training.
+            "io_seconds": self.timers.totals.get("io", 0.0),
+            "dsmc_seconds": self.timers.totals.get("dsmc", 0.0),
         }
 
     def checkpoint(self) -> None:
-        """Policy checkpoint (the contract) + resume snapshot (everything else)."""
+        """Policy checkpoint (the contract) + resume snapshot (everything else), off the clock."""
         wall = self.rows[-1][9] if self.rows else self.wall()
         name = checkpoint_name(self.episode)
+        with self.off_the_clock("io"):
+            self._save_checkpoint(name, wall)
+        self.last_checkpoint_wall = wall
+        if self.cfg.dsmc.every_checkpoint:
+            self.evaluate(self.run_dir / "checkpoints" / name)
+
+    def _save_checkpoint(self, name: str, wall: float) -> None:
         ckpt = make_checkpoint(
             episode=self.episode,
             global_step=self.global_step,
@@ -329,50 +364,36 @@ class Trainer:
         save_checkpoint(self.run_dir / "checkpoints" / name, ckpt)
         if name not in self.checkpoints:
             self.checkpoints.append(name)
-        snapshot = {
-            "format": RESUME_FORMAT,
-            "episode": self.episode,
-            "global_step": self.global_step,
-            "wall_time": wall,
-            "last_checkpoint_wall": wall,
-            "agent": self.agent.state_dict(),
-            "exploration": self.exploration.state_dict(),
-            "streams": self.streams.state_dict(),
-            "timers": self.timers.state_dict(),
-            "rows": self.rows,
-            "checkpoints": self.checkpoints,
-        }
-        buffer = io.BytesIO()
-        torch.save(snapshot, buffer)
-        atomic_write_bytes(self.run_dir / SNAPSHOT, buffer.getvalue())
-        self.last_checkpoint_wall = wall
-        if self.cfg.dsmc.every_checkpoint:
-            self.evaluate(self.run_dir / "checkpoints" / name)
+        self.snapshots.save(
+            {
+                "episode": self.episode,
+                "global_step": self.global_step,
+                "wall_time": wall,
+                "last_checkpoint_wall": wall,
+                "agent": self.agent.state_dict(),
+                "exploration": self.exploration.state_dict(),
+                "streams": self.streams.state_dict(),
+                "timers": self.timers.state_dict(),
+                "rows": AppendOnly(self.rows),
+                "checkpoints": self.checkpoints,
+            }
+        )
 
     def evaluate(self, ckpt_path: Path) -> None:
         """DSMC of a fresh checkpoint (``dsmc.every_checkpoint``); its time is not training
         time, so it is taken out of the run's wall clock."""
         from .dsmc.runner import evaluate_checkpoint
 
-        started = time.perf_counter()
-        self.write_logs("running")  # dsmc reads the run directory
-        options = d.asdict(self.cfg.dsmc)
-        evaluate_checkpoint(self.run_dir, ckpt_path, options, model=self.model)
-        self.wall_offset -= time.perf_counter() - started
+        with self.off_the_clock("dsmc"):
+            self.write_logs("running")  # dsmc reads the run directory
+            options = d.asdict(self.cfg.dsmc)
+            evaluate_checkpoint(self.run_dir, ckpt_path, options, model=self.model)
 
     def resume(self) -> bool:
-        """Continue from ``resume/state.pt`` if there is one; False for a fresh run."""
-        path = self.run_dir / SNAPSHOT
-        if not path.is_file():
+        """Continue from the resume snapshot if there is one; False for a fresh run."""
+        if not self.snapshots.exists():
             return False
-        try:
-            snap = torch.load(path, map_location="cpu", weights_only=False)  # our own file
-        except Exception as exc:
-            raise DbqlError(
-                f"cannot read resume snapshot {path}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
-            ) from None
-        if not isinstance(snap, dict) or snap.get("format") != RESUME_FORMAT:
-            raise DbqlError(f"{path} is not a dbql resume snapshot")
+        snap = self.snapshots.load()
         self.agent.load_state_dict(snap["agent"])
         self.exploration.load_state_dict(snap["exploration"])
         self.streams.load_state_dict(snap["streams"])

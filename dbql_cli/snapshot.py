@@ -1,0 +1,187 @@
+"""Incremental resume snapshots: a run's cost of saving its state stays bounded as it grows.
+
+A resume snapshot holds everything a run needs to continue exactly (networks, optimizer,
+replay buffers, exploration state, RNG states, logged rows). Written whole at every
+checkpoint, it grows with the replay buffer (up to 10^6 entries) and with the rows (one
+per episode), so a long run would spend more and more of its time re-writing data that is
+already on disk. Here a snapshot is instead
+
+- ``resume/state.pt``: a small *manifest*, replaced atomically — the state tree with every
+  large array swapped for a reference to its blocks and every append-only list for a
+  reference to its chunks;
+- ``resume/chunks/<sha1>``: content-addressed blocks of ``BLOCK_BYTES`` bytes of the large
+  arrays, and pickled chunks of the items appended to each :class:`AppendOnly` list since
+  the previous snapshot. A block whose content did not change since the previous snapshot
+  has the same name and is not written again; a circular buffer that wraps simply changes
+  the blocks it overwrote.
+
+It is generic: any tree of dicts/lists/tuples whose leaves are NumPy arrays, CPU tensors
+or picklable values works, so agents and explorations can add state without touching
+this module. Writes are ordered so that a SIGKILL at any point leaves a valid snapshot:
+new chunks first (each atomically), then the manifest (atomically), and only then are
+the chunks that no manifest names any more deleted. A reader therefore always sees either
+the previous manifest with all its chunks or the new one with all of its.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .atomic import atomic_write_bytes
+from .errors import DbqlError
+
+FORMAT = "dbql-resume/2"
+LEGACY_FORMAT = "dbql-resume/1"  # one torch.save of the whole state (read, never written)
+BLOCK_BYTES = 1 << 20
+#: Arrays smaller than this stay inline in the manifest (network weights, RNG states, ...).
+MIN_CHUNKED_BYTES = 64 << 10
+_REF = "__dbql_chunked__"
+
+
+class AppendOnly:
+    """Marks a list that only ever grows at its end (logged rows, checkpoint names): a
+    snapshot stores just the items appended since the previous one."""
+
+    def __init__(self, items: list) -> None:
+        self.items = items
+
+
+class SnapshotStore:
+    """Reads and writes the incremental snapshot of one run directory."""
+
+    def __init__(self, directory: Path | str, manifest_name: str = "state.pt") -> None:
+        self.dir = Path(directory)
+        self.manifest = self.dir / manifest_name
+        self.chunks = self.dir / "chunks"
+        # What the manifest on disk names: {list path: (length, [(chunk, count), ...])}.
+        self._lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
+        #: bytes of chunks written by the last :meth:`save` (new data only)
+        self.last_written = 0
+
+    def exists(self) -> bool:
+        return self.manifest.is_file()
+
+    # -- writing ------------------------------------------------------------------------
+
+    def save(self, state: dict[str, Any]) -> None:
+        """Replace the snapshot by ``state``, writing only chunks not already on disk."""
+        self.last_written = 0
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        present = {p.name for p in self.chunks.iterdir() if not p.name.startswith(".")}
+        referenced: set[str] = set()
+        lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
+        tree = self._encode(state, (), present, referenced, lists)
+        buffer = io.BytesIO()
+        torch.save({"format": FORMAT, "state": tree}, buffer)
+        atomic_write_bytes(self.manifest, buffer.getvalue())
+        self._lists = lists
+        for name in present - referenced:  # only now: the old manifest no longer needs them
+            (self.chunks / name).unlink(missing_ok=True)
+
+    def _write_chunk(self, data: bytes | memoryview, present: set[str], referenced: set[str]) -> str:
+        name = hashlib.sha1(data).hexdigest()
+        if name not in present:
+            atomic_write_bytes(self.chunks / name, bytes(data))
+            present.add(name)
+            self.last_written += len(data)
+        referenced.add(name)
+        return name
+
+    def _encode(self, obj: Any, path: tuple, present: set[str], referenced: set[str], lists: dict) -> Any:
+        if isinstance(obj, dict):
+            return {k: self._encode(v, (*path, k), present, referenced, lists) for k, v in obj.items()}
+        if isinstance(obj, (list, tuple)) and type(obj) in (list, tuple):
+            items = [self._encode(v, (*path, i), present, referenced, lists) for i, v in enumerate(obj)]
+            return items if isinstance(obj, list) else tuple(items)
+        if isinstance(obj, AppendOnly):
+            return self._encode_list(obj.items, path, present, referenced, lists)
+        if isinstance(obj, torch.Tensor) and obj.device.type == "cpu" and _nbytes(obj) >= MIN_CHUNKED_BYTES:
+            return self._encode_array(obj.detach().numpy(), present, referenced, tensor=True)
+        if isinstance(obj, np.ndarray) and obj.dtype != object and obj.nbytes >= MIN_CHUNKED_BYTES:
+            return self._encode_array(obj, present, referenced, tensor=False)
+        return obj
+
+    def _encode_array(self, array: np.ndarray, present: set[str], referenced: set[str], tensor: bool) -> dict:
+        flat = memoryview(np.ascontiguousarray(array).reshape(-1).view(np.uint8))
+        blocks = [
+            self._write_chunk(flat[i : i + BLOCK_BYTES], present, referenced)
+            for i in range(0, len(flat), BLOCK_BYTES)
+        ]
+        return {
+            _REF: "array",
+            "dtype": array.dtype.str,
+            "shape": list(array.shape),
+            "blocks": blocks,
+            "tensor": tensor,
+        }
+
+    def _encode_list(
+        self, items: list, path: tuple, present: set[str], referenced: set[str], lists: dict
+    ) -> dict:
+        length, chunks = self._lists.get(path, (0, []))
+        if len(items) < length:  # not appended to after all: start over
+            length, chunks = 0, []
+        chunks = list(chunks)
+        if len(items) > length:
+            data = pickle.dumps(list(items[length:]), protocol=4)
+            chunks.append((self._write_chunk(data, present, referenced), len(items) - length))
+        for name, _ in chunks:
+            referenced.add(name)
+        lists[path] = (len(items), chunks)
+        return {_REF: "list", "chunks": chunks}
+
+    # -- reading ------------------------------------------------------------------------
+
+    def load(self) -> dict[str, Any]:
+        """The saved state (arrays as NumPy arrays / tensors, append-only lists as lists);
+        a missing, corrupt or foreign snapshot is a one-line DbqlError."""
+        try:
+            snap = torch.load(self.manifest, map_location="cpu", weights_only=False)  # our own file
+        except Exception as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise DbqlError(f"cannot read resume snapshot {self.manifest}: {first}") from None
+        if isinstance(snap, dict) and snap.get("format") == LEGACY_FORMAT:
+            return snap
+        if not isinstance(snap, dict) or snap.get("format") != FORMAT:
+            raise DbqlError(f"{self.manifest} is not a dbql resume snapshot")
+        lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
+        state = self._decode(snap["state"], (), lists)
+        self._lists = lists  # the next save appends to what is on disk
+        return state
+
+    def _read_chunk(self, name: str) -> bytes:
+        try:
+            return (self.chunks / name).read_bytes()
+        except OSError:
+            raise DbqlError(
+                f"resume snapshot {self.manifest} is incomplete: chunk {name} is missing"
+            ) from None
+
+    def _decode(self, obj: Any, path: tuple, lists: dict) -> Any:
+        if isinstance(obj, dict) and obj.get(_REF) == "array":
+            data = b"".join(self._read_chunk(name) for name in obj["blocks"])
+            array = np.frombuffer(data, dtype=np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
+            return torch.from_numpy(array) if obj["tensor"] else array
+        if isinstance(obj, dict) and obj.get(_REF) == "list":
+            items: list = []
+            for name, _ in obj["chunks"]:
+                items.extend(pickle.loads(self._read_chunk(name)))
+            lists[path] = (len(items), [tuple(c) for c in obj["chunks"]])
+            return items
+        if isinstance(obj, dict):
+            return {k: self._decode(v, (*path, k), lists) for k, v in obj.items()}
+        if type(obj) in (list, tuple):
+            items = [self._decode(v, (*path, i), lists) for i, v in enumerate(obj)]
+            return items if isinstance(obj, list) else tuple(items)
+        return obj
+
+
+def _nbytes(tensor: torch.Tensor) -> int:
+    return tensor.numel() * tensor.element_size()
