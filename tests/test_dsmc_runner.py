@@ -178,3 +178,45 @@ def test_sequential_and_horizon_options_through_the_cli(tmp_path, capsys):
     assert parse_horizon("inf") is None and parse_horizon(" 7 ") == 7
     with pytest.raises(DbqlError):
         parse_horizon(0)
+
+
+def test_defaults_come_from_each_runs_dsmc_section_and_flags_override_them(tmp_path, capsys):
+    ckpt = [random_checkpoint("cdrive2", "q", seed=0, episode=1)]
+    # Two runs with their own options: one exact only at horizon 7; one SMC at horizon 9.
+    a = make_run(
+        tmp_path / "a", "cdrive2", ckpt, dsmc={"method": "exact", "horizons": [7], "every_checkpoint": False}
+    )
+    b = make_run(
+        tmp_path / "b", "cdrive2", ckpt,
+        dsmc={"method": "smc", "horizons": [9], "eps_grp": 0.1, "eps_return": None, "seed": 3},
+    )  # fmt: skip
+    assert main(["dsmc", str(tmp_path), "--no-progress", "-j", "1"]) == 0, capsys.readouterr().err
+    rows_a = [r for r in read_csv(a / "dsmc.csv") if r["method"] != "optimal"]
+    rows_b = [r for r in read_csv(b / "dsmc.csv") if r["method"] != "optimal"]
+    assert [(r["method"], r["horizon"]) for r in rows_a] == [("exact", "7")]
+    assert [(r["method"], r["horizon"], r["eps"], r["eps_return"]) for r in rows_b] == [
+        ("smc", "9", "0.1", "")
+    ]
+    assert int(rows_b[0]["n_runs"]) == 185  # ⌈ln(2/0.05) / (2·0.1²)⌉: the run's ε, not the default 0.01
+    # A flag overrides the run's section (here: its horizons), the rest still comes from it.
+    assert main(["dsmc", str(a), "--horizon", "5", "--no-progress", "-j", "1"]) == 0
+    assert sorted(
+        (r["method"], r["horizon"]) for r in read_csv(a / "dsmc.csv") if r["method"] != "optimal"
+    ) == [
+        ("exact", "5"),
+        ("exact", "7"),
+    ]
+    # A run without a dsmc section: the built-in defaults (both methods, T and inf).
+    c = make_run(tmp_path / "c", "cdrive2", ckpt)
+    assert main(["dsmc", str(c), *FAST, "--no-progress", "-j", "1"]) == 0
+    assert {r["method"] for r in read_csv(c / "dsmc.csv")} == {"exact", "smc", "optimal"}
+
+
+def test_an_invalid_dsmc_section_fails_that_run_only(tmp_path, capsys):
+    ckpt = [random_checkpoint("cdrive2", "q", seed=0, episode=1)]
+    make_run(tmp_path / "bad", "cdrive2", ckpt, dsmc={"method": "guess"})
+    good = make_run(tmp_path / "good", "cdrive2", ckpt, dsmc={"method": "exact", "horizons": [3]})
+    assert main(["dsmc", str(tmp_path), "--no-progress", "-j", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "bad/config.yaml dsmc section: invalid dsmc method 'guess'" in err
+    assert {r["horizon"] for r in read_csv(good / "dsmc.csv") if r["method"] == "exact"} == {"3"}

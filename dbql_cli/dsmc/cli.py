@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from ..errors import DbqlError
 from .bounds import SequentialSchedule
-from .runner import CSV_NAME, DsmcOptions, discover_runs, parse_horizon, run_dsmc
+from .runner import CSV_NAME, DsmcOptions, discover_runs, options_for, parse_horizon, run_dsmc
 
 
 def _eps(value: str) -> float | None:
@@ -39,56 +40,103 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="run directories or directories containing runs")
-    p.add_argument("--method", choices=("exact", "smc", "both"), default="both", help="default: both")
-    p.add_argument("--eps-grp", type=float, default=0.01, metavar="EPS", help="±ε for GRP (default 0.01)")
+    # Defaults (None here) come from each run's own `dsmc` config section, then from
+    # DsmcOptions; a flag given on the command line overrides both.
     p.add_argument(
-        "--eps-return", type=_eps, default=1.0, metavar="EPS",
-        help="±ε for the expected return (default 1; 'none': N from --eps-grp alone)",
-    )  # fmt: skip
-    p.add_argument("--delta", type=float, default=0.05, help="1 − confidence (default 0.05)")
+        "--method",
+        choices=("exact", "smc", "both"),
+        default=None,
+        help="default: the run's dsmc.method, else both",
+    )
     p.add_argument(
-        "--horizon", type=_horizons, action="append", default=None, metavar="H[,H...]",
-        help="decisions per run, or 'inf'; repeatable (default: the run's step limit T, and inf)",
-    )  # fmt: skip
+        "--eps-grp",
+        type=float,
+        default=None,
+        metavar="EPS",
+        help="±ε for GRP (default: the run's, else 0.01)",
+    )
     p.add_argument(
-        "--sequential", action="store_true", help="SMC stops early once the intervals are within ±ε"
+        "--eps-return",
+        type=_eps,
+        default=_UNSET,
+        metavar="EPS",
+        help="±ε for the expected return (default: the run's, else 1; 'none': N from --eps-grp alone)",
+    )
+    p.add_argument("--delta", type=float, default=None, help="1 − confidence (default: the run's, else 0.05)")
+    p.add_argument(
+        "--horizon",
+        type=_horizons,
+        action="append",
+        default=None,
+        metavar="H[,H...]",
+        help="decisions per run, or 'inf'; repeatable (default: the run's dsmc.horizons, else its step limit T and inf)",
+    )
+    p.add_argument(
+        "--sequential",
+        action="store_true",
+        default=None,
+        help="SMC stops early once the intervals are within ±ε (default: the run's dsmc.sequential)",
     )
     p.add_argument("--force", action="store_true", help="re-evaluate checkpoints that have rows already")
     p.add_argument(
         "--jobs", "-j", type=int, default=None, metavar="N", help="parallel processes (default: cores)"
     )
-    p.add_argument("--seed", type=int, default=0, help="SMC seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="SMC seed (default: the run's dsmc.seed, else 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
+#: ``--eps-return`` not given (None is a value of its own: "N from --eps-grp alone").
+_UNSET = object()
+
+
+def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
+    """The options given explicitly on the command line (they override each run's config)."""
+    given = {
+        "method": args.method,
+        "eps_grp": args.eps_grp,
+        "delta": args.delta,
+        "horizons": None if args.horizon is None else [h for hs in args.horizon for h in hs],
+        "sequential": args.sequential,
+        "seed": args.seed,
+        "jobs": args.jobs,
+        "force": args.force or None,
+    }
+    out = {k: v for k, v in given.items() if v is not None}
+    if args.eps_return is not _UNSET:
+        out["eps_return"] = args.eps_return
+    if out.get("horizons") is not None:
+        out["horizons"] = ["inf" if h is None else h for h in out["horizons"]]
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
-    options = DsmcOptions(
-        method=args.method,
-        eps_grp=args.eps_grp,
-        eps_return=args.eps_return,
-        delta=args.delta,
-        horizons=None if args.horizon is None else [h for hs in args.horizon for h in hs],
-        sequential=args.sequential,
-        force=args.force,
-        jobs=args.jobs,
-        seed=args.seed,
-    ).validated()
-    discover_runs(args.paths)  # a path without runs fails before anything is printed
-    if options.method != "exact":
+    overrides = overrides_from(args)
+    DsmcOptions.from_mapping(overrides)  # bad flags fail before anything is printed
+    runs = discover_runs(args.paths)  # a path without runs fails before anything is printed
+    described = set()
+    for run_dir in runs:
+        try:
+            options = options_for(run_dir, overrides)
+        except DbqlError:
+            continue  # reported with the run's failure below
+        if options.method == "exact":
+            continue
         p = options.precision()
         n = SequentialSchedule.for_precision(p).max_runs if options.sequential else p.fixed_n()
         what = "at most " if options.sequential else ""
-        print(
+        line = (
             f"dbql: SMC with {what}{n:,} runs per checkpoint and horizon (ε_GRP={p.eps_grp}, "
-            f"ε_return={p.eps_return}, δ={p.delta}, returns in [{p.return_low:g}, {p.return_high:g}])",
-            file=sys.stderr,
+            f"ε_return={p.eps_return}, δ={p.delta}, returns in [{p.return_low:g}, {p.return_high:g}])"
         )
+        if line not in described:
+            described.add(line)
+            print(line, file=sys.stderr)
 
     def report(msg: str) -> None:
         print(f"dbql: {msg}", file=sys.stderr)
 
-    summary = run_dsmc(args.paths, options, progress=not args.no_progress, report=report)
+    summary = run_dsmc(args.paths, overrides=overrides, progress=not args.no_progress, report=report)
     print(
         f"{summary.runs} run(s): {summary.evaluated} checkpoint(s) evaluated, {summary.skipped} already done, "
         f"{len(summary.failures)} failed; {summary.rows} row(s) written to {CSV_NAME}"

@@ -193,6 +193,22 @@ def run_options(run_dir: Path) -> dict[str, Any]:
     return {}
 
 
+#: Options of a ``dbql dsmc`` call, not of a run (never read from a run's config).
+CALL_OPTIONS = ("force", "jobs")
+
+
+def options_for(run_dir: Path, overrides: Mapping[str, Any] | None = None) -> DsmcOptions:
+    """The run's own ``dsmc`` config section (config.yaml) with ``overrides`` (the
+    command line's explicit flags) on top; the built-in defaults for keys neither sets."""
+    section = {k: v for k, v in run_options(run_dir).items() if k not in CALL_OPTIONS}
+    try:
+        return DsmcOptions.from_mapping({**section, **(overrides or {})})
+    except DbqlError as exc:
+        raise DbqlError(f"{run_dir}/config.yaml dsmc section: {exc}") from None
+    except TypeError as exc:
+        raise DbqlError(f"{run_dir}/config.yaml dsmc section: {exc}") from None
+
+
 # -- dsmc.csv -----------------------------------------------------------------------------
 
 
@@ -535,18 +551,25 @@ def run_dsmc(
     paths: Sequence[str | Path],
     options: DsmcOptions | None = None,
     *,
+    overrides: Mapping[str, Any] | None = None,
     progress: bool = True,
     report: Callable[[str], None] | None = None,
 ) -> Summary:
-    """Evaluate every checkpoint under ``paths``; see the module docstring."""
-    options = (options or DsmcOptions()).validated()
+    """Evaluate every checkpoint under ``paths``; see the module docstring.
+
+    ``options``: the same options for every run. Without them, each run uses its own
+    config's ``dsmc`` section with ``overrides`` on top (:func:`options_for`), as
+    ``dbql dsmc`` does.
+    """
+    fixed = options.validated() if options is not None else None
+    call = fixed or DsmcOptions(**{k: v for k, v in (overrides or {}).items() if k in CALL_OPTIONS})
     report = report or (lambda msg: None)
     runs = discover_runs(paths)
     summary = Summary(runs=len(runs))
     tasks: list[Task] = []
     for run_dir in runs:
         try:
-            run_tasks, skipped = plan(run_dir, options)
+            run_tasks, skipped = plan(run_dir, fixed or options_for(run_dir, overrides))
         except DbqlError as exc:
             summary.failures.append(f"{run_dir}: {exc}")
             report(f"{run_dir}: {exc}")
@@ -557,13 +580,13 @@ def run_dsmc(
     # Reference tasks first (they feed the plots' ceilings); checkpoints grouped by run so
     # that a worker's model cache is reused.
     tasks.sort(key=lambda t: (t.checkpoint is not None, str(t.run_dir), str(t.checkpoint)))
-    jobs = min(options.jobs or os.cpu_count() or 1, max(1, len(tasks)))
+    jobs = min(call.jobs or os.cpu_count() or 1, max(1, len(tasks)))
     # fork is cheap (workers inherit the imports) and safe while this process has not
     # loaded torch (the CLI never does here); otherwise spawn, since a forked copy of an
     # initialized torch/OpenMP thread pool can deadlock. Spawned workers re-import torch
     # (seconds each), which only pays off for a longer list of tasks.
     start_method = "fork" if "torch" not in sys.modules else "spawn"
-    if start_method == "spawn" and options.jobs is None and len(tasks) < 8:
+    if start_method == "spawn" and call.jobs is None and len(tasks) < 8:
         jobs = 1
 
     def handle(result: TaskResult) -> None:
