@@ -1,19 +1,23 @@
 """On-disk cache of compiled models, keyed by model content, parameters and semantics.
 
 Entries are ``.npz`` files written atomically, so concurrent runs may share the cache;
-an entry that fails to load or does not match its key is rebuilt, never used.
+an entry that fails to load or does not match its key is rebuilt, never used. When many
+jobs of a sweep start on the same model at once, :func:`build_lock` lets one of them
+compile while the others wait for its entry and load it (instead of all compiling).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from filelock import FileLock
 
 from ..atomic import atomic_open
 from ..paths import cache_dir
@@ -91,11 +95,25 @@ def _validate(m: CompiledModel) -> None:
         raise ValueError("inconsistent arrays")
 
 
+@contextlib.contextmanager
+def build_lock(key: str) -> Iterator[None]:
+    """Held while compiling the entry ``key``: other processes wait here (an OS file lock,
+    released if its holder dies), then find the entry and load it."""
+    path = entry_path(key).with_suffix(".lock")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(path)):
+        yield
+
+
 def load_or_build(key: str, build: Callable[[], CompiledModel]) -> tuple[CompiledModel, bool]:
-    """(model, loaded_from_cache)."""
+    """(model, loaded_from_cache); concurrent callers with the same key build it once."""
     model = load(key)
     if model is not None:
         return model, True
-    model = build()
-    save(model, key)
+    with build_lock(key):
+        model = load(key)  # built by another process while this one waited
+        if model is not None:
+            return model, True
+        model = build()
+        save(model, key)
     return model, False

@@ -215,26 +215,38 @@ def build(cfg: EnvConfig) -> BuiltModel:
         **semantics(cfg).key(),
     }
     key = cache.cache_key(text, options)
-    if cfg.backend != "onthefly":
+    if cfg.backend == "onthefly":
+        sem = _momba_semantics(cfg, text, source)
+        return BuiltModel(cfg, LazyModel(sem), source, False, time.perf_counter() - started)
+    cached = cache.load(key)
+    if cached is not None:
+        return BuiltModel(cfg, cached, source, True, time.perf_counter() - started)
+    # Many jobs of a sweep may start on this model at once: one compiles, the others wait
+    # for its cache entry and load it.
+    with cache.build_lock(key):
         cached = cache.load(key)
         if cached is not None:
             return BuiltModel(cfg, cached, source, True, time.perf_counter() - started)
-    sem = _momba_semantics(cfg, text, source)
-    if cfg.backend == "onthefly":
-        return BuiltModel(cfg, LazyModel(sem), source, False, time.perf_counter() - started)
-    try:
-        model = compile_model(sem, state_limit=cfg.state_limit)
-    except StateLimitExceeded:
-        if cfg.backend == "compiled":
-            raise
-        log.warning(
-            "env %s: more than %d decision states; using the on-the-fly backend", cfg.name, cfg.state_limit
-        )
-        return BuiltModel(
-            cfg, LazyModel(_momba_semantics(cfg, text, source)), source, False, time.perf_counter() - started
-        )
-    model.meta.update({"env": cfg.name, "source": source, **options})
-    cache.save(model, key)
+        sem = _momba_semantics(cfg, text, source)
+        try:
+            model = compile_model(sem, state_limit=cfg.state_limit)
+        except StateLimitExceeded:
+            if cfg.backend == "compiled":
+                raise
+            log.warning(
+                "env %s: more than %d decision states; using the on-the-fly backend",
+                cfg.name,
+                cfg.state_limit,
+            )
+            return BuiltModel(
+                cfg,
+                LazyModel(_momba_semantics(cfg, text, source)),
+                source,
+                False,
+                time.perf_counter() - started,
+            )
+        model.meta.update({"env": cfg.name, "source": source, **options})
+        cache.save(model, key)
     return BuiltModel(cfg, model, source, False, time.perf_counter() - started)
 
 
