@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from ..config import AgentConfig
 from ..timers import Timers
 from .networks import build_network, network_spec, soft_update
+from .optim import adam_step, zero_grad
 from .targets import BonusFn, CacheStats
 
 
@@ -49,6 +50,9 @@ class Agent:
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=cfg.lr, foreach=True
         )  # one kernel per group: faster for tiny nets
+        # Cached: ``Module.parameters()`` walks the module tree on every call.
+        self._online_params = list(self.online.parameters())
+        self._target_params = list(self.target.parameters())
         self.buffer = self.make_buffer()
 
     # -- to be provided by the agents ---------------------------------------------------
@@ -79,11 +83,11 @@ class Agent:
         with self.timers.section("learning_step"):
             loss = self.loss()
             with self.timers.section("backprop"):
-                self.optimizer.zero_grad(set_to_none=True)
+                zero_grad(self._online_params)
                 loss.backward()
-                self.optimizer.step()
+                adam_step(self.optimizer)  # = self.optimizer.step(), bit for bit
             with self.timers.section("soft_update"):
-                soft_update(self.target, self.online, self.cfg.tau)
+                soft_update(self._target_params, self._online_params, self.cfg.tau)
 
     def observe(self, states: np.ndarray) -> torch.Tensor:
         """Network input of a batch of states (a row lookup on compiled models)."""

@@ -48,12 +48,17 @@ def build_network(spec: dict[str, Any]) -> nn.Module:
 
 
 @torch.no_grad()
-def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+def soft_update(
+    target: nn.Module | list[torch.Tensor], online: nn.Module | list[torch.Tensor], tau: float
+) -> None:
     """θ' ← τ·θ + (1 − τ)·θ' (spec §3 **fix**: the thesis's Alg. 1 line 20 is reversed).
 
-    ``lerp_(θ, τ)`` computes θ' + τ·(θ − θ') in one fused kernel per tensor group.
+    ``lerp_(θ, τ)`` computes θ' + τ·(θ − θ') in one fused kernel per tensor group. Pass
+    parameter lists (cached by the caller) to skip walking the modules on every call.
     """
-    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+    targets = target if isinstance(target, list) else list(target.parameters())
+    onlines = online if isinstance(online, list) else list(online.parameters())
+    torch._foreach_lerp_(targets, onlines, tau)
 
 
 def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:

@@ -30,6 +30,7 @@ class Exploration:
     ) -> None:
         self.cfg, self.model, self.rng = cfg, model, rng
         self.timers = timers or Timers()
+        self._available: dict[int, np.ndarray] = {}  # state → its available actions
 
     @property
     def epsilon(self) -> float:
@@ -55,8 +56,11 @@ class Exploration:
         pass
 
     def random_action(self, state: int) -> int:
-        """A uniformly random available action."""
-        available = np.flatnonzero(self.model.masks(np.asarray([state]))[0])
+        """A uniformly random available action (the same draw as indexing
+        ``flatnonzero(mask)``; the list is computed once per state, on the hot path)."""
+        available = self._available.get(state)
+        if available is None:
+            available = self._available[state] = np.flatnonzero(self.model.masks(np.asarray([state]))[0])
         return int(available[self.rng.integers(available.size)])
 
     def state_dict(self) -> dict[str, Any]:
