@@ -14,7 +14,8 @@ $(BIN)/python:
 install: $(BIN)/python
 	# The CPU build of PyTorch first: a bare `torch` requirement can pull a CUDA build of GBs.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test]'
+	# The cluster launchers' extras too, so that CI tests submitit and Ray (tests/test_launchers.py).
+	$(BIN)/pip install --quiet -e '.[test,slurm,ray]'
 	# Benchmark models: downloaded where the network allows (found on DBQL_MODEL_PATH otherwise).
 	-$(BIN)/dbql models fetch || echo "dbql: could not download every benchmark model; using DBQL_MODEL_PATH=$(DBQL_MODEL_PATH)"
 

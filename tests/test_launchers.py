@@ -1,0 +1,82 @@
+"""Multiruns through Hydra's launchers: joblib (the local default), submitit (Slurm's
+launcher, tested through ``submitit_local``) and Ray (a local instance). Each must give
+the same run directories as joblib, file for file, and the same returns.
+
+The cluster launchers are optional installs (``pip install -e '.[slurm]'`` / ``'.[ray]'``;
+``make install`` installs both, so CI runs these tests).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SWEEP = [
+    "env=cdrive2", "agent=dbql", "seed=1,2", "train.episodes=20", "train.checkpoint_every_episodes=10",
+    "train.progress=none",
+]  # fmt: skip
+
+
+def _multirun(root: Path, name: str, *launcher: str) -> Path:
+    sweep = root / name
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run(
+        [sys.executable, "-m", "dbql_cli.cli", "run", "-m", *SWEEP, f"hydra.sweep.dir={sweep}", *launcher],
+        cwd=root, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    return sweep
+
+
+def _layout(sweep: Path) -> dict[str, set[str]]:
+    """Each job directory's files (the resume snapshot's internals aside), by job."""
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
+    return {
+        job.name: {
+            str(p.relative_to(job))
+            for p in job.rglob("*")
+            if p.is_file() and "resume" not in p.relative_to(job).parts
+        }
+        | ({"resume/state.pt"} if (job / "resume" / "state.pt").is_file() else set())
+        for job in jobs
+    }
+
+
+def _returns(sweep: Path) -> dict[str, list[float]]:
+    return {job: pd.read_csv(sweep / job / "episodes.csv")["return"].tolist() for job in _layout(sweep)}
+
+
+@pytest.fixture(scope="module")
+def joblib_sweep(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("launchers")
+    sweep = _multirun(root, "joblib", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    layout = _layout(sweep)
+    assert sorted(layout) == ["0", "1"] and (sweep / "multirun.yaml").is_file()
+    assert {"config.yaml", "episodes.csv", "summary.json", "checkpoints/ckpt_0000020.pt"} <= layout["0"]
+    return sweep
+
+
+def test_submitit_local_gives_joblibs_run_directories(joblib_sweep):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    sweep = _multirun(joblib_sweep.parent, "submitit", "hydra/launcher=submitit_local")
+    assert _layout(sweep) == _layout(joblib_sweep)
+    assert (sweep / "multirun.yaml").is_file()
+    assert _returns(sweep) == _returns(joblib_sweep)
+
+
+def test_ray_local_instance_gives_joblibs_run_directories(joblib_sweep):
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher")
+    # A local instance on loopback only: two CPUs, no dashboard.
+    sweep = _multirun(
+        joblib_sweep.parent, "ray", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
+        "+hydra.launcher.ray.init.include_dashboard=false",
+    )  # fmt: skip
+    assert _layout(sweep) == _layout(joblib_sweep)
+    assert (sweep / "multirun.yaml").is_file()
+    assert _returns(sweep) == _returns(joblib_sweep)
