@@ -31,7 +31,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 PROJECT_ROOT = BENCH_DIR.parent
 DEFAULT_OUTPUT = PROJECT_ROOT / "docs" / "benchmarks.md"
 # Sections appear in this order; modules not listed follow alphabetically.
-ORDER = ("envs", "train", "dsmc", "report")
+ORDER = ("envs", "train", "grid", "dsmc", "report")
 
 _SECTION = re.compile(r"<!-- bench:([\w-]+) -->\n(.*?)\n?<!-- /bench:\1 -->", re.DOTALL)
 
