@@ -31,9 +31,10 @@ class ValueAgent(Agent):
         super().__init__(*args, **kwargs)
         self.v_acting = numpy_value_function(self.online, self.model)  # V_θ, one state at a time
         self.v_target = value_function(self.target, self.model)  # V_θ', batched
+        self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
 
     def greedy_action(self, state: int) -> int:
-        return greedy_action(state, self.v_acting, self.model, self.gamma)
+        return greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
 
     def predict(self, states: np.ndarray) -> torch.Tensor:
         return self.online(self.observe(states)).squeeze(-1)

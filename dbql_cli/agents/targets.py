@@ -120,20 +120,45 @@ def greedy_actions(states: np.ndarray, value_fn: ValueFn, model, gamma: float) -
     return np.where(best >= 0, succ.pair_action[np.maximum(best, 0)], -1)
 
 
-def greedy_action(state: int, value_fn: ValueFn, model, gamma: float) -> int:
-    """:func:`greedy_actions` of one state; on a compiled model straight from its CSR
-    arrays (a state's outcomes are one contiguous slice), for the per-step acting path."""
-    if not isinstance(model, CompiledModel):
-        return int(greedy_actions(np.asarray([state]), value_fn, model, gamma)[0])
+#: States whose CSR slices :func:`greedy_action` keeps per cache (a few hundred bytes each).
+ACTING_CACHE_STATES = 200_000
+
+
+def _acting_slices(state: int, model: CompiledModel) -> tuple | None:
+    """(successors, terminal mask, probabilities, rewards, pair offsets, actions) of a state."""
     p0, p1 = model.state_ptr[state], model.state_ptr[state + 1]
     if p0 == p1:
-        return -1
+        return None
     o0, o1 = model.pair_ptr[p0], model.pair_ptr[p1]
     nxt = model.out_next[o0:o1]
-    cont = np.where(model.terminal[nxt], 0.0, value_fn(nxt))
-    per_outcome = model.out_prob[o0:o1] * (model.out_reward[o0:o1] + gamma * cont)
-    q = np.add.reduceat(per_outcome, model.pair_ptr[p0:p1] - o0)
-    return int(model.pair_action[p0 + int(np.argmax(q))])
+    return (
+        nxt,
+        model.terminal[nxt],
+        model.out_prob[o0:o1],
+        model.out_reward[o0:o1],
+        model.pair_ptr[p0:p1] - o0,
+        model.pair_action[p0:p1],
+    )
+
+
+def greedy_action(state: int, value_fn: ValueFn, model, gamma: float, cache: dict | None = None) -> int:
+    """:func:`greedy_actions` of one state; on a compiled model straight from its CSR
+    arrays (a state's outcomes are one contiguous slice), for the per-step acting path.
+    ``cache`` (a dict owned by the caller) keeps each state's slices for the next visit."""
+    if not isinstance(model, CompiledModel):
+        return int(greedy_actions(np.asarray([state]), value_fn, model, gamma)[0])
+    if cache is not None and state in cache:
+        slices = cache[state]
+    else:
+        slices = _acting_slices(state, model)
+        if cache is not None and len(cache) < ACTING_CACHE_STATES:
+            cache[state] = slices
+    if slices is None:
+        return -1
+    nxt, terminal, prob, reward, offsets, actions = slices
+    cont = np.where(terminal, 0.0, value_fn(nxt))
+    q = np.add.reduceat(prob * (reward + gamma * cont), offsets)
+    return int(actions[int(np.argmax(q))])
 
 
 # -- targets -----------------------------------------------------------------------------
