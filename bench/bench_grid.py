@@ -331,7 +331,9 @@ def run(quick: bool = False) -> str:
         totals["thesis_tuning"] = (tune_wall, tune_cpu, jobs, 0)
         tuning_note = (
             f"{plan['trials']} trials × {plan['seeds']} seeds × {plan['steps']:,} steps of {tune_cell.label} "
-            f"at {s.ms_per_step:.3f} ms/step wall, {s.cpu_ms_per_step:.3f} CPU ({plan_source})"
+            f"at {s.ms_per_step:.3f} ms/step wall, {s.cpu_ms_per_step:.3f} CPU ({plan_source}), measured at the "
+            "agent's default hyperparameters: sampled trials that learn more often (e.g. `agent.learn_every=1`) "
+            "or on larger batches cost more per step"
         )
 
     grand_wall = sum(t[0] for t in totals.values()) / PARALLEL_JOBS
