@@ -289,6 +289,8 @@ def register() -> None:
     presets' ``scaled`` resolver into OmegaConf."""
     if not OmegaConf.has_resolver("scaled"):
         OmegaConf.register_new_resolver("scaled", scaled)
+    if not OmegaConf.has_resolver("offset"):  # job numbers of a resumed Optuna study (tuning.py)
+        OmegaConf.register_new_resolver("offset", lambda num, offset: int(num) + int(offset))
     cs = ConfigStore.instance()
     cs.store(name="dbql_schema", node=Config)
     for name, node in AGENTS.items():

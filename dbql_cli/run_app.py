@@ -163,20 +163,21 @@ def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
 
 
 def agent_file_overrides(args: list[str]) -> list[str]:
-    """``agent=PATH.yaml`` (e.g. the tuned preset that ``thesis_tuning`` writes) → that
-    file's directory on Hydra's search path and ``agent=<its name>``. The file must lie in
-    a directory called ``agent/`` (a config group)."""
+    """``agent=PATH.yaml`` (e.g. the tuned preset that ``thesis_tuning`` writes; also
+    ``exploration=``) → that file's directory on Hydra's search path and ``agent=<its
+    name>``. The file must lie in a directory named after its group (``agent/``)."""
     out, searchpath = [], []
     for a in args:
         key, _, value = a.partition("=")
-        if key == "agent" and value.endswith((".yaml", ".yml")):
+        if key in ("agent", "exploration") and value.endswith((".yaml", ".yml")):
             path = Path(value).expanduser().resolve()
             if not path.is_file():
-                raise DbqlError(f"agent={value}: no such file")
-            if path.parent.name != "agent":
-                raise DbqlError(f"agent={value}: an agent preset file must lie in a directory named agent/")
-            searchpath.append(f"file://{path.parent.parent}")
-            a = f"agent={path.stem}"
+                raise DbqlError(f"{key}={value}: no such file")
+            if path.parent.name != key:
+                raise DbqlError(f"{key}={value}: a {key} preset file must lie in a directory named {key}/")
+            if f"file://{path.parent.parent}" not in searchpath:
+                searchpath.append(f"file://{path.parent.parent}")
+            a = f"{key}={path.stem}"
         out.append(a)
     if searchpath:
         if any(a.startswith("hydra.searchpath=") for a in out):

@@ -49,7 +49,8 @@ class Plan:
     multirun: bool
     sweeper: str  # the sweeper's _target_
     sweep_dir: str
-    jobs: list[Job]  # basic sweeper: every job; other sweepers (optuna): the base config
+    job_overrides: list[list[str]]  # each job's full task overrides, in launch order
+    jobs: list[Job]  # composed (basic sweeper: every job; other sweepers: the base config)
 
     @property
     def is_grid(self) -> bool:
@@ -85,7 +86,7 @@ def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], pa
         key = override.key_or_group
         plain = (
             not (override.is_add() or override.is_delete() or override.is_force_add())
-            and key.split(".")[0] not in groups
+            and key.split(".")[0] not in (*groups, "hydra")
             and override.package is None
         )
         (values if plain and "/" not in key else structure).append(override)
@@ -102,11 +103,13 @@ def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], pa
 
 
 def _is_hydra_key(key: str) -> bool:
-    return key == "hydra" or key.startswith(("hydra.", "hydra/"))
+    """Hydra's own settings, except the one that changes what a job composes."""
+    return (key == "hydra" or key.startswith(("hydra.", "hydra/"))) and key != "hydra.searchpath"
 
 
-def plan(overrides: list[str], multirun: bool = False) -> Plan:
-    """The jobs of ``dbql run [-m] <overrides>``, each composed and validated.
+def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> Plan:
+    """The jobs of ``dbql run [-m] <overrides>``, each composed and validated (with
+    ``compose=False`` only their overrides).
 
     Raises :class:`DbqlError` (one line, naming the job) for the first job whose config
     does not compose, e.g. ``agent=dbql_m`` before that agent exists.
@@ -148,7 +151,9 @@ def plan(overrides: list[str], multirun: bool = False) -> Plan:
         o.get_key_element() for o in parser.parse_overrides(list(overrides)) if o.is_sweep_override()
     }
     sweep_keys |= {str(k) for k in (hcfg.hydra.sweeper.get("params") or {})}
-    jobs = []
+    jobs: list[Job] = []
+    if not compose:
+        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs)
     composed: dict[tuple[str, ...], DictConfig] = {}
     for num, job in enumerate(job_lists):
         distinct = [o for o in job if o.split("=", 1)[0] in sweep_keys]
@@ -157,7 +162,7 @@ def plan(overrides: list[str], multirun: bool = False) -> Plan:
         except DbqlError as exc:
             where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
             raise DbqlError(f"{label}{exc}{where}") from None
-    return Plan(multirun, sweeper, sweep_dir, jobs)
+    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs)
 
 
 def describe(p: Plan) -> str:
@@ -202,11 +207,15 @@ def resume_overrides(sweep_dir: Path, extra: list[str]) -> list[str]:
         task = [str(o) for o in saved.hydra.overrides.task]
         hydra_overrides = [str(o) for o in saved.hydra.overrides.hydra]
     except Exception as exc:
-        raise DbqlError(f"cannot resume {sweep_dir}: unreadable {MULTIRUN_FILE} ({exc})") from None
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DbqlError(f"cannot resume {sweep_dir}: unreadable {MULTIRUN_FILE} ({first})") from None
+    if "optuna" in str(OmegaConf.select(saved, "hydra.sweeper._target_")).lower():
+        from . import tuning
+
+        return tuning.resume_overrides(sweep_dir, saved, extra)
     if str(OmegaConf.select(saved, "hydra.sweeper._target_")) != BASIC_SWEEPER:
         raise DbqlError(
-            f"cannot resume {sweep_dir}: only grid multiruns (Hydra's basic sweeper) can be resumed as a whole; "
-            "resume a single trial with dbql run --resume TRIAL_DIR"
+            f"cannot resume {sweep_dir}: only grid multiruns and Optuna studies can be resumed as a whole"
         )
     drop = ("hydra.sweep.dir=", "hydra.mode=", "train.resume=")
     task = [o for o in task if not o.startswith(drop)]
