@@ -43,10 +43,13 @@ hydra:
     template: |-
       dbql run: train an agent on a JANI model (thesis Alg. 1–3; see docs/run-directory.md)
 
-      Usage: dbql run [--resume RUN_DIR] [-m] [group=option ...] [key=value ...]
+      Usage: dbql run [--resume RUN_DIR|MULTIRUN_DIR] [--dry-run] [-m] [group=option ...] [key=value ...]
         e.g.  dbql run agent=dbql_dp n=3 env=racetrack seed=1
               dbql run -m env=cdrive,racetrack agent=dbql,dbql_dp seed=1,2,3 hydra/launcher=joblib
               dbql run --resume outputs/runs/racetrack/dbql_dp-egreedy-n3/seed1/<timestamp> train.episodes=20000
+              dbql run +experiment=thesis_nstep_episodes experiment.scale=0.05   (presets: docs/reproduce.md)
+              dbql run --dry-run +experiment=thesis_exploration                  (list the jobs, run nothing)
+              dbql run --resume outputs/multirun/thesis_exploration/<timestamp>  (continue a killed multirun)
 
       == Config groups (schema/* hold the structured-config schemas, not choices) ==
       $APP_CONFIG_GROUPS
