@@ -339,21 +339,31 @@ def run(quick: bool = False) -> str:
     grand_wall = sum(t[0] for t in totals.values()) / PARALLEL_JOBS
     grand_cpu = sum(t[1] for t in totals.values()) / PARALLEL_JOBS
     missing_jobs = sum(t[3] for t in totals.values())
-    verdict = "met" if grand_cpu / 3600 < TARGET_HOURS and not missing_jobs else "MISSED"
-    if missing_jobs and grand_cpu / 3600 < TARGET_HOURS:
-        verdict = "not decidable yet (unmeasured cells)"
+
+    def extrapolated(t: tuple[float, float, int, int]) -> float:
+        """CPU seconds of all the preset's jobs, the unmeasured ones at the measured mean."""
+        return t[1] * (t[2] + t[3]) / t[2] if t[2] else float("nan")
+
+    grand_extra = sum(extrapolated(t) for t in totals.values()) / PARALLEL_JOBS
+    verdict = "met" if grand_extra / 3600 < TARGET_HOURS else "MISSED"
+    if missing_jobs:
+        verdict += " (extrapolated over the unmeasured cells)"
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
     summary_rows = [
-        "| preset | jobs measured | jobs not measured | projected (wall, this run) | projected (CPU, idle machine) |",
-        "|---|--:|--:|--:|--:|",
+        "| preset | jobs measured | jobs not measured | measured jobs (wall, this run) "
+        "| measured jobs (CPU, idle machine) | all jobs, unmeasured at the measured mean (CPU) |",
+        "|---|--:|--:|--:|--:|--:|",
     ]
-    for preset, (w, c, measured, missing) in totals.items():
+    for preset, t in totals.items():
+        w, c, measured, missing = t
         summary_rows.append(
-            f"| {preset} | {measured} | {missing} | {_hours(w / PARALLEL_JOBS)} | {_hours(c / PARALLEL_JOBS)} |"
+            f"| {preset} | {measured} | {missing} | {_hours(w / PARALLEL_JOBS)} | {_hours(c / PARALLEL_JOBS)} "
+            f"| {_hours(extrapolated(t) / PARALLEL_JOBS)} |"
         )
     summary_rows.append(
-        f"| **all four** | | {missing_jobs} | **{_hours(grand_wall)}** | **{_hours(grand_cpu)}** |"
+        f"| **all four** | | {missing_jobs} | **{_hours(grand_wall)}** | **{_hours(grand_cpu)}** "
+        f"| **{_hours(grand_extra)}** |"
     )
     assumptions = [
         f"Projected, not measured at full scale: per cell one {sample_episodes:,}-episode sample run (seed {SEED}) "
@@ -375,8 +385,10 @@ def run(quick: bool = False) -> str:
         "## Full-scale projection of the thesis grid (Fig. 6.4, issue 10)",
         "",
         f"Target: all four presets at full scale under {TARGET_HOURS:g} h on this 2-core machine "
-        f"({PARALLEL_JOBS} jobs in parallel). **Projection: {_hours(grand_cpu)} (CPU-based; {_hours(grand_wall)} "
-        f"from this run's wall times) — {verdict}.** Whole benchmark: {time.perf_counter() - started:.0f} s.",
+        f"({PARALLEL_JOBS} jobs in parallel). **Projection: {_hours(grand_extra)} (CPU-based, with the "
+        f"{missing_jobs} unmeasured jobs at their preset's measured mean — a lower bound if they are the "
+        f"costlier techniques; measured jobs alone: {_hours(grand_cpu)} CPU, {_hours(grand_wall)} from this "
+        f"run's wall times) — {verdict}.** Whole benchmark: {time.perf_counter() - started:.0f} s.",
         "",
         *summary_rows,
         "",
