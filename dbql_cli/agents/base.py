@@ -13,8 +13,8 @@ import torch.nn.functional as F
 
 from ..config import AgentConfig
 from ..timers import Timers
-from .networks import build_network, network_spec, soft_update
-from .optim import adam_step, zero_grad
+from .networks import build_network, network_spec, soft_update, soft_update_flat
+from .optim import FlatParameters, flat_adam_step, zero_grad
 from .targets import BonusFn, CacheStats
 
 
@@ -45,8 +45,10 @@ class Agent:
         out = 1 if self.kind == "value" else model.num_actions
         self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy)
         self.online = build_network(self.spec)
+        self._online_flat = FlatParameters(self.online)  # before anything references the weights
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
+        self._target_flat = FlatParameters(self.target)
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=cfg.lr, foreach=True
         )  # one kernel per group: faster for tiny nets
@@ -85,9 +87,12 @@ class Agent:
             with self.timers.section("backprop"):
                 zero_grad(self._online_params)
                 loss.backward()
-                adam_step(self.optimizer)  # = self.optimizer.step(), bit for bit
+                flat_adam_step(self.optimizer, self._online_flat)  # = self.optimizer.step(), bit for bit
             with self.timers.section("soft_update"):
-                soft_update(self._target_params, self._online_params, self.cfg.tau)
+                if self._online_flat.intact() and self._target_flat.intact():
+                    soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
+                else:
+                    soft_update(self._target_params, self._online_params, self.cfg.tau)
 
     def observe(self, states: np.ndarray) -> torch.Tensor:
         """Network input of a batch of states (a row lookup on compiled models)."""

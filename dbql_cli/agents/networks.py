@@ -61,6 +61,13 @@ def soft_update(
     torch._foreach_lerp_(targets, onlines, tau)
 
 
+@torch.no_grad()
+def soft_update_flat(target: torch.Tensor, online: torch.Tensor, tau: float) -> None:
+    """:func:`soft_update` of flat parameter tensors (``optim.FlatParameters``): one kernel,
+    element for element the same ``lerp`` as the per-tensor one."""
+    target.lerp_(online, tau)
+
+
 def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
     """The same MLP as a NumPy function on float32 inputs, for acting on one state at a
     time: torch's per-call overhead (~60 µs for 3 layers) dominates at ~10 input rows.

@@ -70,6 +70,95 @@ def adam_step(optimizer: torch.optim.Adam) -> None:
         torch._foreach_addcdiv_(params, exp_avgs, exp_avg_sq_sqrt, step_size)
 
 
+class FlatParameters:
+    """A module's parameters made views into one flat tensor (values unchanged), so that
+    elementwise updates (Adam, the soft update) take one kernel per operation instead of
+    one per tensor. Create it before anything keeps references to the parameters' old
+    storage (NumPy views for acting, optimizers, deep copies)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        self.params = list(module.parameters())
+        with torch.no_grad():
+            self.flat = torch.cat([p.detach().reshape(-1) for p in self.params])
+            offset = 0
+            for p in self.params:
+                p.data = self.flat[offset : offset + p.numel()].view_as(p)
+                offset += p.numel()
+        self._pointers = [p.data_ptr() for p in self.params]
+
+    def intact(self) -> bool:
+        """Still views of :attr:`flat` (``module.double()`` or a ``.data`` swap breaks it)?"""
+        return all(p.data_ptr() == ptr for p, ptr in zip(self.params, self._pointers, strict=True))
+
+
+class _FlatState:
+    """Adam's moments of flat parameters as flat tensors, with the per-parameter views
+    that ``optimizer.state`` holds (so that ``state_dict`` keeps torch's format)."""
+
+    def __init__(self, params: list[torch.Tensor], states: list[dict]) -> None:
+        self.exp_avg, self.avg_views = self._flatten(params, [s["exp_avg"] for s in states])
+        self.exp_avg_sq, self.sq_views = self._flatten(params, [s["exp_avg_sq"] for s in states])
+        for s, avg, sq in zip(states, self.avg_views, self.sq_views, strict=True):
+            s["exp_avg"], s["exp_avg_sq"] = avg, sq
+
+    @staticmethod
+    def _flatten(params: list[torch.Tensor], tensors: list[torch.Tensor]) -> tuple[torch.Tensor, list]:
+        flat = torch.cat([t.reshape(-1) for t in tensors])
+        views, offset = [], 0
+        for p in params:
+            views.append(flat[offset : offset + p.numel()].view_as(p))
+            offset += p.numel()
+        return flat, views
+
+    def current(self, states: list[dict]) -> bool:
+        """Still the tensors of ``optimizer.state`` (not replaced by ``load_state_dict``)?"""
+        return all(
+            s["exp_avg"] is a and s["exp_avg_sq"] is q
+            for s, a, q in zip(states, self.avg_views, self.sq_views, strict=True)
+        )
+
+
+@torch.no_grad()
+def flat_adam_step(optimizer: torch.optim.Adam, flat: FlatParameters) -> None:
+    """:func:`adam_step` for parameters made flat by :class:`FlatParameters`: the same
+    arithmetic, element by element, on one tensor per quantity (bit-identical to
+    ``optimizer.step()``: CPU elementwise kernels give each element the same result
+    wherever it sits in a tensor; tests/test_agents_optim.py checks it)."""
+    params = optimizer.param_groups[0]["params"] if len(optimizer.param_groups) == 1 else []
+    same = len(params) == len(flat.params) and all(a is b for a, b in zip(params, flat.params))
+    if not same or flat.flat.dtype != torch.float32 or not flat.intact():
+        adam_step(optimizer)
+        return
+    group = optimizer.param_groups[0]
+    states = [optimizer.state.get(p) for p in params]
+    if (
+        not _plain(group)
+        or any(p.grad is None for p in params)
+        or any(not s or "exp_avg" not in s for s in states)
+    ):
+        optimizer.step()  # the general case, and the first step (state initialization)
+        return
+    moments = optimizer.__dict__.get("_dbql_flat")
+    if moments is None or not moments.current(states):
+        moments = optimizer.__dict__["_dbql_flat"] = _FlatState(params, states)
+    grads = torch.cat([p.grad.reshape(-1) for p in params])
+    lr, eps = group["lr"], group["eps"]
+    beta1, beta2 = group["betas"]
+    steps = [s["step"] for s in states]
+    torch._foreach_add_(steps, _ONE, alpha=1.0)
+    moments.exp_avg.lerp_(grads, 1 - beta1)
+    moments.exp_avg_sq.mul_(beta2)
+    moments.exp_avg_sq.addcmul_(grads, grads, value=1 - beta2)
+    step = steps[0].item()  # all parameters share the count
+    bias_correction1 = 1 - beta1**step
+    bias_correction2 = 1 - beta2**step
+    step_size = (lr / bias_correction1) * -1
+    denom = moments.exp_avg_sq.sqrt()
+    denom.div_(bias_correction2**0.5)
+    denom.add_(eps)
+    flat.flat.addcdiv_(moments.exp_avg, denom, value=step_size)
+
+
 def zero_grad(params: list[torch.Tensor]) -> None:
     """``optimizer.zero_grad(set_to_none=True)`` without its profiler hook."""
     for p in params:
