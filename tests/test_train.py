@@ -213,7 +213,7 @@ def test_budgets_and_time_based_checkpoints(tmp_path):
 
     run(*FAST, "train.episodes=null", "train.seconds=0.3", "hydra.run.dir=seconds")
     df = episodes(tmp_path / "seconds")
-    assert df["wall_time"].iloc[-1] >= 0.3 > df["wall_time"].iloc[-2]
+    assert df["wall_time"].iloc[-1] >= 0.3 >= df["wall_time"].iloc[-2]  # (the CSV rounds to ms)
 
     run(
         *FAST,
