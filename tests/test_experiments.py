@@ -296,7 +296,7 @@ TUNING = [
 ]  # fmt: skip
 
 
-def test_tuning_objective_is_the_seed_mean_and_the_best_config_is_a_preset(tmp_path):
+def test_tuning_objective_is_the_seed_mean_and_the_best_config_is_a_preset(tmp_path, capsys):
     sweep = tmp_path / "tuning"
     assert main(["run", *TUNING, "hydra.sweeper.n_trials=2", f"hydra.sweep.dir={sweep}"]) == 0
     results = yaml.safe_load((sweep / "optimization_results.yaml").read_text())
@@ -313,6 +313,13 @@ def test_tuning_objective_is_the_seed_mean_and_the_best_config_is_a_preset(tmp_p
     assert {k: tuned[k.split(".")[1]] for k in results["best_params"] if k.startswith("agent.")} == {
         k: v for k, v in results["best_params"].items() if k.startswith("agent.")
     }
+    # dsmc and report find the runs inside the trials (seed<k>/).
+    assert (
+        main(["dsmc", str(sweep), "--method", "exact", "--horizon", "inf", "--no-progress", "-j", "1"]) == 0
+    )
+    capsys.readouterr()
+    assert main(["report", str(sweep), "-q", "--figures", "none"]) == 0
+    assert "4 runs, 0 skipped" in capsys.readouterr().out
     # The preset is ready to use.
     assert main(["run", f"agent={preset}", "env=cdrive2", "train.episodes=3", "hydra.run.dir=tuned"]) == 0
     used = yaml.safe_load((tmp_path / "tuned" / "config.yaml").read_text())["agent"]

@@ -155,7 +155,9 @@ def discover(paths: Sequence[Path]) -> tuple[list[Path], list[Skipped]]:
                 runs.append(here)
                 dirnames[:] = []  # runs do not nest
                 continue
-            hydra_job = (here / ".hydra").is_dir() and "multirun.yaml" not in names
+            # A job with train.seeds (tuning) holds its runs in seed<k>/ beside objective.json.
+            seeds_job = "objective.json" in names
+            hydra_job = (here / ".hydra").is_dir() and "multirun.yaml" not in names and not seeds_job
             if "config.yaml" in names or "summary.json" in names or hydra_job:
                 missing = [f for f in ("config.yaml", "episodes.csv") if f not in names]
                 skipped.append(Skipped(str(here), f"no {' or '.join(missing)}"))
