@@ -5,7 +5,7 @@ Per model (cdrive, racetrack_mogym) and n, both sides train from scratch with th
 hyperparameters (thesis §9.1) and seed for the same number of episodes:
 
 - *dbql*: our runner (:func:`dbql_cli.run_app.train_in_process`: the training loop with
-  its file writes, batched DP targets on the compiled model), best of ``REPEATS``;
+  its ``wall_time``, which excludes file writes, batched DP targets on the compiled model), best of ``REPEATS``;
 - *reference*: recursive DP per sampled state with dict memo, one forward pass per leaf,
   on MoGym (``momba.gym``) with a dict cache of T(s) keyed by the state vector, starting
   cold as a fresh thesis run would (momba's own exploration cache off: it is faster
@@ -129,7 +129,7 @@ def section(rows: list[Row], errors: list[str], quick: bool, seconds: float) -> 
         "",
         f"Both sides train from scratch (seed {SEED}, thesis hyperparameters: batch 25, learn every 20 steps, "
         f"ε 1.0 → ×0.999 per episode) for the same {E} episodes. *dbql*: our runner, in process, wall time of "
-        f"the training loop including its file writes (best of {REPEATS[quick]}). *Reference*: "
+        f"the training loop (its `wall_time`: checkpoint and log writes are off the clock) (best of {REPEATS[quick]}). *Reference*: "
         "`bench/reference_dbql.py`, recursive DP per sampled state (dict memo per learning step, one "
         "forward pass per leaf) on MoGym with a dict cache of T(s), cold at the start as in a fresh run "
         "(momba's exploration cache off). *Recursive on compiled*: the same reference loop with T(s) from "
