@@ -80,3 +80,38 @@ def test_ray_local_instance_gives_joblibs_run_directories(joblib_sweep):
     assert _layout(sweep) == _layout(joblib_sweep)
     assert (sweep / "multirun.yaml").is_file()
     assert _returns(sweep) == _returns(joblib_sweep)
+
+
+RAY_HEAD = """
+import sys, ray
+ctx = ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1")
+print(ctx.address_info["gcs_address"], flush=True)
+try:
+    sys.stdin.read()  # until the test closes our stdin
+finally:
+    ray.shutdown()
+"""
+
+
+def test_ray_attaches_to_a_running_cluster(joblib_sweep):
+    """hydra/launcher=ray_attach hydra.launcher.ray.init.address=…: the jobs run on a Ray
+    instance started by another process (here a local one, standing in for a cluster)."""
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher")
+    head = subprocess.Popen(
+        [sys.executable, "-c", RAY_HEAD], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        address = head.stdout.readline().strip()
+        assert address, "the Ray head did not start"
+        sweep = _multirun(
+            joblib_sweep.parent,
+            "ray_attach",
+            "hydra/launcher=ray_attach",
+            f"hydra.launcher.ray.init.address={address}",
+        )
+    finally:
+        head.stdin.close()  # the head shuts its instance down
+        head.wait(timeout=60)
+    assert _layout(sweep) == _layout(joblib_sweep)
+    assert _returns(sweep) == _returns(joblib_sweep)
