@@ -51,6 +51,7 @@ class Plan:
     sweep_dir: str
     job_overrides: list[list[str]]  # each job's full task overrides, in launch order
     jobs: list[Job]  # composed (basic sweeper: every job; other sweepers: the base config)
+    n_trials: int | None = None  # other sweepers (Optuna): how many trials they will run
 
     @property
     def is_grid(self) -> bool:
@@ -152,8 +153,9 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     }
     sweep_keys |= {str(k) for k in (hcfg.hydra.sweeper.get("params") or {})}
     jobs: list[Job] = []
+    n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)
     if not compose:
-        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs)
+        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials)
     composed: dict[tuple[str, ...], DictConfig] = {}
     for num, job in enumerate(job_lists):
         distinct = [o for o in job if o.split("=", 1)[0] in sweep_keys]
@@ -162,7 +164,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
         except DbqlError as exc:
             where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
             raise DbqlError(f"{label}{exc}{where}") from None
-    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs)
+    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials)
 
 
 def describe(p: Plan) -> str:
@@ -172,7 +174,9 @@ def describe(p: Plan) -> str:
     elif p.is_grid:
         head = f"{len(p.jobs)} job(s) in {p.sweep_dir}"
     else:
-        head = f"a {p.sweeper.rsplit('.', 1)[-1]} search in {p.sweep_dir}; its base config"
+        trials = f", {p.n_trials} trials" if p.n_trials else ""
+        kind = p.sweeper.rsplit(".", 1)[-1].removesuffix("Sweeper")
+        head = f"an {kind} search{trials} in {p.sweep_dir}; the config its trials vary"
     lines = [f"dbql run: {head}", "job  env  agent  exploration  n  seed  budget  overrides"]
     for job in p.jobs:
         t = job.config.train

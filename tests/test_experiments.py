@@ -167,6 +167,10 @@ def test_dry_run_lists_every_job(capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("dbql run: 18 job(s) in outputs/multirun/thesis_nstep_episodes/")
     assert out[2] == "0  cdrive  dbql_dp  egreedy  1  1  500 episodes  env=cdrive agent=dbql_dp n=1 seed=1"
+    assert main(["run", "--dry-run", "+experiment=thesis_tuning"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("dbql run: an Optuna search, 20 trials in outputs/multirun/thesis_tuning/")
+    assert out[2] == "0  racetrack  dqn  egreedy  1  1  100000 steps × seeds 1,2,3  "
     assert not Path("outputs").exists()
 
 
