@@ -13,7 +13,8 @@ import torch.nn.functional as F
 
 from ..config import AgentConfig
 from ..timers import Timers
-from .networks import NoiseSampler, build_network, network_spec, soft_update
+from .networks import NoiseSampler, build_network, network_spec, soft_update, soft_update_flat
+from .optim import FlatParameters, flat_adam_step, zero_grad
 from .targets import BonusFn, CacheStats
 
 
@@ -45,6 +46,7 @@ class Agent:
         out = 1 if self.kind == "value" else model.num_actions
         self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy, sigma0)
         self.online = build_network(self.spec)
+        self._online_flat = FlatParameters(self.online)  # before anything references the weights
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
         self.noisy = bool(noisy)
@@ -55,9 +57,13 @@ class Agent:
             self._target_noise = NoiseSampler(self.target, self.noise)
             self._online_noise()
             self._target_noise()
+        self._target_flat = FlatParameters(self.target)
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=cfg.lr, foreach=True
         )  # one kernel per group: faster for tiny nets
+        # Cached: ``Module.parameters()`` walks the module tree on every call.
+        self._online_params = list(self.online.parameters())
+        self._target_params = list(self.target.parameters())
         self.buffer = self.make_buffer()
 
     # -- to be provided by the agents ---------------------------------------------------
@@ -107,11 +113,14 @@ class Agent:
                 self._target_noise()
             loss = self.loss()
             with self.timers.section("backprop"):
-                self.optimizer.zero_grad(set_to_none=True)
+                zero_grad(self._online_params)
                 loss.backward()
-                self.optimizer.step()
+                flat_adam_step(self.optimizer, self._online_flat)  # = self.optimizer.step(), bit for bit
             with self.timers.section("soft_update"):
-                soft_update(self.target, self.online, self.cfg.tau)
+                if self._online_flat.intact() and self._target_flat.intact():
+                    soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
+                else:
+                    soft_update(self._target_params, self._online_params, self.cfg.tau)
 
     def observe(self, states: np.ndarray) -> torch.Tensor:
         """Network input of a batch of states (a row lookup on compiled models)."""

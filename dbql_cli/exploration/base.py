@@ -32,6 +32,7 @@ class Exploration:
     ) -> None:
         self.cfg, self.model, self.rng = cfg, model, rng
         self.timers = timers or Timers()
+        self._available: dict[int, np.ndarray] = {}  # state → its available actions
 
     @property
     def epsilon(self) -> float:
@@ -67,9 +68,13 @@ class Exploration:
 
     def random_action(self, state: int, agent: Any = None) -> int:
         """A uniformly random action among those ``agent`` chooses from
-        (``agent.action_mask``: the available ones, or all for dqn with mask=false)."""
-        mask = agent.action_mask(state) if agent is not None else self.model.masks(np.asarray([state]))[0]
-        choices = np.flatnonzero(mask)
+        (``agent.action_mask``: the available ones, or all for dqn with mask=false). The
+        list is computed once per state (hot path); the draw equals indexing
+        ``flatnonzero(mask)``."""
+        choices = self._available.get(state)
+        if choices is None:
+            mask = agent.action_mask(state) if agent is not None else self.model.masks(np.asarray([state]))[0]
+            choices = self._available[state] = np.flatnonzero(mask)
         return int(choices[self.rng.integers(choices.size)])
 
     def state_dict(self) -> dict[str, Any]:
