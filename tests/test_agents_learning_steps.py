@@ -141,7 +141,8 @@ def test_dbql_s_n_step_adds_the_nbuffer_term(model):
     loss = agent.loss().item()
     b1, bn = one[0], nstep[0]
     y1 = b1["reward"] + GAMMA * C * ~b1["done"]
-    yn = bn["ret"] + bn["discount"] * C  # discount = γ^k·(1 − terminated)
+    # R^n is summed from the window's raw steps at learning time (NStepBuffer.returns)
+    yn = agent.nbuffer.returns(bn) + bn["discount"] * C  # discount = γ^k·(1 − terminated)
     term1 = np.mean((online_values(agent, b1["state"])[:, 0] - y1) ** 2)
     termn = np.mean((online_values(agent, bn["state"])[:, 0] - yn) ** 2)
     assert termn > 1e-3  # without the NBuffer term the loss would be term1 alone

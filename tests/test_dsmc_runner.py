@@ -194,8 +194,8 @@ def test_defaults_come_from_each_runs_dsmc_section_and_flags_override_them(tmp_p
         dsmc={"method": "smc", "horizons": [9], "eps_grp": 0.1, "eps_return": None, "seed": 3},
     )  # fmt: skip
     assert main(["dsmc", str(tmp_path), "--no-progress", "-j", "1"]) == 0, capsys.readouterr().err
-    rows_a = [r for r in read_csv(a / "dsmc.csv") if r["method"] != "optimal"]
-    rows_b = [r for r in read_csv(b / "dsmc.csv") if r["method"] != "optimal"]
+    rows_a = [r for r in read_csv(a / "dsmc.csv") if r["method"] not in ("optimal", "random")]
+    rows_b = [r for r in read_csv(b / "dsmc.csv") if r["method"] not in ("optimal", "random")]
     assert [(r["method"], r["horizon"]) for r in rows_a] == [("exact", "7")]
     assert [(r["method"], r["horizon"], r["eps"], r["eps_return"]) for r in rows_b] == [
         ("smc", "9", "0.1", "")
@@ -204,7 +204,9 @@ def test_defaults_come_from_each_runs_dsmc_section_and_flags_override_them(tmp_p
     # A flag overrides the run's section (here: its horizons), the rest still comes from it.
     assert main(["dsmc", str(a), "--horizon", "5", "--no-progress", "-j", "1"]) == 0
     assert sorted(
-        (r["method"], r["horizon"]) for r in read_csv(a / "dsmc.csv") if r["method"] != "optimal"
+        (r["method"], r["horizon"])
+        for r in read_csv(a / "dsmc.csv")
+        if r["method"] not in ("optimal", "random")
     ) == [
         ("exact", "5"),
         ("exact", "7"),
@@ -212,7 +214,7 @@ def test_defaults_come_from_each_runs_dsmc_section_and_flags_override_them(tmp_p
     # A run without a dsmc section: the built-in defaults (both methods, T and inf).
     c = make_run(tmp_path / "c", "cdrive2", ckpt)
     assert main(["dsmc", str(c), *FAST, "--no-progress", "-j", "1"]) == 0
-    assert {r["method"] for r in read_csv(c / "dsmc.csv")} == {"exact", "smc", "optimal"}
+    assert {r["method"] for r in read_csv(c / "dsmc.csv")} == {"exact", "smc", "optimal", "random"}
 
 
 def test_an_invalid_dsmc_section_fails_that_run_only(tmp_path, capsys):

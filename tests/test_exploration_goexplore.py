@@ -167,8 +167,14 @@ def test_archive_memory_is_bounded_and_evicts_the_lowest_priority_leaf():
 class RandomAgent:
     """Stands in for an agent: ε = 1 makes every exploring decision random anyway."""
 
+    def __init__(self, model) -> None:
+        self.model = model
+
     def greedy_action(self, state: int) -> int:
         raise AssertionError("ε = 1: the greedy action is never asked for")
+
+    def action_mask(self, state: int) -> np.ndarray:
+        return self.model.masks(np.asarray([state]))[0]
 
 
 def _technique(model, **kw) -> GoExplore:
@@ -184,7 +190,7 @@ def _episode(ge: GoExplore, env: Stepper, start: int | None = None, steps: int =
     for _ in range(steps):
         if env.is_terminal(s):
             break
-        a = ge.select_action(RandomAgent(), s)
+        a = ge.select_action(RandomAgent(env.model), s)
         s2, r = env.step(s, a)
         ge.observe(s, a, r, s2, env.is_terminal(s2))
         path.append((s, a, s2))

@@ -8,3 +8,4 @@ automaton: agent
 actions: label
 bad_reward: 1.0   # a decoy: failing pays a little, so a greedy agent that has not seen the goal prefers it
 max_steps: 100
+gym_id: dbql/Chain-v0
