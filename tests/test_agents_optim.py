@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dbql_cli.agents.networks import mlp, soft_update, soft_update_flat
-from dbql_cli.agents.optim import FlatParameters, adam_step, flat_adam_step, zero_grad
+from dbql_cli.agents.optim import FlatParameters, adam_step, flat_adam_step, fused_adam_step, zero_grad
 
 
 def _train(
@@ -25,6 +25,8 @@ def _train(
             loss.backward()
             if isinstance(lean, FlatParameters):
                 flat_adam_step(optimizer, lean)
+            elif lean == "fused":
+                fused_adam_step(optimizer)
             else:
                 adam_step(optimizer)
         else:
@@ -58,6 +60,31 @@ def test_lean_adam_equals_torch_adam_bit_for_bit(shape, options, flat):
     opt_lean.load_state_dict(copy.deepcopy(opt_ref.state_dict()))  # (load shares tensors)
     _train(reference, opt_ref, lean=False, steps=20)
     _train(lean, opt_lean, lean=mode, steps=20)
+    assert all(torch.equal(a, b) for a, b in zip(reference.parameters(), lean.parameters(), strict=True))
+
+
+@pytest.mark.parametrize(
+    ("shape", "options"),
+    [((7, 1), {}), ((20, 9), {}), ((3, 1), {"betas": (0.8, 0.95), "eps": 1e-6}), ((5, 2), {"amsgrad": True})],
+)
+def test_fused_adam_step_equals_torch_fused_adam_bit_for_bit(shape, options):
+    """The curiosity modules' optimizer (fused=True): same parameters and state as step()."""
+    torch.manual_seed(0)
+    reference = mlp(*shape)
+    lean = copy.deepcopy(reference)
+    opt_ref = torch.optim.Adam(reference.parameters(), lr=0.005, fused=True, **options)
+    opt_lean = torch.optim.Adam(lean.parameters(), lr=0.005, fused=True, **options)
+    _train(reference, opt_ref, lean=False, steps=150)
+    _train(lean, opt_lean, lean="fused", steps=150)
+    for a, b in zip(reference.parameters(), lean.parameters(), strict=True):
+        assert torch.equal(a, b)
+    s_ref, s_lean = opt_ref.state_dict(), opt_lean.state_dict()
+    for i, state in s_ref["state"].items():
+        assert state.keys() == s_lean["state"][i].keys()
+        assert all(torch.equal(state[k], s_lean["state"][i][k]) for k in state)
+    opt_lean.load_state_dict(copy.deepcopy(opt_ref.state_dict()))  # a resumed run
+    _train(reference, opt_ref, lean=False, steps=20)
+    _train(lean, opt_lean, lean="fused", steps=20)
     assert all(torch.equal(a, b) for a, b in zip(reference.parameters(), lean.parameters(), strict=True))
 
 

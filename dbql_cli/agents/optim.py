@@ -163,3 +163,66 @@ def zero_grad(params: list[torch.Tensor]) -> None:
     """``optimizer.zero_grad(set_to_none=True)`` without its profiler hook."""
     for p in params:
         p.grad = None
+
+
+@torch.no_grad()
+def fused_adam_step(optimizer: torch.optim.Adam) -> None:
+    """``optimizer.step()`` of an Adam built with ``fused=True``, bit-identical: the two
+    calls of torch's ``_fused_adam`` (``torch._foreach_add_`` on the step counters, then
+    ``torch._fused_adam_``) on the same tensor lists with the same scalars (tested in
+    tests/test_agents_optim.py), without
+    ``Optimizer.step``'s ~0.15 ms of Python around a ~30 µs kernel (the curiosity
+    modules make one step per 20 environment steps). Anything outside the plain case
+    (amsgrad, weight decay, maximize, tensor lr or betas, grad scaling, missing grads, a
+    first step that initializes the state) goes through ``optimizer.step()`` itself."""
+    if (
+        getattr(optimizer, "grad_scale", None) is not None
+        or getattr(optimizer, "found_inf", None) is not None
+    ):
+        optimizer.step()
+        return
+    lists = []
+    for group in optimizer.param_groups:
+        params = group["params"]
+        states = [optimizer.state.get(p) for p in params]
+        plain = (
+            group.get("fused")
+            and not group["amsgrad"]
+            and group["weight_decay"] == 0
+            and not group["maximize"]
+            and not group["differentiable"]
+            and not group.get("decoupled_weight_decay", False)
+            and isinstance(group["lr"], float)
+            and all(isinstance(b, float) for b in group["betas"])
+        )
+        if (
+            not plain
+            or any(p.grad is None or not p.is_cpu or p.dtype != torch.float32 for p in params)
+            or any(not s or "exp_avg" not in s for s in states)
+        ):
+            optimizer.step()  # the general case, and the first step (state initialization)
+            return
+        lists.append((group, params, states))
+    for group, params, states in lists:
+        steps = [s["step"] for s in states]
+        beta1, beta2 = group["betas"]
+        # torch adds the Python int 1; the counters hold integers, so adding the tensor 1.0
+        # (torch's faster foreach overload, as in adam_step) gives the same values
+        torch._foreach_add_(steps, _ONE, alpha=1.0)
+        torch._fused_adam_(
+            params,
+            [p.grad for p in params],
+            [s["exp_avg"] for s in states],
+            [s["exp_avg_sq"] for s in states],
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=group["weight_decay"],
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )

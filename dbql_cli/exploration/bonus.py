@@ -41,6 +41,9 @@ class CuriosityBonus(EGreedy):
             "next_states": np.zeros(size, dtype=np.int64),
         }
         self._count = 0
+        # per-step hot path: the arrays and the module's reward function without lookups
+        self._columns = (self._pending["states"], self._pending["actions"], self._pending["next_states"])
+        self._intrinsic_one = self.module.intrinsic_one
 
     @property
     def bonus_fn(self):
@@ -49,15 +52,14 @@ class CuriosityBonus(EGreedy):
     def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
         """The step's intrinsic reward (before the module learns from it); every
         ``update_every`` steps one update on the steps since the last one."""
-        r_i = self.module.intrinsic_one(state, action, next_state)
+        r_i = self._intrinsic_one(state, action, next_state)
         i = self._count
-        self._pending["states"][i] = state
-        self._pending["actions"][i] = action
-        self._pending["next_states"][i] = next_state
-        self._count += 1
-        if self._count == self._pending["states"].size:
+        states, actions, next_states = self._columns
+        states[i], actions[i], next_states[i] = state, action, next_state
+        self._count = i + 1
+        if self._count == states.size:
             with self.timers.section("curiosity_update"):
-                self.module.update(**self._pending)
+                self.module.update(states, actions, next_states)
             self._count = 0
         return r_i
 

@@ -14,7 +14,11 @@ needs no warm-up and never changes the meaning of an earlier reward).
 
 Rewards are computed in NumPy on views of the torch parameters (like
 :func:`~dbql_cli.agents.networks.numpy_forward`): the training loop asks for one
-transition's reward per step, where torch's per-call overhead would dominate.
+transition's reward per step, where torch's per-call overhead would dominate. The
+update (one per 20 steps) calls the networks' torch functions directly and steps Adam
+with :func:`~dbql_cli.agents.optim.fused_adam_step`; hyperparameters are read from the
+config once (an OmegaConf attribute costs microseconds). Both keep every reward and
+weight bit-identical to the plain ``nn.Module``/``optimizer.step()`` code.
 
 * ICM (Pathak et al. 2017): encoder φ, inverse model (φ(s), φ(s')) → logits over |A|,
   forward model (φ(s), one-hot a) → φ̂(s'); r_i = η/2·‖φ̂(s') − φ(s')‖²;
@@ -41,6 +45,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..agents.optim import fused_adam_step, zero_grad
+
 CURIOSITY_KINDS = ("icm", "rnd")
 
 
@@ -63,13 +69,29 @@ def _mlp(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
 def _numpy_mlp(net: nn.Sequential):
     """The MLP as a NumPy function on views of its parameters (follows in-place updates)."""
     weights = [
-        (m.weight.detach().numpy(), m.bias.detach().numpy()) if isinstance(m, nn.Linear) else None
+        (m.weight.detach().numpy().T, m.bias.detach().numpy()) if isinstance(m, nn.Linear) else None
         for m in net
     ]
 
     def forward(x: np.ndarray) -> np.ndarray:
         for wb in weights:
-            x = np.maximum(x, 0.0) if wb is None else x @ wb[0].T + wb[1]
+            x = np.maximum(x, 0.0) if wb is None else x @ wb[0] + wb[1]
+        return x
+
+    return forward
+
+
+def _torch_mlp(net: nn.Sequential):
+    """``net``'s forward as the same torch calls (``F.linear``, ``torch.relu``) on its
+    parameters, without ``nn.Module.__call__``'s hooks machinery (same graph, same bits;
+    the update runs it twice per 20 environment steps)."""
+    layers = [(m.weight, m.bias) if isinstance(m, nn.Linear) else None for m in net]
+    for m in net:
+        assert isinstance(m, (nn.Linear, nn.ReLU)) and not getattr(m, "inplace", False), m
+
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        for wb in layers:
+            x = torch.relu(x) if wb is None else F.linear(x, wb[0], wb[1])
         return x
 
     return forward
@@ -133,6 +155,7 @@ class CuriosityModule:
         self.build(int(model.num_features), generator)
         # fused: one kernel for all tensors (the update is the module's main cost)
         self.optimizer = torch.optim.Adam(self.trained_parameters(), lr=float(cfg.lr), fused=True)
+        self._params = list(self.trained_parameters())
 
     # -- provided by ICM / RND -------------------------------------------------------------
 
@@ -195,9 +218,9 @@ class CuriosityModule:
         if self.normalize:
             self.reward_std.update(self.raw_intrinsic(states, actions, next_states))
         loss = self.loss(torch.from_numpy(x), torch.from_numpy(actions), torch.from_numpy(x_next))
-        self.optimizer.zero_grad(set_to_none=True)
+        zero_grad(self._params)  # = optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        self.optimizer.step()
+        fused_adam_step(self.optimizer)  # = self.optimizer.step(), bit for bit
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -224,12 +247,18 @@ class ICM(CuriosityModule):
         self.encoder = _mlp([in_features, h, k], generator)
         self.inverse = _mlp([2 * k, h, A], generator)
         self.forward_model = _mlp([k + A, h, k], generator)
+        self.eta, self.beta = float(self.cfg.eta), float(self.cfg.beta)
         self._encode = _numpy_mlp(self.encoder)
+        self._encoder_t = _torch_mlp(self.encoder)
+        self._inverse_t = _torch_mlp(self.inverse)
+        self._fw_rest_t = _torch_mlp(self.forward_model[1:])
         # Forward model's first layer split into its φ(s) and one-hot(a) columns: the
         # one-hot product is a column lookup.
         first = self.forward_model[0]
         self._fw_phi = first.weight.detach().numpy()[:, :k]
         self._fw_act = first.weight.detach().numpy()[:, k:]
+        self._fw_act_t = self._fw_act.T
+        self._fw_phi_t = self._fw_phi.T
         self._fw_b = first.bias.detach().numpy()
         self._fw_rest = _numpy_mlp(self.forward_model[1:])
 
@@ -245,29 +274,28 @@ class ICM(CuriosityModule):
         uniq, inv = _distinct(np.concatenate([states, next_states]))
         phi = self._encode(self.features(uniq))
         inv_s, inv_next = inv[: states.size], inv[states.size :]
-        hidden = (phi @ self._fw_phi.T)[inv_s] + self._fw_act.T[actions] + self._fw_b
+        hidden = (phi @ self._fw_phi_t)[inv_s] + self._fw_act_t[actions] + self._fw_b
         phi_next = phi[inv_next]
         predicted = self._fw_rest(hidden)
-        return 0.5 * float(self.cfg.eta) * ((predicted - phi_next) ** 2).sum(axis=1)
+        return 0.5 * self.eta * ((predicted - phi_next) ** 2).sum(axis=1)
 
     def raw_one(self, state: int, action: int, next_state: int) -> float:
         phi = self._encode(self.features(np.array([state, next_state])))
-        hidden = phi[0] @ self._fw_phi.T + self._fw_act[:, action] + self._fw_b
+        hidden = phi[0] @ self._fw_phi_t + self._fw_act[:, action] + self._fw_b
         error = self._fw_rest(hidden) - phi[1]
-        return 0.5 * float(self.cfg.eta) * float(error @ error)
+        return 0.5 * self.eta * float(error @ error)
 
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
-        both = self.encoder(torch.cat([x, x_next]))  # one pass for s and s'
+        both = self._encoder_t(torch.cat([x, x_next]))  # one pass for s and s'
         phi, phi_next = both[: x.shape[0]], both[x.shape[0] :]
-        logits = self.inverse(torch.cat([phi, phi_next], dim=1))
+        logits = self._inverse_t(torch.cat([phi, phi_next], dim=1))
         inverse_loss = F.cross_entropy(logits, actions)
         # forward_model(cat(φ, one-hot a)) with the one-hot product as a column lookup
         first, k = self.forward_model[0], phi.shape[1]
         hidden = F.linear(phi, first.weight[:, :k], first.bias) + first.weight[:, k:].t()[actions]
-        predicted = self.forward_model[1:](hidden)
+        predicted = self._fw_rest_t(hidden)
         forward_loss = 0.5 * ((predicted - phi_next.detach()) ** 2).sum(dim=1).mean()
-        beta = float(self.cfg.beta)
-        return beta * forward_loss + (1.0 - beta) * inverse_loss
+        return self.beta * forward_loss + (1.0 - self.beta) * inverse_loss
 
     @torch.no_grad()
     def predict_actions(self, states: np.ndarray, next_states: np.ndarray) -> np.ndarray:
@@ -287,8 +315,15 @@ class RND(CuriosityModule):
         h, k = int(self.cfg.hidden), int(self.cfg.feature_dim)
         self.target_net = _mlp([in_features, h, h, k], generator).requires_grad_(False)
         self.predictor = _mlp([in_features, h, h, k], generator)
+        self.scale = float(self.cfg.scale)
         self._target = _numpy_mlp(self.target_net)
         self._predict = _numpy_mlp(self.predictor)
+        self._target_t = _torch_mlp(self.target_net)
+        self._predict_t = _torch_mlp(self.predictor)
+        # raw_one's target output per state: the target never changes, and the same
+        # NumPy calls on the same one-row input give the same bits (compiled models
+        # only, whose state count bounds the cache)
+        self._target_one: dict[int, np.ndarray] | None = {} if self._table is not None else None
 
     def networks(self) -> dict[str, nn.Module]:
         return {"target": self.target_net, "predictor": self.predictor}
@@ -300,17 +335,24 @@ class RND(CuriosityModule):
         uniq, inv = _distinct(next_states)  # once per distinct s'
         x = self.features(uniq)
         error = self._predict(x) - self._target(x)
-        return (float(self.cfg.scale) * (error**2).sum(axis=1))[inv]
+        return (self.scale * (error**2).sum(axis=1))[inv]
 
     def raw_one(self, state: int, action: int, next_state: int) -> float:
         x = self.features(np.array([next_state]))
-        error = (self._predict(x) - self._target(x))[0]
-        return float(self.cfg.scale) * float(error @ error)
+        cache = self._target_one
+        if cache is None:
+            target = self._target(x)
+        else:
+            target = cache.get(next_state)
+            if target is None:
+                target = cache[next_state] = self._target(x)
+        error = (self._predict(x) - target)[0]
+        return self.scale * float(error @ error)
 
     def loss(self, x: torch.Tensor, actions: torch.Tensor, x_next: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            target = self.target_net(x_next)
-        return ((self.predictor(x_next) - target) ** 2).sum(dim=1).mean()
+            target = self._target_t(x_next)
+        return ((self._predict_t(x_next) - target) ** 2).sum(dim=1).mean()
 
 
 def build_curiosity(kind: str, cfg: Any, model: Any, generator: torch.Generator) -> CuriosityModule:
