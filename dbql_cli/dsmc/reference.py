@@ -18,17 +18,16 @@ import contextlib
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse import csgraph
-from scipy.sparse.linalg import spsolve
 
 from ..atomic import atomic_write_text
 from ..envs.model import CompiledModel
 from ..envs.optimal import (
     ObjectiveName,
+    chain_values,
     entry_values,
     greedy_pairs,
     initial_value,
@@ -67,11 +66,15 @@ def _read(path) -> dict[str, Any]:
     return {}
 
 
-def optimal_reference(
-    model: CompiledModel, horizon: int | None, *, use_cache: bool = True
+def _cached_reference(
+    model: CompiledModel,
+    key: str,
+    values: Callable[[CompiledModel, ObjectiveName, int | None], np.ndarray],
+    horizon: int | None,
+    use_cache: bool,
 ) -> dict[str, float]:
-    """``{"grp", "return", "seconds"}``: optimal values from the initial distribution."""
-    key = horizon_label(horizon)
+    """``{"grp", "return", "seconds"}`` of ``values`` from the initial distribution,
+    cached under ``key`` in the model's reference file."""
     path = _cache_path(model) if use_cache else None
     if path is not None:
         hit = _read(path).get(key)
@@ -79,8 +82,8 @@ def optimal_reference(
             return {k: float(hit[k]) for k in ("grp", "return", "seconds")}
     started = time.perf_counter()
     result = {
-        "grp": initial_value(model, optimal_values(model, "goal", horizon)),
-        "return": initial_value(model, optimal_values(model, "return", horizon)),
+        "grp": initial_value(model, values(model, "goal", horizon)),
+        "return": initial_value(model, values(model, "return", horizon)),
     }
     result["seconds"] = time.perf_counter() - started
     if path is not None:
@@ -90,6 +93,13 @@ def optimal_reference(
         with contextlib.suppress(OSError):
             atomic_write_text(path, json.dumps(data, indent=1, sort_keys=True))
     return result
+
+
+def optimal_reference(
+    model: CompiledModel, horizon: int | None, *, use_cache: bool = True
+) -> dict[str, float]:
+    """``{"grp", "return", "seconds"}``: optimal values from the initial distribution."""
+    return _cached_reference(model, horizon_label(horizon), optimal_values, horizon, use_cache)
 
 
 def random_values(model: CompiledModel, objective: ObjectiveName, horizon: int | None) -> np.ndarray:
@@ -103,55 +113,17 @@ def random_values(model: CompiledModel, objective: ObjectiveName, horizon: int |
             q = pair_values(model, r, v)
             v = np.bincount(model.pair_state, weights=weight * q, minlength=model.num_states)
         return v
-    # The chain: P(s, s') = Σ_a w(s, a)·p(s' | s, a); b(s) = expected reward of one step.
-    rows = model.pair_state[model.out_pair]
-    cols = model.out_next.astype(np.int64)
+    # The chain: P(s, s') = Σ_a w(s, a)·p(s' | s, a), solved as a policy's chain is.
     probs = weight[model.out_pair] * model.out_prob
-    b = np.bincount(rows, weights=probs * r[cols], minlength=model.num_states)
-    cont = ~model.terminal[cols]
-    n = model.num_states
-    a = sp.csr_matrix((probs[cont], (rows[cont], cols[cont])), shape=(n, n))
-    # Only states that can reach a rewarding step have a non-zero value; on them I − P is
-    # non-singular (as in envs.optimal's policy evaluation).
-    rewarding = np.flatnonzero(b != 0)
-    rev = sp.csr_matrix(
-        (
-            np.ones(rows.size + rewarding.size),
-            (np.concatenate([cols, np.full(rewarding.size, n)]), np.concatenate([rows, rewarding])),
-        ),
-        shape=(n + 1, n + 1),
-    )
-    reach = csgraph.breadth_first_order(rev, n, directed=True, return_predecessors=False)
-    live = np.sort(reach[reach != n])
-    v = np.zeros(n)
-    if live.size:
-        sub = a[live][:, live]
-        v[live] = spsolve((sp.identity(live.size, format="csc") - sub).tocsc(), b[live])
-    return v
+    rows, cols = model.pair_state[model.out_pair], model.out_next.astype(np.int64)
+    return chain_values(model, rows, cols, probs, r, None)
 
 
 def random_reference(
     model: CompiledModel, horizon: int | None, *, use_cache: bool = True
 ) -> dict[str, float]:
     """``{"grp", "return", "seconds"}`` of the uniform random policy from the initial distribution."""
-    key = "random:" + horizon_label(horizon)
-    path = _cache_path(model) if use_cache else None
-    if path is not None:
-        hit = _read(path).get(key)
-        if isinstance(hit, dict) and {"grp", "return", "seconds"} <= hit.keys():
-            return {k: float(hit[k]) for k in ("grp", "return", "seconds")}
-    started = time.perf_counter()
-    result = {
-        "grp": initial_value(model, random_values(model, "goal", horizon)),
-        "return": initial_value(model, random_values(model, "return", horizon)),
-    }
-    result["seconds"] = time.perf_counter() - started
-    if path is not None:
-        data = _read(path)
-        data[key] = result
-        with contextlib.suppress(OSError):
-            atomic_write_text(path, json.dumps(data, indent=1, sort_keys=True))
-    return result
+    return _cached_reference(model, "random:" + horizon_label(horizon), random_values, horizon, use_cache)
 
 
 def optimal_policy(model: CompiledModel, objective: ObjectiveName = "goal") -> np.ndarray:

@@ -117,14 +117,28 @@ def policy_values(
 def _policy_values_of_pairs(
     model: CompiledModel, pairs: np.ndarray, r: np.ndarray, horizon: int | None
 ) -> np.ndarray:
-    S = model.num_states
     active = np.flatnonzero(pairs >= 0)
     counts = np.diff(model.pair_ptr)[pairs[active]]
     rows = np.repeat(active, counts)
     starts = model.pair_ptr[pairs[active]]
     outs = np.arange(counts.sum()) + np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-    cols = model.out_next[outs].astype(np.int64)
-    probs = model.out_prob[outs]
+    return chain_values(model, rows, model.out_next[outs].astype(np.int64), model.out_prob[outs], r, horizon)
+
+
+def chain_values(
+    model: CompiledModel,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    probs: np.ndarray,
+    r: np.ndarray,
+    horizon: int | None,
+) -> np.ndarray:
+    """Exact value of every state of the Markov chain a policy induces, given as its
+    transitions ``rows → cols`` with probabilities ``probs`` (a deterministic policy's
+    outcomes, or a stochastic policy's weighted ones); ``r`` is the reward of entering a
+    state, terminal states end the chain. Bounded: ``horizon`` steps; unbounded: a sparse
+    linear solve after a graph pre-pass."""
+    S = model.num_states
     b = np.bincount(rows, weights=probs * r[cols], minlength=S)
     cont = ~model.terminal[cols]
     a = sp.csr_matrix((probs[cont], (rows[cont], cols[cont])), shape=(S, S))
