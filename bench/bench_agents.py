@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.common import Timing, error_text
+
 MODELS = ("cdrive", "racetrack_mogym")
 NS = (1, 2, 3)
 EPISODES = {False: 1000, True: 60}
@@ -31,17 +33,10 @@ TOLERANCE = 1.05  # "no slower": within 5 % (timing noise on a shared machine)
 
 
 @d.dataclass
-class Side:
-    episodes: int
-    steps: int
-    seconds: float
-    target_ms: float
-    build_ms: float
-    cache: dict
-
-    @property
-    def ms_per_episode(self) -> float:
-        return 1000.0 * self.seconds / self.episodes
+class Side(Timing):
+    target_ms: float = float("nan")
+    build_ms: float = float("nan")
+    cache: dict = d.field(default_factory=dict)
 
 
 def train(model: str, agent: str, n: int, episodes: int) -> Side:
@@ -111,8 +106,7 @@ def run(quick: bool = False) -> str:
             try:
                 dp, m = best(model, "dbql_dp", n, quick), best(model, "dbql_m", n, quick)
             except Exception as exc:  # a missing model file must not hide the rest
-                msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                errors.append(f"{model} n={n}: {type(exc).__name__}: {msg}")
+                errors.append(f"{model} n={n}: {error_text(exc)}")
                 print(f"  agents {model} n={n}: {errors[-1]}", file=sys.stderr, flush=True)
                 continue
             rows.append((model, n, dp, m))

@@ -23,14 +23,13 @@ Targets (issue 8): noisynet, icm, rnd ≤ 2× egreedy's ms/episode; Go-Explore �
 
 from __future__ import annotations
 
-import dataclasses as d
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from bench.common import error_text
+from bench.common import Timing, error_text
 
 MODELS = ("elevators", "firewire")
 AGENT = "dbql"
@@ -46,22 +45,7 @@ def target_of(name: str) -> float | None:
     return 3.0 if name.startswith("goexplore") else 2.0
 
 
-@d.dataclass
-class Measure:
-    episodes: int = 0
-    steps: int = 0
-    seconds: float = float("inf")
-
-    @property
-    def ms_per_episode(self) -> float:
-        return 1000.0 * self.seconds / self.episodes if self.episodes else float("nan")
-
-    @property
-    def ms_per_step(self) -> float:
-        return 1000.0 * self.seconds / self.steps if self.steps else float("nan")
-
-
-def train(model: str, technique: str, regime: str, episodes: int) -> Measure:
+def train(model: str, technique: str, regime: str, episodes: int) -> Timing:
     from dbql_cli.run_app import train_in_process
 
     overrides = [
@@ -76,12 +60,12 @@ def train(model: str, technique: str, regime: str, episodes: int) -> Measure:
         overrides += REGIMES[regime]
     with tempfile.TemporaryDirectory() as tmp:
         s = train_in_process(overrides, Path(tmp) / "run")
-    return Measure(s["episodes"], s["global_step"], s["wall_time"])
+    return Timing(s["episodes"], s["global_step"], s["wall_time"])
 
 
-def measure_model(model: str, techniques: list[str], quick: bool) -> dict[str, dict[str, Measure]]:
-    """{regime: {technique: best Measure}}; round-robin over techniques, REPEATS times."""
-    best: dict[str, dict[str, Measure]] = {r: {} for r in REGIMES}
+def measure_model(model: str, techniques: list[str], quick: bool) -> dict[str, dict[str, Timing]]:
+    """{regime: {technique: best Timing}}; round-robin over techniques, REPEATS times."""
+    best: dict[str, dict[str, Timing]] = {r: {} for r in REGIMES}
     for _ in range(REPEATS[quick]):
         for regime in REGIMES:
             for technique in techniques:

@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.common import Timing, error_text
+
 MODELS = ("cdrive", "racetrack_mogym")
 NS = (1, 2, 3)
 EPISODES = {False: 100, True: 10}  # both sides, from scratch
@@ -41,20 +43,9 @@ TARGETS = {1: 10.0, 3: 20.0}  # dbql ≥ this × the reference's episodes/s
 
 
 @d.dataclass
-class Side:
-    episodes: int = 0
-    steps: int = 0
-    seconds: float = float("nan")
+class Side(Timing):
     target_ms: float = float("nan")
     hit_rate: float = float("nan")
-
-    @property
-    def ms_per_episode(self) -> float:
-        return 1000.0 * self.seconds / self.episodes if self.episodes else float("nan")
-
-    @property
-    def ms_per_step(self) -> float:
-        return 1000.0 * self.seconds / self.steps if self.steps else float("nan")
 
 
 @d.dataclass
@@ -196,8 +187,7 @@ def run(quick: bool = False) -> str:
             try:
                 row = measure(model, n, quick)
             except Exception as exc:  # a missing model file must not hide the rest
-                msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                errors.append(f"{model} n={n}: {type(exc).__name__}: {msg}")
+                errors.append(f"{model} n={n}: {error_text(exc)}")
                 print(f"  train {model} n={n}: {errors[-1]}", file=sys.stderr, flush=True)
                 continue
             rows.append(row)

@@ -2,10 +2,28 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
+
+
+@dataclasses.dataclass
+class Timing:
+    """Wall time of a training run (or loop) over its episodes and environment steps."""
+
+    episodes: int = 0
+    steps: int = 0
+    seconds: float = float("nan")
+
+    @property
+    def ms_per_episode(self) -> float:
+        return 1000.0 * self.seconds / self.episodes if self.episodes else float("nan")
+
+    @property
+    def ms_per_step(self) -> float:
+        return 1000.0 * self.seconds / self.steps if self.steps else float("nan")
 
 
 def error_text(exc: BaseException) -> str:
