@@ -49,9 +49,9 @@ class Agent:
         self._online_flat = FlatParameters(self.online)  # before anything references the weights
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
-        self.noisy = bool(noisy)
-        # NoisyNet: one generator for the noise of both networks (in the resume snapshot).
-        self.noise = torch.Generator().manual_seed(int(rng.integers(2**63))) if self.noisy else None
+        # NoisyNet: one generator for the noise of both networks (in the resume snapshot);
+        # None for plain networks.
+        self.noise = torch.Generator().manual_seed(int(rng.integers(2**63))) if noisy else None
         if self.noise is not None:
             self._online_noise = NoiseSampler(self.online, self.noise)
             self._target_noise = NoiseSampler(self.target, self.noise)
