@@ -25,6 +25,9 @@ import torch
 from .curiosity import CuriosityModule, build_curiosity
 from .egreedy import EGreedy
 
+#: the fields of a pending step, in ``_columns`` order (and their names in the snapshot)
+_PENDING = ("states", "actions", "next_states")
+
 
 class CuriosityBonus(EGreedy):
     """Base of ``icm``/``rnd``; subclasses set ``name`` (= the curiosity kind)."""
@@ -35,14 +38,10 @@ class CuriosityBonus(EGreedy):
         generator = torch.Generator().manual_seed(int(self.rng.integers(2**63)))
         self.module: CuriosityModule = build_curiosity(self.name, self.cfg, self.model, generator)
         size = int(self.cfg.update_every)
-        self._pending = {
-            "states": np.zeros(size, dtype=np.int64),
-            "actions": np.zeros(size, dtype=np.int64),
-            "next_states": np.zeros(size, dtype=np.int64),
-        }
+        # The steps since the last update: (states, actions, next_states), a tuple so that
+        # the per-step hot path unpacks it without lookups.
+        self._columns = tuple(np.zeros(size, dtype=np.int64) for _ in _PENDING)
         self._count = 0
-        # per-step hot path: the arrays and the module's reward function without lookups
-        self._columns = (self._pending["states"], self._pending["actions"], self._pending["next_states"])
         self._intrinsic_one = self.module.intrinsic_one
 
     @property
@@ -67,7 +66,7 @@ class CuriosityBonus(EGreedy):
         return {
             **super().state_dict(),
             "module": self.module.state_dict(),
-            "pending": {k: v[: self._count].copy() for k, v in self._pending.items()},
+            "pending": {k: v[: self._count].copy() for k, v in zip(_PENDING, self._columns)},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -75,5 +74,5 @@ class CuriosityBonus(EGreedy):
         self.module.load_state_dict(state["module"])
         pending = state["pending"]
         self._count = len(pending["states"])
-        for k, v in pending.items():
-            self._pending[k][: self._count] = v
+        for k, column in zip(_PENDING, self._columns):
+            column[: self._count] = pending[k]
