@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..envs.model import ARRAY_FIELDS, CompiledModel
+from ..envs.model import ARRAY_FIELDS, CompiledModel, concat_ranges
 
 
 def invalid_choices(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
@@ -48,8 +48,7 @@ def with_self_loops(model: CompiledModel, actions: np.ndarray) -> CompiledModel:
     out_next = np.concatenate([model.out_next, states.astype(model.out_next.dtype)])
     out_prob = np.concatenate([model.out_prob, np.ones(states.size)])
     out_start = np.concatenate([model.pair_ptr[:-1], model.num_outcomes + np.arange(states.size)])[order]
-    offsets = np.repeat(out_start - np.concatenate([[0], np.cumsum(pair_counts)[:-1]]), pair_counts)
-    gather = np.arange(int(pair_counts.sum())) + offsets
+    gather = concat_ranges(out_start, pair_counts)
     arrays = model.arrays()
     arrays.update(
         state_ptr=np.concatenate(

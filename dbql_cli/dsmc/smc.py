@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from ..envs.model import CompiledModel
+from ..envs.model import CompiledModel, concat_ranges
 from ..envs.vector import BatchEnv
 from ..errors import DbqlError
 from .bounds import Estimate, Precision, SequentialSchedule, estimate, narrow_enough
@@ -107,7 +107,7 @@ def never_terminating(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
     counts = np.diff(model.pair_ptr)[pairs]
     src = np.repeat(live, counts)
     starts = model.pair_ptr[pairs]
-    outs = np.arange(counts.sum()) + np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    outs = concat_ranges(starts, counts)
     dst = model.out_next[outs].astype(np.int64)
     # Reverse edges, plus a super-source S → every terminal state; BFS from it.
     terminal = np.flatnonzero(model.terminal)

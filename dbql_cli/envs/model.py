@@ -190,10 +190,10 @@ class CompiledModel:
         starts, ends = self.state_ptr[states], self.state_ptr[states + 1]
         counts = ends - starts
         pair_state = np.repeat(np.arange(states.shape[0], dtype=np.int64), counts)
-        pairs = _ranges(starts, counts)
+        pairs = concat_ranges(starts, counts)
         o_starts, o_counts = self.pair_ptr[pairs], np.diff(self.pair_ptr)[pairs]
         out_pair = np.repeat(np.arange(pairs.shape[0], dtype=np.int64), o_counts)
-        outs = _ranges(o_starts, o_counts)
+        outs = concat_ranges(o_starts, o_counts)
         nxt = self.out_next[outs]
         return Successors(
             pair_state=pair_state,
@@ -260,7 +260,7 @@ class ScalarTables:
         return list(zip(self.out_next, m.out_prob.tolist(), self.out_reward, m.terminal[m.out_next].tolist()))
 
 
-def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+def concat_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Concatenation of ``arange(s, s + c)`` for each (s, c), without a Python loop."""
     total = int(counts.sum())
     if total == 0:

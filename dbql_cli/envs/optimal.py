@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.sparse.linalg import spsolve
 
-from .model import CompiledModel
+from .model import CompiledModel, concat_ranges
 
 ObjectiveName = Literal["goal", "return"]
 
@@ -121,7 +121,7 @@ def _policy_values_of_pairs(
     counts = np.diff(model.pair_ptr)[pairs[active]]
     rows = np.repeat(active, counts)
     starts = model.pair_ptr[pairs[active]]
-    outs = np.arange(counts.sum()) + np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    outs = concat_ranges(starts, counts)
     return chain_values(model, rows, model.out_next[outs].astype(np.int64), model.out_prob[outs], r, horizon)
 
 
