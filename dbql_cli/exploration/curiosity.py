@@ -12,7 +12,7 @@ declared feature ranges, so that the small networks see inputs of one scale on e
 model (a fixed normalisation: unlike Burda et al.'s running observation statistics it
 needs no warm-up and never changes the meaning of an earlier reward).
 
-Rewards are computed in NumPy on views of the torch parameters (like
+Rewards are computed in NumPy on views of the torch parameters (with
 :func:`~dbql_cli.agents.networks.numpy_forward`): the training loop asks for one
 transition's reward per step, where torch's per-call overhead would dominate. The
 update (one per 20 steps) calls the networks' torch functions directly and steps Adam
@@ -45,6 +45,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..agents.networks import numpy_forward
 from ..agents.optim import fused_adam_step, zero_grad
 
 CURIOSITY_KINDS = ("icm", "rnd")
@@ -64,21 +65,6 @@ def _mlp(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
         if i < len(sizes) - 2:
             layers.append(nn.ReLU())
     return nn.Sequential(*layers)
-
-
-def _numpy_mlp(net: nn.Sequential):
-    """The MLP as a NumPy function on views of its parameters (follows in-place updates)."""
-    weights = [
-        (m.weight.detach().numpy().T, m.bias.detach().numpy()) if isinstance(m, nn.Linear) else None
-        for m in net
-    ]
-
-    def forward(x: np.ndarray) -> np.ndarray:
-        for wb in weights:
-            x = np.maximum(x, 0.0) if wb is None else x @ wb[0] + wb[1]
-        return x
-
-    return forward
 
 
 def _torch_mlp(net: nn.Sequential):
@@ -248,7 +234,7 @@ class ICM(CuriosityModule):
         self.inverse = _mlp([2 * k, h, A], generator)
         self.forward_model = _mlp([k + A, h, k], generator)
         self.eta, self.beta = float(self.cfg.eta), float(self.cfg.beta)
-        self._encode = _numpy_mlp(self.encoder)
+        self._encode = numpy_forward(self.encoder)
         self._encoder_t = _torch_mlp(self.encoder)
         self._inverse_t = _torch_mlp(self.inverse)
         self._fw_rest_t = _torch_mlp(self.forward_model[1:])
@@ -260,7 +246,7 @@ class ICM(CuriosityModule):
         self._fw_act_t = self._fw_act.T
         self._fw_phi_t = self._fw_phi.T
         self._fw_b = first.bias.detach().numpy()
-        self._fw_rest = _numpy_mlp(self.forward_model[1:])
+        self._fw_rest = numpy_forward(self.forward_model[1:])
 
     def networks(self) -> dict[str, nn.Module]:
         return {"encoder": self.encoder, "inverse": self.inverse, "forward": self.forward_model}
@@ -316,8 +302,8 @@ class RND(CuriosityModule):
         self.target_net = _mlp([in_features, h, h, k], generator).requires_grad_(False)
         self.predictor = _mlp([in_features, h, h, k], generator)
         self.scale = float(self.cfg.scale)
-        self._target = _numpy_mlp(self.target_net)
-        self._predict = _numpy_mlp(self.predictor)
+        self._target = numpy_forward(self.target_net)
+        self._predict = numpy_forward(self.predictor)
         self._target_t = _torch_mlp(self.target_net)
         self._predict_t = _torch_mlp(self.predictor)
         # raw_one's target output per state: the target never changes, and the same
