@@ -189,17 +189,7 @@ def agent_file_overrides(args: list[str]) -> list[str]:
 def latest_resumable(overrides: list[str]) -> Path | None:
     """For ``train.resume=true`` without a run dir: the newest run of the same
     env/agent/exploration/n/seed (the run-dir layout is predictable from the overrides)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-            cfg = compose("config", overrides=overrides, return_hydra_config=True)
-            pattern = Path(str(cfg.hydra.run.dir))
-    except (HydraException, OmegaConfBaseException) as exc:
-        raise DbqlError(explain(exc)) from None
-    finally:
-        GlobalHydra.instance().clear()
+    pattern = Path(str(compose_dict(overrides, hydra_config=True).hydra.run.dir))
     candidates = sorted(p.parent.parent for p in pattern.parent.glob(f"*/{SNAPSHOT}"))
     return candidates[-1] if candidates else None
 
@@ -306,20 +296,26 @@ def explain(exc: BaseException) -> str:
     return lines[0] if lines else type(exc).__name__
 
 
-def compose_config(overrides: list[str]) -> tuple[schema.Config, DictConfig]:
-    """The validated config of ``dbql run <overrides>`` without running Hydra's job
-    machinery (for tests, benchmarks and notebooks)."""
+def compose_dict(overrides: list[str], *, hydra_config: bool = False) -> DictConfig:
+    """Hydra's composition of ``dbql run <overrides>`` (with the ``hydra`` node if asked),
+    outside Hydra's job machinery; its errors become one-line :class:`DbqlError`s."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-            cfg = compose("config", overrides=overrides)
+            return compose("config", overrides=overrides, return_hydra_config=hydra_config)
     except (HydraException, OmegaConfBaseException) as exc:
         raise DbqlError(explain(exc)) from None
     finally:
         GlobalHydra.instance().clear()
+
+
+def compose_config(overrides: list[str]) -> tuple[schema.Config, DictConfig]:
+    """The validated config of ``dbql run <overrides>`` without running Hydra's job
+    machinery (for tests, benchmarks and notebooks)."""
+    cfg = compose_dict(overrides)
     return to_config(cfg), cfg
 
 

@@ -59,20 +59,9 @@ class Plan:
 
 
 def _compose(overrides: list[str], hydra_config: bool = False) -> DictConfig:
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from .run_app import compose_dict
 
-    from .paths import CONF_DIR
-    from .run_app import explain
-
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-            return compose("config", overrides=overrides, return_hydra_config=hydra_config)
-    except (HydraException, OmegaConfBaseException) as exc:
-        raise DbqlError(explain(exc)) from None
-    finally:
-        GlobalHydra.instance().clear()
+    return compose_dict(overrides, hydra_config=hydra_config)
 
 
 def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], parser: Any) -> DictConfig:
