@@ -284,6 +284,9 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
 
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
+#: how learning steps compute gradients and Adam steps (agents/backprop.py): NumPy by hand
+#: (fast on these tiny networks) or torch autograd + torch.optim.Adam (earlier versions' bits)
+BACKPROP_MODES = ("numpy", "torch")
 
 
 @d.dataclass
@@ -303,6 +306,7 @@ class TrainConfig:
     log_every_seconds: float = field(30.0, POSITIVE)
     flush_every_seconds: float = field(2.0, POSITIVE)  # episodes.csv / timers.json rewrites
     torch_threads: int = field(1, at_least(1))
+    backprop: str = field("numpy", one_of(*BACKPROP_MODES))
     # Several seeds in one job, one after another (for tuning: the objective returned to the
     # sweeper is their mean, so one lucky seed cannot win); each seed trains in the job
     # directory's subdirectory seed<k>/. None: one run with ``seed``.

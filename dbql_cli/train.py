@@ -267,7 +267,7 @@ class Trainer:
         self.timers = Timers()
         # Exploration first: it may ask the agent for noisy networks or give it a bonus.
         self.exploration: Exploration = build_exploration(
-            cfg.exploration, self.model, self.streams.explore, self.timers
+            cfg.exploration, self.model, self.streams.explore, self.timers, cfg.train.backprop
         )
         self.agent: Agent = build_agent(
             cfg.agent,
@@ -278,6 +278,7 @@ class Trainer:
             noisy=self.exploration.noisy,
             sigma0=self.exploration.sigma0,
             bonus_fn=self.exploration.bonus_fn,
+            backprop=cfg.train.backprop,
         )
         self.rows: list[tuple] = []
         self.lines: list[str] = []

@@ -35,11 +35,13 @@ def build_agent(
     noisy: bool = False,
     sigma0: float = 0.5,
     bonus_fn: BonusFn | None = None,
+    backprop: str = "numpy",
 ) -> Agent:
     """The agent ``cfg.name`` on ``model`` (its networks drawn from torch's global RNG);
-    ``noisy``: NoisyNet layers with ``sigma0``; ``bonus_fn``: intrinsic reward in TD targets."""
+    ``noisy``: NoisyNet layers with ``sigma0``; ``bonus_fn``: intrinsic reward in TD targets;
+    ``backprop`` (``train.backprop``): learning steps in NumPy or with torch autograd."""
     return AGENT_CLASSES[cfg.name](
-        cfg, model, n, rng, timers=timers, noisy=noisy, sigma0=sigma0, bonus_fn=bonus_fn
+        cfg, model, n, rng, timers=timers, noisy=noisy, sigma0=sigma0, bonus_fn=bonus_fn, backprop=backprop
     )
 
 

@@ -5,7 +5,7 @@ action rule (``dqn.py``, ``dbql.py``)."""
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -13,9 +13,20 @@ import torch.nn.functional as F
 
 from ..config import AgentConfig
 from ..timers import Timers
+from .backprop import BACKPROP_MODES, NumpyAdam, NumpyMLP
 from .networks import NoiseSampler, build_network, network_spec, soft_update, soft_update_flat
 from .optim import FlatParameters, flat_adam_step, zero_grad
 from .targets import BonusFn, CacheStats
+
+
+class Regression(NamedTuple):
+    """One term mean((ŷ − y)²) of a learning step's loss: the online network's outputs on
+    ``states`` (for Q networks, the column of each row's ``actions``) regressed on the TD
+    targets ``targets`` (computed without gradient). The loss is the sum of the terms."""
+
+    states: np.ndarray
+    targets: np.ndarray
+    actions: np.ndarray | None = None
 
 
 class Agent:
@@ -36,8 +47,12 @@ class Agent:
         noisy: bool = False,
         sigma0: float = 0.5,
         bonus_fn: BonusFn | None = None,
+        backprop: str = "numpy",
     ) -> None:
+        if backprop not in BACKPROP_MODES:
+            raise ValueError(f"backprop {backprop!r}; allowed: {', '.join(BACKPROP_MODES)}")
         self.cfg, self.model, self.n, self.rng = cfg, model, int(n), rng
+        self.backprop = backprop
         self.name = cfg.name
         self.gamma = float(cfg.gamma)
         self.timers = timers or Timers()
@@ -64,6 +79,9 @@ class Agent:
         # Cached: ``Module.parameters()`` walks the module tree on every call.
         self._online_params = list(self.online.parameters())
         self._target_params = list(self.target.parameters())
+        if backprop == "numpy":  # gradients and Adam by hand (agents/backprop.py)
+            self._adam = NumpyAdam(self.optimizer, self._online_flat)
+            self._engine = NumpyMLP(self.online, self._adam.grad_views(self.online))
         self.buffer = self.make_buffer()
 
     # -- to be provided by the agents ---------------------------------------------------
@@ -83,8 +101,9 @@ class Agent:
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         raise NotImplementedError
 
-    def loss(self) -> torch.Tensor:
-        """Sample a minibatch, compute its TD target (timed as ``target``), return the loss."""
+    def regressions(self) -> list[Regression]:
+        """Sample minibatch(es), compute their TD targets (timed as ``target``); the loss
+        is the sum of the returned terms."""
         raise NotImplementedError
 
     # -- shared ---------------------------------------------------------------------------
@@ -111,16 +130,52 @@ class Agent:
             if self.noise is not None:
                 self._online_noise()
                 self._target_noise()
-            loss = self.loss()
-            with self.timers.section("backprop"):
-                zero_grad(self._online_params)
-                loss.backward()
-                flat_adam_step(self.optimizer, self._online_flat)  # = self.optimizer.step(), bit for bit
+            if self.backprop == "numpy":
+                self._numpy_step(self.regressions())
+            else:
+                loss = self.loss()
+                with self.timers.section("backprop"):
+                    zero_grad(self._online_params)
+                    loss.backward()
+                    flat_adam_step(self.optimizer, self._online_flat)  # = self.optimizer.step(), bit for bit
             with self.timers.section("soft_update"):
                 if self._online_flat.intact() and self._target_flat.intact():
                     soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
                 else:
                     soft_update(self._target_params, self._online_params, self.cfg.tau)
+
+    def loss(self) -> torch.Tensor:
+        """The loss of a fresh minibatch as a torch tensor (autograd; ``train.backprop=torch``)."""
+        total = None
+        for term in self.regressions():
+            out = self.online(self.observe(term.states))
+            if term.actions is None:
+                prediction = out.squeeze(-1)
+            else:
+                prediction = out.gather(1, torch.from_numpy(term.actions).unsqueeze(1)).squeeze(1)
+            value = self.mse(prediction, term.targets)
+            total = value if total is None else total + value
+        return total
+
+    def _numpy_step(self, terms: list[Regression]) -> None:
+        """Forward, backward and Adam of Σ mean((ŷ − y)²) in NumPy (agents/backprop.py):
+        all terms in one forward pass, dL/dŷ = 2(ŷ − y)/B per term."""
+        x = self.model.observe(
+            np.concatenate([t.states for t in terms]) if len(terms) > 1 else terms[0].states
+        )
+        out = self._engine.forward(np.ascontiguousarray(x, dtype=np.float32))
+        d_out = np.zeros_like(out)
+        start = 0
+        for term in terms:
+            size = term.states.size
+            rows = np.arange(start, start + size)
+            column = 0 if term.actions is None else term.actions
+            prediction = out[rows, column]
+            d_out[rows, column] = (2.0 / size) * (prediction - np.asarray(term.targets, dtype=np.float32))
+            start += size
+        with self.timers.section("backprop"):
+            self._engine.backward(d_out)
+            self._adam.step()
 
     def observe(self, states: np.ndarray) -> torch.Tensor:
         """Network input of a batch of states (a row lookup on compiled models)."""

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .base import Agent
+from .base import Agent, Regression
 from .buffers import NStepBuffer, NStepWindow, ReplayBuffer
 from .targets import dp_targets, greedy_action, numpy_value_function, sample_targets, value_function
 
@@ -32,7 +32,9 @@ class ValueAgent(Agent):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.v_acting = numpy_value_function(self.online, self.model)  # V_θ, one state at a time
-        self.v_target = value_function(self.target, self.model)  # V_θ', batched
+        # V_θ', batched (NumPy with train.backprop=numpy: no torch call in the learning step)
+        target_value = numpy_value_function if self.backprop == "numpy" else value_function
+        self.v_target = target_value(self.target, self.model)
         self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
 
     def greedy_action(self, state: int) -> int:
@@ -54,7 +56,7 @@ class DBQLExpected(ValueAgent):
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         self.buffer.add(state=state)
 
-    def loss(self) -> torch.Tensor:
+    def regressions(self) -> list[Regression]:
         states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
         with self.timers.section("target"):
             td_target = dp_targets(
@@ -66,7 +68,7 @@ class DBQLExpected(ValueAgent):
                 bonus_fn=self.bonus_fn,
                 stats=self.cache,
             )
-        return self.mse(self.predict(states), td_target)
+        return [Regression(states, td_target)]
 
 
 class DBQLSample(ValueAgent):
@@ -104,22 +106,22 @@ class DBQLSample(ValueAgent):
     def can_learn(self, global_step: int) -> bool:
         return super().can_learn(global_step) and (self.n == 1 or len(self.nbuffer) > 0)
 
-    def loss(self) -> torch.Tensor:
+    def regressions(self) -> list[Regression]:
         batch = self.buffer.sample(self.cfg.batch_size, self.rng)
         with self.timers.section("target"):
             rewards = batch["reward"]
             if self.bonus_fn is not None:
                 rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
             y1 = sample_targets(rewards, batch["next_state"], batch["done"], self.v_target, self.gamma)
-        loss = self.mse(self.predict(batch["state"]), y1)
+        terms = [Regression(batch["state"], y1)]
         if self.n > 1:
             nbatch = self.nbuffer.sample(self.cfg.batch_size, self.rng)
             with self.timers.section("target"):
                 done = nbatch["discount"] == 0.0
                 ret = self.nbuffer.returns(nbatch, self.bonus_fn)
                 yn = sample_targets(ret, nbatch["last_state"], done, self.v_target, nbatch["discount"])
-            loss = loss + self.mse(self.predict(nbatch["state"]), yn)
-        return loss
+            terms.append(Regression(nbatch["state"], yn))
+        return terms
 
     def state_dict(self) -> dict:
         state = super().state_dict()

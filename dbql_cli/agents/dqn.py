@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .base import Agent
+from .base import Agent, Regression
 from .buffers import ReplayBuffer
 from .networks import numpy_forward
 from .targets import dqn_targets
@@ -42,6 +42,7 @@ class DQN(Agent):
         # The checkpoint's network entry says how to act with it (agents/policy.py).
         self.spec = {**self.spec, "masked": self.masked}
         self.q_acting = numpy_forward(self.online)  # Q_θ(s, ·), one state at a time
+        self._q_target = numpy_forward(self.target) if self.backprop == "numpy" else None
 
     def action_mask(self, state: int) -> np.ndarray:
         if self.masked:
@@ -59,10 +60,13 @@ class DQN(Agent):
         self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
 
     def _target_q(self, states: np.ndarray) -> np.ndarray:
+        if self._q_target is not None:
+            x = np.ascontiguousarray(self.model.observe(np.asarray(states)), dtype=np.float32)
+            return self._q_target(x).astype(np.float64)
         with torch.no_grad():
             return self.target(self.observe(states)).double().numpy()
 
-    def loss(self) -> torch.Tensor:
+    def regressions(self) -> list[Regression]:
         batch = self.buffer.sample(self.cfg.batch_size, self.rng)
         with self.timers.section("target"):
             rewards = batch["reward"].astype(np.float64)
@@ -77,6 +81,4 @@ class DQN(Agent):
                 self.gamma,
                 masked=self.masked,
             )
-        q = self.online(self.observe(batch["state"]))
-        q_taken = q.gather(1, torch.from_numpy(batch["action"]).unsqueeze(1)).squeeze(1)
-        return self.mse(q_taken, td_target)
+        return [Regression(batch["state"], td_target, batch["action"])]

@@ -26,8 +26,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import torch
 
+from .base import Regression
 from .buffers import PathCache, ReplayBuffer
 from .dbql import ValueAgent
 from .targets import Paths, enumerate_paths, matrix_targets, path_bonus
@@ -68,7 +68,7 @@ class DBQLMatrix(ValueAgent):
             prune=not with_bonus,
         )
 
-    def loss(self) -> torch.Tensor:
+    def regressions(self) -> list[Regression]:
         states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
         with self.timers.section("matrix_build"):
             builds = self.paths.builds
@@ -78,7 +78,7 @@ class DBQLMatrix(ValueAgent):
         with self.timers.section("target"):
             bonus = path_bonus(paths, self.bonus_fn) if self.bonus_fn is not None else None
             td_target = matrix_targets(paths, self.v_target, bonus=bonus)
-        return self.mse(self.predict(states), td_target)
+        return [Regression(states, td_target)]
 
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()

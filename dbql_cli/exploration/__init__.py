@@ -28,9 +28,15 @@ GoExplore.inner_classes.update(icm=ICMExploration, rnd=RNDExploration)
 
 
 def build_exploration(
-    cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
+    cfg: ExplorationConfig,
+    model: Any,
+    rng: np.random.Generator,
+    timers: Timers | None = None,
+    backprop: str = "numpy",
 ) -> Exploration:
-    return EXPLORATION_CLASSES[cfg.name](cfg, model, rng, timers)
+    """The technique ``cfg.name``; ``backprop`` (``train.backprop``) is how its trained
+    modules (ICM/RND) compute gradients and Adam steps."""
+    return EXPLORATION_CLASSES[cfg.name](cfg, model, rng, timers, backprop)
 
 
 __all__ = ["EXPLORATION_CLASSES", "Exploration", "build_exploration"]

@@ -28,9 +28,15 @@ class Exploration:
     sigma0 = 0.5
 
     def __init__(
-        self, cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
+        self,
+        cfg: ExplorationConfig,
+        model: Any,
+        rng: np.random.Generator,
+        timers: Timers | None = None,
+        backprop: str = "numpy",
     ) -> None:
         self.cfg, self.model, self.rng = cfg, model, rng
+        self.backprop = backprop  # train.backprop: how trained modules (ICM/RND) take their steps
         self.timers = timers or Timers()
         self._available: dict[int, np.ndarray] = {}  # state → its available actions
 

@@ -281,12 +281,17 @@ class GoExplore(Exploration):
     inner_classes: dict[str, type[Exploration]] = {}
 
     def __init__(
-        self, cfg: ExplorationConfig, model: Any, rng: np.random.Generator, timers: Timers | None = None
+        self,
+        cfg: ExplorationConfig,
+        model: Any,
+        rng: np.random.Generator,
+        timers: Timers | None = None,
+        backprop: str = "numpy",
     ) -> None:
-        super().__init__(cfg, model, rng, timers)
+        super().__init__(cfg, model, rng, timers, backprop)
         self.name = str(cfg.name)
         self.kind = self.name.removeprefix("goexplore_")
-        self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers)
+        self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers, backprop)
         self.archive = Archive(
             int(cfg.capacity),
             return_weight=float(cfg.return_weight),
