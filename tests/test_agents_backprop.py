@@ -104,3 +104,85 @@ def test_adam_follows_load_state_dict() -> None:
     for a, b in zip(net.parameters(), after_two, strict=True):
         assert torch.equal(a.detach(), b)
     assert float(opt.state_dict()["state"][0]["step"]) == 2.0
+
+
+# -- every agent's learning step: NumPy (the default) against torch autograd --------------
+
+
+def _filled_agent(name: str, n: int, backprop: str, noisy: bool):
+    from dbql_cli.agents import build_agent
+    from dbql_cli.config import AGENTS
+    from dbql_cli.envs.registry import load_model
+
+    model = load_model("cdrive2")
+    torch.manual_seed(0)
+    agent = build_agent(
+        AGENTS[name](batch_size=16), model, n, np.random.default_rng(0), noisy=noisy, backprop=backprop
+    )
+    rng = np.random.default_rng(1)
+    s, t = int(model.sample_initial_one(rng)), 0
+    for _ in range(200):
+        a = int(rng.choice(np.flatnonzero(model.action_mask[s])))
+        s2, r = model.step_one(s, a, rng)
+        done = bool(model.terminal[s2])
+        agent.remember(s, a, r, s2, done)
+        t += 1
+        if done or t == 10:
+            agent.end_episode(s2, done)
+            s, t = int(model.sample_initial_one(rng)), 0
+        else:
+            s = s2
+    return agent
+
+
+@pytest.mark.parametrize(
+    ("name", "n", "noisy"),
+    [
+        ("dqn", 1, False),
+        ("dqn", 1, True),
+        ("dbql_s", 1, False),
+        ("dbql_s", 3, False),  # two loss terms (1-step and NBuffer batches)
+        ("dbql", 1, True),
+        ("dbql_dp", 2, False),
+        ("dbql_m", 2, False),
+    ],
+)
+def test_numpy_learning_steps_follow_autograd(name: str, n: int, noisy: bool) -> None:
+    """Five learning steps from the same state take both backends to the same weights (up
+    to float32 rounding): same minibatches, same loss, same gradients, same Adam, same
+    soft update. A wrong factor in dL/dŷ, a missed loss term, a wrong Q column or a
+    noisy layer without its σ gradient moves the weights apart by far more."""
+    ours = _filled_agent(name, n, "numpy", noisy)
+    theirs = _filled_agent(name, n, "torch", noisy)
+    start = [p.detach().clone() for p in ours.online.parameters()]
+    for _ in range(5):
+        ours.learn()
+        theirs.learn()
+    moved = 0.0
+    for a, b, s in zip(ours.online.parameters(), theirs.online.parameters(), start, strict=True):
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), rtol=1e-3, atol=2e-5)
+        moved = max(moved, float((b.detach() - s).abs().max()))
+    assert moved > 1e-3  # the steps did change the weights
+    # the last step's gradient itself (Adam's normalisation would hide a wrong scale)
+    grads = ours._adam.grad_views(ours.online)
+    for g, p in zip(grads, theirs.online.parameters(), strict=True):
+        np.testing.assert_allclose(g, p.grad.numpy(), rtol=1e-3, atol=1e-5)
+    for a, b in zip(ours.target.parameters(), theirs.target.parameters(), strict=True):
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), rtol=1e-3, atol=2e-5)
+
+
+def test_a_snapshot_of_one_backend_continues_in_the_other() -> None:
+    """The optimizer state stays in torch's format, so a numpy agent resumes a torch
+    agent's snapshot (and continues as the torch agent would, up to rounding)."""
+    theirs = _filled_agent("dbql", 1, "torch", False)
+    for _ in range(3):
+        theirs.learn()
+    ours = _filled_agent("dbql", 1, "numpy", False)
+    ours.load_state_dict(copy.deepcopy(theirs.state_dict()))
+    ours.rng.bit_generator.state = theirs.rng.bit_generator.state
+    for _ in range(3):
+        theirs.learn()
+        ours.learn()
+    assert float(ours.optimizer.state_dict()["state"][0]["step"]) == 6.0
+    for a, b in zip(ours.online.parameters(), theirs.online.parameters(), strict=True):
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), rtol=1e-3, atol=2e-5)

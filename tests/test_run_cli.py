@@ -46,7 +46,7 @@ def error_of(capsys, *args: str) -> str:
         ),
         (
             ["train.episodez=3"],
-            "unknown config key 'train.episodez'; keys of train: checkpoint_every_episodes",
+            "unknown config key 'train.episodez'; keys of train: backprop, checkpoint_every_episodes",
         ),
         (["agent.momentum=3"], "unknown config key 'agent.momentum'; keys of agent: batch_size"),
         (["agent=dbql", "n=2"], "invalid value n=2 for agent=dbql; allowed: 1 (use agent=dbql_dp"),
