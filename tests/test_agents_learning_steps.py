@@ -184,3 +184,47 @@ def test_dqn_agent_uses_its_max_in_target_and_action(model, mask):
     s = int(np.flatnonzero(~model.terminal & ~model.action_mask[:, -1])[0])
     a = agent.greedy_action(s)
     assert a == (int(np.flatnonzero(model.action_mask[s])[-1]) if mask else model.num_actions - 1)
+
+
+# -- the greedy-action cache --------------------------------------------------------------------
+
+
+def test_dqn_greedy_action_follows_loaded_weights(model):
+    """Acting caches greedy actions per state between weight changes: a loaded snapshot
+    that prefers another action must change the action."""
+    agent = agent_with_data(model, "dqn")
+    s = int(np.flatnonzero(~model.terminal & (model.action_mask.sum(axis=1) > 1))[0])
+    available = np.flatnonzero(model.action_mask[s])
+
+    def preferring(action: int) -> dict:
+        other = copy.deepcopy(agent)
+        last = [m for m in other.online.modules() if isinstance(m, torch.nn.Linear)][-1]
+        with torch.no_grad():
+            last.weight.zero_()
+            last.bias.copy_(torch.from_numpy((np.arange(model.num_actions) == action) * 50.0))
+        return other.state_dict()
+
+    agent.load_state_dict(preferring(int(available[0])))
+    assert agent.greedy_action(s) == available[0]
+    agent.load_state_dict(preferring(int(available[-1])))
+    assert agent.greedy_action(s) == available[-1]
+
+
+@pytest.mark.parametrize("name", ["dqn", "dbql"])
+def test_greedy_cache_is_dropped_when_weights_or_noise_change(model, name):
+    agent = agent_with_data(model, name)
+    s = int(np.flatnonzero(~model.terminal)[0])
+    agent.greedy_action(s)
+    assert s in agent.greedy_cache
+    agent.learn()
+    assert not agent.greedy_cache
+    agent.greedy_action(s)
+    agent.load_state_dict(agent.state_dict())
+    assert not agent.greedy_cache
+    torch.manual_seed(0)
+    noisy = build_agent(
+        AGENTS[name](gamma=GAMMA, batch_size=16), model, 1, np.random.default_rng(0), noisy=True
+    )
+    noisy.greedy_action(s)
+    noisy.resample_noise()
+    assert not noisy.greedy_cache

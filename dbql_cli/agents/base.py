@@ -83,6 +83,11 @@ class Agent:
             self._adam = NumpyAdam(self.optimizer, self._online_flat)
             self._engine = NumpyMLP(self.online, self._adam.grad_views(self.online))
         self.buffer = self.make_buffer()
+        # state → greedy action under the current online weights: acting revisits states
+        # between two learning steps (elevators, blocksworld: ~70 % of greedy decisions), and
+        # the same computation on the same weights gives the same action. Cleared whenever
+        # the weights or the noise sample change (learn, resample_noise, load_state_dict).
+        self.greedy_cache: dict[int, int] = {}
 
     # -- to be provided by the agents ---------------------------------------------------
 
@@ -118,6 +123,7 @@ class Agent:
         :meth:`learn` draws fresh noise for both networks. A no-op for plain networks."""
         if self.noise is not None:
             self._online_noise()
+            self.greedy_cache.clear()
 
     def can_learn(self, global_step: int) -> bool:
         return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
@@ -126,6 +132,7 @@ class Agent:
         """One learning step: loss on a minibatch, an Adam step, the soft target update.
         Noisy networks draw independent noise for online and target first (one sample
         for the whole minibatch)."""
+        self.greedy_cache.clear()
         with self.timers.section("learning_step"):
             if self.noise is not None:
                 self._online_noise()
@@ -198,6 +205,7 @@ class Agent:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.greedy_cache.clear()
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])

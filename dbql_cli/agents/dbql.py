@@ -38,7 +38,11 @@ class ValueAgent(Agent):
         self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
 
     def greedy_action(self, state: int) -> int:
-        return greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
+        action = self.greedy_cache.get(state)
+        if action is None:
+            action = greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
+            self.greedy_cache[state] = action
+        return action
 
     def predict(self, states: np.ndarray) -> torch.Tensor:
         return self.online(self.observe(states)).squeeze(-1)
