@@ -36,7 +36,9 @@ class CuriosityBonus(EGreedy):
         super().__init__(*args, **kwargs)
         # The module's weights come from the exploration stream, not torch's global RNG.
         generator = torch.Generator().manual_seed(int(self.rng.integers(2**63)))
-        self.module: CuriosityModule = build_curiosity(self.name, self.cfg, self.model, generator)
+        self.module: CuriosityModule = build_curiosity(
+            self.name, self.cfg, self.model, generator, self.backprop
+        )
         size = int(self.cfg.update_every)
         # The steps since the last update: (states, actions, next_states), a tuple so that
         # the per-step hot path unpacks it without lookups.

@@ -14,11 +14,26 @@ needs no warm-up and never changes the meaning of an earlier reward).
 
 Rewards are computed in NumPy on views of the torch parameters (with
 :func:`~dbql_cli.agents.networks.numpy_forward`): the training loop asks for one
-transition's reward per step, where torch's per-call overhead would dominate. The
-update (one per 20 steps) calls the networks' torch functions directly and steps Adam
-with :func:`~dbql_cli.agents.optim.fused_adam_step`; hyperparameters are read from the
-config once (an OmegaConf attribute costs microseconds). Both keep every reward and
-weight bit-identical to the plain ``nn.Module``/``optimizer.step()`` code.
+transition's reward per step, where torch's per-call overhead would dominate.
+Hyperparameters are read from the config once (an OmegaConf attribute costs
+microseconds). The update (one per 20 steps) depends on ``train.backprop``:
+
+* ``numpy`` (the default): the loss's gradients by hand with
+  :class:`~dbql_cli.agents.backprop.NumpyMLP` and the Adam step with
+  :class:`~dbql_cli.agents.backprop.NumpyAdam` (torch's formula in float32), on the
+  trained networks' parameters made one flat tensor (:class:`~dbql_cli.agents.optim.
+  FlatParameters`) before any NumPy view of them is taken. About 10× faster than
+  autograd on these tiny networks; equal to it up to float32 rounding
+  (tests/test_exploration_curiosity_numpy.py). The optimizer's state stays torch's
+  ``state_dict``, so snapshots have one format for both modes.
+* ``torch``: :meth:`CuriosityModule.loss` through autograd (the networks' torch functions
+  called directly) and :func:`~dbql_cli.agents.optim.fused_adam_step`, bit-identical to
+  the plain ``nn.Module``/``optimizer.step()`` code and to earlier versions.
+
+The hand-written gradients of ICM's loss (B transitions, one-hot a, p = softmax(logits)):
+d logits = (1 − β)(p − one-hot a)/B; d φ̂(s') = β(φ̂(s') − φ(s'))/B; the forward model's
+input gradient gives dφ(s) its second term, and dφ(s') comes from the inverse model
+only (the forward loss's target is detached). RND's: d ĝ(s') = 2(ĝ(s') − g(s'))/B.
 
 * ICM (Pathak et al. 2017): encoder φ, inverse model (φ(s), φ(s')) → logits over |A|,
   forward model (φ(s), one-hot a) → φ̂(s'); r_i = η/2·‖φ̂(s') − φ(s')‖²;
@@ -45,8 +60,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..agents.backprop import NumpyAdam, NumpyMLP
 from ..agents.networks import numpy_forward
-from ..agents.optim import fused_adam_step, zero_grad
+from ..agents.optim import FlatParameters, fused_adam_step, zero_grad
+from ..config import BACKPROP_MODES
 
 CURIOSITY_KINDS = ("icm", "rnd")
 
@@ -125,8 +142,10 @@ class CuriosityModule:
 
     kind = "curiosity"
 
-    def __init__(self, cfg: Any, model: Any, generator: torch.Generator) -> None:
-        self.cfg, self.model = cfg, model
+    def __init__(self, cfg: Any, model: Any, generator: torch.Generator, backprop: str = "numpy") -> None:
+        if backprop not in BACKPROP_MODES:
+            raise ValueError(f"backprop {backprop!r}; allowed: {', '.join(BACKPROP_MODES)}")
+        self.cfg, self.model, self.backprop = cfg, model, backprop
         self.num_actions = int(model.num_actions)
         low = np.asarray(getattr(model, "feature_low", np.zeros(model.num_features)), dtype=np.float32)
         high = np.asarray(getattr(model, "feature_high", np.ones(model.num_features)), dtype=np.float32)
@@ -139,16 +158,42 @@ class CuriosityModule:
         self.normalize = bool(getattr(cfg, "normalize", False))
         self.reward_std = RunningStd()
         self.build(int(model.num_features), generator)
-        # fused: one kernel for all tensors (the update is the module's main cost)
+        trained = nn.ModuleList(self.trained_networks())
+        if backprop == "numpy":
+            # One flat tensor of the trained weights (NumpyAdam's θ), made before bind()
+            # takes the NumPy views that rewards and gradients read.
+            flat = FlatParameters(trained)
+        self.bind()
+        # fused: one kernel for all tensors (the torch update's main cost)
         self.optimizer = torch.optim.Adam(self.trained_parameters(), lr=float(cfg.lr), fused=True)
         self._params = list(self.trained_parameters())
+        if backprop == "numpy":
+            self._adam = NumpyAdam(self.optimizer, flat)
+            self._grads = self._adam.grad_views(trained)
+            self.bind_backprop(self._adam)
 
     # -- provided by ICM / RND -------------------------------------------------------------
 
     def build(self, in_features: int, generator: torch.Generator) -> None:
+        """Create the networks (weights from ``generator``) and read hyperparameters."""
         raise NotImplementedError
 
-    def trained_parameters(self) -> list[nn.Parameter]:
+    def bind(self) -> None:
+        """Take the NumPy views and torch functions of the networks (after flattening)."""
+        raise NotImplementedError
+
+    def bind_backprop(self, adam: NumpyAdam) -> None:
+        """Build the :class:`NumpyMLP` engines writing into ``adam``'s gradient buffer."""
+        raise NotImplementedError
+
+    def trained_networks(self) -> list[nn.Module]:
+        """The networks Adam trains, in the optimizer's parameter order."""
+        raise NotImplementedError
+
+    def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
+        """dL/dθ of :meth:`loss` on a batch of scaled features, by hand (``backprop=numpy``),
+        written into the NumPy Adam's buffer; returns its views in
+        :meth:`trained_parameters` order."""
         raise NotImplementedError
 
     def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
@@ -162,6 +207,9 @@ class CuriosityModule:
         raise NotImplementedError
 
     # -- shared ------------------------------------------------------------------------------
+
+    def trained_parameters(self) -> list[nn.Parameter]:
+        return [p for net in self.trained_networks() for p in net.parameters()]
 
     def _scale(self, x: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray((np.asarray(x, dtype=np.float32) - self._low) * self._inv_span)
@@ -203,6 +251,10 @@ class CuriosityModule:
         x, x_next = self.features(states), self.features(next_states)
         if self.normalize:
             self.reward_std.update(self.raw_intrinsic(states, actions, next_states))
+        if self.backprop == "numpy":
+            self.gradients(x, actions, x_next)
+            self._adam.step()
+            return
         loss = self.loss(torch.from_numpy(x), torch.from_numpy(actions), torch.from_numpy(x_next))
         zero_grad(self._params)  # = optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -234,6 +286,9 @@ class ICM(CuriosityModule):
         self.inverse = _mlp([2 * k, h, A], generator)
         self.forward_model = _mlp([k + A, h, k], generator)
         self.eta, self.beta = float(self.cfg.eta), float(self.cfg.beta)
+
+    def bind(self) -> None:
+        k = int(self.cfg.feature_dim)
         self._encode = numpy_forward(self.encoder)
         self._encoder_t = _torch_mlp(self.encoder)
         self._inverse_t = _torch_mlp(self.inverse)
@@ -248,11 +303,19 @@ class ICM(CuriosityModule):
         self._fw_b = first.bias.detach().numpy()
         self._fw_rest = numpy_forward(self.forward_model[1:])
 
+    def bind_backprop(self, adam: NumpyAdam) -> None:
+        self._encoder_np = NumpyMLP(self.encoder, adam.grad_views(self.encoder))
+        self._inverse_np = NumpyMLP(self.inverse, adam.grad_views(self.inverse))
+        # the whole forward model on cat(φ(s), one-hot a): its input gradient's first k
+        # columns are the forward loss's dφ(s)
+        self._forward_np = NumpyMLP(self.forward_model, adam.grad_views(self.forward_model))
+        self._one_hot = np.eye(self.num_actions, dtype=np.float32)
+
     def networks(self) -> dict[str, nn.Module]:
         return {"encoder": self.encoder, "inverse": self.inverse, "forward": self.forward_model}
 
-    def trained_parameters(self) -> list[nn.Parameter]:
-        return [p for net in self.networks().values() for p in net.parameters()]
+    def trained_networks(self) -> list[nn.Module]:
+        return [self.encoder, self.inverse, self.forward_model]
 
     def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
         # φ and its forward-model projection once per distinct state (a DP target asks
@@ -283,6 +346,27 @@ class ICM(CuriosityModule):
         forward_loss = 0.5 * ((predicted - phi_next.detach()) ** 2).sum(dim=1).mean()
         return self.beta * forward_loss + (1.0 - self.beta) * inverse_loss
 
+    def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
+        n, beta = x.shape[0], self.beta
+        both = self._encoder_np.forward(np.concatenate([x, x_next]))  # one pass for s and s'
+        phi, phi_next = both[:n], both[n:]
+        k = phi.shape[1]
+        # inverse loss: softmax cross-entropy of the taken action
+        logits = self._inverse_np.forward(np.concatenate([phi, phi_next], axis=1))
+        p = np.exp(logits - logits.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        p[np.arange(n), actions] -= 1.0
+        p *= (1.0 - beta) / n
+        d_pair = self._inverse_np.backward(p, input_grad=True)
+        # forward loss: ½·mean ‖φ̂(s') − φ(s')‖², φ(s') a constant
+        predicted = self._forward_np.forward(np.concatenate([phi, self._one_hot[actions]], axis=1))
+        d_input = self._forward_np.backward((predicted - phi_next) * (beta / n), input_grad=True)
+        d_both = np.empty_like(both)
+        np.add(d_pair[:, :k], d_input[:, :k], out=d_both[:n])
+        d_both[n:] = d_pair[:, k:]
+        self._encoder_np.backward(d_both)
+        return self._grads
+
     @torch.no_grad()
     def predict_actions(self, states: np.ndarray, next_states: np.ndarray) -> np.ndarray:
         """The inverse model's most likely action of each (s, s') (for tests and analysis)."""
@@ -302,6 +386,8 @@ class RND(CuriosityModule):
         self.target_net = _mlp([in_features, h, h, k], generator).requires_grad_(False)
         self.predictor = _mlp([in_features, h, h, k], generator)
         self.scale = float(self.cfg.scale)
+
+    def bind(self) -> None:
         self._target = numpy_forward(self.target_net)
         self._predict = numpy_forward(self.predictor)
         self._target_t = _torch_mlp(self.target_net)
@@ -311,11 +397,14 @@ class RND(CuriosityModule):
         # only, whose state count bounds the cache)
         self._target_one: dict[int, np.ndarray] | None = {} if self._table is not None else None
 
+    def bind_backprop(self, adam: NumpyAdam) -> None:
+        self._predictor_np = NumpyMLP(self.predictor, adam.grad_views(self.predictor))
+
     def networks(self) -> dict[str, nn.Module]:
         return {"target": self.target_net, "predictor": self.predictor}
 
-    def trained_parameters(self) -> list[nn.Parameter]:
-        return list(self.predictor.parameters())
+    def trained_networks(self) -> list[nn.Module]:
+        return [self.predictor]
 
     def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
         uniq, inv = _distinct(next_states)  # once per distinct s'
@@ -340,12 +429,20 @@ class RND(CuriosityModule):
             target = self._target_t(x_next)
         return ((self._predict_t(x_next) - target) ** 2).sum(dim=1).mean()
 
+    def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
+        predicted = self._predictor_np.forward(x_next)
+        self._predictor_np.backward((predicted - self._target(x_next)) * (2.0 / x_next.shape[0]))
+        return self._grads
 
-def build_curiosity(kind: str, cfg: Any, model: Any, generator: torch.Generator) -> CuriosityModule:
+
+def build_curiosity(
+    kind: str, cfg: Any, model: Any, generator: torch.Generator, backprop: str = "numpy"
+) -> CuriosityModule:
     """``kind`` ∈ {"icm", "rnd"}; ``cfg`` needs ``lr``, ``hidden``, ``feature_dim``,
     ``normalize`` and ``eta``/``beta`` (ICM) or ``scale`` (RND); weights come from
-    ``generator``."""
+    ``generator``; ``backprop`` (``train.backprop``) is how updates compute gradients and
+    Adam steps."""
     classes: dict[str, type[CuriosityModule]] = {"icm": ICM, "rnd": RND}
     if kind not in classes:
         raise ValueError(f"unknown curiosity module {kind!r}; allowed: {', '.join(CURIOSITY_KINDS)}")
-    return classes[kind](cfg, model, generator)
+    return classes[kind](cfg, model, generator, backprop)

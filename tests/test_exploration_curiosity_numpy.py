@@ -1,0 +1,163 @@
+"""The curiosity modules' NumPy update (train.backprop=numpy): hand-written gradients equal
+torch autograd's of the same loss, and NumPy updates track the torch updates."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from dbql_cli.config import ICMConfig, RNDConfig
+from dbql_cli.dsmc.runner import torch_threads
+from dbql_cli.envs.registry import load_model
+from dbql_cli.exploration.curiosity import build_curiosity
+
+CONFIGS = {"icm": ICMConfig, "rnd": RNDConfig}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    with torch_threads(1):
+        yield
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return load_model("gridworld", noise=0.0)
+
+
+def transitions(model):
+    succ = model.successors(np.arange(model.num_states))
+    return succ.pair_state[succ.out_pair], succ.pair_action[succ.out_pair].astype(np.int64), succ.out_next
+
+
+def module(kind, model, seed, backprop="numpy", **cfg):
+    return build_curiosity(kind, CONFIGS[kind](**cfg), model, torch.Generator().manual_seed(seed), backprop)
+
+
+def batches(model, count, size=20, seed=0):
+    """``count`` minibatches of transitions, with repeats (as a training run has)."""
+    s, a, s2 = transitions(model)
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        i = rng.integers(s.size, size=size)
+        yield s[i], a[i], s2[i]
+
+
+def autograd(m, s, a, s2) -> list[np.ndarray]:
+    """torch autograd's gradient of the module's ``loss`` (the torch path's definition)."""
+    params = m.trained_parameters()
+    for p in params:
+        p.grad = None
+    x, x2 = torch.from_numpy(m.features(s)), torch.from_numpy(m.features(s2))
+    m.loss(x, torch.from_numpy(a), x2).backward()
+    grads = [p.grad.numpy().copy() for p in params]
+    for p in params:
+        p.grad = None
+    return grads
+
+
+@pytest.mark.parametrize(("kind", "cfg"), [("icm", {}), ("icm", {"beta": 0.8}), ("rnd", {"scale": 2.0})])
+def test_numpy_gradients_equal_autograd(grid, kind, cfg):
+    m = module(kind, grid, 3, **cfg)
+    for s, a, s2 in batches(grid, 5, seed=1):  # away from the initial weights
+        m.update(s, a, s2)
+    for s, a, s2 in batches(grid, 3, size=25, seed=2):
+        expected = autograd(m, s, a, s2)
+        ours = m.gradients(m.features(s), a, m.features(s2))
+        assert len(ours) == len(expected) == len(m.trained_parameters())
+        for g, e, p in zip(ours, expected, m.trained_parameters(), strict=True):
+            assert g.shape == tuple(p.shape)
+            np.testing.assert_allclose(g, e, rtol=1e-4, atol=1e-6)
+            assert np.abs(e).sum() > 0  # every parameter has a gradient to compare
+
+
+def test_icm_encoder_gradient_has_both_heads_and_no_forward_term_through_s_next(grid):
+    """β = 1 (forward loss only): the encoder still gets dφ(s) from the forward model,
+    but φ(s') is the detached target, so only the rows of s are reached."""
+    m = module("icm", grid, 4, beta=1.0)
+    s, a, s2 = next(batches(grid, 1, seed=3))
+    ours = m.gradients(m.features(s), a, m.features(s2))
+    expected = autograd(m, s, a, s2)
+    for g, e in zip(ours, expected, strict=True):
+        np.testing.assert_allclose(g, e, rtol=1e-4, atol=1e-6)
+    n_encoder = len(list(m.encoder.parameters()))
+    assert all(np.abs(g).sum() > 0 for g in ours[:n_encoder])
+    n_inverse = len(list(m.inverse.parameters()))
+    assert all(np.abs(g).sum() == 0 for g in ours[n_encoder : n_encoder + n_inverse])
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+def test_numpy_updates_track_torch_updates(grid, kind):
+    ours, theirs = module(kind, grid, 5, "numpy"), module(kind, grid, 5, "torch")
+    for p, q in zip(ours.trained_parameters(), theirs.trained_parameters(), strict=True):
+        assert torch.equal(p, q)  # same initial weights from the same generator
+    initial = [p.detach().clone() for p in theirs.trained_parameters()]
+    for s, a, s2 in batches(grid, 20, seed=4):
+        ours.update(s, a, s2)
+        theirs.update(s, a, s2)
+    moved = 0.0
+    for p, q, p0 in zip(ours.trained_parameters(), theirs.trained_parameters(), initial, strict=True):
+        np.testing.assert_allclose(p.detach().numpy(), q.detach().numpy(), rtol=1e-4, atol=1e-5)
+        moved = max(moved, float((q.detach() - p0).abs().max()))
+    assert moved > 0.05  # 20 Adam steps of lr 0.005 moved the weights: the check has teeth
+    s, a, s2 = transitions(grid)
+    np.testing.assert_allclose(ours.intrinsic(s, a, s2), theirs.intrinsic(s, a, s2), rtol=1e-3, atol=1e-6)
+    # the optimizer's state is torch's: same format, same step count, close moments
+    mine, torch_state = ours.optimizer.state_dict()["state"], theirs.optimizer.state_dict()["state"]
+    assert mine.keys() == torch_state.keys()
+    for key in mine:
+        assert mine[key]["step"].dtype == torch_state[key]["step"].dtype
+        assert float(mine[key]["step"]) == float(torch_state[key]["step"]) == 20.0
+        np.testing.assert_allclose(
+            mine[key]["exp_avg"].numpy(), torch_state[key]["exp_avg"].numpy(), rtol=1e-3, atol=1e-6
+        )
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+def test_rewards_follow_the_numpy_updates(grid, kind):
+    """The reward views were taken after flattening: they see every NumPy Adam step."""
+    m = module(kind, grid, 6)
+    s, a, s2 = transitions(grid)
+    before = m.intrinsic(s, a, s2)
+    step = next(batches(grid, 1, seed=5))
+    m.update(*step)
+    after = m.intrinsic(s, a, s2)
+    assert not np.array_equal(before, after)
+    assert m._adam.flat.intact()
+    # and equal the torch networks' rewards on the updated weights
+    reference = module(kind, grid, 6, "torch")
+    for name, net in m.networks().items():
+        reference.networks()[name].load_state_dict(net.state_dict())
+    np.testing.assert_array_equal(after, reference.intrinsic(s, a, s2))
+    assert m.intrinsic_one(int(s[7]), int(a[7]), int(s2[7])) == pytest.approx(after[7], rel=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+def test_snapshots_move_between_backprop_modes(grid, kind):
+    """One snapshot format: a torch-mode state continues under NumPy like under torch."""
+    first = module(kind, grid, 7, "torch", normalize=True)
+    for s, a, s2 in batches(grid, 3, seed=6):
+        first.update(s, a, s2)
+    buffer = io.BytesIO()
+    torch.save(first.state_dict(), buffer)
+    continued = {}
+    for mode in ("numpy", "torch"):
+        buffer.seek(0)
+        m = module(kind, grid, 99, mode, normalize=True)
+        m.load_state_dict(torch.load(buffer, weights_only=False))
+        for s, a, s2 in batches(grid, 5, seed=7):
+            m.update(s, a, s2)
+        continued[mode] = m
+    s, a, s2 = transitions(grid)
+    np.testing.assert_allclose(
+        continued["numpy"].intrinsic(s, a, s2), continued["torch"].intrinsic(s, a, s2), rtol=1e-3, atol=1e-6
+    )
+    assert float(continued["numpy"].optimizer.state_dict()["state"][0]["step"]) == 8.0
+
+
+def test_unknown_backprop_is_rejected(grid):
+    with pytest.raises(ValueError, match="allowed: numpy, torch"):
+        module("icm", grid, 0, "jax")
