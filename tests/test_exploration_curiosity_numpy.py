@@ -3,6 +3,7 @@ torch autograd's of the same loss, and NumPy updates track the torch updates."""
 
 from __future__ import annotations
 
+import copy
 import io
 
 import numpy as np
@@ -161,3 +162,26 @@ def test_snapshots_move_between_backprop_modes(grid, kind):
 def test_unknown_backprop_is_rejected(grid):
     with pytest.raises(ValueError, match="allowed: numpy, torch"):
         module("icm", grid, 0, "jax")
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+def test_intrinsic_one_reuses_a_reward_only_until_the_weights_change(grid, kind):
+    s, a, s2 = transitions(grid)
+    picks = [int(i) for i in np.random.default_rng(9).integers(s.size, size=12)] * 2  # with repeats
+    m = module(kind, grid, 8, normalize=True)
+
+    def ones():
+        return [m.intrinsic_one(int(s[i]), int(a[i]), int(s2[i])) for i in picks]
+
+    def fresh():  # raw_one computes from the current weights; intrinsic's normalisation
+        return [m.raw_one(int(s[i]), int(a[i]), int(s2[i])) / m.reward_std.std for i in picks]
+
+    before = ones()
+    assert before == fresh()
+    np.testing.assert_allclose(before, m.intrinsic(s[picks], a[picks], s2[picks]), rtol=1e-5)
+    snapshot = copy.deepcopy(m.state_dict())  # state_dict shares the parameters
+    m.update(*next(batches(grid, 1, seed=8)))
+    after = ones()
+    assert after == fresh() and after != before
+    m.load_state_dict(snapshot)
+    assert ones() == before

@@ -66,6 +66,8 @@ from ..agents.optim import FlatParameters, fused_adam_step, zero_grad
 from ..config import BACKPROP_MODES
 
 CURIOSITY_KINDS = ("icm", "rnd")
+#: most transitions whose raw reward intrinsic_one keeps between two updates
+_RECENT_LIMIT = 4096
 
 
 def _mlp(sizes: list[int], generator: torch.Generator) -> nn.Sequential:
@@ -156,6 +158,7 @@ class CuriosityModule:
         table = getattr(model, "features", None)
         self._table = self._scale(table) if isinstance(table, np.ndarray) else None
         self.normalize = bool(getattr(cfg, "normalize", False))
+        self._recent: dict[tuple[int, int, int], float] = {}  # intrinsic_one's raw rewards
         self.reward_std = RunningStd()
         self.build(int(model.num_features), generator)
         trained = nn.ModuleList(self.trained_networks())
@@ -234,8 +237,20 @@ class CuriosityModule:
 
     def intrinsic_one(self, state: int, action: int, next_state: int) -> float:
         """:meth:`intrinsic` of one transition, with fewer NumPy calls (the training loop
-        asks for one per step)."""
-        raw = self.raw_one(int(state), int(action), int(next_state))
+        asks for one per step).
+
+        The weights change only in :meth:`update` and :meth:`load_state_dict`, which
+        clear :attr:`_recent`, so a transition seen again since then gets its stored
+        raw reward, the very float that :meth:`raw_one` computed (policies that cycle
+        repeat most steps within the 20 between updates: 70% of them in a late
+        ``elevators`` run)."""
+        key = (int(state), int(action), int(next_state))
+        recent = self._recent
+        raw = recent.get(key)
+        if raw is None:
+            if len(recent) >= _RECENT_LIMIT:  # callers that never update
+                recent.clear()
+            raw = recent[key] = self.raw_one(*key)
         return raw / self.reward_std.std if self.normalize else raw
 
     def raw_one(self, state: int, action: int, next_state: int) -> float:
@@ -246,6 +261,7 @@ class CuriosityModule:
         states = np.asarray(states, dtype=np.int64).reshape(-1)
         if states.size == 0:
             return
+        self._recent.clear()  # the weights change
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         next_states = np.asarray(next_states, dtype=np.int64).reshape(-1)
         x, x_next = self.features(states), self.features(next_states)
@@ -269,6 +285,7 @@ class CuriosityModule:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         # In place (copy_), so the NumPy views of the parameters stay valid.
+        self._recent.clear()
         for name, net in self.networks().items():
             net.load_state_dict(state["networks"][name])
         self.optimizer.load_state_dict(state["optimizer"])
