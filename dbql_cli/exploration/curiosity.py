@@ -21,19 +21,17 @@ microseconds). The update (one per 20 steps) depends on ``train.backprop``:
 * ``numpy`` (the default): the loss's gradients by hand with
   :class:`~dbql_cli.agents.backprop.NumpyMLP` and the Adam step with
   :class:`~dbql_cli.agents.backprop.NumpyAdam` (torch's formula in float32), on the
-  trained networks' parameters made one flat tensor (:class:`~dbql_cli.agents.optim.
-  FlatParameters`) before any NumPy view of them is taken. About 10× faster than
-  autograd on these tiny networks; equal to it up to float32 rounding
-  (tests/test_exploration_curiosity_numpy.py). The optimizer's state stays torch's
-  ``state_dict``, so snapshots have one format for both modes.
+  trained networks' parameters made one flat tensor
+  (:class:`~dbql_cli.agents.optim.FlatParameters`) before any NumPy view of them is
+  taken, so the reward views follow every step. 3–4× faster than autograd on these tiny
+  networks (elevators: ICM ~0.27 ms instead of ~0.9 ms per update, RND ~0.15 instead of
+  ~0.55), equal to it up to float32 rounding (tests/test_exploration_curiosity_numpy.py).
+  The optimizer's state stays torch's ``state_dict``: one snapshot format for both modes.
 * ``torch``: :meth:`CuriosityModule.loss` through autograd (the networks' torch functions
   called directly) and :func:`~dbql_cli.agents.optim.fused_adam_step`, bit-identical to
   the plain ``nn.Module``/``optimizer.step()`` code and to earlier versions.
 
-The hand-written gradients of ICM's loss (B transitions, one-hot a, p = softmax(logits)):
-d logits = (1 − β)(p − one-hot a)/B; d φ̂(s') = β(φ̂(s') − φ(s'))/B; the forward model's
-input gradient gives dφ(s) its second term, and dφ(s') comes from the inverse model
-only (the forward loss's target is detached). RND's: d ĝ(s') = 2(ĝ(s') − g(s'))/B.
+The two modules:
 
 * ICM (Pathak et al. 2017): encoder φ, inverse model (φ(s), φ(s')) → logits over |A|,
   forward model (φ(s), one-hot a) → φ̂(s'); r_i = η/2·‖φ̂(s') − φ(s')‖²;
@@ -43,6 +41,13 @@ only (the forward loss's target is detached). RND's: d ĝ(s') = 2(ĝ(s') − g(s
   shrink the forward error by collapsing φ.
 * RND (Burda et al. 2019): a fixed random target network g and a trained predictor ĝ of
   the same shape; r_i = ‖ĝ(s') − g(s')‖² (it ignores s and a). Loss = mean r_i.
+
+The hand-written gradients (B transitions, p = softmax of the inverse model's logits):
+ICM: d logits = (1 − β)(p − one-hot a)/B; d φ̂(s') = β(φ̂(s') − φ(s'))/B through the
+forward model (run on cat(φ(s), one-hot a)), whose input gradient is dφ(s)'s second term;
+dφ(s') comes from the inverse model only (the forward loss's target is detached); the
+encoder's backward pass takes both rows of each transition at once. RND:
+d ĝ(s') = 2(ĝ(s') − g(s'))/B.
 
 Normalisation (``normalize``): off by default, i.e. the raw error (times η for ICM, times
 ``scale`` for RND). With ``normalize=true`` rewards are divided by a running standard
