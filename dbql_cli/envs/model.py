@@ -191,7 +191,8 @@ class CompiledModel:
         counts = ends - starts
         pair_state = np.repeat(np.arange(states.shape[0], dtype=np.int64), counts)
         pairs = concat_ranges(starts, counts)
-        o_starts, o_counts = self.pair_ptr[pairs], np.diff(self.pair_ptr)[pairs]
+        o_starts = self.pair_ptr[pairs]
+        o_counts = self.pair_ptr[pairs + 1] - o_starts  # not np.diff of all P + 1 pointers
         out_pair = np.repeat(np.arange(pairs.shape[0], dtype=np.int64), o_counts)
         outs = concat_ranges(o_starts, o_counts)
         nxt = self.out_next[outs]
@@ -265,5 +266,7 @@ def concat_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     total = int(counts.sum())
     if total == 0:
         return np.zeros(0, dtype=np.int64)
-    offsets = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    # start - (exclusive prefix sum of counts), repeated: the prefix sum as cumsum - counts
+    # saves building [0, cumsum[:-1]] (a list-to-array conversion) on the per-batch path.
+    offsets = np.repeat(starts - (np.cumsum(counts) - counts), counts)
     return np.arange(total, dtype=np.int64) + offsets
