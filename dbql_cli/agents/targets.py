@@ -48,6 +48,9 @@ def numpy_value_function(net: torch.nn.Module, model) -> ValueFn:
     def value(states: np.ndarray) -> np.ndarray:
         return forward(np.ascontiguousarray(model.observe(states), dtype=np.float32))[:, 0].astype(np.float64)
 
+    # For :func:`greedy_action`, which keeps the network inputs of a state's successors
+    # with its other CSR slices and then needs only the forward pass.
+    value.forward, value.model = forward, model
     return value
 
 
@@ -123,43 +126,73 @@ def greedy_actions(states: np.ndarray, value_fn: ValueFn, model, gamma: float) -
 
 #: States whose CSR slices :func:`greedy_action` keeps per cache (a few hundred bytes each).
 ACTING_CACHE_STATES = 200_000
+_MISSING = object()
 
 
-def _acting_slices(state: int, model: CompiledModel) -> tuple | None:
-    """(successors, terminal mask, probabilities, rewards, pair offsets, actions) of a state."""
+class _ActingSlices(NamedTuple):
+    """What :func:`greedy_action` needs of a state, gathered once per state."""
+
+    next_states: np.ndarray  # successors, outcome by outcome
+    inputs: np.ndarray  # their network inputs (float32 feature rows, contiguous)
+    terminal: np.ndarray | None  # terminal successors (None: there are none)
+    prob: np.ndarray
+    reward: np.ndarray
+    offsets: np.ndarray | None  # first outcome of each pair (None: one outcome per pair, p = 1)
+    actions: list[int]
+
+
+def _acting_slices(state: int, model: CompiledModel) -> _ActingSlices | None:
     p0, p1 = model.state_ptr[state], model.state_ptr[state + 1]
     if p0 == p1:
         return None
     o0, o1 = model.pair_ptr[p0], model.pair_ptr[p1]
     nxt = model.out_next[o0:o1]
-    return (
+    terminal = model.terminal[nxt]
+    prob = model.out_prob[o0:o1]
+    offsets = model.pair_ptr[p0:p1] - o0
+    single = bool(np.all(np.diff(model.pair_ptr[p0 : p1 + 1]) == 1) and np.all(prob == 1.0))
+    return _ActingSlices(
         nxt,
-        model.terminal[nxt],
-        model.out_prob[o0:o1],
+        np.ascontiguousarray(model.observe(nxt), dtype=np.float32),
+        terminal if terminal.any() else None,
+        prob,
         model.out_reward[o0:o1],
-        model.pair_ptr[p0:p1] - o0,
-        model.pair_action[p0:p1],
+        None if single else offsets,
+        model.pair_action[p0:p1].tolist(),
     )
 
 
 def greedy_action(state: int, value_fn: ValueFn, model, gamma: float, cache: dict | None = None) -> int:
     """:func:`greedy_actions` of one state; on a compiled model straight from its CSR
     arrays (a state's outcomes are one contiguous slice), for the per-step acting path.
-    ``cache`` (a dict owned by the caller) keeps each state's slices for the next visit."""
+    ``cache`` (a dict owned by the caller) keeps each state's slices for the next visit.
+
+    The same floating-point operations as :func:`greedy_actions`, minus those that are
+    exact no-ops for the state: no ``where`` without terminal successors, and for states
+    whose actions each have one outcome (p = 1) no ``p·`` and no per-pair sum. With a
+    :func:`numpy_value_function` of this model, V is the forward pass on the cached
+    feature rows (the lookup it would repeat)."""
     if not isinstance(model, CompiledModel):
         return int(greedy_actions(np.asarray([state]), value_fn, model, gamma)[0])
-    if cache is not None and state in cache:
-        slices = cache[state]
-    else:
+    slices = _MISSING if cache is None else cache.get(state, _MISSING)
+    if slices is _MISSING:
         slices = _acting_slices(state, model)
         if cache is not None and len(cache) < ACTING_CACHE_STATES:
             cache[state] = slices
     if slices is None:
         return -1
-    nxt, terminal, prob, reward, offsets, actions = slices
-    cont = np.where(terminal, 0.0, value_fn(nxt))
-    q = np.add.reduceat(prob * (reward + gamma * cont), offsets)
-    return int(actions[int(np.argmax(q))])
+    nxt, inputs, terminal, prob, reward, offsets, actions = slices
+    forward = getattr(value_fn, "forward", None)
+    if forward is not None and value_fn.model is model:
+        v = forward(inputs)[:, 0].astype(np.float64)
+    else:
+        v = value_fn(nxt)
+    if terminal is not None:
+        v = np.where(terminal, 0.0, v)
+    q = reward + gamma * v
+    if offsets is not None:
+        q = np.add.reduceat(prob * q, offsets)
+    return actions[int(q.argmax())]
 
 
 # -- targets -----------------------------------------------------------------------------
