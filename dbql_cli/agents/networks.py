@@ -127,7 +127,10 @@ class NoiseSampler:
     """Resamples all noisy layers of one network with a single draw: one ``torch.randn``
     of Σ(p + q) values, f applied once in NumPy, written into the layers' ε buffers through
     NumPy views (per decision this is the whole cost of NoisyNet's exploration, so it
-    avoids ~6 small torch calls per layer). Layer order: ε_in, ε_out of each layer in turn."""
+    avoids ~6 small torch calls per layer). Layer order: ε_in, ε_out of each layer in turn.
+
+    The draw goes into a preallocated tensor (``randn(out=…)``: the same values as a fresh
+    ``randn``) and f is computed in place on it, so a resample allocates nothing."""
 
     def __init__(self, net: nn.Module, generator: torch.Generator) -> None:
         self.generator = generator
@@ -136,16 +139,24 @@ class NoiseSampler:
             if isinstance(module, NoisyLinear):
                 self.views += [module.eps_in.numpy(), module.eps_out.numpy()]
         self.total = sum(v.size for v in self.views)
+        self._draw = torch.empty(self.total)
+        self._x = self._draw.numpy()
+        self._root = np.empty_like(self._x)
+        bounds = np.cumsum([0] + [v.size for v in self.views])
+        self._pieces = [(view, self._x[a:b]) for view, a, b in zip(self.views, bounds[:-1], bounds[1:])]
 
     def __call__(self) -> None:
         if not self.total:
             return
-        x = torch.randn(self.total, generator=self.generator).numpy()
-        x = np.sign(x) * np.sqrt(np.abs(x))  # f(x) = sgn(x)·√|x|
-        start = 0
-        for view in self.views:
-            view[:] = x[start : start + view.size]
-            start += view.size
+        torch.randn(self.total, generator=self.generator, out=self._draw)
+        x, root = self._x, self._root
+        # f(x) = sgn(x)·√|x|, the same two float32 operations as np.sign(x) * np.sqrt(np.abs(x))
+        np.abs(x, out=root)
+        np.sqrt(root, out=root)
+        np.sign(x, out=x)
+        x *= root
+        for view, piece in self._pieces:
+            view[:] = piece
 
 
 def resample_noise(net: nn.Module, generator: torch.Generator) -> None:
@@ -200,6 +211,12 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
     in-place update (Adam steps, ``load_state_dict``, noise resamples) without copying.
     A :class:`NoisyLinear` layer computes its noisy weight μ + σ⊙(ε_out ⊗ ε_in) for the
     current sample in factorized form, x·μᵀ + ((x⊙ε_in)·σᵀ)⊙ε_out, without building it.
+
+    Each layer is one Python call that adds its bias (and applies a following ReLU) in
+    place on its own fresh product: the same floating-point operations in the same order
+    as ``x @ w.T + b`` and ``np.maximum(·, 0)``, without their temporaries (per call at a
+    few rows, NumPy's overhead is the cost). A ReLU that follows no linear layer (e.g. a
+    slice of a network) does not write into its input.
     """
     layers = list(net.children()) if isinstance(net, nn.Sequential) else []
     if not layers or not all(isinstance(m, (nn.Linear, nn.ReLU, NoisyLinear)) for m in layers):
@@ -209,25 +226,31 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
         return t.detach().numpy()
 
     steps: list[Callable[[np.ndarray], np.ndarray]] = []
-    for m in layers:
+    i = 0
+    while i < len(layers):
+        m = layers[i]
+        relu = i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU) and not isinstance(m, nn.ReLU)
         if isinstance(m, nn.ReLU):
             steps.append(lambda x: np.maximum(x, 0.0))
         elif isinstance(m, nn.Linear):
-            w, b = view(m.weight), view(m.bias)
-            steps.append(lambda x, w=w, b=b: x @ w.T + b)
+            steps.append(_linear_step(view(m.weight), view(m.bias), relu))
         else:
-            mu_w, sig_w, mu_b, sig_b = (
-                view(m.weight_mu),
-                view(m.weight_sigma),
-                view(m.bias_mu),
-                view(m.bias_sigma),
-            )
-            e_in, e_out = view(m.eps_in), view(m.eps_out)
             steps.append(
-                lambda x, mu_w=mu_w, sig_w=sig_w, mu_b=mu_b, sig_b=sig_b, e_in=e_in, e_out=e_out: (
-                    x @ mu_w.T + ((x * e_in) @ sig_w.T) * e_out + mu_b + sig_b * e_out
+                _noisy_step(
+                    view(m.weight_mu),
+                    view(m.weight_sigma),
+                    view(m.bias_mu),
+                    view(m.bias_sigma),
+                    view(m.eps_in),
+                    view(m.eps_out),
+                    relu,
                 )
             )
+        i += 2 if relu else 1
+
+    if len(steps) == 3:  # the agents' 2 × 64 MLP: no loop
+        first, second, third = steps
+        return lambda x: third(second(first(x)))
 
     def forward(x: np.ndarray) -> np.ndarray:
         for step in steps:
@@ -235,3 +258,43 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
         return x
 
     return forward
+
+
+def _linear_step(w: np.ndarray, b: np.ndarray, relu: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """x @ wᵀ + b (then ReLU), the bias added in place on the fresh product."""
+    wt = w.T  # a view: follows in-place updates of w
+
+    def step(x: np.ndarray) -> np.ndarray:
+        h = x @ wt
+        h += b
+        if relu:
+            np.maximum(h, 0.0, out=h)
+        return h
+
+    return step
+
+
+def _noisy_step(
+    mu_w: np.ndarray,
+    sig_w: np.ndarray,
+    mu_b: np.ndarray,
+    sig_b: np.ndarray,
+    e_in: np.ndarray,
+    e_out: np.ndarray,
+    relu: bool,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """x·μᵀ + ((x⊙ε_in)·σᵀ)⊙ε_out + μ_b + σ_b⊙ε_out (then ReLU), left to right, in place."""
+    mu_wt, sig_wt = mu_w.T, sig_w.T
+
+    def step(x: np.ndarray) -> np.ndarray:
+        h = x @ mu_wt
+        noise = (x * e_in) @ sig_wt
+        noise *= e_out
+        h += noise
+        h += mu_b
+        h += sig_b * e_out
+        if relu:
+            np.maximum(h, 0.0, out=h)
+        return h
+
+    return step
