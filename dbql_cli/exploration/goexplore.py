@@ -135,21 +135,27 @@ class Archive:
             return node
         if parent >= 0:
             # Count the child first: the parent is then no leaf and cannot be evicted now.
-            self.children[parent] += 1
-            if self.children[parent] == 1:
+            children = self.children[parent] + 1
+            self.children[parent] = children
+            if children == 1:
                 self.leaf_priorities.update(parent, np.inf)
+            depth, ret = 1 + int(self.depth[parent]), reward + float(self.ret[parent])
+        else:
+            depth, ret = 1, reward + 0.0
         if self.size >= self.capacity:
             self._evict()
         node = self.free.pop() if self.free else self._fresh()
         self.parent[node], self.action[node], self.state[node] = parent, action, state
-        self.start[node] = start
-        self.depth[node] = 1 + (self.depth[parent] if parent >= 0 else 0)
-        self.ret[node] = reward + (self.ret[parent] if parent >= 0 else 0.0)
+        self.start[node], self.depth[node], self.ret[node] = start, depth, ret
+        intrinsic = float(intrinsic)  # as stored in (and read back from) the float64 array
         self.intrinsic[node], self.replays[node], self.children[node] = intrinsic, 0, 0
         self.live[node] = True
         self.index[key] = node
         self.size += 1
-        self._set_priority(node)
+        # priority(node) from the values just stored (a new entry has no replays, no children)
+        p = max(self.floor, intrinsic + self.return_weight * max(ret, 0.0) - self.replay_penalty * 0)
+        self.priorities.update(node, p)
+        self.leaf_priorities.update(node, p)
         return node
 
     def _fresh(self) -> int:

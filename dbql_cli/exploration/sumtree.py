@@ -50,6 +50,9 @@ class _Tree:
 
     def update(self, index: int | np.ndarray, value: float | np.ndarray) -> None:
         """Set leaf value(s) and recompute their ancestors (O(k log N) for k leaves)."""
+        if type(index) is int:  # the archive's per-step calls: no array round trip
+            self._update_one(index, float(value))
+            return
         index = np.asarray(index, dtype=np.int64)
         if index.ndim == 0:
             self._update_one(int(index), float(value))
@@ -118,11 +121,15 @@ class SumTree(_Tree):
         if not 0 <= index < self.capacity:
             raise IndexError(f"sum tree index {index} out of range [0, {self.capacity})")
         nodes, node = self.nodes, self.size + index
-        nodes[node] = value
-        node >>= 1
-        while node:
-            nodes[node] = nodes[2 * node] + nodes[2 * node + 1]
+        nodes[node] = total = value
+        item = nodes.item  # a Python float, cheaper than a NumPy scalar
+        while node > 1:
+            # parent = left + right, with the path's child the running total (an exact
+            # recomputation: the same additions as nodes[2p] + nodes[2p + 1]).
+            sibling = item(node ^ 1)
+            total = total + sibling if node & 1 == 0 else sibling + total
             node >>= 1
+            nodes[node] = total
 
     def find(self, mass: float | np.ndarray) -> int | np.ndarray:
         """The leaf whose prefix-sum interval contains ``mass`` ∈ [0, total) (batched)."""
@@ -164,11 +171,12 @@ class MinTree(_Tree):
             raise IndexError(f"min tree index {index} out of range [0, {self.capacity})")
         nodes, node = self.nodes, self.size + index
         nodes[node] = value
+        item = nodes.item
         node >>= 1
         while node:
-            left, right = nodes[2 * node], nodes[2 * node + 1]
+            left, right = item(2 * node), item(2 * node + 1)
             smaller = left if left <= right else right
-            if nodes[node] == smaller:
+            if item(node) == smaller:
                 break  # the minimum above is unchanged
             nodes[node] = smaller
             node >>= 1

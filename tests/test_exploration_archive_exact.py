@@ -1,0 +1,38 @@
+"""The archive's per-step shortcuts are exact: a new entry's priority equals
+Archive.priority of what it stored, and scalar tree updates leave the same tree as
+recomputing it from its leaves."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dbql_cli.exploration.goexplore import Archive
+from dbql_cli.exploration.sumtree import MinTree, SumTree
+
+
+def test_new_entries_get_the_priority_of_their_stored_values():
+    archive = Archive(300, return_weight=0.37, replay_penalty=0.5)
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        node, start = -1, int(rng.integers(3))
+        for _ in range(int(rng.integers(1, 12))):
+            reward = float(rng.choice([-1.0, 0.0, 2.5, 100.0]))
+            intrinsic = np.float32(rng.random()) if rng.random() < 0.3 else float(rng.random() - 0.2)
+            node = archive.add(node, start, int(rng.integers(4)), int(rng.integers(30)), reward, intrinsic)
+            assert archive.priorities.leaves[node] == archive.priority(node)
+            if archive.children[node] == 0:
+                assert archive.leaf_priorities.leaves[node] == archive.priority(node)
+    assert archive.evictions > 0  # the eviction path ran too
+
+
+def test_scalar_updates_leave_the_tree_its_leaves_define():
+    rng = np.random.default_rng(8)
+    for tree in (SumTree(1000), MinTree(1000)):
+        for _ in range(3000):
+            value = (
+                float(rng.random()) if rng.random() < 0.9 else (0.0 if isinstance(tree, SumTree) else np.inf)
+            )
+            tree.update(int(rng.integers(1000)), value)
+        rebuilt = type(tree)(1000)
+        rebuilt.load_state_dict(tree.state_dict())  # recomputes every inner node from the leaves
+        assert np.array_equal(rebuilt.nodes.view(np.uint64), tree.nodes.view(np.uint64))
