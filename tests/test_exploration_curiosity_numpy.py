@@ -13,7 +13,9 @@ import torch
 from dbql_cli.config import ICMConfig, RNDConfig
 from dbql_cli.dsmc.runner import torch_threads
 from dbql_cli.envs.registry import load_model
+from dbql_cli.exploration import build_exploration
 from dbql_cli.exploration.curiosity import build_curiosity
+from dbql_cli.run_app import compose_config
 
 CONFIGS = {"icm": ICMConfig, "rnd": RNDConfig}
 
@@ -157,6 +159,15 @@ def test_snapshots_move_between_backprop_modes(grid, kind):
         continued["numpy"].intrinsic(s, a, s2), continued["torch"].intrinsic(s, a, s2), rtol=1e-3, atol=1e-6
     )
     assert float(continued["numpy"].optimizer.state_dict()["state"][0]["step"]) == 8.0
+
+
+@pytest.mark.parametrize("technique", ["icm", "rnd", "goexplore_icm", "goexplore_rnd"])
+@pytest.mark.parametrize("mode", ["numpy", "torch"])
+def test_techniques_give_train_backprop_to_their_module(grid, technique, mode):
+    cfg, _ = compose_config(["env=gridworld", f"exploration={technique}", f"train.backprop={mode}"])
+    built = build_exploration(cfg.exploration, grid, np.random.default_rng(0), None, cfg.train.backprop)
+    assert built.module.backprop == mode
+    assert hasattr(built.module, "_adam") == (mode == "numpy")
 
 
 def test_unknown_backprop_is_rejected(grid):
