@@ -284,8 +284,9 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
 
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
-#: how learning steps compute gradients and Adam steps (agents/backprop.py): NumPy by hand
-#: (fast on these tiny networks) or torch autograd + torch.optim.Adam (earlier versions' bits)
+#: how learning steps (the agents' networks, the ICM/RND modules) compute gradients and Adam
+#: steps (agents/backprop.py): NumPy by hand (fast on these tiny networks) or torch autograd +
+#: torch.optim.Adam (earlier versions' bits)
 BACKPROP_MODES = ("numpy", "torch")
 
 

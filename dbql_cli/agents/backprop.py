@@ -173,7 +173,7 @@ class NumpyAdam:
         self._scratch = np.empty_like(self.grad)
         self._scratch2 = np.empty_like(self.grad)
         self._moments: _FlatState | None = None
-        self._steps: list[np.ndarray] = []
+        self._steps = np.zeros(0, dtype=np.float32)
 
     def grad_views(self, net: nn.Module) -> list[np.ndarray]:
         """Views of :attr:`grad` for ``net.parameters()`` (which must be among the flat ones)."""
@@ -190,8 +190,9 @@ class NumpyAdam:
         return views
 
     def _state(self) -> _FlatState:
-        """The optimizer's moments as flat tensors (created as torch does on a first step;
-        re-flattened after ``load_state_dict`` replaced them)."""
+        """The optimizer's moments as flat tensors and its step counters as views of one
+        tensor (created as torch does on a first step; re-flattened after
+        ``load_state_dict`` replaced them)."""
         state = self.optimizer.state
         states = [state.get(p) for p in self.params]
         if any(not s or "exp_avg" not in s for s in states):
@@ -205,8 +206,13 @@ class NumpyAdam:
         if self._moments is None or not self._moments.current(states) or self._stale_steps(states):
             self._moments = _FlatState(self.params, states)
             self._m, self._v = _view(self._moments.exp_avg), _view(self._moments.exp_avg_sq)
-            self._steps = [s["step"].numpy() for s in states]
+            # One tensor for all step counters (they always agree), each entry's "step" a
+            # 0-d view of it: torch's format, one increment per step.
+            steps = torch.stack([s["step"].detach().reshape(()).to(torch.float32) for s in states])
+            for i, s in enumerate(states):
+                s["step"] = steps[i]
             self._step_tensors = [s["step"] for s in states]
+            self._steps = _view(steps)
         return self._moments
 
     def _stale_steps(self, states: list[dict]) -> bool:
@@ -219,8 +225,7 @@ class NumpyAdam:
         group = self.optimizer.param_groups[0]
         lr, eps = float(group["lr"]), float(group["eps"])
         beta1, beta2 = (float(b) for b in group["betas"])
-        for s in self._steps:
-            s += 1.0
+        self._steps += 1.0
         t = float(self._steps[0])
         g, m, v, a, b = self.grad, self._m, self._v, self._scratch, self._scratch2
         np.subtract(g, m, out=a)
@@ -230,10 +235,11 @@ class NumpyAdam:
         np.multiply(g, g, out=a)
         a *= 1.0 - beta2
         v += a
-        step_size = lr / (1.0 - beta1**t)
+        # lr/(1−β1^t) · m / (√v/√(1−β2^t) + ε) with the √(1−β2^t) moved out of the
+        # denominator: one pass fewer, the same value up to rounding.
+        root = (1.0 - beta2**t) ** 0.5
         np.sqrt(v, out=a)
-        a /= (1.0 - beta2**t) ** 0.5
-        a += eps
+        a += eps * root
         np.divide(m, a, out=b)
-        b *= step_size
+        b *= lr * root / (1.0 - beta1**t)
         self.theta -= b
