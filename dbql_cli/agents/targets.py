@@ -124,7 +124,7 @@ def greedy_actions(states: np.ndarray, value_fn: ValueFn, model, gamma: float) -
     return np.where(best >= 0, succ.pair_action[np.maximum(best, 0)], -1)
 
 
-#: States whose CSR slices :func:`greedy_action` keeps per cache (a few hundred bytes each).
+#: States whose slices :func:`greedy_action` keeps per cache (0.6–1 kB each on the QVBS models).
 ACTING_CACHE_STATES = 200_000
 _MISSING = object()
 
