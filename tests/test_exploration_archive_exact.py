@@ -36,3 +36,19 @@ def test_scalar_updates_leave_the_tree_its_leaves_define():
         rebuilt = type(tree)(1000)
         rebuilt.load_state_dict(tree.state_dict())  # recomputes every inner node from the leaves
         assert np.array_equal(rebuilt.nodes.view(np.uint64), tree.nodes.view(np.uint64))
+
+
+def test_scalar_find_equals_the_batched_search():
+    rng = np.random.default_rng(9)
+    tree = SumTree(300)
+    priorities = rng.random(300)
+    priorities[rng.choice(300, 60, replace=False)] = 0.0  # zero leaves must never be found
+    for i, p in enumerate(priorities):
+        tree.update(i, float(p))
+    prefix = np.cumsum(priorities)
+    # random masses, exact prefix-sum boundaries and the ends of the range
+    masses = np.concatenate([rng.random(3000) * tree.total, prefix[:-1], [0.0, np.nextafter(tree.total, 0)]])
+    batched = tree.find(masses)
+    scalar = np.array([tree.find(float(m)) for m in masses])
+    np.testing.assert_array_equal(scalar, batched)
+    assert priorities[scalar].min() > 0

@@ -14,6 +14,7 @@ find the entry to evict (the lowest-priority leaf of its trie) in O(log N).
 
 from __future__ import annotations
 
+from array import array
 from typing import Any
 
 import numpy as np
@@ -34,7 +35,11 @@ class _Tree:
         self.capacity = int(capacity)
         self.size = _leaf_count(self.capacity)
         self.depth = self.size.bit_length() - 1
-        self.nodes = np.full(2 * self.size, self.fill, dtype=np.float64)
+        # One float64 buffer seen two ways: ``nodes`` (NumPy, for the batched operations)
+        # and ``_store`` (an ``array.array``, whose items are read and written as Python
+        # floats several times faster than NumPy scalars, for the per-step root paths).
+        self._store = array("d", [self.fill]) * (2 * self.size)
+        self.nodes = np.frombuffer(self._store, dtype=np.float64)
 
     @staticmethod
     def _combine(left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -120,19 +125,20 @@ class SumTree(_Tree):
         # floats along one root path, no NumPy ufunc calls.
         if not 0 <= index < self.capacity:
             raise IndexError(f"sum tree index {index} out of range [0, {self.capacity})")
-        nodes, node = self.nodes, self.size + index
+        nodes, node = self._store, self.size + index
         nodes[node] = total = value
-        item = nodes.item  # a Python float, cheaper than a NumPy scalar
         while node > 1:
             # parent = left + right, with the path's child the running total (an exact
             # recomputation: the same additions as nodes[2p] + nodes[2p + 1]).
-            sibling = item(node ^ 1)
+            sibling = nodes[node ^ 1]
             total = total + sibling if node & 1 == 0 else sibling + total
             node >>= 1
             nodes[node] = total
 
     def find(self, mass: float | np.ndarray) -> int | np.ndarray:
         """The leaf whose prefix-sum interval contains ``mass`` ∈ [0, total) (batched)."""
+        if isinstance(mass, float):
+            return self._find_one(mass)
         mass = np.asarray(mass, dtype=np.float64)
         scalar = mass.ndim == 0
         mass = np.atleast_1d(mass).copy()
@@ -148,6 +154,18 @@ class SumTree(_Tree):
             node = np.where(right, left + 1, left)
         leaf = node - self.size
         return int(leaf[0]) if scalar else leaf
+
+    def _find_one(self, mass: float) -> int:
+        """:meth:`find` of one mass (a return's sample): the same steps on Python floats."""
+        nodes, node = self._store, 1
+        for _ in range(self.depth):
+            left = 2 * node
+            left_sum = nodes[left]
+            if mass >= left_sum and nodes[left + 1] > 0:
+                mass, node = mass - left_sum, left + 1
+            else:
+                node = left
+        return node - self.size
 
     def sample(self, rng: np.random.Generator, size: int | None = None) -> int | np.ndarray:
         """Leaf index (or ``size`` indices, with replacement) drawn ∝ priority."""
@@ -169,14 +187,13 @@ class MinTree(_Tree):
     def _update_one(self, index: int, value: float) -> None:
         if not 0 <= index < self.capacity:
             raise IndexError(f"min tree index {index} out of range [0, {self.capacity})")
-        nodes, node = self.nodes, self.size + index
+        nodes, node = self._store, self.size + index
         nodes[node] = value
-        item = nodes.item
         node >>= 1
         while node:
-            left, right = item(2 * node), item(2 * node + 1)
+            left, right = nodes[2 * node], nodes[2 * node + 1]
             smaller = left if left <= right else right
-            if item(node) == smaller:
+            if nodes[node] == smaller:
                 break  # the minimum above is unchanged
             nodes[node] = smaller
             node >>= 1
@@ -187,7 +204,7 @@ class MinTree(_Tree):
 
     def argmin(self) -> int:
         """The leftmost leaf holding the minimum (−1 when every leaf is ``inf``)."""
-        nodes = self.nodes
+        nodes = self._store
         if not np.isfinite(nodes[1]):
             return -1
         node = 1
