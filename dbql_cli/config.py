@@ -306,6 +306,9 @@ class TrainConfig:
     progress: str = field("auto", one_of(*PROGRESS_MODES))
     log_every_seconds: float = field(30.0, POSITIVE)
     flush_every_seconds: float = field(2.0, POSITIVE)  # episodes.csv / timers.json rewrites
+    # threads of torch and of NumPy's BLAS in a run: 1, since jobs run one per core and these
+    # tiny products gain nothing from more (OpenBLAS threads spinning beside a parallel job
+    # made runs 3–5× slower)
     torch_threads: int = field(1, at_least(1))
     backprop: str = field("numpy", one_of(*BACKPROP_MODES))
     # Several seeds in one job, one after another (for tuning: the objective returned to the

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from .agents import Agent, build_agent
 from .agents.policy import checkpoint_name, make_checkpoint, save_checkpoint
@@ -261,6 +262,10 @@ class Trainer:
     ) -> None:
         self.cfg, self.run_dir, self.env_dict, self.config_text = cfg, Path(run_dir), env_dict, config_text
         torch.set_num_threads(cfg.train.torch_threads)
+        # NumPy's BLAS too (OpenBLAS starts one thread per core): the learning step's products
+        # run in NumPy (train.backprop=numpy), and with several jobs per machine extra BLAS
+        # threads only contend. Process-wide, like torch.set_num_threads.
+        threadpool_limits(limits=cfg.train.torch_threads, user_api="blas")
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
         self.env = Stepper(self.model, self.streams.env, cfg.env.invalid_action_reward)

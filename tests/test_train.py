@@ -256,3 +256,23 @@ def test_budgets_and_time_based_checkpoints(tmp_path):
     assert sorted(p.name for p in (tmp_path / "t" / "checkpoints").iterdir()) == [
         f"ckpt_000000{i}.pt" for i in range(1, 5)
     ]
+
+
+def test_a_run_limits_numpys_blas_threads_like_torchs(tmp_path):
+    """Jobs run one per core; OpenBLAS would start a thread per core in each of them, and
+    those threads spin beside the parallel job (measured: 2 parallel racetrack runs took
+    31–34 s instead of 6–9 s). A run applies train.torch_threads to NumPy's BLAS too."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from dbql_cli.run_app import train_in_process
+
+    def blas_threads() -> set[int]:
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    with threadpool_limits(limits=None):  # restore the process's setting afterwards
+        for threads in (1, 2):
+            train_in_process(
+                ["env=gridworld", "train.episodes=2", f"train.torch_threads={threads}"],
+                tmp_path / f"t{threads}",
+            )
+            assert blas_threads() == {threads}
