@@ -39,6 +39,22 @@ SEED = 1
 REGIMES = {"start": [], "late": ["exploration.start=0.1"]}
 
 
+#: How to read the ratios (written 2026-12-15, when the baseline itself became much faster).
+READING = (
+    "*Reading the ratios.* They divide by `egreedy`, whose cost per decision fell 2.5–3× on "
+    "2026-12-15: learning steps in NumPy (`train.backprop=numpy`, which every technique got "
+    "too) and a per-state greedy-action cache between weight changes (`agents/base.py`), "
+    "which serves ~70 % of ε-greedy's greedy decisions on elevators and blocksworld. NoisyNet "
+    "cannot use that cache: its noise, and so its greedy action, changes at every decision, "
+    "and each decision's noisy forward pass takes two matrix products per layer. ICM/RND add "
+    "the intrinsic reward of each new transition (for the log and Go-Explore's archive), "
+    "the module update every 20 steps and the bonus of every outcome in each DP target. "
+    "Before that change (the previous run of this benchmark, 16:15 UTC) `egreedy` took "
+    "6.04 / 7.05 ms per episode (elevators / firewire, late); every technique now takes at "
+    "most ~1.05× that."
+)
+
+
 def target_of(name: str) -> float | None:
     if name == "egreedy":
         return None
@@ -125,6 +141,7 @@ def section(
                     f"| {ratio:.2f}× | {mark} |"
                 )
     lines += ["", "Missed targets: " + ("; ".join(verdicts) if verdicts else "none") + "."]
+    lines += ["", READING]
     for e in errors:
         lines += ["", f"**not measured** — {e}"]
     return "\n".join(lines)
