@@ -479,6 +479,7 @@ class Trainer:
             s = s2
         agent.end_episode(s, terminated)
         exploration.end_episode()
+        intrinsic += exploration.episode_intrinsic()
         timers.add("episode", time.perf_counter() - started)
         self.episode += 1
         truncated = not terminated and length >= T

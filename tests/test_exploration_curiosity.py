@@ -126,6 +126,7 @@ def test_technique_is_egreedy_with_a_learning_time_bonus(grid, kind):
     assert technique.epsilon == 1.0 and not technique.noisy
     assert technique.bonus_fn == technique.module.intrinsic  # what the agent gets
     s, a, s2 = all_transitions(grid)
+    technique.defer = False  # the reward of each step from observe (Go-Explore's mode)
     r = [technique.observe(int(s[i]), int(a[i]), 0.0, int(s2[i]), False) for i in range(3)]
     # no update yet (float32 rows: one row or three round differently)
     np.testing.assert_allclose(r, technique.module.intrinsic(s[:3], a[:3], s2[:3]), rtol=1e-6)
@@ -134,6 +135,25 @@ def test_technique_is_egreedy_with_a_learning_time_bonus(grid, kind):
     assert not np.allclose(technique.module.intrinsic(s, a, s2), before)
     technique.end_episode()
     assert technique.epsilon == pytest.approx(0.999)
+    assert technique.episode_intrinsic() == 0.0  # all returned by observe
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+def test_batched_log_scores_each_step_with_the_module_it_saw(grid, kind):
+    """The default (NumPy) mode logs the episode's intrinsic reward in batches: the 3
+    steps before the update with the module before it, the 2 after with the updated one."""
+    technique = build_exploration(CONFIGS[kind](update_every=3), grid, np.random.default_rng(0))
+    assert technique.defer
+    s, a, s2 = all_transitions(grid)
+    technique.start_episode(int(s[0]))
+    first = technique.module.intrinsic(s[:3], a[:3], s2[:3]).sum()
+    returned = [technique.observe(int(s[i]), int(a[i]), 0.0, int(s2[i]), False) for i in range(3)]
+    second = technique.module.intrinsic(s[3:5], a[3:5], s2[3:5]).sum()  # after the update
+    returned += [technique.observe(int(s[i]), int(a[i]), 0.0, int(s2[i]), False) for i in (3, 4)]
+    technique.end_episode()
+    assert returned == [0.0] * 5
+    assert technique.episode_intrinsic() == pytest.approx(first + second, rel=1e-6)
+    assert first + second != pytest.approx(technique.module.intrinsic(s[:5], a[:5], s2[:5]).sum(), rel=1e-4)
 
 
 @pytest.mark.parametrize(

@@ -196,3 +196,37 @@ def test_intrinsic_one_reuses_a_reward_only_until_the_weights_change(grid, kind)
     assert after == fresh() and after != before
     m.load_state_dict(snapshot)
     assert ones() == before
+
+
+@pytest.mark.parametrize("technique", ["icm", "rnd"])
+def test_batched_intrinsic_log_equals_the_per_step_one(tmp_path, technique):
+    """With train.backprop=numpy the ``intrinsic_reward`` column is computed in batches
+    (before each module update and at the episode's end): the same numbers as one call
+    per step up to float32 rounding, and nothing else in the run changes."""
+    import pandas as pd
+    from omegaconf import OmegaConf
+
+    from dbql_cli.run_app import compose_config
+    from dbql_cli.train import Trainer
+
+    frames = []
+    for defer in (True, False):
+        obj, cfg = compose_config(
+            ["env=gridworld", "agent=dbql", f"exploration={technique}", "train.episodes=40", "seed=2"]
+        )
+        trainer = Trainer(
+            obj,
+            tmp_path / f"defer{defer}",
+            env_dict=OmegaConf.to_container(cfg.env, resolve=True),
+            config_text=OmegaConf.to_yaml(cfg, resolve=True),
+            progress="none",
+        )
+        assert trainer.exploration.defer  # the default in NumPy mode
+        trainer.exploration.defer = defer
+        trainer.run()
+        frames.append(pd.read_csv(tmp_path / f"defer{defer}" / "episodes.csv"))
+    batched, per_step = frames
+    assert (per_step["intrinsic_reward"] > 0).all()
+    np.testing.assert_allclose(batched["intrinsic_reward"], per_step["intrinsic_reward"], rtol=1e-5)
+    others = [c for c in batched.columns if c not in ("intrinsic_reward", "wall_time")]
+    pd.testing.assert_frame_equal(batched[others], per_step[others])

@@ -63,6 +63,11 @@ class Exploration:
     def end_episode(self) -> None:
         pass
 
+    def episode_intrinsic(self) -> float:
+        """Intrinsic reward of the episode just ended that :meth:`observe` did not return
+        step by step (logged in batches); added to the ``intrinsic_reward`` column."""
+        return 0.0
+
     def episode_stats(self) -> tuple[bool, int, bool]:
         """(returned, return length, derailed) of the episode just run (Go-Explore's
         episodes.csv columns; no returns for other techniques)."""

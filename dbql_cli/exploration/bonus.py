@@ -45,24 +45,58 @@ class CuriosityBonus(EGreedy):
         self._columns = tuple(np.zeros(size, dtype=np.int64) for _ in _PENDING)
         self._count = 0
         self._intrinsic_one = self.module.intrinsic_one
+        # The logged intrinsic reward (``intrinsic_reward`` column) of the pending steps is
+        # computed in one batch right before the module changes (its next update) and at
+        # the episode's end, with the module every one of those steps saw: the same values
+        # as one call per step up to float32 rounding (batched products), for ~1/10 of the
+        # cost. Only the log is affected (targets use ``bonus_fn`` at learning time). Off
+        # with train.backprop=torch (earlier versions' bits) and for Go-Explore, whose
+        # archive needs each step's value at once (it sets ``defer = False``).
+        self.defer = self.backprop == "numpy"
+        self._scored = 0  # pending steps whose reward is in _episode_intrinsic
+        self._episode_intrinsic = 0.0
 
     @property
     def bonus_fn(self):
         return self.module.intrinsic
 
     def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
-        """The step's intrinsic reward (before the module learns from it); every
-        ``update_every`` steps one update on the steps since the last one."""
-        r_i = self._intrinsic_one(state, action, next_state)
+        """The step's intrinsic reward (before the module learns from it; 0 here when it
+        is logged in batches, see ``defer``); every ``update_every`` steps one update on
+        the steps since the last one."""
+        r_i = 0.0 if self.defer else self._intrinsic_one(state, action, next_state)
         i = self._count
         states, actions, next_states = self._columns
         states[i], actions[i], next_states[i] = state, action, next_state
         self._count = i + 1
         if self._count == states.size:
+            if self.defer:
+                self._score_pending()
             with self.timers.section("curiosity_update"):
                 self.module.update(states, actions, next_states)
-            self._count = 0
+            self._count = self._scored = 0
         return r_i
+
+    def _score_pending(self) -> None:
+        """Add the intrinsic rewards of the pending steps not yet logged (one batch)."""
+        lo, hi = self._scored, self._count
+        if hi > lo:
+            states, actions, next_states = self._columns
+            rewards = self.module.intrinsic(states[lo:hi], actions[lo:hi], next_states[lo:hi])
+            self._episode_intrinsic += float(rewards.sum())
+            self._scored = hi
+
+    def start_episode(self, state: int) -> None:
+        super().start_episode(state)
+        self._episode_intrinsic = 0.0
+
+    def end_episode(self) -> None:
+        if self.defer:
+            self._score_pending()
+        super().end_episode()
+
+    def episode_intrinsic(self) -> float:
+        return self._episode_intrinsic
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -78,3 +112,5 @@ class CuriosityBonus(EGreedy):
         self._count = len(pending["states"])
         for k, column in zip(_PENDING, self._columns):
             column[: self._count] = pending[k]
+        # Snapshots are taken between episodes, after end_episode logged every pending step.
+        self._scored, self._episode_intrinsic = self._count, 0.0

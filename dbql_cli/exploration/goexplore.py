@@ -298,6 +298,7 @@ class GoExplore(Exploration):
         self.name = str(cfg.name)
         self.kind = self.name.removeprefix("goexplore_")
         self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers, backprop)
+        self.inner.defer = False  # the archive needs each step's intrinsic value at once
         self.archive = Archive(
             int(cfg.capacity),
             return_weight=float(cfg.return_weight),
