@@ -51,7 +51,7 @@ READING = (
     "the module update every 20 steps and the bonus of every outcome in each DP target. "
     "Before that change (the previous run of this benchmark, 16:15 UTC) `egreedy` took "
     "6.04 / 7.05 ms per episode (elevators / firewire, late); every technique now takes at "
-    "most ~1.05× that."
+    "most ~1.1× that."
 )
 
 
