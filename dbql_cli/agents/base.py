@@ -94,7 +94,8 @@ class Agent:
     def make_buffer(self) -> Any:
         raise NotImplementedError
 
-    def greedy_action(self, state: int) -> int:
+    def compute_greedy_action(self, state: int) -> int:
+        """The greedy action of ``state`` under the current online weights."""
         raise NotImplementedError
 
     def action_mask(self, state: int) -> np.ndarray:
@@ -112,6 +113,14 @@ class Agent:
         raise NotImplementedError
 
     # -- shared ---------------------------------------------------------------------------
+
+    def greedy_action(self, state: int) -> int:
+        """:meth:`compute_greedy_action`, kept per state in :attr:`greedy_cache` until the
+        weights or the noise sample change."""
+        action = self.greedy_cache.get(state)
+        if action is None:
+            action = self.greedy_cache[state] = self.compute_greedy_action(state)
+        return action
 
     def end_episode(self, last_state: int, terminated: bool) -> None:
         """Hook for n-step windows (the NBuffer); nothing by default."""

@@ -17,7 +17,6 @@ and learns from one of two targets:
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from .base import Agent, Regression
 from .buffers import NStepBuffer, NStepWindow, ReplayBuffer
@@ -37,15 +36,8 @@ class ValueAgent(Agent):
         self.v_target = target_value(self.target, self.model)
         self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
 
-    def greedy_action(self, state: int) -> int:
-        action = self.greedy_cache.get(state)
-        if action is None:
-            action = greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
-            self.greedy_cache[state] = action
-        return action
-
-    def predict(self, states: np.ndarray) -> torch.Tensor:
-        return self.online(self.observe(states)).squeeze(-1)
+    def compute_greedy_action(self, state: int) -> int:
+        return greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
 
 
 class DBQLExpected(ValueAgent):

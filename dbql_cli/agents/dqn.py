@@ -49,13 +49,7 @@ class DQN(Agent):
             return super().action_mask(state)
         return np.ones(self.model.num_actions, dtype=bool)
 
-    def greedy_action(self, state: int) -> int:
-        action = self.greedy_cache.get(state)
-        if action is None:
-            action = self.greedy_cache[state] = self._greedy_action(state)
-        return action
-
-    def _greedy_action(self, state: int) -> int:
+    def compute_greedy_action(self, state: int) -> int:
         s = np.asarray([state])
         q = self.q_acting(np.ascontiguousarray(self.model.observe(s), dtype=np.float32))[0]
         if not self.masked:
