@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from test_agents_learning_steps import agent_with_data
 
 from dbql_cli.agents.backprop import NumpyAdam, NumpyMLP
 from dbql_cli.agents.networks import NoiseSampler, mlp, noisy_mlp
 from dbql_cli.agents.optim import FlatParameters
+from dbql_cli.envs.registry import load_model
 
 
 def _net(noisy: bool, out: int = 1, seed: int = 0) -> torch.nn.Sequential:
@@ -110,29 +112,7 @@ def test_adam_follows_load_state_dict() -> None:
 
 
 def _filled_agent(name: str, n: int, backprop: str, noisy: bool):
-    from dbql_cli.agents import build_agent
-    from dbql_cli.config import AGENTS
-    from dbql_cli.envs.registry import load_model
-
-    model = load_model("cdrive2")
-    torch.manual_seed(0)
-    agent = build_agent(
-        AGENTS[name](batch_size=16), model, n, np.random.default_rng(0), noisy=noisy, backprop=backprop
-    )
-    rng = np.random.default_rng(1)
-    s, t = int(model.sample_initial_one(rng)), 0
-    for _ in range(200):
-        a = int(rng.choice(np.flatnonzero(model.action_mask[s])))
-        s2, r = model.step_one(s, a, rng)
-        done = bool(model.terminal[s2])
-        agent.remember(s, a, r, s2, done)
-        t += 1
-        if done or t == 10:
-            agent.end_episode(s2, done)
-            s, t = int(model.sample_initial_one(rng)), 0
-        else:
-            s = s2
-    return agent
+    return agent_with_data(load_model("cdrive2"), name, n, noisy=noisy, backprop=backprop)
 
 
 @pytest.mark.parametrize(

@@ -24,11 +24,11 @@ def model():
     return load_model("cdrive2")
 
 
-def agent_with_data(model, name: str, n: int = 1, **options):
+def agent_with_data(model, name: str, n: int = 1, *, noisy: bool = False, backprop: str = "numpy", **options):
     """An agent whose buffers hold 200 transitions of random episodes."""
     torch.manual_seed(0)
     cfg = AGENTS[name](gamma=GAMMA, batch_size=16, **options)
-    agent = build_agent(cfg, model, n, np.random.default_rng(0))
+    agent = build_agent(cfg, model, n, np.random.default_rng(0), noisy=noisy, backprop=backprop)
     rng = np.random.default_rng(1)
     s, t = int(model.sample_initial_one(rng)), 0
     for _ in range(200):

@@ -36,8 +36,8 @@ def all_transitions(model):
     return succ.pair_state[succ.out_pair], succ.pair_action[succ.out_pair].astype(np.int64), succ.out_next
 
 
-def module(kind: str, model, seed: int, **cfg):
-    return build_curiosity(kind, CONFIGS[kind](**cfg), model, torch.Generator().manual_seed(seed))
+def module(kind: str, model, seed: int, backprop: str = "numpy", **cfg):
+    return build_curiosity(kind, CONFIGS[kind](**cfg), model, torch.Generator().manual_seed(seed), backprop)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

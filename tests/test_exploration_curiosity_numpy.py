@@ -9,15 +9,12 @@ import io
 import numpy as np
 import pytest
 import torch
+from test_exploration_curiosity import all_transitions, module
 
-from dbql_cli.config import ICMConfig, RNDConfig
 from dbql_cli.dsmc.runner import torch_threads
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration import build_exploration
-from dbql_cli.exploration.curiosity import build_curiosity
 from dbql_cli.run_app import compose_config
-
-CONFIGS = {"icm": ICMConfig, "rnd": RNDConfig}
 
 
 @pytest.fixture(autouse=True)
@@ -31,18 +28,9 @@ def grid():
     return load_model("gridworld", noise=0.0)
 
 
-def transitions(model):
-    succ = model.successors(np.arange(model.num_states))
-    return succ.pair_state[succ.out_pair], succ.pair_action[succ.out_pair].astype(np.int64), succ.out_next
-
-
-def module(kind, model, seed, backprop="numpy", **cfg):
-    return build_curiosity(kind, CONFIGS[kind](**cfg), model, torch.Generator().manual_seed(seed), backprop)
-
-
 def batches(model, count, size=20, seed=0):
     """``count`` minibatches of transitions, with repeats (as a training run has)."""
-    s, a, s2 = transitions(model)
+    s, a, s2 = all_transitions(model)
     rng = np.random.default_rng(seed)
     for _ in range(count):
         i = rng.integers(s.size, size=size)
@@ -106,7 +94,7 @@ def test_numpy_updates_track_torch_updates(grid, kind):
         np.testing.assert_allclose(p.detach().numpy(), q.detach().numpy(), rtol=1e-4, atol=1e-5)
         moved = max(moved, float((q.detach() - p0).abs().max()))
     assert moved > 0.05  # 20 Adam steps of lr 0.005 moved the weights: the check has teeth
-    s, a, s2 = transitions(grid)
+    s, a, s2 = all_transitions(grid)
     np.testing.assert_allclose(ours.intrinsic(s, a, s2), theirs.intrinsic(s, a, s2), rtol=1e-3, atol=1e-6)
     # the optimizer's state is torch's: same format, same step count, close moments
     mine, torch_state = ours.optimizer.state_dict()["state"], theirs.optimizer.state_dict()["state"]
@@ -123,7 +111,7 @@ def test_numpy_updates_track_torch_updates(grid, kind):
 def test_rewards_follow_the_numpy_updates(grid, kind):
     """The reward views were taken after flattening: they see every NumPy Adam step."""
     m = module(kind, grid, 6)
-    s, a, s2 = transitions(grid)
+    s, a, s2 = all_transitions(grid)
     before = m.intrinsic(s, a, s2)
     step = next(batches(grid, 1, seed=5))
     m.update(*step)
@@ -154,7 +142,7 @@ def test_snapshots_move_between_backprop_modes(grid, kind):
         for s, a, s2 in batches(grid, 5, seed=7):
             m.update(s, a, s2)
         continued[mode] = m
-    s, a, s2 = transitions(grid)
+    s, a, s2 = all_transitions(grid)
     np.testing.assert_allclose(
         continued["numpy"].intrinsic(s, a, s2), continued["torch"].intrinsic(s, a, s2), rtol=1e-3, atol=1e-6
     )
@@ -177,7 +165,7 @@ def test_unknown_backprop_is_rejected(grid):
 
 @pytest.mark.parametrize("kind", ["icm", "rnd"])
 def test_intrinsic_one_reuses_a_reward_only_until_the_weights_change(grid, kind):
-    s, a, s2 = transitions(grid)
+    s, a, s2 = all_transitions(grid)
     picks = [int(i) for i in np.random.default_rng(9).integers(s.size, size=12)] * 2  # with repeats
     m = module(kind, grid, 8, normalize=True)
 
