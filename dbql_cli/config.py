@@ -203,6 +203,12 @@ class EGreedyConfig(ExplorationConfig):
 # -- noisynet, icm, rnd (issue 8) --
 
 
+#: when the online network's acting noise is resampled: at each learning step (the thesis,
+#: l. 348: "held constant in between learning"; the NoisyNet paper's DQN and Rainbow) or
+#: before every decision
+NOISE_RESAMPLING = ("learning_step", "decision")
+
+
 @d.dataclass
 class NoisyNetConfig(ExplorationConfig):
     """Factorized Gaussian noisy layers (Fortunato et al. 2018); no ε. σ0 = 0.5 as in the
@@ -210,6 +216,7 @@ class NoisyNetConfig(ExplorationConfig):
 
     name: str = "noisynet"
     sigma0: float = field(0.5, POSITIVE)
+    resample: str = field("learning_step", one_of(*NOISE_RESAMPLING))
 
 
 @d.dataclass
@@ -311,6 +318,13 @@ class TrainConfig:
     # made runs 3–5× slower)
     torch_threads: int = field(1, at_least(1))
     backprop: str = field("numpy", one_of(*BACKPROP_MODES))
+    # Flush float32 subnormals to zero in the training thread (torch.set_flush_denormal:
+    # FTZ/DAZ, which NumPy's ufuncs obey too). Adam's first moment of a weight whose gradient
+    # is zero in most minibatches (sparse integer features, dead ReLUs) decays by β1 = 0.9 per
+    # step through the subnormal range, where every float operation is ~20× slower: after
+    # 1,500 elevators episodes 3,923 of 5,697 moments were subnormal and an Adam step took
+    # 96 µs instead of 19. false: earlier versions' bits.
+    flush_denormals: bool = True
     # Several seeds in one job, one after another (for tuning: the objective returned to the
     # sweeper is their mean, so one lucky seed cannot win); each seed trains in the job
     # directory's subdirectory seed<k>/. None: one run with ``seed``.

@@ -266,6 +266,9 @@ class Trainer:
         # run in NumPy (train.backprop=numpy), and with several jobs per machine extra BLAS
         # threads only contend. Process-wide, like torch.set_num_threads.
         threadpool_limits(limits=cfg.train.torch_threads, user_api="blas")
+        # Per thread (the CPU's FTZ/DAZ flags), set either way so that a run does not inherit
+        # an earlier run's setting in the same thread; see TrainConfig.flush_denormals.
+        torch.set_flush_denormal(cfg.train.flush_denormals)
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
         self.env = Stepper(self.model, self.streams.env, cfg.env.invalid_action_reward)

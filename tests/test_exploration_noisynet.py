@@ -1,5 +1,5 @@
 """NoisyNet (spec §4): factorized Gaussian noise, mean weights for evaluation, independent
-online/target noise, one sample per decision, and the config."""
+online/target noise, one sample per decision or per learning step, and the config."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ import torch
 
 from dbql_cli.agents import build_agent
 from dbql_cli.agents.networks import (
+    ActingForward,
     NoisyLinear,
+    acting_forward,
     build_network,
     mean_network,
     mlp,
@@ -144,6 +146,7 @@ def test_online_and_target_draw_independent_noise(grid, cfg_cls):
 
 @pytest.mark.parametrize("cfg_cls", [DBQLConfig, DQNConfig])
 def test_one_noise_sample_per_decision(grid, cfg_cls):
+    """exploration.resample=decision: a fresh online sample before every decision."""
     agent = noisy_agent(grid, cfg_cls, seed=3)
     with torch.no_grad():
         for m in agent.online:
@@ -152,7 +155,7 @@ def test_one_noise_sample_per_decision(grid, cfg_cls):
     calls = []
     resample = agent.resample_noise
     agent.resample_noise = lambda: (calls.append(1), resample())
-    technique = NoisyNet(NoisyNetConfig(), grid, np.random.default_rng(0))
+    technique = NoisyNet(NoisyNetConfig(resample="decision"), grid, np.random.default_rng(0))
     assert technique.noisy and technique.epsilon == 0.0
     states = np.flatnonzero(~grid.terminal)
     chosen, samples = [], []
@@ -171,6 +174,76 @@ def test_one_noise_sample_per_decision(grid, cfg_cls):
         chosen.append(a)
     assert len(calls) == states.size
     assert not torch.equal(samples[0][0], samples[1][0])  # a new sample per decision
+
+
+@pytest.mark.parametrize("cfg_cls", [DBQLConfig, DQNConfig])
+def test_acting_keeps_the_last_learning_steps_sample_by_default(grid, cfg_cls):
+    """exploration.resample=learning_step (default; the thesis: noise "held constant in
+    between learning"): decisions draw no noise; they act greedily on the online sample the
+    last learning step drew, until the next learning step draws a new one."""
+    agent = noisy_agent(grid, cfg_cls, seed=3)
+    with torch.no_grad():
+        for m in agent.online:
+            if isinstance(m, NoisyLinear):
+                m.weight_sigma.mul_(20.0)  # make the noise decide
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        agent.remember(int(rng.integers(grid.num_states)), 0, 0.0, int(rng.integers(grid.num_states)), False)
+    technique = NoisyNet(NoisyNetConfig(), grid, np.random.default_rng(0))
+    assert NoisyNetConfig().resample == "learning_step"
+    states = np.flatnonzero(~grid.terminal)
+
+    def actions() -> list[int]:
+        return [technique.select_action(agent, int(s)) for s in states]
+
+    def expected() -> list[int]:  # the greedy policy of the network with its current sample
+        if agent.kind == "value":
+            return list(greedy_actions(states, value_function(agent.online, grid), grid, agent.gamma))
+        with torch.no_grad():
+            q = agent.online(agent.observe(states)).numpy()
+        return list(np.argmax(np.where(grid.action_mask[states], q, -np.inf), axis=1))
+
+    runs = []
+    for _ in range(3):
+        agent.learn()
+        sample = eps_of(agent.online)
+        first = actions()
+        assert all(torch.equal(a, b) for a, b in zip(eps_of(agent.online), sample))  # no draw
+        assert first == actions() == expected()
+        runs.append((sample, first))
+    assert not torch.equal(runs[0][0][0], runs[1][0][0])  # each learning step draws anew
+    assert len({tuple(r[1]) for r in runs}) > 1  # and the policy follows the new sample
+
+
+def test_the_acting_forward_builds_the_noisy_weights_once_per_sample():
+    """ActingForward = the torch module's noisy forward, with μ + σ⊙(ε_out ⊗ ε_in) built on
+    the first call after invalidate() and kept until the next one."""
+    torch.manual_seed(0)
+    net = build_network(network_spec("value", 5, 1, (64, 64), noisy=True, sigma0=0.5))
+    g = torch.Generator().manual_seed(1)
+    forward = acting_forward(net)
+    assert isinstance(forward, ActingForward)
+    assert not isinstance(acting_forward(mlp(5, 1)), ActingForward)  # plain nets: numpy_forward
+    x = np.random.default_rng(0).normal(size=(7, 5)).astype(np.float32)
+    for _ in range(3):
+        resample_noise(net, g)
+        forward.invalidate()
+        with torch.no_grad():
+            expected = net(torch.from_numpy(x)).numpy()
+        np.testing.assert_allclose(forward(x), expected, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(numpy_forward(net)(x), expected, rtol=1e-5, atol=1e-6)
+    kept = forward(x)
+    resample_noise(net, g)  # without invalidate() the built weights stay (the contract)
+    np.testing.assert_array_equal(forward(x), kept)
+    forward.invalidate()
+    assert not np.allclose(forward(x), kept)
+
+
+def test_resample_is_checked():
+    obj, _ = compose_config(["env=gridworld", "exploration=noisynet", "exploration.resample=decision"])
+    assert obj.exploration.resample == "decision"
+    with pytest.raises(ConfigError, match=r"exploration.resample=.*allowed: .*learning_step.*decision"):
+        compose_config(["env=gridworld", "exploration=noisynet", "exploration.resample=episode"])
 
 
 def test_sigma0_is_configurable_and_checked():

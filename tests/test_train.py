@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -256,6 +257,28 @@ def test_budgets_and_time_based_checkpoints(tmp_path):
     assert sorted(p.name for p in (tmp_path / "t" / "checkpoints").iterdir()) == [
         f"ckpt_000000{i}.pt" for i in range(1, 5)
     ]
+
+
+def test_a_run_flushes_subnormals_unless_told_not_to(tmp_path):
+    """Adam's moments of rarely-nonzero gradients decay through the float32 subnormal range,
+    where arithmetic is ~20× slower (an elevators Adam step: 96 µs instead of 19). A run
+    sets FTZ/DAZ for its thread, in NumPy as in torch; train.flush_denormals=false keeps
+    subnormals (earlier versions' bits)."""
+    from dbql_cli.run_app import train_in_process
+
+    torch.set_flush_denormal(False)  # an earlier run in this process may have set it
+    subnormal = np.array([1e-39], dtype=np.float32)
+    assert subnormal[0] != 0 and subnormal[0] < np.finfo(np.float32).tiny
+    try:
+        train_in_process(["env=gridworld", "train.episodes=2"], tmp_path / "on")
+        assert (subnormal * np.float32(1.0))[0] == 0.0  # flushed
+        assert (np.array([1e-37], dtype=np.float32) * np.float32(1.0))[0] != 0.0  # normals stay
+        train_in_process(
+            ["env=gridworld", "train.episodes=2", "train.flush_denormals=false"], tmp_path / "off"
+        )
+        assert (subnormal * np.float32(1.0))[0] == subnormal[0]
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def test_a_run_limits_numpys_blas_threads_like_torchs(tmp_path):

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from ..config import AgentConfig
 from ..timers import Timers
 from .backprop import BACKPROP_MODES, NumpyAdam, NumpyMLP
-from .networks import NoiseSampler, build_network, network_spec, soft_update, soft_update_flat
+from .networks import NoiseSampler, acting_forward, build_network, network_spec, soft_update, soft_update_flat
 from .optim import FlatParameters, flat_adam_step, zero_grad
 from .targets import BonusFn, CacheStats
 
@@ -88,6 +88,9 @@ class Agent:
         # the same computation on the same weights gives the same action. Cleared whenever
         # the weights or the noise sample change (learn, resample_noise, load_state_dict).
         self.greedy_cache: dict[int, int] = {}
+        # The online network's acting forward (networks.acting_forward): a noisy one keeps its
+        # noisy weights built until the weights or the noise change.
+        self.online_forward = acting_forward(self.online)
 
     # -- to be provided by the agents ---------------------------------------------------
 
@@ -122,17 +125,27 @@ class Agent:
             action = self.greedy_cache[state] = self.compute_greedy_action(state)
         return action
 
+    def weights_changed(self) -> None:
+        """Drops what depends on the online weights and noise sample: the greedy-action
+        cache and the acting forward's built noisy weights. Called by learn,
+        resample_noise and load_state_dict; whoever changes the weights otherwise calls it."""
+        self.greedy_cache.clear()
+        invalidate = getattr(self.online_forward, "invalidate", None)
+        if invalidate is not None:
+            invalidate()
+
     def end_episode(self, last_state: int, terminated: bool) -> None:
         """Hook for n-step windows (the NBuffer); nothing by default."""
 
     def resample_noise(self) -> None:
         """NoisyNet: a new noise sample for the online network, used by every forward pass
-        until the next call. The ``noisynet`` exploration calls it once per decision, so
-        all successors (DBQL) or action values (DQN) of one decision share a sample;
-        :meth:`learn` draws fresh noise for both networks. A no-op for plain networks."""
+        until the next call. The ``noisynet`` exploration calls it once per decision with
+        ``exploration.resample=decision``, so all successors (DBQL) or action values (DQN)
+        of one decision share a sample; :meth:`learn` draws fresh noise for both networks
+        (and by default acting keeps that online sample). A no-op for plain networks."""
         if self.noise is not None:
             self._online_noise()
-            self.greedy_cache.clear()
+            self.weights_changed()
 
     def can_learn(self, global_step: int) -> bool:
         return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
@@ -141,7 +154,7 @@ class Agent:
         """One learning step: loss on a minibatch, an Adam step, the soft target update.
         Noisy networks draw independent noise for online and target first (one sample
         for the whole minibatch)."""
-        self.greedy_cache.clear()
+        self.weights_changed()
         with self.timers.section("learning_step"):
             if self.noise is not None:
                 self._online_noise()
@@ -159,6 +172,7 @@ class Agent:
                     soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
                 else:
                     soft_update(self._target_params, self._online_params, self.cfg.tau)
+        self.weights_changed()  # again: nothing may act on what the step's start saw
 
     def loss(self) -> torch.Tensor:
         """The loss of a fresh minibatch as a torch tensor (autograd; ``train.backprop=torch``)."""
@@ -214,7 +228,7 @@ class Agent:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.greedy_cache.clear()
+        self.weights_changed()
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])

@@ -30,7 +30,8 @@ class ValueAgent(Agent):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self.v_acting = numpy_value_function(self.online, self.model)  # V_θ, one state at a time
+        # V_θ, one state at a time, through the acting forward
+        self.v_acting = numpy_value_function(self.online, self.model, self.online_forward)
         # V_θ', batched (NumPy with train.backprop=numpy: no torch call in the learning step)
         target_value = numpy_value_function if self.backprop == "numpy" else value_function
         self.v_target = target_value(self.target, self.model)

@@ -41,7 +41,7 @@ class DQN(Agent):
         self.masked = bool(getattr(self.cfg, "mask", True))
         # The checkpoint's network entry says how to act with it (agents/policy.py).
         self.spec = {**self.spec, "masked": self.masked}
-        self.q_acting = numpy_forward(self.online)  # Q_θ(s, ·), one state at a time
+        self.q_acting = self.online_forward  # Q_θ(s, ·), one state at a time
         self._q_target = numpy_forward(self.target) if self.backprop == "numpy" else None
 
     def action_mask(self, state: int) -> np.ndarray:

@@ -58,7 +58,8 @@ class NoisyLinear(nn.Module):
     Init: μ ~ U(−1/√p, 1/√p) (torch's global RNG, like the plain layers), σ = σ0/√p.
 
     The noise is a buffer that changes only in :meth:`resample` (the agent decides when:
-    once per decision and once per learning step), so every forward pass between two
+    once per learning step, and per decision with ``exploration.resample=decision``), so
+    every forward pass between two
     resamples — e.g. all successors scored in one decision — uses the same sample. In
     eval mode the layer uses μ only.
     """
@@ -258,6 +259,76 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
         return x
 
     return forward
+
+
+class ActingForward:
+    """:func:`numpy_forward` of a noisy MLP for acting, with each noisy layer's weights
+    μ_w + σ_w⊙(ε_out ⊗ ε_in) and bias μ_b + σ_b⊙ε_out built once per noise sample and
+    parameter update (torch's ``NoisyLinear.forward`` formula), so that every forward pass
+    in between is a plain linear one (on firewire, where a decision rarely revisits a
+    state, the factorized form made acting ~1.5× the plain network's cost).
+
+    The owner calls :meth:`invalidate` whenever the weights or the noise change (the agent
+    does it where it drops its greedy-action cache); the next call rebuilds them.
+    """
+
+    def __init__(self, net: nn.Sequential) -> None:
+        self._rebuild: list[Callable[[], None]] = []
+        steps: list[Callable[[np.ndarray], np.ndarray]] = []
+        layers = list(net.children())
+        for i, m in enumerate(layers):
+            relu = i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU)
+            if isinstance(m, nn.ReLU):
+                if i == 0 or isinstance(layers[i - 1], nn.ReLU):
+                    steps.append(lambda x: np.maximum(x, 0.0))
+                continue  # applied in place by the layer before it
+            if isinstance(m, nn.Linear):
+                steps.append(_linear_step(m.weight.detach().numpy(), m.bias.detach().numpy(), relu))
+                continue
+            w = np.empty(tuple(m.weight_mu.shape), dtype=np.float32)
+            b = np.empty(tuple(m.bias_mu.shape), dtype=np.float32)
+            self._rebuild.append(_noisy_weights(m, w, b))
+            steps.append(_linear_step(w, b, relu))
+        self._steps = steps
+        self._stale = True
+
+    def invalidate(self) -> None:
+        self._stale = True
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        if self._stale:
+            for rebuild in self._rebuild:
+                rebuild()
+            self._stale = False
+        for step in self._steps:
+            x = step(x)
+        return x
+
+
+def _noisy_weights(m: NoisyLinear, w: np.ndarray, b: np.ndarray) -> Callable[[], None]:
+    """Writes μ_w + σ_w⊙(ε_out ⊗ ε_in) into ``w`` and μ_b + σ_b⊙ε_out into ``b``."""
+    mu_w, sig_w = m.weight_mu.detach().numpy(), m.weight_sigma.detach().numpy()
+    mu_b, sig_b = m.bias_mu.detach().numpy(), m.bias_sigma.detach().numpy()
+    e_in, e_out = m.eps_in.numpy(), m.eps_out.numpy()
+
+    def rebuild() -> None:
+        np.multiply.outer(e_out, e_in, out=w)
+        np.multiply(w, sig_w, out=w)
+        np.add(w, mu_w, out=w)
+        np.multiply(sig_b, e_out, out=b)
+        np.add(b, mu_b, out=b)
+
+    return rebuild
+
+
+def acting_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
+    """The forward pass an agent acts with: :class:`ActingForward` for a noisy MLP (its
+    owner must call ``invalidate`` on every weight or noise change), else
+    :func:`numpy_forward`."""
+    if isinstance(net, nn.Sequential) and any(isinstance(m, NoisyLinear) for m in net):
+        if all(isinstance(m, (nn.Linear, nn.ReLU, NoisyLinear)) for m in net):
+            return ActingForward(net)
+    return numpy_forward(net)
 
 
 def _linear_step(w: np.ndarray, b: np.ndarray, relu: bool) -> Callable[[np.ndarray], np.ndarray]:

@@ -41,9 +41,10 @@ def value_function(net: torch.nn.Module, model) -> ValueFn:
     return value
 
 
-def numpy_value_function(net: torch.nn.Module, model) -> ValueFn:
-    """Like :func:`value_function`, through :func:`~.networks.numpy_forward` (for acting)."""
-    forward = numpy_forward(net)
+def numpy_value_function(net: torch.nn.Module, model, forward: Callable | None = None) -> ValueFn:
+    """Like :func:`value_function`, through :func:`~.networks.numpy_forward` (or the given
+    ``forward`` of ``net``, e.g. the agent's acting forward)."""
+    forward = numpy_forward(net) if forward is None else forward
 
     def value(states: np.ndarray) -> np.ndarray:
         return forward(np.ascontiguousarray(model.observe(states), dtype=np.float32))[:, 0].astype(np.float64)

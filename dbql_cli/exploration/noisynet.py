@@ -2,12 +2,21 @@
 
 The agent builds its online and target networks from
 :class:`~dbql_cli.agents.networks.NoisyLinear` layers (``noisy = True``, σ0 from
-``exploration.sigma0``); there is no ε (the logged ε is 0). Each decision first draws a
-fresh noise sample for the online network (``agent.resample_noise()``) and then takes the
-greedy action of that one noisy network: all successors a DBQL agent scores in the
-decision (or all Q-values of DQN) share the sample. Learning steps draw their own noise
-for the online and the target network (in ``Agent.learn``). Checkpoints, greedy
-evaluation and ``dbql dsmc`` use the mean weights μ.
+``exploration.sigma0``); there is no ε (the logged ε is 0). A decision takes the greedy
+action of the online network with its current noise sample: all successors a DBQL agent
+scores in the decision (or all Q-values of DQN) share the sample. Every learning step draws
+new, independent noise for the online and the target network (in ``Agent.learn``).
+
+``exploration.resample`` says when acting gets new noise:
+
+- ``learning_step`` (default): acting keeps the online sample of the last learning step
+  until the next one, as the thesis describes NoisyNet ("held constant in between
+  learning", l. 348) and as the NoisyNet paper's DQN and Rainbow implementations do (a new
+  sample every replay period). Between two learning steps the greedy action of a state is
+  then fixed, so the agent's greedy-action cache serves revisits.
+- ``decision``: a fresh online sample before every decision (``agent.resample_noise()``).
+
+Checkpoints, greedy evaluation and ``dbql dsmc`` use the mean weights μ.
 """
 
 from __future__ import annotations
@@ -24,7 +33,9 @@ class NoisyNet(Exploration):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.sigma0 = float(self.cfg.sigma0)
+        self.per_decision = self.cfg.resample == "decision"
 
     def select_action(self, agent: Any, state: int) -> int:
-        agent.resample_noise()
+        if self.per_decision:
+            agent.resample_noise()
         return agent.greedy_action(state)
