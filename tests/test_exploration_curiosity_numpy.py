@@ -65,6 +65,24 @@ def test_numpy_gradients_equal_autograd(grid, kind, cfg):
             assert np.abs(e).sum() > 0  # every parameter has a gradient to compare
 
 
+@pytest.mark.parametrize(
+    ("kind", "cfg"), [("icm", {}), ("icm", {"normalize": True}), ("rnd", {}), ("rnd", {"normalize": True})]
+)
+def test_update_returns_the_batchs_rewards_before_its_step(grid, kind, cfg):
+    """update() hands back the intrinsic rewards intrinsic() gave its batch just before the
+    step (the logged column of the steps it trains on), read off the step's forward pass;
+    with normalize, divided by the statistics before the batch joins them."""
+    m = module(kind, grid, 5, **cfg)
+    for s, a, s2 in batches(grid, 6, seed=4):
+        before = m.intrinsic(s, a, s2)
+        std = m.reward_std.std
+        returned = m.update(s, a, s2)
+        np.testing.assert_allclose(returned, before, rtol=1e-5, atol=1e-9)
+        assert not np.allclose(m.intrinsic(s, a, s2), before, rtol=1e-5)  # the step changed them
+        if cfg:
+            assert m.reward_std.std != std and m.reward_std.count > 0
+
+
 def test_icm_encoder_gradient_has_both_heads_and_no_forward_term_through_s_next(grid):
     """β = 1 (forward loss only): the encoder still gets dφ(s) from the forward model,
     but φ(s') is the detached target, so only the rows of s are reached."""

@@ -46,10 +46,10 @@ class CuriosityBonus(EGreedy):
         self._count = 0
         self._intrinsic_one = self.module.intrinsic_one
         # The logged intrinsic reward (``intrinsic_reward`` column) of the pending steps is
-        # computed in one batch right before the module changes (its next update) and at
-        # the episode's end, with the module every one of those steps saw: the same values
-        # as one call per step up to float32 rounding (batched products), for ~1/10 of the
-        # cost. Only the log is affected (targets use ``bonus_fn`` at learning time). Off
+        # computed in one batch at the module's next update (from its forward pass, before
+        # the step) and at the episode's end, with the module every one of those steps saw:
+        # the same values as one call per step up to float32 rounding (batched products),
+        # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at learning time). Off
         # with train.backprop=torch (earlier versions' bits) and for Go-Explore, whose
         # archive needs each step's value at once (it sets ``defer = False``).
         self.defer = self.backprop == "numpy"
@@ -70,10 +70,10 @@ class CuriosityBonus(EGreedy):
         states[i], actions[i], next_states[i] = state, action, next_state
         self._count = i + 1
         if self._count == states.size:
-            if self.defer:
-                self._score_pending()
             with self.timers.section("curiosity_update"):
-                self.module.update(states, actions, next_states)
+                rewards = self.module.update(states, actions, next_states)
+            if self.defer:  # the pending steps' rewards, from the update's forward pass
+                self._episode_intrinsic += float(rewards[self._scored :].sum())
             self._count = self._scored = 0
         return r_i
 

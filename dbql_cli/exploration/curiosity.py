@@ -165,6 +165,7 @@ class CuriosityModule:
         self.normalize = bool(getattr(cfg, "normalize", False))
         self._recent: dict[tuple[int, int, int], float] = {}  # intrinsic_one's raw rewards
         self.reward_std = RunningStd()
+        self.batch_raw = np.zeros(0, dtype=np.float32)  # set by gradients()
         self.build(int(model.num_features), generator)
         trained = nn.ModuleList(self.trained_networks())
         if backprop == "numpy":
@@ -201,7 +202,8 @@ class CuriosityModule:
     def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
         """dL/dθ of :meth:`loss` on a batch of scaled features, by hand (``backprop=numpy``),
         written into the NumPy Adam's buffer; returns its views in
-        :meth:`trained_parameters` order."""
+        :meth:`trained_parameters` order. Sets :attr:`batch_raw` to the batch's raw
+        intrinsic rewards, read off the same forward pass."""
         raise NotImplementedError
 
     def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
@@ -261,25 +263,37 @@ class CuriosityModule:
     def raw_one(self, state: int, action: int, next_state: int) -> float:
         return float(self.raw_intrinsic(np.array([state]), np.array([action]), np.array([next_state]))[0])
 
-    def update(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> None:
-        """One Adam step on the batch (and, with ``normalize``, the reward statistics)."""
+    def update(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray | None:
+        """One Adam step on the batch (and, with ``normalize``, the reward statistics).
+
+        With ``backprop=numpy`` it returns the batch's intrinsic rewards as
+        :meth:`intrinsic` gave them just before the step (same weights, same statistics),
+        read off the step's own forward pass: the log of the steps it trains on costs
+        nothing more (equal to :meth:`intrinsic` up to float32 rounding: the forward
+        model's one-hot input is a product here, a column lookup there). None with
+        ``backprop=torch``."""
         states = np.asarray(states, dtype=np.int64).reshape(-1)
         if states.size == 0:
-            return
+            return np.zeros(0, dtype=np.float64) if self.backprop == "numpy" else None
         self._recent.clear()  # the weights change
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         next_states = np.asarray(next_states, dtype=np.int64).reshape(-1)
         x, x_next = self.features(states), self.features(next_states)
-        if self.normalize:
-            self.reward_std.update(self.raw_intrinsic(states, actions, next_states))
         if self.backprop == "numpy":
             self.gradients(x, actions, x_next)
+            raw = self.batch_raw.astype(np.float64)
+            rewards = raw / self.reward_std.std if self.normalize else raw
+            if self.normalize:
+                self.reward_std.update(raw)
             self._adam.step()
-            return
+            return rewards
+        if self.normalize:
+            self.reward_std.update(self.raw_intrinsic(states, actions, next_states))
         loss = self.loss(torch.from_numpy(x), torch.from_numpy(actions), torch.from_numpy(x_next))
         zero_grad(self._params)  # = optimizer.zero_grad(set_to_none=True)
         loss.backward()
         fused_adam_step(self.optimizer)  # = self.optimizer.step(), bit for bit
+        return None
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -345,10 +359,13 @@ class ICM(CuriosityModule):
         uniq, inv = _distinct(np.concatenate([states, next_states]))
         phi = self._encode(self.features(uniq))
         inv_s, inv_next = inv[: states.size], inv[states.size :]
-        hidden = (phi @ self._fw_phi_t)[inv_s] + self._fw_act_t[actions] + self._fw_b
-        phi_next = phi[inv_next]
-        predicted = self._fw_rest(hidden)
-        return 0.5 * self.eta * ((predicted - phi_next) ** 2).sum(axis=1)
+        hidden = (phi @ self._fw_phi_t)[inv_s]
+        hidden += self._fw_act_t[actions]
+        hidden += self._fw_b
+        error = self._fw_rest(hidden)
+        error -= phi[inv_next]
+        error *= error
+        return (0.5 * self.eta) * error.sum(axis=1)
 
     def raw_one(self, state: int, action: int, next_state: int) -> float:
         phi = self._encode(self.features(np.array([state, next_state])))
@@ -382,7 +399,10 @@ class ICM(CuriosityModule):
         d_pair = self._inverse_np.backward(p, input_grad=True)
         # forward loss: ½·mean ‖φ̂(s') − φ(s')‖², φ(s') a constant
         predicted = self._forward_np.forward(np.concatenate([phi, self._one_hot[actions]], axis=1))
-        d_input = self._forward_np.backward((predicted - phi_next) * (beta / n), input_grad=True)
+        error = predicted - phi_next
+        self.batch_raw = 0.5 * self.eta * (error**2).sum(axis=1)
+        error *= beta / n
+        d_input = self._forward_np.backward(error, input_grad=True)
         d_both = np.empty_like(both)
         np.add(d_pair[:, :k], d_input[:, :k], out=d_both[:n])
         d_both[n:] = d_pair[:, k:]
@@ -452,8 +472,10 @@ class RND(CuriosityModule):
         return ((self._predict_t(x_next) - target) ** 2).sum(dim=1).mean()
 
     def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
-        predicted = self._predictor_np.forward(x_next)
-        self._predictor_np.backward((predicted - self._target(x_next)) * (2.0 / x_next.shape[0]))
+        error = self._predictor_np.forward(x_next) - self._target(x_next)
+        self.batch_raw = self.scale * (error**2).sum(axis=1)
+        error *= 2.0 / x_next.shape[0]
+        self._predictor_np.backward(error)
         return self._grads
 
 
