@@ -15,7 +15,7 @@ target here: dbql_m no slower than dbql_dp at the same n.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import json
 import sys
 import tempfile
@@ -32,11 +32,11 @@ SEED = 1
 TOLERANCE = 1.05  # "no slower": within 5 % (timing noise on a shared machine)
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Side(Timing):
     target_ms: float = float("nan")
     build_ms: float = float("nan")
-    cache: dict = d.field(default_factory=dict)
+    cache: dict = dataclasses.field(default_factory=dict)
 
 
 def train(model: str, agent: str, n: int, episodes: int) -> Side:

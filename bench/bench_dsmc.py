@@ -22,7 +22,7 @@ other processes' interference); the baseline is one long measurement.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import math
 import random
 import time
@@ -48,7 +48,7 @@ EXACT_TARGET = 2.0  # seconds per checkpoint, exact at H = 100, on EXACT_MODEL
 EXACT_MODEL = "firewire"
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Result:
     name: str
     states: int = 0
@@ -104,7 +104,7 @@ def _dbql_side(name: str, quick: bool, r: Result) -> Any:
     spec, net = _network(model)
     ckpt = make_checkpoint(
         episode=0, global_step=0, wall_time=0.0, agent="dqn", network=spec, gamma=0.99, net=net,
-        feature_names=model.feature_names, env=d.asdict(cfg),
+        feature_names=model.feature_names, env=dataclasses.asdict(cfg),
     )  # fmt: skip
     r.states = model.num_states
     p = Precision(eps_grp=EPS, eps_return=None, delta=DELTA)

@@ -23,7 +23,7 @@ no env with this API, however it computes its dynamics, steps faster than that.
 from __future__ import annotations
 
 import contextlib
-import dataclasses as d
+import dataclasses
 import os
 import random
 import statistics
@@ -57,7 +57,7 @@ COMPILE_SECONDS = 60.0
 LOAD_SECONDS = 2.0
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Result:
     name: str
     states: int = 0

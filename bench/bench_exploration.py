@@ -39,40 +39,49 @@ SEED = 1
 REGIMES = {"start": [], "late": ["exploration.start=0.1"]}
 
 
-#: How to read the ratios (written 2026-12-15, when the baseline itself became much faster).
+#: Options measured beside the defaults: (technique, extra overrides); rows without a target.
+VARIANTS = {"noisynet, resample=decision": ("noisynet", ["exploration.resample=decision"])}
+
+#: How to read the ratios (updated 2026-12-15 19:40 UTC).
 READING = (
-    "*Reading the ratios.* They divide by `egreedy`, whose cost per decision fell 2.5–3× on "
-    "2026-12-15: learning steps in NumPy (`train.backprop=numpy`, which every technique got "
-    "too) and a per-state greedy-action cache between weight changes (`agents/base.py`), "
-    "which serves ~70 % of ε-greedy's greedy decisions on elevators and blocksworld. NoisyNet "
-    "cannot use that cache: its noise, and so its greedy action, changes at every decision, "
-    "and each decision's noisy forward pass takes two matrix products per layer. ICM/RND add "
-    "the intrinsic reward of each new transition (for the log and Go-Explore's archive), "
-    "the module update every 20 steps and the bonus of every outcome in each DP target. "
-    "Before that change (the previous run of this benchmark, 16:15 UTC) `egreedy` took "
-    "6.04 / 7.05 ms per episode (elevators / firewire, late); every technique now takes at "
-    "most ~1.1× that."
+    "*Reading the ratios.* They divide by `egreedy`, whose cost per decision fell about 3× "
+    "during 2026-12-15 (learning steps in NumPy, `train.backprop=numpy`; a per-state "
+    "greedy-action cache between weight changes, which serves ~70 % of ε-greedy's greedy "
+    "decisions on elevators; float32 subnormals flushed to zero, `train.flush_denormals`, "
+    "which made Adam steps 5× cheaper). Every technique got those too. `noisynet` now keeps "
+    "its acting noise between learning steps (`exploration.resample=learning_step`, the "
+    'thesis\'s "held constant in between learning"), so the greedy-action cache serves it '
+    "as well, and its acting forward pass builds the noisy weights once per sample; the row "
+    "`noisynet, resample=decision` is the option that draws new noise before every decision "
+    "(no target: not the default). ICM/RND add, per 20 steps, one module update (ICM ≈ 155 µs "
+    "on elevators: three small MLPs forward and backward plus Adam on 17,193 weights) and the "
+    "bonus of every outcome in each DP target (≈ 75 µs for a 25-state elevators batch). In "
+    "the *start* regime ε-greedy acts almost only at random, which costs nothing, so that is "
+    "where those additions weigh most (elevators `icm`: 1.9–2.2× over this day's runs)."
 )
 
 
 def target_of(name: str) -> float | None:
-    if name == "egreedy":
+    if name == "egreedy" or name in VARIANTS:
         return None
     return 3.0 if name.startswith("goexplore") else 2.0
 
 
 def train(model: str, technique: str, regime: str, episodes: int) -> Timing:
+    """``technique``: a registered name or a :data:`VARIANTS` key."""
     from dbql_cli.run_app import train_in_process
 
+    name, extra = VARIANTS.get(technique, (technique, []))
     overrides = [
         f"env={model}",
         f"agent={AGENT}",
-        f"exploration={technique}",
+        f"exploration={name}",
         f"seed={SEED}",
         f"train.episodes={episodes}",
         "train.checkpoint_every_episodes=null",
+        *extra,
     ]
-    if technique != "noisynet":  # noisynet has no ε
+    if name != "noisynet":  # noisynet has no ε
         overrides += REGIMES[regime]
     with tempfile.TemporaryDirectory() as tmp:
         s = train_in_process(overrides, Path(tmp) / "run")
@@ -130,7 +139,7 @@ def section(
                     continue
                 ratio = m.ms_per_episode / base.ms_per_episode if base else float("nan")
                 target = target_of(technique)
-                mark = ""
+                mark = "option" if technique in VARIANTS else ""
                 if target is not None:
                     ok = ratio <= target
                     mark = f"≤ {target:g}× {'✅' if ok else '❌'}"
@@ -151,6 +160,7 @@ def run(quick: bool = False) -> str:
     from dbql_cli.exploration import EXPLORATION_CLASSES
 
     techniques = ["egreedy", *sorted(n for n in EXPLORATION_CLASSES if n != "egreedy")]
+    techniques += [v for v, (name, _) in VARIANTS.items() if name in EXPLORATION_CLASSES]
     started, load_start = time.perf_counter(), load_average()
     results, errors = {}, []
     for model in MODELS:

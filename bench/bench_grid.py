@@ -32,7 +32,7 @@ time" section of ``docs/reproduce.md`` (between ``<!-- bench:grid -->`` markers)
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import json
 import os
 import re
@@ -59,7 +59,7 @@ _MARK = "<!-- bench:grid -->", "<!-- /bench:grid -->"
 # -- the presets -------------------------------------------------------------------------
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Cell:
     env: str
     agent: str
@@ -166,7 +166,7 @@ def tuning_plan() -> tuple[dict, str]:
 # -- measuring ---------------------------------------------------------------------------
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Sample:
     episodes: int
     steps: int

@@ -22,7 +22,7 @@ for 1-step DBQL, averaged over 10,000 episodes on its machine.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import sys
 import tempfile
 import time
@@ -42,13 +42,13 @@ TARGET_MODEL = "racetrack_mogym"
 TARGETS = {1: 10.0, 3: 20.0}  # dbql ≥ this × the reference's episodes/s
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Side(Timing):
     target_ms: float = float("nan")
     hit_rate: float = float("nan")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Row:
     model: str
     n: int

@@ -8,7 +8,7 @@ naming the key and its allowed values (see :func:`explain` for Hydra's own error
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import math
 import re
 from typing import Any
@@ -27,7 +27,7 @@ class ConfigError(DbqlError, ValueError):
 # -- declarative range checks ------------------------------------------------------------------
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Rule:
     """A predicate on a field's value and the phrase that describes the allowed values."""
 
@@ -51,13 +51,13 @@ def one_of(*values: str) -> Rule:
 def field(default: Any = MISSING, rule: Rule | None = None, **kwargs: Any) -> Any:
     """A dataclass field with a range rule (``None`` values are always allowed for Optional)."""
     if isinstance(default, list):
-        return d.field(default_factory=lambda: list(default), metadata={"rule": rule}, **kwargs)
-    return d.field(default=default, metadata={"rule": rule}, **kwargs)
+        return dataclasses.field(default_factory=lambda: list(default), metadata={"rule": rule}, **kwargs)
+    return dataclasses.field(default=default, metadata={"rule": rule}, **kwargs)
 
 
 def check(obj: Any, prefix: str) -> None:
     """Raise :class:`ConfigError` for the first field of ``obj`` that breaks its rule."""
-    for f in d.fields(obj):
+    for f in dataclasses.fields(obj):
         rule = f.metadata.get("rule")
         value = getattr(obj, f.name)
         if rule is None or value is None or (isinstance(value, str) and value.startswith("${")):
@@ -80,7 +80,7 @@ def allowed_values(full_key: str) -> str | None:
     }
     classes, name = (groups.get(head, []), rest) if rest else ([Config], head)
     for cls in classes:
-        for f in d.fields(cls):
+        for f in dataclasses.fields(cls):
             if f.name == name:
                 rule = f.metadata.get("rule")
                 return rule.allowed if rule else _type_phrase(f.type)
@@ -103,7 +103,7 @@ def _type_phrase(annotation: Any) -> str:
 # -- agents (spec §3) -----------------------------------------------------------------------
 
 
-@d.dataclass
+@dataclasses.dataclass
 class AgentConfig:
     """Hyperparameters shared by all agents; defaults from the thesis §9.1.
 
@@ -125,7 +125,7 @@ class AgentConfig:
         check(self, "agent")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DQNConfig(AgentConfig):
     """``mask=true``: the max in action selection, ε-greedy and the target runs over the
     available actions. ``mask=false`` is MoGym's DQN: all |A| actions, an unavailable one
@@ -135,28 +135,28 @@ class DQNConfig(AgentConfig):
     mask: bool = True
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DBQLSConfig(AgentConfig):
     """Sample updates; with n > 1 also the Rainbow n-step buffer (NBuffer)."""
 
     name: str = "dbql_s"
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DBQLConfig(AgentConfig):
     """Expected 1-step updates (= dbql_dp with n = 1)."""
 
     name: str = "dbql"
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DBQLDPConfig(AgentConfig):
     """Exact n-step expected updates by dynamic programming (thesis Alg. 3, fixed)."""
 
     name: str = "dbql_dp"
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DBQLMConfig(AgentConfig):
     """The matrix agent (spec §3.6, thesis Alg. 4): max over all paths of length ≤ n of
     R̂ + C·V_θ'(leaf). ``weighted=false`` uses plain path returns (overestimates).
@@ -182,7 +182,7 @@ ONE_STEP_AGENTS = ("dqn", "dbql")
 # -- exploration (spec §4) ---------------------------------------------------------------------
 
 
-@d.dataclass
+@dataclasses.dataclass
 class ExplorationConfig:
     name: str = MISSING
 
@@ -190,7 +190,7 @@ class ExplorationConfig:
         check(self, "exploration")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class EGreedyConfig(ExplorationConfig):
     """ε-greedy, ε multiplied by ``decay`` after every episode down to ``end``."""
 
@@ -209,7 +209,7 @@ class EGreedyConfig(ExplorationConfig):
 NOISE_RESAMPLING = ("learning_step", "decision")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class NoisyNetConfig(ExplorationConfig):
     """Factorized Gaussian noisy layers (Fortunato et al. 2018); no ε. σ0 = 0.5 as in the
     paper (many implementations use 0.1)."""
@@ -219,7 +219,7 @@ class NoisyNetConfig(ExplorationConfig):
     resample: str = field("learning_step", one_of(*NOISE_RESAMPLING))
 
 
-@d.dataclass
+@dataclasses.dataclass
 class CuriosityConfig(EGreedyConfig):
     """ε-greedy acting plus a curiosity bonus in every TD target (ICM, RND). The module is
     trained with one Adam step on each ``update_every`` consecutive observed transitions."""
@@ -231,7 +231,7 @@ class CuriosityConfig(EGreedyConfig):
     normalize: bool = False  # divide rewards by their running standard deviation
 
 
-@d.dataclass
+@dataclasses.dataclass
 class ICMConfig(CuriosityConfig):
     """Intrinsic Curiosity Module (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖²."""
 
@@ -240,7 +240,7 @@ class ICMConfig(CuriosityConfig):
     beta: float = field(0.25, UNIT)  # loss = β·L_forward + (1 − β)·L_inverse
 
 
-@d.dataclass
+@dataclasses.dataclass
 class RNDConfig(CuriosityConfig):
     """Random Network Distillation (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖²."""
 
@@ -251,7 +251,7 @@ class RNDConfig(CuriosityConfig):
 # -- goexplore_icm, goexplore_rnd (issue 8) --
 
 
-@d.dataclass
+@dataclasses.dataclass
 class GoExploreFields:
     """Stochastic Go-Explore's archive (thesis Alg. 5), on top of the icm/rnd settings."""
 
@@ -263,14 +263,14 @@ class GoExploreFields:
     replay_penalty: float = field(0.0, at_least(0, "a number"))  # priority −= penalty·replays
 
 
-@d.dataclass
+@dataclasses.dataclass
 class GoExploreICMConfig(GoExploreFields, ICMConfig):
     """Stochastic Go-Explore with ICM: the ``icm`` technique + a trajectory archive."""
 
     name: str = "goexplore_icm"
 
 
-@d.dataclass
+@dataclasses.dataclass
 class GoExploreRNDConfig(GoExploreFields, RNDConfig):
     """Stochastic Go-Explore with RND: the ``rnd`` technique + a trajectory archive."""
 
@@ -297,7 +297,7 @@ PROGRESS_MODES = ("auto", "bar", "log", "none")
 BACKPROP_MODES = ("numpy", "torch")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class TrainConfig:
     """Budgets (the run stops at the first one reached, at an episode's end), checkpoint
     cadence, logging and the objective returned to sweepers."""
@@ -336,7 +336,7 @@ class TrainConfig:
             raise ConfigError("no budget: set at least one of train.episodes, train.steps, train.seconds")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DsmcConfig:
     """With ``every_checkpoint``: evaluate each checkpoint during training (for sweeps),
     with these options (the defaults of ``dbql dsmc``; its own flags apply to later calls)."""
@@ -354,7 +354,7 @@ class DsmcConfig:
         check(self, "dsmc")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class ExperimentConfig:
     """A preset of ``conf/experiment/`` (``+experiment=NAME``, see docs/reproduce.md).
 
@@ -371,16 +371,16 @@ class ExperimentConfig:
         check(self, "experiment")
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Config:
     env: EnvConfig = MISSING
     agent: AgentConfig = MISSING
     exploration: ExplorationConfig = MISSING
     n: int = field(1, at_least(1))
     seed: int = field(1, at_least(0))
-    train: TrainConfig = d.field(default_factory=TrainConfig)
-    dsmc: DsmcConfig = d.field(default_factory=DsmcConfig)
-    experiment: ExperimentConfig = d.field(default_factory=ExperimentConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    dsmc: DsmcConfig = dataclasses.field(default_factory=DsmcConfig)
+    experiment: ExperimentConfig = dataclasses.field(default_factory=ExperimentConfig)
 
     def __post_init__(self) -> None:
         check(self, "")

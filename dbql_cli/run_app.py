@@ -9,7 +9,7 @@ Hydra's multi-line errors become one-line :class:`DbqlError`s (see :func:`explai
 from __future__ import annotations
 
 import copy
-import dataclasses as d
+import dataclasses
 import json
 import logging
 import os
@@ -263,7 +263,7 @@ def _group_keys(head: str) -> list[str]:
         "experiment": [schema.ExperimentConfig],
         "": [schema.Config],
     }
-    return sorted({f.name for cls in classes.get(head, []) for f in d.fields(cls)})
+    return sorted({f.name for cls in classes.get(head, []) for f in dataclasses.fields(cls)})
 
 
 def explain(exc: BaseException) -> str:

@@ -11,7 +11,7 @@ jobs. ``dbql run --dry-run`` prints the plan.
 from __future__ import annotations
 
 import copy
-import dataclasses as d
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
@@ -29,7 +29,7 @@ BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
 MULTIRUN_FILE = "multirun.yaml"  # written into the sweep dir by Hydra's sweepers
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Job:
     """One job: its sweep overrides (what distinguishes it) and its validated config."""
 
@@ -44,7 +44,7 @@ class Job:
         return (c.env.name, c.agent.name, c.exploration.name, c.n, c.seed)
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Plan:
     multirun: bool
     sweeper: str  # the sweeper's _target_

@@ -23,7 +23,7 @@ resume snapshots and logs is timed as ``io`` and DSMC during training as ``dsmc`
 from __future__ import annotations
 
 import contextlib
-import dataclasses as d
+import dataclasses
 import json
 import logging
 import math
@@ -415,7 +415,7 @@ class Trainer:
 
         with self.off_the_clock("dsmc"):
             self.write_logs("running")  # dsmc reads the run directory
-            options = d.asdict(self.cfg.dsmc)
+            options = dataclasses.asdict(self.cfg.dsmc)
             evaluate_checkpoint(self.run_dir, ckpt_path, options, model=self.model)
 
     def resume(self) -> bool:

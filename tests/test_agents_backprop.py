@@ -7,8 +7,8 @@ import copy
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 from test_agents_learning_steps import agent_with_data
+from torch.nn import functional
 
 from dbql_cli.agents.backprop import NumpyAdam, NumpyMLP
 from dbql_cli.agents.networks import NoiseSampler, mlp, noisy_mlp
@@ -72,7 +72,7 @@ def test_adam_equals_torch_adam_over_many_steps() -> None:
         engine.backward((2.0 / 25 * (pred - target))[:, None])
         adam.step()
         opt_theirs.zero_grad()
-        F.mse_loss(theirs(torch.from_numpy(x)).squeeze(-1), torch.from_numpy(target)).backward()
+        functional.mse_loss(theirs(torch.from_numpy(x)).squeeze(-1), torch.from_numpy(target)).backward()
         opt_theirs.step()
     for a, b in zip(ours.parameters(), theirs.parameters(), strict=True):
         np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), rtol=1e-4, atol=1e-5)

@@ -10,7 +10,7 @@ agreement tests GRPs across [0, 1] instead of the 0 of nearly every random netwo
 from __future__ import annotations
 
 import csv
-import dataclasses as d
+import dataclasses
 import functools
 from pathlib import Path
 
@@ -64,7 +64,7 @@ def _checkpoint(cfg, model, spec, net, episode: int, kind: str) -> dict:
         gamma=0.9,
         net=net,
         feature_names=model.feature_names,
-        env=d.asdict(cfg),
+        env=dataclasses.asdict(cfg),
     )
 
 
@@ -98,7 +98,7 @@ def make_run(
     """A run directory per docs/run-directory.md (config.yaml, episodes.csv, checkpoints/)."""
     cfg, _ = env_and_model(name)
     root.mkdir(parents=True, exist_ok=True)
-    config = {"env": d.asdict(cfg), "agent": {"name": "dbql"}, "n": 1, "seed": 1}
+    config = {"env": dataclasses.asdict(cfg), "agent": {"name": "dbql"}, "n": 1, "seed": 1}
     if dsmc is not None:
         config["dsmc"] = dsmc
     (root / "config.yaml").write_text(yaml.safe_dump(config), encoding="utf-8")

@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+from torch.nn import functional
 
 from ..config import AgentConfig
 from ..timers import Timers
@@ -215,7 +215,7 @@ class Agent:
 
     @staticmethod
     def mse(prediction: torch.Tensor, target: np.ndarray) -> torch.Tensor:
-        return F.mse_loss(prediction, torch.from_numpy(np.asarray(target, dtype=np.float32)))
+        return functional.mse_loss(prediction, torch.from_numpy(np.asarray(target, dtype=np.float32)))
 
     def state_dict(self) -> dict[str, Any]:
         return {

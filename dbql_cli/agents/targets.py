@@ -11,7 +11,7 @@ reaching the step limit T is not termination.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -199,7 +199,7 @@ def greedy_action(state: int, value_fn: ValueFn, model, gamma: float, cache: dic
 # -- targets -----------------------------------------------------------------------------
 
 
-@d.dataclass
+@dataclasses.dataclass
 class CacheStats:
     """Usage of the DP value cache, with the semantics of a memoizing recursion keyed by
     (state, depth): every child a computed node asks for is a lookup; a lookup of an

@@ -27,7 +27,7 @@ the interval is guaranteed narrow enough, so the rule always stops — after at 
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import math
 
 from scipy.stats import beta
@@ -79,7 +79,7 @@ def empirical_bernstein_interval(
     return max(low, mean - h), min(high, mean + h)
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Precision:
     """What one SMC evaluation must achieve: ±ε on GRP (and on the return, if set), at δ.
 
@@ -101,7 +101,7 @@ class Precision:
         return n
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class SequentialSchedule:
     """The look points and the δ spent at each (see the module docstring)."""
 
@@ -128,7 +128,7 @@ class SequentialSchedule:
         return self.looks[-1]
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Estimate:
     """Point estimates and intervals of one SMC evaluation."""
 

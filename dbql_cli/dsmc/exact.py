@@ -9,7 +9,7 @@ off the values of the initial distribution.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -42,7 +42,7 @@ def policy_actions(
     return actions
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class ExactResult:
     grp: float
     ret: float

@@ -16,7 +16,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import csv
-import dataclasses as d
+import dataclasses
 import fcntl
 import io
 import json
@@ -59,7 +59,7 @@ CKPT_GLOB = "ckpt_*.pt"
 Horizon = int | None  # None: unbounded
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DsmcOptions:
     """What to evaluate and how precisely (also the ``dsmc`` section of a run's config)."""
 
@@ -81,7 +81,7 @@ class DsmcOptions:
             return cls()
         if isinstance(m, DictConfig):
             m = OmegaConf.to_container(m, resolve=True)
-        known = {f.name for f in d.fields(cls)}
+        known = {f.name for f in dataclasses.fields(cls)}
         kwargs = {k: v for k, v in dict(m).items() if k in known}
         if kwargs.get("horizons") is not None:
             kwargs["horizons"] = [parse_horizon(h) for h in kwargs["horizons"]]
@@ -299,7 +299,7 @@ def _stringify(row: Mapping[str, Any]) -> dict[str, str]:
 # -- tasks --------------------------------------------------------------------------------
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Task:
     """One checkpoint (or, with ``checkpoint=None``, the optimal reference of an env)."""
 
@@ -311,7 +311,7 @@ class Task:
     also: tuple[Path, ...] = ()  # reference tasks: further runs of the same env that get the rows
 
 
-@d.dataclass
+@dataclasses.dataclass
 class TaskResult:
     task: Task
     rows: list[dict[str, Any]]
@@ -331,7 +331,7 @@ _MODELS: dict[str, Any] = {}
 
 
 def _model_key(env: EnvConfig) -> str:
-    return json.dumps(d.asdict(env), sort_keys=True, default=str)
+    return json.dumps(dataclasses.asdict(env), sort_keys=True, default=str)
 
 
 def _model(env: EnvConfig) -> Any:
@@ -499,12 +499,12 @@ def _worker_init() -> None:
 # -- planning and running -----------------------------------------------------------------
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Summary:
     runs: int = 0
     evaluated: int = 0  # checkpoint tasks that succeeded
     skipped: int = 0  # checkpoints with nothing left to do
-    failures: list[str] = d.field(default_factory=list)
+    failures: list[str] = dataclasses.field(default_factory=list)
     rows: int = 0
 
     @property
@@ -523,7 +523,7 @@ def plan(run_dir: Path, options: DsmcOptions, only: Path | None = None) -> tuple
     horizons = options.horizons if options.horizons is not None else [env.max_steps, None]
     horizons = list(dict.fromkeys(horizons))
     done = set() if options.force else {row_key(r) for r in read_rows(run_dir / CSV_NAME)}
-    env_dict = d.asdict(env)
+    env_dict = dataclasses.asdict(env)
     tasks, skipped = [], 0
     ref_items = _todo("", horizons, list(REFERENCE_METHODS), done)
     if ref_items:
@@ -548,7 +548,7 @@ def _share_references(tasks: list[Task]) -> list[Task]:
         key = json.dumps([t.env, [horizon_label(h) for _, h in t.items]], sort_keys=True, default=str)
         if key in first:
             i = first[key]
-            out[i] = d.replace(out[i], also=(*out[i].also, t.run_dir))
+            out[i] = dataclasses.replace(out[i], also=(*out[i].also, t.run_dir))
         else:
             first[key] = len(out)
             out.append(t)

@@ -9,7 +9,7 @@ deterministic), so a network forward pass never sees the same state twice.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -120,7 +120,7 @@ def never_terminating(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
     return stuck[:S]
 
 
-@d.dataclass
+@dataclasses.dataclass
 class RunStats:
     """Sufficient statistics of simulated runs."""
 
@@ -185,7 +185,7 @@ def simulate(
     return stats
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class SmcResult:
     estimate: Estimate
     horizon: int | None
@@ -225,7 +225,7 @@ def smc(
         raise DbqlError(f"horizon must be >= 1, got {horizon}")
     table = policy if isinstance(policy, ActionTable) else ActionTable(model, policy)
     lo, hi = return_bounds(model, horizon)
-    p = d.replace(precision or Precision(), return_low=lo, return_high=hi)
+    p = dataclasses.replace(precision or Precision(), return_low=lo, return_high=hi)
     max_steps = horizon if horizon is not None else int(max_run_length)
     unknown = horizon is None
     rng = np.random.default_rng(seed)

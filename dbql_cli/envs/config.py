@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 from typing import Any
 
 from omegaconf import MISSING
 
 
-@d.dataclass
+@dataclasses.dataclass
 class EnvConfig:
     """A JANI model + reach-avoid property + semantics options (spec §2)."""
 
@@ -24,7 +24,7 @@ class EnvConfig:
     sha256: str | None = None
     property: str | None = None  # None: the model's only property
     automaton: str | None = None  # controlled automaton; None: the only one
-    parameters: dict[str, Any] = d.field(default_factory=dict)
+    parameters: dict[str, Any] = dataclasses.field(default_factory=dict)
     actions: str = "edge"  # edge | label
     observations: str = "global"  # global | local | all
     goal_reward: float = 100.0

@@ -6,7 +6,7 @@ automaton instance and the reach-avoid objective of a property (spec §2).
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import json
 import warnings
 from collections.abc import Mapping
@@ -19,7 +19,7 @@ from momba.model import expressions, operators, properties
 from ..errors import DbqlError
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Objective:
     """Reach-avoid objective ``P[ safe U goal ]``: goal = ψ, bad = ¬φ."""
 

@@ -8,7 +8,7 @@ operations on these arrays.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import functools
 from bisect import bisect_right
 from typing import Any, NamedTuple
@@ -48,7 +48,7 @@ class Successors(NamedTuple):
     out_terminal: np.ndarray
 
 
-@d.dataclass
+@dataclasses.dataclass
 class CompiledModel:
     """A decision MDP enumerated into NumPy arrays."""
 
@@ -68,7 +68,7 @@ class CompiledModel:
     num_actions: int
     feature_names: list[str]
     action_names: list[str]
-    meta: dict[str, Any] = d.field(default_factory=dict)
+    meta: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._derive()

@@ -6,7 +6,7 @@ composes them, and ``dbql models`` and ``gymnasium.make("dbql/...")`` read them 
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import hashlib
 import logging
 import time
@@ -163,7 +163,7 @@ def model_text(cfg: EnvConfig) -> tuple[str, str]:
 # -- building ---------------------------------------------------------------------------
 
 
-@d.dataclass
+@dataclasses.dataclass
 class BuiltModel:
     cfg: EnvConfig
     model: Any  # CompiledModel or LazyModel

@@ -11,7 +11,7 @@ Both backends (compiled arrays and the lazy on-the-fly model) are built from thi
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import enum
 import math
 import warnings
@@ -41,14 +41,14 @@ class ObservationMode(enum.StrEnum):
     ALL = "all"  # + every automaton's local variables (MoGym OMNISCIENT)
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Rewards:
     goal: float = 100.0
     bad: float = -20.0
     step: float = 0.0
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Semantics:
     """Options that change the decision MDP (part of the compile-cache key)."""
 
@@ -60,11 +60,11 @@ class Semantics:
         return {
             "actions": self.actions.value,
             "observations": self.observations.value,
-            "rewards": d.asdict(self.rewards),
+            "rewards": dataclasses.asdict(self.rewards),
         }
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Outcome:
     key: StateKey
     probability: float

@@ -62,8 +62,8 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
+from torch.nn import functional
 
 from ..agents.backprop import NumpyAdam, NumpyMLP
 from ..agents.networks import numpy_forward
@@ -101,7 +101,7 @@ def _torch_mlp(net: nn.Sequential):
 
     def forward(x: torch.Tensor) -> torch.Tensor:
         for wb in layers:
-            x = torch.relu(x) if wb is None else F.linear(x, wb[0], wb[1])
+            x = torch.relu(x) if wb is None else functional.linear(x, wb[0], wb[1])
         return x
 
     return forward
@@ -377,10 +377,10 @@ class ICM(CuriosityModule):
         both = self._encoder_t(torch.cat([x, x_next]))  # one pass for s and s'
         phi, phi_next = both[: x.shape[0]], both[x.shape[0] :]
         logits = self._inverse_t(torch.cat([phi, phi_next], dim=1))
-        inverse_loss = F.cross_entropy(logits, actions)
+        inverse_loss = functional.cross_entropy(logits, actions)
         # forward_model(cat(φ, one-hot a)) with the one-hot product as a column lookup
         first, k = self.forward_model[0], phi.shape[1]
-        hidden = F.linear(phi, first.weight[:, :k], first.bias) + first.weight[:, k:].t()[actions]
+        hidden = functional.linear(phi, first.weight[:, :k], first.bias) + first.weight[:, k:].t()[actions]
         predicted = self._fw_rest_t(hidden)
         forward_loss = 0.5 * ((predicted - phi_next.detach()) ** 2).sum(dim=1).mean()
         return self.beta * forward_loss + (1.0 - self.beta) * inverse_loss

@@ -78,7 +78,7 @@ have) and the share of the range on which the n-step curve was better and worse.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -110,7 +110,7 @@ CURVE_TRAIN = "seed-mean SMA (k = {k})"
 CURVE_DSMC = "seed means of the checkpoints"
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Params:
     """The report's fixed parameters (defaults: spec §7; change only on request)."""
 
@@ -172,7 +172,7 @@ def first_reach(x: np.ndarray, y: np.ndarray, threshold: float) -> float | None:
     return float(np.asarray(x, dtype=float)[hits[0]]) if hits.size else None
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Comparison:
     """How curve A (n > 1) compares with curve B (n = 1) on their common x-range."""
 
@@ -270,7 +270,7 @@ def _longest_run(mask: np.ndarray) -> int:
 # ---------------------------------------------------------------------------- curves
 
 
-@d.dataclass
+@dataclasses.dataclass
 class SeedTrain:
     episode: np.ndarray
     wall_time: np.ndarray | None
@@ -278,7 +278,7 @@ class SeedTrain:
     se: np.ndarray  # standard error of each SMA value
 
 
-@d.dataclass
+@dataclasses.dataclass
 class TrainCurves:
     """Training return SMA of one configuration: per seed and mean over seeds."""
 
@@ -287,7 +287,7 @@ class TrainCurves:
     se: dict[str, np.ndarray]  # axis -> standard error of the mean SMA (at mean's x)
 
 
-@d.dataclass
+@dataclasses.dataclass
 class DsmcCurves:
     """One DSMC measure of one configuration at one horizon."""
 
@@ -298,7 +298,7 @@ class DsmcCurves:
     methods: list[str]
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Analysis:
     """Everything the figures and tables draw from."""
 
@@ -314,10 +314,10 @@ class Analysis:
     random_train: dict[str, float | None]  # env -> random policy's return within the training T
     train_threshold: dict[str, float | None]
     grp_threshold: dict[str, tuple[float, str] | None]  # env -> (value, what it is)
-    learning: pd.DataFrame = d.field(default_factory=pd.DataFrame)
-    dsmc_table: pd.DataFrame = d.field(default_factory=pd.DataFrame)
-    improvement: pd.DataFrame = d.field(default_factory=pd.DataFrame)
-    timers: pd.DataFrame = d.field(default_factory=pd.DataFrame)
+    learning: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
+    dsmc_table: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
+    improvement: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
+    timers: pd.DataFrame = dataclasses.field(default_factory=pd.DataFrame)
     seedstats: Any = None  # seedstats.SeedStats (rliable numbers), set by analyse
 
 

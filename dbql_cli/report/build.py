@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import os
 import shutil
 import sys
@@ -15,7 +15,7 @@ from ..errors import DbqlError
 from . import analysis, figures, html, load, tables
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Result:
     """What a report run produced."""
 

@@ -26,7 +26,7 @@ uses all points.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import dataclasses as d
+import dataclasses
 import multiprocessing as mp
 import os
 import re
@@ -128,7 +128,7 @@ TIMER_LABEL = {
 }
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Figure:
     """One written figure: its kind, file stem (under ``figures/``), title and caption."""
 

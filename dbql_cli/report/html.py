@@ -9,7 +9,7 @@ The HTML page checks its own images once loaded and records the result on ``<bod
 from __future__ import annotations
 
 import base64
-import dataclasses as d
+import dataclasses
 import datetime as dt
 import html
 from collections.abc import Sequence
@@ -24,12 +24,12 @@ from .figures import Figure
 from .tables import Table, to_markdown
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Context:
     """What the page says about how it was made."""
 
     command: str
-    created: str = d.field(
+    created: str = dataclasses.field(
         default_factory=lambda: dt.datetime.now().astimezone().isoformat(timespec="seconds")
     )
     version: str = __version__

@@ -14,7 +14,7 @@ Only plain files are read; nothing here imports torch.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import json
 import math
 import os
@@ -60,7 +60,7 @@ _TIME_BUDGET_KEYS = (
 )
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Skipped:
     """A directory that looked like a run but could not be reported, and why."""
 
@@ -68,7 +68,7 @@ class Skipped:
     reason: str
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Filter:
     """``key=value[,value...]`` or ``key!=value[,...]`` over a run's flattened config."""
 
@@ -102,7 +102,7 @@ def _same(actual: Any, wanted: str) -> bool:
         return False
 
 
-@d.dataclass
+@dataclasses.dataclass
 class RunSet:
     """Everything the report needs, as tidy frames (one row per run / episode / ...)."""
 

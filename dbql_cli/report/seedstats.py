@@ -33,7 +33,7 @@ fixed (``Params.bootstrap_seed``), so a report is reproducible.
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -113,7 +113,7 @@ def profile(scores: np.ndarray, taus: np.ndarray, reps: int, seed: int) -> tuple
     return point, lo, hi
 
 
-@d.dataclass
+@dataclasses.dataclass
 class SeedStats:
     """rliable's numbers for the tables and figures."""
 

@@ -20,7 +20,7 @@ LaTeX tables are ``tabular`` fragments in booktabs style (``\\usepackage{booktab
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,7 +32,7 @@ from ..atomic import atomic_write_text
 from .analysis import TIMER_SECTIONS, Analysis
 
 
-@d.dataclass
+@dataclasses.dataclass
 class Table:
     """A table in its three forms; ``data`` is what goes to CSV, ``display`` to MD/LaTeX."""
 

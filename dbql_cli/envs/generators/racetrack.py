@@ -59,7 +59,7 @@ Track format: optional ``#`` comment lines and blank lines, a header ``dim: <row
 
 from __future__ import annotations
 
-import dataclasses as d
+import dataclasses
 import json
 import re
 from collections.abc import Mapping
@@ -96,7 +96,7 @@ ACCELERATIONS = [(ax, ay) for ax in (-1, 0, 1) for ay in (-1, 0, 1)]
 # -- tracks -------------------------------------------------------------------------------
 
 
-@d.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Track:
     """A parsed ASCII track; ``rows[y][x]`` is one of ``x . s g``."""
 
@@ -177,7 +177,7 @@ def load_track(track: Any = None) -> Track:
         reason = getattr(exc, "strerror", None) or str(exc)
         raise DbqlError(f"cannot read track file {path}: {reason}") from None
     # Named by the file's stem: the JANI text does not depend on where the track lives.
-    return d.replace(parse_track(text, source=str(path)), name=path.stem)
+    return dataclasses.replace(parse_track(text, source=str(path)), name=path.stem)
 
 
 # -- precomputed features -----------------------------------------------------------------
