@@ -57,7 +57,7 @@ READING = (
     "on elevators: three small MLPs forward and backward plus Adam on 17,193 weights) and the "
     "bonus of every outcome in each DP target (≈ 75 µs for a 25-state elevators batch). In "
     "the *start* regime ε-greedy acts almost only at random, which costs nothing, so that is "
-    "where those additions weigh most (elevators `icm`: 1.9–2.2× over this day's runs)."
+    "where those additions weigh most (elevators `icm`: 1.8–2.2× over this day's runs, around its 2× target)."
 )
 
 
