@@ -127,7 +127,7 @@ def build_network(spec: dict[str, Any]) -> nn.Module:
 class NoiseSampler:
     """Resamples all noisy layers of one network with a single draw: one ``torch.randn``
     of Σ(p + q) values, f applied once in NumPy, written into the layers' ε buffers through
-    NumPy views (per decision this is the whole cost of NoisyNet's exploration, so it
+    NumPy views (with ``exploration.resample=decision`` this runs per decision, so it
     avoids ~6 small torch calls per layer). Layer order: ε_in, ε_out of each layer in turn.
 
     The draw goes into a preallocated tensor (``randn(out=…)``: the same values as a fresh
