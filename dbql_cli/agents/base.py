@@ -154,7 +154,6 @@ class Agent:
         """One learning step: loss on a minibatch, an Adam step, the soft target update.
         Noisy networks draw independent noise for online and target first (one sample
         for the whole minibatch)."""
-        self.weights_changed()
         with self.timers.section("learning_step"):
             if self.noise is not None:
                 self._online_noise()
@@ -172,7 +171,7 @@ class Agent:
                     soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
                 else:
                     soft_update(self._target_params, self._online_params, self.cfg.tau)
-        self.weights_changed()  # again: nothing may act on what the step's start saw
+        self.weights_changed()
 
     def loss(self) -> torch.Tensor:
         """The loss of a fresh minibatch as a torch tensor (autograd; ``train.backprop=torch``)."""

@@ -18,6 +18,9 @@ import numpy as np
 import torch
 from torch import nn
 
+#: one layer (and its ReLU) of a NumPy forward pass
+Step = Callable[[np.ndarray], np.ndarray]
+
 
 def network_spec(
     kind: str,
@@ -223,32 +226,7 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
     if not layers or not all(isinstance(m, (nn.Linear, nn.ReLU, NoisyLinear)) for m in layers):
         return lambda x: net(torch.from_numpy(x)).detach().numpy()  # other kinds: torch
 
-    def view(t: torch.Tensor) -> np.ndarray:
-        return t.detach().numpy()
-
-    steps: list[Callable[[np.ndarray], np.ndarray]] = []
-    i = 0
-    while i < len(layers):
-        m = layers[i]
-        relu = i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU) and not isinstance(m, nn.ReLU)
-        if isinstance(m, nn.ReLU):
-            steps.append(lambda x: np.maximum(x, 0.0))
-        elif isinstance(m, nn.Linear):
-            steps.append(_linear_step(view(m.weight), view(m.bias), relu))
-        else:
-            steps.append(
-                _noisy_step(
-                    view(m.weight_mu),
-                    view(m.weight_sigma),
-                    view(m.bias_mu),
-                    view(m.bias_sigma),
-                    view(m.eps_in),
-                    view(m.eps_out),
-                    relu,
-                )
-            )
-        i += 2 if relu else 1
-
+    steps = _layer_steps(layers, _noisy_step)
     if len(steps) == 3:  # the agents' 2 × 64 MLP: no loop
         first, second, third = steps
         return lambda x: third(second(first(x)))
@@ -259,6 +237,29 @@ def numpy_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
         return x
 
     return forward
+
+
+def _view(t: torch.Tensor) -> np.ndarray:
+    return t.detach().numpy()
+
+
+def _layer_steps(layers: list[nn.Module], noisy_step: Callable[[NoisyLinear, bool], Step]) -> list[Step]:
+    """One step per linear layer of an MLP (a following ReLU applied in place by it; a
+    ReLU that follows no linear layer is a step that does not write into its input);
+    ``noisy_step(layer, relu)`` makes the step of a :class:`NoisyLinear`."""
+    steps: list[Step] = []
+    i = 0
+    while i < len(layers):
+        m = layers[i]
+        relu = i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU) and not isinstance(m, nn.ReLU)
+        if isinstance(m, nn.ReLU):
+            steps.append(lambda x: np.maximum(x, 0.0))
+        elif isinstance(m, nn.Linear):
+            steps.append(_linear_step(_view(m.weight), _view(m.bias), relu))
+        else:
+            steps.append(noisy_step(m, relu))
+        i += 2 if relu else 1
+    return steps
 
 
 class ActingForward:
@@ -274,23 +275,14 @@ class ActingForward:
 
     def __init__(self, net: nn.Sequential) -> None:
         self._rebuild: list[Callable[[], None]] = []
-        steps: list[Callable[[np.ndarray], np.ndarray]] = []
-        layers = list(net.children())
-        for i, m in enumerate(layers):
-            relu = i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU)
-            if isinstance(m, nn.ReLU):
-                if i == 0 or isinstance(layers[i - 1], nn.ReLU):
-                    steps.append(lambda x: np.maximum(x, 0.0))
-                continue  # applied in place by the layer before it
-            if isinstance(m, nn.Linear):
-                steps.append(_linear_step(m.weight.detach().numpy(), m.bias.detach().numpy(), relu))
-                continue
-            w = np.empty(tuple(m.weight_mu.shape), dtype=np.float32)
-            b = np.empty(tuple(m.bias_mu.shape), dtype=np.float32)
-            self._rebuild.append(_noisy_weights(m, w, b))
-            steps.append(_linear_step(w, b, relu))
-        self._steps = steps
+        self._steps = _layer_steps(list(net.children()), self._built_noisy_step)
         self._stale = True
+
+    def _built_noisy_step(self, m: NoisyLinear, relu: bool) -> Step:
+        w = np.empty(tuple(m.weight_mu.shape), dtype=np.float32)
+        b = np.empty(tuple(m.bias_mu.shape), dtype=np.float32)
+        self._rebuild.append(_noisy_weights(m, w, b))
+        return _linear_step(w, b, relu)
 
     def invalidate(self) -> None:
         self._stale = True
@@ -307,9 +299,8 @@ class ActingForward:
 
 def _noisy_weights(m: NoisyLinear, w: np.ndarray, b: np.ndarray) -> Callable[[], None]:
     """Writes μ_w + σ_w⊙(ε_out ⊗ ε_in) into ``w`` and μ_b + σ_b⊙ε_out into ``b``."""
-    mu_w, sig_w = m.weight_mu.detach().numpy(), m.weight_sigma.detach().numpy()
-    mu_b, sig_b = m.bias_mu.detach().numpy(), m.bias_sigma.detach().numpy()
-    e_in, e_out = m.eps_in.numpy(), m.eps_out.numpy()
+    mu_w, sig_w, mu_b, sig_b = (_view(t) for t in (m.weight_mu, m.weight_sigma, m.bias_mu, m.bias_sigma))
+    e_in, e_out = _view(m.eps_in), _view(m.eps_out)
 
     def rebuild() -> None:
         np.multiply.outer(e_out, e_in, out=w)
@@ -331,7 +322,7 @@ def acting_forward(net: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
     return numpy_forward(net)
 
 
-def _linear_step(w: np.ndarray, b: np.ndarray, relu: bool) -> Callable[[np.ndarray], np.ndarray]:
+def _linear_step(w: np.ndarray, b: np.ndarray, relu: bool) -> Step:
     """x @ wᵀ + b (then ReLU), the bias added in place on the fresh product."""
     wt = w.T  # a view: follows in-place updates of w
 
@@ -345,17 +336,11 @@ def _linear_step(w: np.ndarray, b: np.ndarray, relu: bool) -> Callable[[np.ndarr
     return step
 
 
-def _noisy_step(
-    mu_w: np.ndarray,
-    sig_w: np.ndarray,
-    mu_b: np.ndarray,
-    sig_b: np.ndarray,
-    e_in: np.ndarray,
-    e_out: np.ndarray,
-    relu: bool,
-) -> Callable[[np.ndarray], np.ndarray]:
+def _noisy_step(m: NoisyLinear, relu: bool) -> Step:
     """x·μᵀ + ((x⊙ε_in)·σᵀ)⊙ε_out + μ_b + σ_b⊙ε_out (then ReLU), left to right, in place."""
-    mu_wt, sig_wt = mu_w.T, sig_w.T
+    mu_wt, sig_wt = _view(m.weight_mu).T, _view(m.weight_sigma).T
+    mu_b, sig_b = _view(m.bias_mu), _view(m.bias_sigma)
+    e_in, e_out = _view(m.eps_in), _view(m.eps_out)
 
     def step(x: np.ndarray) -> np.ndarray:
         h = x @ mu_wt

@@ -49,9 +49,9 @@ class CuriosityBonus(EGreedy):
         # computed in one batch at the module's next update (from its forward pass, before
         # the step) and at the episode's end, with the module every one of those steps saw:
         # the same values as one call per step up to float32 rounding (batched products),
-        # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at learning time). Off
-        # with train.backprop=torch (earlier versions' bits) and for Go-Explore, whose
-        # archive needs each step's value at once (it sets ``defer = False``).
+        # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at
+        # learning time). Off with train.backprop=torch (earlier versions' bits) and for
+        # Go-Explore, whose archive needs each step's value at once (``defer = False``).
         self.defer = self.backprop == "numpy"
         self._scored = 0  # pending steps whose reward is in _episode_intrinsic
         self._episode_intrinsic = 0.0
