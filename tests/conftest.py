@@ -29,3 +29,13 @@ def model_file(name: str) -> Path:
         if d and (Path(d) / name).is_file():
             return Path(d) / name
     pytest.skip(f"benchmark model {name} not on DBQL_MODEL_PATH")
+
+
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread, as training runs (train.torch_threads): tiny nets, no
+    contention, and the same float order in every test."""
+    from dbql_cli.dsmc.runner import torch_threads
+
+    with torch_threads(1):
+        yield

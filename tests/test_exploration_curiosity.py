@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from dbql_cli.config import ConfigError, ICMConfig, RNDConfig
-from dbql_cli.dsmc.runner import torch_threads
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration import build_exploration
 from dbql_cli.exploration.curiosity import build_curiosity
@@ -19,10 +18,7 @@ from dbql_cli.run_app import compose_config
 CONFIGS = {"icm": ICMConfig, "rnd": RNDConfig}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with torch_threads(1):  # as training runs (train.torch_threads); tiny nets, no contention
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -11,16 +11,11 @@ import pytest
 import torch
 from test_exploration_curiosity import all_transitions, module
 
-from dbql_cli.dsmc.runner import torch_threads
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration import build_exploration
 from dbql_cli.run_app import compose_config
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with torch_threads(1):
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -24,16 +24,11 @@ from dbql_cli.agents.networks import (
 from dbql_cli.agents.policy import greedy_policy, make_checkpoint, network_from_checkpoint
 from dbql_cli.agents.targets import greedy_actions, value_function
 from dbql_cli.config import ConfigError, DBQLConfig, DQNConfig, NoisyNetConfig
-from dbql_cli.dsmc.runner import torch_threads
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.noisynet import NoisyNet
 from dbql_cli.run_app import compose_config
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    with torch_threads(1):
-        yield
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
