@@ -8,12 +8,16 @@ The cells come from the presets themselves (``conf/experiment/*.yaml``: the swee
 by the number of seeds):
 
 - *episode presets* (``thesis_exploration``, ``thesis_nstep_episodes``): a run of
-  ``SAMPLE`` episodes from scratch (:func:`dbql_cli.run_app.train_in_process`, the real
-  training loop); its per-episode ``wall_time`` (training only, file writes are off the
-  clock) is read in three windows. Episode cost changes as learning progresses (ε decays
-  from 1.0 by ×0.999 per episode, episodes get shorter or longer), so the projection uses
-  the **last window** (the most trained, lowest-ε episodes of the sample) for all the
-  preset's episodes — an assumption, labelled as such in the output;
+  ``SAMPLE`` episodes (at most the preset's own) from scratch
+  (:func:`dbql_cli.run_app.train_in_process`, the real training loop); its per-episode
+  ``wall_time`` (training only, file writes are off the clock) is read in three windows.
+  Episode cost changes as learning progresses (ε decays from 1.0 by ×0.999 per episode, to
+  its floor 0.1 after ~2,300 episodes; a cell that learns has ever shorter episodes:
+  elevators dbql+egreedy falls from ~92 decisions and 2.4 ms per episode to ~16 and 0.5 ms
+  between episodes 3,000 and 4,000), so the sample is long enough to pass that point and
+  the projection uses the **last window** (the most trained episodes of the sample) for
+  all the preset's episodes — an assumption, labelled as such in the output. The samples
+  run ``PARALLEL_JOBS`` at a time, as the grid's jobs do;
 - ``thesis_nstep_timeout``: its budgets (training seconds) are the time, plus the measured
   file-writing (io) fraction and start-up per job;
 - ``thesis_tuning``: trials × seeds × steps × ms/step of its agent's sample run.
@@ -48,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "conf" / "experiment"
 REPRODUCE = ROOT / "docs" / "reproduce.md"
 PARALLEL_JOBS = 2
-SAMPLE = {False: 1500, True: 90}  # episodes per sample run
+SAMPLE = {False: 10_000, True: 90}  # episodes per sample run (at most the preset's)
 TARGET_HOURS = 6.0
 SEED = 1
 TUNING_FALLBACK = {"trials": 20, "seeds": 3, "steps": 100_000, "env": "elevators", "agent": "dbql"}
@@ -242,6 +246,25 @@ def measure(cell: Cell, episodes: int) -> Sample:
     )
 
 
+def measure_all(cells: dict[Cell, int]) -> dict[Cell, Sample]:
+    """``{cell: its sample}`` of ``{cell: episodes}``, ``PARALLEL_JOBS`` samples at a time
+    (each in its own process, as the grid's jobs run), the longest first."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    order = sorted(cells, key=lambda c: -cells[c])
+    samples: dict[Cell, Sample] = {}
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter per worker, like a job
+    with ProcessPoolExecutor(PARALLEL_JOBS, mp_context=context) as pool:
+        started = time.perf_counter()
+        futures = {pool.submit(measure, cell, cells[cell]): cell for cell in order}
+        for future, cell in futures.items():
+            samples[cell] = future.result()
+            elapsed = time.perf_counter() - started
+            print(f"  grid {cell.label}: done at {elapsed:.0f} s", file=sys.stderr, flush=True)
+    return samples
+
+
 def startup_seconds() -> float:
     """A ``dbql run`` process's time outside its training loop (imports, model load from the
     compile cache, config): one 1-episode run, process wall time minus its training time."""
@@ -269,20 +292,20 @@ def run(quick: bool = False) -> str:
     startup = startup_seconds()
     rows: list[str] = []
     totals: dict[str, tuple[float, float, int, int]] = {}  # preset → (wall s, cpu s, measured, missing jobs)
-    samples: dict[Cell, Sample] = {}
     missing_all: set[str] = set()
-    for preset in ("thesis_exploration", "thesis_nstep_episodes"):
-        if _preset(preset) is None:
-            continue
-        cells, episodes, checkpoints = episode_jobs(preset)
+    presets = {p: episode_jobs(p) for p in ("thesis_exploration", "thesis_nstep_episodes") if _preset(p)}
+    plan, plan_source = tuning_plan()
+    tune_cell = Cell(plan["env"], plan["agent"], "egreedy", 1)
+    wanted = {tune_cell: sample_episodes}
+    for cells, episodes, _ in presets.values():
+        for cell in cells:
+            wanted[cell] = max(wanted.get(cell, 0), min(sample_episodes, episodes))
+    samples = measure_all({c: e for c, e in wanted.items() if registered(c) is None})
+    for preset, (cells, episodes, checkpoints) in presets.items():
         wall_s = cpu_s = 0.0
         measured = missing = 0
         for cell, seeds in cells.items():
             why = registered(cell)
-            if why is None and cell not in samples:
-                t0 = time.perf_counter()
-                samples[cell] = measure(cell, sample_episodes)
-                print(f"  grid {cell.label}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
             if why is not None:
                 missing += seeds
                 missing_all.add(why)
@@ -317,12 +340,8 @@ def run(quick: bool = False) -> str:
     if timeout_lines:
         totals["thesis_nstep_timeout"] = (timeout_s, timeout_s, timeout_jobs_n, 0)
 
-    plan, plan_source = tuning_plan()
-    tune_cell = Cell(plan["env"], plan["agent"], "egreedy", 1)
     tuning_note = ""
-    if registered(tune_cell) is None:
-        if tune_cell not in samples:
-            samples[tune_cell] = measure(tune_cell, sample_episodes)
+    if tune_cell in samples:
         s = samples[tune_cell]
         jobs = plan["trials"] * plan["seeds"]
         io = s.io_per_checkpoint * max(1.0, plan["steps"] / s.window_steps[-1] / 500)  # default cadence
@@ -366,10 +385,13 @@ def run(quick: bool = False) -> str:
         f"| **{_hours(grand_extra)}** |"
     )
     assumptions = [
-        f"Projected, not measured at full scale: per cell one {sample_episodes:,}-episode sample run (seed {SEED}) "
-        "from scratch; its wall ms/episode in three windows (first / middle / last third); the **last window** "
-        "(most trained, lowest ε) is applied to all of the preset's episodes, so cells whose episodes keep "
-        "getting shorter (longer) as they learn are over- (under-) estimated. Seeds are assumed to cost alike.",
+        f"Projected, not measured at full scale: per cell one sample run (seed {SEED}) from scratch of "
+        f"{sample_episodes:,} episodes, or the preset's own episodes where fewer (so thesis_nstep_episodes is "
+        "measured at full scale for seed 1), "
+        f"{PARALLEL_JOBS} at a time; its wall ms/episode in three windows "
+        "(first / middle / last third); the **last window** (most trained, lowest ε) is applied to all of the "
+        "preset's episodes, so cells whose episodes keep getting shorter (longer) as they learn are over- "
+        "(under-) estimated. Seeds are assumed to cost alike.",
         "Each job adds its file-writing time (io: off the training clock, but elapsed; the sample's io "
         "seconds per checkpoint, log flushes included, × the preset's checkpoints per job) and "
         f"{startup:.1f} s of start-up (imports, model from the compile cache; measured once). Jobs run "
