@@ -243,6 +243,28 @@ def test_return_detects_derailment_on_a_stochastic_model():
     assert any(outcomes)  # noise 0.5 over >5 steps derails
 
 
+def test_archive_steps_scored_in_batches_equal_one_score_per_step():
+    """The archive takes each step's intrinsic value when ICM scores it: in batches (at the
+    module's updates and episode ends) by default, at once without deferral. Both give the
+    same archive, the values up to float32 rounding."""
+    model = registry.load_model("gridworld", noise=0.1)
+    archives = []
+    for defer in (True, False):
+        ge = _technique(model)
+        ge.inner.defer = defer
+        env = Stepper(model, np.random.default_rng(11))
+        paths = [_episode(ge, env, steps=37) for _ in range(40)]
+        archives.append((ge.archive, ge.counts, paths))
+    (batched, counts, paths), (per_step, counts_1, paths_1) = archives
+    assert paths == paths_1
+    assert counts == counts_1 and counts["returns"] > 20 and counts["completed"] > 0
+    assert batched.size == per_step.size > 100
+    for name in ("parent", "action", "state", "start", "depth", "ret", "replays", "children", "live"):
+        np.testing.assert_array_equal(getattr(batched, name), getattr(per_step, name), err_msg=name)
+    assert np.count_nonzero(batched.intrinsic) > 100
+    np.testing.assert_allclose(batched.intrinsic, per_step.intrinsic, rtol=1e-5, atol=1e-8)
+
+
 def test_a_random_start_state_is_a_derailment_at_step_0():
     model = registry.load_model("gridworld", noise=0.0)
     ge = _technique(model)

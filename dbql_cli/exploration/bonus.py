@@ -17,6 +17,7 @@ steps and needs no replay of its own.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -50,9 +51,11 @@ class CuriosityBonus(EGreedy):
         # the step) and at the episode's end, with the module every one of those steps saw:
         # the same values as one call per step up to float32 rounding (batched products),
         # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at
-        # learning time). Off with train.backprop=torch (earlier versions' bits) and for
-        # Go-Explore, whose archive needs each step's value at once (``defer = False``).
+        # learning time). Off with train.backprop=torch (earlier versions' bits).
         self.defer = self.backprop == "numpy"
+        # Called with the rewards of the steps just scored (in order, each step once) at
+        # both points: Go-Explore hands them to its archive (goexplore.py).
+        self.on_scored: Callable[[np.ndarray], None] | None = None
         self._scored = 0  # pending steps whose reward is in _episode_intrinsic
         self._episode_intrinsic = 0.0
 
@@ -73,7 +76,7 @@ class CuriosityBonus(EGreedy):
             with self.timers.section("curiosity_update"):
                 rewards = self.module.update(states, actions, next_states)
             if self.defer:  # the pending steps' rewards, from the update's forward pass
-                self._episode_intrinsic += float(rewards[self._scored :].sum())
+                self._scored_rewards(rewards[self._scored :])
             self._count = self._scored = 0
         return r_i
 
@@ -83,8 +86,13 @@ class CuriosityBonus(EGreedy):
         if hi > lo:
             states, actions, next_states = self._columns
             rewards = self.module.intrinsic(states[lo:hi], actions[lo:hi], next_states[lo:hi])
-            self._episode_intrinsic += float(rewards.sum())
             self._scored = hi
+            self._scored_rewards(rewards)
+
+    def _scored_rewards(self, rewards: np.ndarray) -> None:
+        self._episode_intrinsic += float(rewards.sum())
+        if self.on_scored is not None:
+            self.on_scored(rewards)
 
     def start_episode(self, state: int) -> None:
         super().start_episode(state)

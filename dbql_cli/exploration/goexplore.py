@@ -52,6 +52,7 @@ from .base import Exploration
 from .sumtree import MinTree, SumTree
 
 PRIORITY_FLOOR = 1e-6
+_ADD, _FOLLOW, _REFRESH = 0, 1, 2  # what a step does to the archive (GoExplore._steps)
 
 
 class Archive:
@@ -298,7 +299,13 @@ class GoExplore(Exploration):
         self.name = str(cfg.name)
         self.kind = self.name.removeprefix("goexplore_")
         self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers, backprop)
-        self.inner.defer = False  # the archive needs each step's intrinsic value at once
+        # The archive takes a step when the technique has scored its intrinsic value: at
+        # once with train.backprop=torch, else in one batch at the module's next update or
+        # at the episode's end (bonus.py), with the module the step saw — the values of
+        # one call per step up to float32 rounding, without a forward pass per step. Until
+        # then the step waits in ``_steps``; nothing reads the archive in between (it is
+        # sampled at episode start, saved between episodes).
+        self.inner.on_scored = self._archive_steps
         self.archive = Archive(
             int(cfg.capacity),
             return_weight=float(cfg.return_weight),
@@ -315,6 +322,8 @@ class GoExplore(Exploration):
         self.target = -1  # the sampled entry
         self.k = 0  # steps of the plan reproduced so far
         self.returned = self.derailed = False
+        # steps not yet in the archive: (_ADD, action, state, reward) or (_FOLLOW | _REFRESH, node, 0, 0)
+        self._steps: list[tuple[int, int, int, float]] = []
 
     # -- delegated to icm/rnd ---------------------------------------------------------------
 
@@ -358,26 +367,48 @@ class GoExplore(Exploration):
         return self.inner.select_action(agent, state)
 
     def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
-        r_i = self.inner.observe(state, action, reward, next_state, terminated)
         self.ret += reward
+        step = (_ADD, action, next_state, reward)  # exploring: the trajectory so far enters the archive
         if self.plan is not None:
             actions, states, nodes = self.plan
             if next_state == states[self.k]:
-                self.node = int(nodes[self.k])
                 self.k += 1
+                step = (_FOLLOW, int(nodes[self.k - 1]), 0, 0.0)
                 if self.k == actions.size:  # the stored trajectory's end: refresh, explore
-                    self.archive.refresh(self.node, r_i)
+                    step = (_REFRESH, step[1], 0, 0.0)
                     self.counts["completed"] += 1
                     self.plan = None
-                return r_i
-            self.derailed = True  # derailment: this step already starts a new trajectory
-            self.counts["derailments"] += 1
-            self.plan = None
-        self.node = self.archive.add(self.node, self.start, action, next_state, reward, r_i)
+            else:
+                self.derailed = True  # derailment: this step already starts a new trajectory
+                self.counts["derailments"] += 1
+                self.plan = None
+        self._steps.append(step)  # before the technique's observe, which may score it
+        r_i = self.inner.observe(state, action, reward, next_state, terminated)
+        if not self.inner.defer:
+            self._archive_steps((r_i,))
         return r_i
+
+    def _archive_steps(self, rewards: np.ndarray | tuple[float, ...]) -> None:
+        """Apply the waiting steps, in order, with their intrinsic values ``rewards``."""
+        steps, self._steps = self._steps, []
+        if len(steps) != len(rewards):
+            raise RuntimeError(f"{len(rewards)} intrinsic values for {len(steps)} waiting archive steps")
+        values = rewards.tolist() if isinstance(rewards, np.ndarray) else rewards
+        archive, start, node = self.archive, self.start, self.node
+        for (op, value, next_state, reward), r_i in zip(steps, values):
+            if op == _ADD:
+                node = archive.add(node, start, value, next_state, reward, r_i)
+            else:
+                node = value
+                if op == _REFRESH:
+                    archive.refresh(node, r_i)
+        self.node = node
 
     def end_episode(self) -> None:
         self.inner.end_episode()
+
+    def episode_intrinsic(self) -> float:
+        return self.inner.episode_intrinsic()
 
     @property
     def return_length(self) -> int:
