@@ -83,8 +83,9 @@ class Archive:
         self.leaf_priorities = MinTree(n)  # priority of leaves, inf for inner/free nodes
         self.index: dict[int, int] = {}
         self.size = 0
-        self.next_free = 0  # nodes [next_free, capacity) were never used
-        self.free: list[int] = []
+        self.next_free = (
+            0  # nodes [next_free, capacity) were never used (an evicted node's slot is reused at once)
+        )
         self.evictions = 0
 
     def __len__(self) -> int:
@@ -143,9 +144,7 @@ class Archive:
             depth, ret = 1 + int(self.depth[parent]), reward + float(self.ret[parent])
         else:
             depth, ret = 1, reward + 0.0
-        if self.size >= self.capacity:
-            self._evict()
-        node = self.free.pop() if self.free else self._fresh()
+        node = self._evict() if self.size >= self.capacity else self._fresh()
         self.parent[node], self.action[node], self.state[node] = parent, action, state
         self.start[node], self.depth[node], self.ret[node] = start, depth, ret
         intrinsic = float(intrinsic)  # as stored in (and read back from) the float64 array
@@ -164,22 +163,23 @@ class Archive:
         self.next_free += 1
         return node
 
-    def _evict(self) -> None:
+    def _evict(self) -> int:
+        """Remove the lowest-priority leaf; its slot is returned for the entry being added,
+        which overwrites the slot's leaves in both trees (so they are not cleared here: the
+        trees are functions of their leaves, and nothing reads them in between)."""
         node = self.leaf_priorities.argmin()
         parent = int(self.parent[node])
         del self.index[
             self._key(parent, int(self.start[node]), int(self.action[node]), int(self.state[node]))
         ]
         self.live[node] = False
-        self.priorities.update(node, 0.0)
-        self.leaf_priorities.update(node, np.inf)
         if parent >= 0:
             self.children[parent] -= 1
             if self.children[parent] == 0:
                 self.leaf_priorities.update(parent, self.priority(parent))
-        self.free.append(node)
         self.size -= 1
         self.evictions += 1
+        return node
 
     # -- reading ----------------------------------------------------------------------------
 
@@ -220,7 +220,7 @@ class Archive:
         # so summary.json can report it at every flush.
         per_entry = sys.getsizeof(self._key(self.capacity, 0, 0, 0)) + sys.getsizeof(self.capacity)
         keys = len(self.index) * per_entry
-        return int(fixed + sys.getsizeof(self.index) + keys + sys.getsizeof(self.free))
+        return int(fixed + sys.getsizeof(self.index) + keys)
 
     def stats(self) -> dict[str, Any]:
         depth = self.depth[self.live]
@@ -255,7 +255,6 @@ class Archive:
             leaf_priorities=self.leaf_priorities.state_dict(),
             size=self.size,
             next_free=self.next_free,
-            free=list(self.free),
             evictions=self.evictions,
         )
         return state
@@ -270,7 +269,7 @@ class Archive:
         self.priorities.load_state_dict(state["priorities"])
         self.leaf_priorities.load_state_dict(state["leaf_priorities"])
         self.size, self.next_free = int(state["size"]), int(state["next_free"])
-        self.free, self.evictions = [int(v) for v in state["free"]], int(state["evictions"])
+        self.evictions = int(state["evictions"])
         live = np.flatnonzero(self.live)
         self.index = {
             self._key(int(self.parent[i]), int(self.start[i]), int(self.action[i]), int(self.state[i])): int(
@@ -372,10 +371,11 @@ class GoExplore(Exploration):
         if self.plan is not None:
             actions, states, nodes = self.plan
             if next_state == states[self.k]:
+                node = int(nodes[self.k])
                 self.k += 1
-                step = (_FOLLOW, int(nodes[self.k - 1]), 0, 0.0)
+                step = (_FOLLOW, node, 0, 0.0)
                 if self.k == actions.size:  # the stored trajectory's end: refresh, explore
-                    step = (_REFRESH, step[1], 0, 0.0)
+                    step = (_REFRESH, node, 0, 0.0)
                     self.counts["completed"] += 1
                     self.plan = None
             else:
