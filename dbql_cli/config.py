@@ -292,9 +292,12 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
 #: how learning steps (the agents' networks, the ICM/RND modules) compute gradients and Adam
-#: steps (agents/backprop.py): NumPy by hand (fast on these tiny networks) or torch autograd +
-#: torch.optim.Adam (earlier versions' bits)
-BACKPROP_MODES = ("numpy", "torch")
+#: steps: by hand in NumPy with compiled kernels where they pay (agents/compiled.py: the
+#: value network's step, the 1-step expected target, Adam), in NumPy alone (agents/backprop.py;
+#: the previous default's bits), or torch autograd + torch.optim.Adam (earlier versions' bits)
+BACKPROP_MODES = ("numba", "numpy", "torch")
+#: the modes that compute gradients by hand (NumpyMLP / NumpyAdam)
+BY_HAND = ("numba", "numpy")
 
 
 @dataclasses.dataclass
@@ -317,7 +320,7 @@ class TrainConfig:
     # tiny products gain nothing from more (OpenBLAS threads spinning beside a parallel job
     # made runs 3–5× slower)
     torch_threads: int = field(1, at_least(1))
-    backprop: str = field("numpy", one_of(*BACKPROP_MODES))
+    backprop: str = field("numba", one_of(*BACKPROP_MODES))
     # Flush float32 subnormals to zero in the training thread (torch.set_flush_denormal:
     # FTZ/DAZ, which NumPy's ufuncs obey too). Adam's first moment of a weight whose gradient
     # is zero in most minibatches (sparse integer features, dead ReLUs) decays by β1 = 0.9 per

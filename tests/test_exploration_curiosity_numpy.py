@@ -172,7 +172,7 @@ def test_techniques_give_train_backprop_to_their_module(grid, technique, mode):
 
 
 def test_unknown_backprop_is_rejected(grid):
-    with pytest.raises(ValueError, match="allowed: numpy, torch"):
+    with pytest.raises(ValueError, match="allowed: numba, numpy, torch"):
         module("icm", grid, 0, "jax")
 
 

@@ -36,6 +36,7 @@ import torch
 from torch import nn
 
 from ..config import BACKPROP_MODES
+from .compiled import adam_update
 from .networks import NoisyLinear
 from .optim import FlatParameters, _FlatState
 
@@ -157,7 +158,7 @@ class NumpyAdam:
     θ ← θ − (lr / (1−β1^t)) · m / (√v / √(1−β2^t) + ε).
     """
 
-    def __init__(self, optimizer: torch.optim.Adam, flat: FlatParameters) -> None:
+    def __init__(self, optimizer: torch.optim.Adam, flat: FlatParameters, compiled: bool = False) -> None:
         if len(optimizer.param_groups) != 1:
             raise ValueError("NumpyAdam supports one parameter group")
         group = optimizer.param_groups[0]
@@ -167,6 +168,10 @@ class NumpyAdam:
         if len(params) != len(flat.params) or any(a is not b for a, b in zip(params, flat.params)):
             raise ValueError("the optimizer's parameters must be those of the FlatParameters, in order")
         self.optimizer, self.flat = optimizer, flat
+        self.compiled = compiled  # the arithmetic in one compiled loop (compiled.adam_update): same bits
+        if compiled:  # compile or load it now, not inside the first learning step
+            empty, f32 = np.zeros(0, dtype=np.float32), np.float32(0.0)
+            adam_update(empty, empty, empty, empty, f32, f32, f32, f32, f32)
         self.params = params
         self.theta = _view(flat.flat)
         self.grad = np.zeros(self.theta.size, dtype=np.float32)
@@ -227,6 +232,14 @@ class NumpyAdam:
         beta1, beta2 = (float(b) for b in group["betas"])
         self._steps += 1.0
         t = float(self._steps[0])
+        root = (1.0 - beta2**t) ** 0.5
+        if self.compiled:
+            f32 = np.float32
+            adam_update(
+                self.theta, self.grad, self._m, self._v,
+                f32(1.0 - beta1), f32(beta2), f32(1.0 - beta2), f32(eps * root), f32(lr * root / (1.0 - beta1**t)),
+            )  # fmt: skip
+            return
         g, m, v, a, b = self.grad, self._m, self._v, self._scratch, self._scratch2
         np.subtract(g, m, out=a)
         a *= 1.0 - beta1
@@ -237,7 +250,6 @@ class NumpyAdam:
         v += a
         # lr/(1−β1^t) · m / (√v/√(1−β2^t) + ε) with the √(1−β2^t) moved out of the
         # denominator: one pass fewer, the same value up to rounding.
-        root = (1.0 - beta2**t) ** 0.5
         np.sqrt(v, out=a)
         a += eps * root
         np.divide(m, a, out=b)

@@ -11,8 +11,9 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from ..config import AgentConfig
+from ..config import BY_HAND, AgentConfig
 from ..timers import Timers
+from . import compiled
 from .backprop import BACKPROP_MODES, NumpyAdam, NumpyMLP
 from .networks import NoiseSampler, acting_forward, build_network, network_spec, soft_update, soft_update_flat
 from .optim import FlatParameters, flat_adam_step, zero_grad
@@ -79,9 +80,19 @@ class Agent:
         # Cached: ``Module.parameters()`` walks the module tree on every call.
         self._online_params = list(self.online.parameters())
         self._target_params = list(self.target.parameters())
-        if backprop == "numpy":  # gradients and Adam by hand (agents/backprop.py)
-            self._adam = NumpyAdam(self.optimizer, self._online_flat)
-            self._engine = NumpyMLP(self.online, self._adam.grad_views(self.online))
+        if backprop in BY_HAND:  # gradients and Adam by hand (agents/backprop.py)
+            self._adam = NumpyAdam(self.optimizer, self._online_flat, compiled=backprop == "numba")
+            grads = self._adam.grad_views(self.online)
+            self._engine = NumpyMLP(self.online, grads)
+        # train.backprop=numba: the value network's step as one kernel (agents/compiled.py);
+        # None for other networks (Q networks, noisy layers, other shapes): NumpyMLP then.
+        self._compiled_online = self._compiled_grads = None
+        if backprop == "numba" and self.kind == "value":
+            self._compiled_online = compiled.value_mlp(self.online)
+            self._compiled_grads = compiled.value_mlp(self.online, grads)
+            if self._compiled_online is not None:  # compile or load it now, off the training clock
+                x = np.zeros((1, model.num_features), dtype=np.float32)
+                compiled.value_gradients(x, np.zeros(1), *self._compiled_online, *self._compiled_grads)
         self.buffer = self.make_buffer()
         # state → greedy action under the current online weights: acting revisits states
         # between two learning steps (elevators, blocksworld: ~70 % of greedy decisions), and
@@ -158,7 +169,7 @@ class Agent:
             if self.noise is not None:
                 self._online_noise()
                 self._target_noise()
-            if self.backprop == "numpy":
+            if self.backprop in BY_HAND:
                 self._numpy_step(self.regressions())
             else:
                 loss = self.loss()
@@ -192,7 +203,13 @@ class Agent:
         x = self.model.observe(
             np.concatenate([t.states for t in terms]) if len(terms) > 1 else terms[0].states
         )
-        out = self._engine.forward(np.ascontiguousarray(x, dtype=np.float32))
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if self._compiled_online is not None and len(terms) == 1:
+            with self.timers.section("backprop"):
+                compiled.value_gradients(x, terms[0].targets, *self._compiled_online, *self._compiled_grads)
+                self._adam.step()
+            return
+        out = self._engine.forward(x)
         d_out = np.zeros_like(out)
         start = 0
         for term in terms:

@@ -18,9 +18,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..config import BY_HAND
+from ..envs.model import CompiledModel
+from . import compiled
 from .base import Agent, Regression
 from .buffers import NStepBuffer, NStepWindow, ReplayBuffer
-from .targets import dp_targets, greedy_action, numpy_value_function, sample_targets, value_function
+from .targets import (
+    dp_targets,
+    greedy_action,
+    numpy_value_function,
+    outcome_bonus,
+    sample_targets,
+    value_function,
+)
 
 
 class ValueAgent(Agent):
@@ -33,7 +43,7 @@ class ValueAgent(Agent):
         # V_θ, one state at a time, through the acting forward
         self.v_acting = numpy_value_function(self.online, self.model, self.online_forward)
         # V_θ', batched (NumPy with train.backprop=numpy: no torch call in the learning step)
-        target_value = numpy_value_function if self.backprop == "numpy" else value_function
+        target_value = numpy_value_function if self.backprop in BY_HAND else value_function
         self.v_target = target_value(self.target, self.model)
         self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
 
@@ -47,6 +57,21 @@ class DBQLExpected(ValueAgent):
 
     name = "dbql_dp"
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        # train.backprop=numba, n = 1 on a compiled model with a plain value network: the
+        # target as one kernel (compiled.expected_values), with its scratch arrays.
+        self._compiled_target = None
+        if self.backprop == "numba" and self.n == 1 and isinstance(self.model, CompiledModel):
+            self._compiled_target = compiled.value_mlp(self.target)
+        if self._compiled_target is not None:
+            m = self.model
+            self._features = np.ascontiguousarray(m.features, dtype=np.float32)
+            self._mark = np.full(m.num_states, -1, dtype=np.int64)
+            self._uniq = np.empty(m.num_states, dtype=np.int64)
+            self._no_bonus = np.zeros(0, dtype=np.float64)
+            self._compiled_values(np.zeros(0, dtype=np.int64), self._no_bonus)  # compile or load it now
+
     def make_buffer(self) -> ReplayBuffer:
         return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
 
@@ -56,16 +81,39 @@ class DBQLExpected(ValueAgent):
     def regressions(self) -> list[Regression]:
         states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
         with self.timers.section("target"):
-            td_target = dp_targets(
-                states,
-                self.v_target,
-                self.model,
-                self.gamma,
-                self.n,
-                bonus_fn=self.bonus_fn,
-                stats=self.cache,
-            )
+            if self._compiled_target is not None:
+                td_target = self._compiled_targets(states)
+            else:
+                td_target = dp_targets(
+                    states,
+                    self.v_target,
+                    self.model,
+                    self.gamma,
+                    self.n,
+                    bonus_fn=self.bonus_fn,
+                    stats=self.cache,
+                )
         return [Regression(states, td_target)]
+
+    def _compiled_targets(self, states: np.ndarray) -> np.ndarray:
+        """:func:`dp_targets` with n = 1 (same bonus call, same cache statistics) through
+        :func:`compiled.expected_values`."""
+        m = self.model
+        roots, root_inv = np.unique(states, return_inverse=True)
+        bonus = self._no_bonus
+        if self.bonus_fn is not None:
+            bonus = outcome_bonus(self.bonus_fn, roots, m.successors(roots))
+        values, live, distinct = self._compiled_values(roots, bonus)
+        self.cache.hits += states.size + live - roots.size - distinct
+        self.cache.misses += roots.size + distinct
+        return values[root_inv]
+
+    def _compiled_values(self, roots: np.ndarray, bonus: np.ndarray) -> tuple[np.ndarray, int, int]:
+        m = self.model
+        return compiled.expected_values(
+            roots, m.state_ptr, m.pair_ptr, m.out_next, m.out_prob, m.out_reward, m.terminal,
+            self._features, *self._compiled_target, self.gamma, bonus, self._mark, self._uniq,
+        )  # fmt: skip
 
 
 class DBQLSample(ValueAgent):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..config import BY_HAND
 from .base import Agent, Regression
 from .buffers import ReplayBuffer
 from .networks import numpy_forward
@@ -42,7 +43,7 @@ class DQN(Agent):
         # The checkpoint's network entry says how to act with it (agents/policy.py).
         self.spec = {**self.spec, "masked": self.masked}
         self.q_acting = self.online_forward  # Q_θ(s, ·), one state at a time
-        self._q_target = numpy_forward(self.target) if self.backprop == "numpy" else None
+        self._q_target = numpy_forward(self.target) if self.backprop in BY_HAND else None
 
     def action_mask(self, state: int) -> np.ndarray:
         if self.masked:

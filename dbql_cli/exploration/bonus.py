@@ -52,7 +52,7 @@ class CuriosityBonus(EGreedy):
         # the same values as one call per step up to float32 rounding (batched products),
         # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at
         # learning time). Off with train.backprop=torch (earlier versions' bits).
-        self.defer = self.backprop == "numpy"
+        self.defer = self.backprop != "torch"
         # Called with the rewards of the steps just scored (in order, each step once) at
         # both points: Go-Explore hands them to its archive (goexplore.py).
         self.on_scored: Callable[[np.ndarray], None] | None = None

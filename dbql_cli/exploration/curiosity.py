@@ -68,7 +68,7 @@ from torch.nn import functional
 from ..agents.backprop import NumpyAdam, NumpyMLP
 from ..agents.networks import numpy_forward
 from ..agents.optim import FlatParameters, fused_adam_step, zero_grad
-from ..config import BACKPROP_MODES
+from ..config import BACKPROP_MODES, BY_HAND
 
 CURIOSITY_KINDS = ("icm", "rnd")
 #: most transitions whose raw reward intrinsic_one keeps between two updates
@@ -168,7 +168,7 @@ class CuriosityModule:
         self.batch_raw = np.zeros(0, dtype=np.float32)  # set by gradients()
         self.build(int(model.num_features), generator)
         trained = nn.ModuleList(self.trained_networks())
-        if backprop == "numpy":
+        if backprop in BY_HAND:
             # One flat tensor of the trained weights (NumpyAdam's θ), made before bind()
             # takes the NumPy views that rewards and gradients read.
             flat = FlatParameters(trained)
@@ -176,8 +176,8 @@ class CuriosityModule:
         # fused: one kernel for all tensors (the torch update's main cost)
         self.optimizer = torch.optim.Adam(self.trained_parameters(), lr=float(cfg.lr), fused=True)
         self._params = list(self.trained_parameters())
-        if backprop == "numpy":
-            self._adam = NumpyAdam(self.optimizer, flat)
+        if backprop in BY_HAND:
+            self._adam = NumpyAdam(self.optimizer, flat, compiled=backprop == "numba")
             self._grads = self._adam.grad_views(trained)
             self.bind_backprop(self._adam)
 
@@ -274,12 +274,12 @@ class CuriosityModule:
         ``backprop=torch``."""
         states = np.asarray(states, dtype=np.int64).reshape(-1)
         if states.size == 0:
-            return np.zeros(0, dtype=np.float64) if self.backprop == "numpy" else None
+            return np.zeros(0, dtype=np.float64) if self.backprop in BY_HAND else None
         self._recent.clear()  # the weights change
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         next_states = np.asarray(next_states, dtype=np.int64).reshape(-1)
         x, x_next = self.features(states), self.features(next_states)
-        if self.backprop == "numpy":
+        if self.backprop in BY_HAND:
             self.gradients(x, actions, x_next)
             raw = self.batch_raw.astype(np.float64)
             rewards = raw / self.reward_std.std if self.normalize else raw

@@ -1,0 +1,110 @@
+"""The compiled learning-step kernels (agents/compiled.py, ``train.backprop=numba``) against
+the NumPy forms they replace and torch autograd."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dbql_cli.agents import build_agent
+from dbql_cli.agents import compiled
+from dbql_cli.agents.backprop import NumpyAdam
+from dbql_cli.agents.networks import mlp
+from dbql_cli.agents.optim import FlatParameters
+from dbql_cli.agents.targets import dp_targets
+from dbql_cli.config import AgentConfig
+from dbql_cli.envs.registry import load_model
+
+
+def _adam(compiled_loop: bool) -> tuple[torch.nn.Sequential, NumpyAdam]:
+    torch.manual_seed(0)
+    net = mlp(7, 1, (64, 64))
+    return net, NumpyAdam(torch.optim.Adam(net.parameters(), lr=0.005), FlatParameters(net), compiled_loop)
+
+
+def test_compiled_adam_gives_the_numpy_adams_bits() -> None:
+    (_, numpy_adam), (_, compiled_adam) = _adam(False), _adam(True)
+    rng = np.random.default_rng(1)
+    for step in range(60):
+        g = rng.normal(scale=10.0 ** rng.integers(-6, 1), size=numpy_adam.grad.size).astype(np.float32)
+        g[rng.random(g.size) < 0.3] = 0.0  # sparse gradients, as from one-hot features
+        for adam in (numpy_adam, compiled_adam):
+            adam.grad[:] = g
+            adam.step()
+        assert np.array_equal(numpy_adam.theta, compiled_adam.theta), step
+    assert np.array_equal(numpy_adam._m, compiled_adam._m) and np.array_equal(numpy_adam._v, compiled_adam._v)
+    state = compiled_adam.optimizer.state_dict()["state"]
+    assert all(float(s["step"]) == 60 for s in state.values())  # torch's format, one count per step
+    assert np.abs(compiled_adam.theta - _adam(False)[1].theta).max() > 0  # it did move
+
+
+def test_value_gradients_equal_autograd() -> None:
+    torch.manual_seed(2)
+    net = mlp(9, 1, (64, 64))
+    grads = [np.zeros(tuple(p.shape), dtype=np.float32) for p in net.parameters()]
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(25, 9)).astype(np.float32)
+    y = rng.normal(scale=50.0, size=25)
+    compiled.value_gradients(x, y, *compiled.value_mlp(net), *compiled.value_mlp(net, grads))
+    loss = ((net(torch.from_numpy(x)).squeeze(-1) - torch.from_numpy(y).float()) ** 2).mean()
+    loss.backward()
+    for g, p in zip(grads, net.parameters(), strict=True):
+        np.testing.assert_allclose(g, p.grad.numpy(), rtol=1e-4, atol=1e-4)
+        assert np.abs(g).sum() > 0
+
+
+def test_only_the_plain_value_network_is_compiled() -> None:
+    assert compiled.value_mlp(mlp(4, 1, (64, 64))) is not None
+    assert compiled.value_mlp(mlp(4, 3, (64, 64))) is None  # Q network
+    assert compiled.value_mlp(mlp(4, 1, (32, 32, 32))) is None  # another shape
+    assert compiled.value_mlp(mlp(4, 1, (64, 64)).double()) is None
+
+
+@pytest.mark.parametrize("env", ["elevators", "cdrive2", "gridworld"])
+@pytest.mark.parametrize("bonus", [False, True])
+def test_expected_targets_equal_dp_targets(env: str, bonus: bool) -> None:
+    """cdrive2 has several outcomes per action and terminal successors; gridworld noise."""
+    model = load_model(env)
+    rng = np.random.default_rng(4)
+
+    def bonus_fn(s, a, s2):  # a different value for (nearly) every transition
+        return ((np.asarray(s) * 31 + np.asarray(a) * 7 + np.asarray(s2)) % 97) / 9.7
+
+    torch.manual_seed(5)
+    kw = {"bonus_fn": bonus_fn if bonus else None}
+    agent = build_agent(AgentConfig(name="dbql"), model, 1, np.random.default_rng(6), backprop="numba", **kw)
+    assert agent._compiled_target is not None
+    decision = np.flatnonzero(~model.terminal)
+    for _ in range(5):
+        states = rng.choice(decision, size=25)  # with repeats
+        before = (agent.cache.hits, agent.cache.misses)
+        got = agent._compiled_targets(states)
+        stats = type(agent.cache)()
+        want = dp_targets(states, agent.v_target, model, agent.gamma, 1, bonus_fn=kw["bonus_fn"], stats=stats)
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-5)
+        assert (agent.cache.hits - before[0], agent.cache.misses - before[1]) == (stats.hits, stats.misses)
+    assert np.all(agent._mark == -1)  # the scratch array is left as it was found
+    if bonus:  # the bonus moves the targets (a test that ignored it would not see it)
+        plain = build_agent(AgentConfig(name="dbql"), model, 1, np.random.default_rng(6), backprop="numba")
+        plain.target.load_state_dict(agent.target.state_dict())
+        assert np.abs(plain._compiled_targets(states) - got).max() > 1e-3
+
+
+def test_the_numba_mode_learns_like_the_numpy_mode(tmp_path) -> None:
+    """Same minibatches, same targets and steps up to float32 rounding: after 300 learning
+    steps the two modes' weights are still close."""
+    model = load_model("elevators")
+    agents = []
+    for mode in ("numpy", "numba"):
+        torch.manual_seed(7)
+        agent = build_agent(AgentConfig(name="dbql"), model, 1, np.random.default_rng(8), backprop=mode)
+        for s in np.random.default_rng(9).choice(np.flatnonzero(~model.terminal), size=500):
+            agent.remember(int(s), 0, 0.0, 0, False)
+        agents.append(agent)
+    for _ in range(300):
+        for agent in agents:
+            agent.learn()
+    numpy_flat, numba_flat = (a._online_flat.flat.numpy() for a in agents)
+    np.testing.assert_allclose(numba_flat, numpy_flat, rtol=1e-3, atol=1e-4)
+    assert agents[1].timers.counts["target"] == 300
