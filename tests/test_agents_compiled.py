@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from dbql_cli.agents import build_agent
-from dbql_cli.agents import compiled
+from dbql_cli.agents import build_agent, compiled
 from dbql_cli.agents.backprop import NumpyAdam
 from dbql_cli.agents.networks import mlp
 from dbql_cli.agents.optim import FlatParameters
