@@ -107,3 +107,24 @@ def test_the_numba_mode_learns_like_the_numpy_mode(tmp_path) -> None:
     numpy_flat, numba_flat = (a._online_flat.flat.numpy() for a in agents)
     np.testing.assert_allclose(numba_flat, numpy_flat, rtol=1e-3, atol=1e-4)
     assert agents[1].timers.counts["target"] == 300
+
+
+@pytest.mark.parametrize("env", ["elevators", "cdrive2", "gridworld", "blocksworld"])
+def test_compiled_greedy_action_equals_the_numpy_rule(env: str) -> None:
+    from dbql_cli.agents.targets import greedy_action, numpy_value_function
+
+    model = load_model(env)
+    torch.manual_seed(10)
+    agent = build_agent(AgentConfig(name="dbql"), model, 1, np.random.default_rng(11), backprop="numba")
+    assert agent._compiled_acting is not None
+    with torch.no_grad():  # weights that make the actions differ, V on the rewards' scale
+        for p in agent.online.parameters():
+            p.add_(torch.randn_like(p) * 0.3)
+        agent.online[-1].weight.mul_(100.0)
+    value = numpy_value_function(agent.online, model)
+    states = np.flatnonzero(~model.terminal)[:400]
+    got = [agent.compute_greedy_action(int(s)) for s in states]
+    want = [greedy_action(int(s), value, model, agent.gamma) for s in states]
+    assert got == want
+    assert len(set(got)) > 3  # not one action everywhere
+    assert all(agent.model.pair_index[s, a] >= 0 for s, a in zip(states, got, strict=True))  # available

@@ -11,7 +11,10 @@ overhead. These numba kernels do the same arithmetic in three calls:
 * :func:`value_gradients` — forward and backward of Σ mean((V_θ(s) − y)²) for the value
   MLP (Linear, ReLU, Linear, ReLU, Linear), into the flat gradient buffer;
 * :func:`adam_update` — :class:`~.backprop.NumpyAdam`'s float32 arithmetic in one loop:
-  the same operations in the same order, so the same bits as the NumPy form (tested).
+  the same operations in the same order, so the same bits as the NumPy form (tested);
+* :func:`greedy_action` — the acting rule argmax_a Σ p·[r + γ·V_θ(s')] of one state
+  (``targets.greedy_action``) from the CSR arrays, for the decisions the greedy-action
+  cache does not serve.
 
 The matrix products go through BLAS (``np.dot`` in numba), as NumPy's do, but through
 SciPy's BLAS build and with sums in a plain loop, so targets and gradients equal the NumPy
@@ -156,3 +159,29 @@ def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_
         m[i] = mi
         v[i] = vi
         theta[i] -= (mi / (np.sqrt(vi) + eps_root)) * step_size
+
+
+@njit(cache=True)
+def greedy_action(
+    state, state_ptr, pair_ptr, pair_action, out_next, out_prob, out_reward, terminal, features,
+    w1, b1, w2, b2, w3, b3, gamma,
+):  # fmt: skip
+    """The first action maximizing Σ_{s'} p·[r + γ·V(s')] (V = 0 at terminal s'), or −1
+    for a state without actions."""
+    p0, p1 = state_ptr[state], state_ptr[state + 1]
+    if p0 == p1:
+        return -1
+    o0, o1 = pair_ptr[p0], pair_ptr[p1]
+    x = np.empty((o1 - o0, features.shape[1]), np.float32)
+    for o in range(o0, o1):
+        x[o - o0] = features[out_next[o]]
+    _, _, v = _forward_value(x, w1, b1, w2, b2, w3, b3)
+    best, action = -np.inf, -1
+    for p in range(p0, p1):
+        q = 0.0
+        for o in range(pair_ptr[p], pair_ptr[p + 1]):
+            cont = 0.0 if terminal[out_next[o]] else np.float64(v[o - o0, 0])
+            q += out_prob[o] * (out_reward[o] + gamma * cont)
+        if q > best:
+            best, action = q, pair_action[p]
+    return action

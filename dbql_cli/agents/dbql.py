@@ -46,9 +46,27 @@ class ValueAgent(Agent):
         target_value = numpy_value_function if self.backprop in BY_HAND else value_function
         self.v_target = target_value(self.target, self.model)
         self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
+        # train.backprop=numba on a compiled model: the network input of every state as one
+        # float32 table for the kernels, and the acting rule as one (plain networks only:
+        # noisy layers act through their built weights in NumPy).
+        self._features = self._compiled_acting = None
+        if self.backprop == "numba" and isinstance(self.model, CompiledModel):
+            self._features = np.ascontiguousarray(self.model.features, dtype=np.float32)
+            self._compiled_acting = compiled.value_mlp(self.online)
+            if self._compiled_acting is not None:
+                self._compiled_greedy(0)  # compile or load it now, off the training clock
 
     def compute_greedy_action(self, state: int) -> int:
+        if self._compiled_acting is not None:
+            return self._compiled_greedy(state)
         return greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
+
+    def _compiled_greedy(self, state: int) -> int:
+        m = self.model
+        return compiled.greedy_action(
+            state, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next, m.out_prob, m.out_reward, m.terminal,
+            self._features, *self._compiled_acting, self.gamma,
+        )  # fmt: skip
 
 
 class DBQLExpected(ValueAgent):
@@ -62,11 +80,10 @@ class DBQLExpected(ValueAgent):
         # train.backprop=numba, n = 1 on a compiled model with a plain value network: the
         # target as one kernel (compiled.expected_values), with its scratch arrays.
         self._compiled_target = None
-        if self.backprop == "numba" and self.n == 1 and isinstance(self.model, CompiledModel):
+        if self._features is not None and self.n == 1:
             self._compiled_target = compiled.value_mlp(self.target)
         if self._compiled_target is not None:
             m = self.model
-            self._features = np.ascontiguousarray(m.features, dtype=np.float32)
             self._mark = np.full(m.num_states, -1, dtype=np.int64)
             self._uniq = np.empty(m.num_states, dtype=np.int64)
             self._no_bonus = np.zeros(0, dtype=np.float64)
