@@ -128,3 +128,49 @@ def test_compiled_greedy_action_equals_the_numpy_rule(env: str) -> None:
     assert got == want
     assert len(set(got)) > 3  # not one action everywhere
     assert all(agent.model.pair_index[s, a] >= 0 for s, a in zip(states, got, strict=True))  # available
+
+
+def _modules(kind: str, model, seed: int) -> list:
+    from dbql_cli.config import ICMConfig, RNDConfig
+    from dbql_cli.exploration.curiosity import build_curiosity
+
+    cfg = ICMConfig() if kind == "icm" else RNDConfig()
+    return [
+        build_curiosity(kind, cfg, model, torch.Generator().manual_seed(seed), m) for m in ("numpy", "numba")
+    ]
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+@pytest.mark.parametrize("env", ["elevators", "blocksworld"])
+def test_compiled_curiosity_gradients_equal_the_numpy_ones(env: str, kind: str) -> None:
+    model = load_model(env)
+    modules = _modules(kind, model, 12)
+    assert modules[0]._compiled is None and modules[1]._compiled is not None
+    rng = np.random.default_rng(13)
+    states = rng.choice(np.flatnonzero(~model.terminal), size=20)
+    actions = np.asarray([rng.choice(np.flatnonzero(model.action_mask[s])) for s in states], dtype=np.int64)
+    nxt = np.asarray(
+        [model.step_one(int(s), int(a), rng)[0] for s, a in zip(states, actions)], dtype=np.int64
+    )
+    x, x_next = modules[0].features(states), modules[0].features(nxt)
+    numpy_grads = [g.copy() for g in modules[0].gradients(x, actions, x_next)]
+    numba_grads = modules[1].gradients(x, actions, x_next)
+    for want, got in zip(numpy_grads, numba_grads, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+        assert np.abs(want).sum() > 0
+    np.testing.assert_allclose(modules[1].batch_raw, modules[0].batch_raw, rtol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["icm", "rnd"])
+@pytest.mark.parametrize("env", ["elevators", "blocksworld"])
+def test_compiled_curiosity_rewards_equal_the_numpy_ones(env: str, kind: str) -> None:
+    model = load_model(env)
+    modules = _modules(kind, model, 14)
+    rng = np.random.default_rng(15)
+    succ = model.successors(rng.choice(np.flatnonzero(~model.terminal), size=25))  # a DP target's transitions
+    s = np.flatnonzero(~model.terminal)[rng.integers(0, 100, succ.out_pair.size)]
+    a, s2 = succ.pair_action[succ.out_pair], succ.out_next  # int32, as the targets pass them
+    want = modules[0].raw_intrinsic(s, a, s2)
+    got = modules[1].raw_intrinsic(s, a, s2)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    assert np.unique(want).size > 10 and np.all(modules[1]._mark == -1)

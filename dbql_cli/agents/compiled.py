@@ -14,7 +14,10 @@ overhead. These numba kernels do the same arithmetic in three calls:
   the same operations in the same order, so the same bits as the NumPy form (tested);
 * :func:`greedy_action` — the acting rule argmax_a Σ p·[r + γ·V_θ(s')] of one state
   (``targets.greedy_action``) from the CSR arrays, for the decisions the greedy-action
-  cache does not serve.
+  cache does not serve;
+* :func:`icm_gradients`, :func:`icm_raw_intrinsic`, :func:`rnd_gradients`,
+  :func:`rnd_raw_intrinsic` — the curiosity modules' update and rewards
+  (exploration/curiosity.py), each one call.
 
 The matrix products go through BLAS (``np.dot`` in numba), as NumPy's do, but through
 SciPy's BLAS build and with sums in a plain loop, so targets and gradients equal the NumPy
@@ -62,7 +65,7 @@ def value_mlp(net: nn.Module, arrays: list[np.ndarray] | None = None) -> ValueML
 
 
 @njit(cache=True)
-def _forward_value(x, w1, b1, w2, b2, w3, b3):
+def _three_layer(x, w1, b1, w2, b2, w3, b3):
     h1 = np.dot(x, w1.T)
     h1 += b1
     h1 = np.maximum(h1, np.float32(0.0))
@@ -99,7 +102,7 @@ def expected_values(
     x = np.empty((k, features.shape[1]), np.float32)
     for j in range(k):
         x[j] = features[uniq[j]]
-    _, _, v = _forward_value(x, w1, b1, w2, b2, w3, b3)
+    _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
     values = np.zeros(roots.size)
     o_index = 0
     with_bonus = bonus.size > 0
@@ -126,26 +129,36 @@ def expected_values(
 
 
 @njit(cache=True)
+def _three_layer_backward(x, h1, h2, d_out, w2, w3, dw1, db1, dw2, db2, dw3, db3):
+    """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3."""
+    dw3[:] = np.dot(d_out.T, h2)
+    _column_sums(d_out, db3)
+    d2 = np.dot(d_out, w3)
+    d2 *= h2 > 0
+    dw2[:] = np.dot(d2.T, h1)
+    _column_sums(d2, db2)
+    d1 = np.dot(d2, w2)
+    d1 *= h1 > 0
+    dw1[:] = np.dot(d1.T, x)
+    _column_sums(d1, db1)
+
+
+@njit(cache=True)
+def _column_sums(d, out):
+    for j in range(out.size):
+        out[j] = d[:, j].sum()
+
+
+@njit(cache=True)
 def value_gradients(x, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
     """dL/dθ of L = mean((V_θ(x) − y)²) into the gradient views (overwritten)."""
     n = x.shape[0]
-    h1, h2, out = _forward_value(x, w1, b1, w2, b2, w3, b3)
+    h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
     scale = np.float32(2.0 / n)
     d = np.empty_like(out)
     for i in range(n):
         d[i, 0] = scale * (out[i, 0] - np.float32(y[i]))
-    dw3[:] = np.dot(d.T, h2)
-    db3[0] = d[:, 0].sum()
-    d2 = np.dot(d, w3)
-    d2 *= h2 > 0
-    dw2[:] = np.dot(d2.T, h1)
-    for j in range(db2.size):
-        db2[j] = d2[:, j].sum()
-    d1 = np.dot(d2, w2)
-    d1 *= h1 > 0
-    dw1[:] = np.dot(d1.T, x)
-    for j in range(db1.size):
-        db1[j] = d1[:, j].sum()
+    _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
 
 
 @njit(cache=True)
@@ -175,7 +188,7 @@ def greedy_action(
     x = np.empty((o1 - o0, features.shape[1]), np.float32)
     for o in range(o0, o1):
         x[o - o0] = features[out_next[o]]
-    _, _, v = _forward_value(x, w1, b1, w2, b2, w3, b3)
+    _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
     best, action = -np.inf, -1
     for p in range(p0, p1):
         q = 0.0
@@ -185,3 +198,165 @@ def greedy_action(
         if q > best:
             best, action = q, pair_action[p]
     return action
+
+
+# -- the curiosity modules' networks (Linear, ReLU, Linear) ----------------------------------
+
+
+@njit(cache=True)
+def _two_layer(x, w1, b1, w2, b2):
+    h = np.dot(x, w1.T)
+    h += b1
+    h = np.maximum(h, np.float32(0.0))
+    out = np.dot(h, w2.T)
+    out += b2
+    return h, out
+
+
+@njit(cache=True)
+def _two_layer_backward(x, h, d_out, w1, w2, dw1, db1, dw2, db2):
+    """Gradients of a Linear–ReLU–Linear network into dw1 … db2; returns dL/dx."""
+    dw2[:] = np.dot(d_out.T, h)
+    _column_sums(d_out, db2)
+    dh = np.dot(d_out, w2)
+    dh *= h > 0
+    dw1[:] = np.dot(dh.T, x)
+    _column_sums(dh, db1)
+    return np.dot(dh, w1)
+
+
+@njit(cache=True)
+def icm_gradients(
+    x, actions, x_next, eta, beta,
+    e_w1, e_b1, e_w2, e_b2, i_w1, i_b1, i_w2, i_b2, f_w1, f_b1, f_w2, f_b2,
+    de_w1, de_b1, de_w2, de_b2, di_w1, di_b1, di_w2, di_b2, df_w1, df_b1, df_w2, df_b2,
+):  # fmt: skip
+    """``ICM.gradients`` (exploration/curiosity.py) in one call: the loss
+    β·½·mean‖f(φ(s), a) − φ(s')‖² + (1 − β)·CE(inverse(φ(s), φ(s')), a), φ(s') detached
+    in the forward term; returns the batch's raw intrinsic rewards ½η‖f − φ(s')‖²."""
+    n, k = x.shape[0], e_w2.shape[0]
+    both = np.empty((2 * n, x.shape[1]), np.float32)
+    both[:n] = x
+    both[n:] = x_next
+    h_e, phi_both = _two_layer(both, e_w1, e_b1, e_w2, e_b2)
+    pair = np.empty((n, 2 * k), np.float32)
+    pair[:, :k] = phi_both[:n]
+    pair[:, k:] = phi_both[n:]
+    h_i, logits = _two_layer(pair, i_w1, i_b1, i_w2, i_b2)
+    p = np.empty_like(logits)
+    scale = np.float32((1.0 - beta) / n)
+    for i in range(n):
+        row = logits[i]
+        e = np.exp(row - row.max())
+        e /= e.sum()
+        e[actions[i]] -= np.float32(1.0)
+        p[i] = e * scale
+    d_pair = _two_layer_backward(pair, h_i, p, i_w1, i_w2, di_w1, di_b1, di_w2, di_b2)
+    fin = np.zeros((n, f_w1.shape[1]), np.float32)
+    fin[:, :k] = phi_both[:n]
+    for i in range(n):
+        fin[i, k + actions[i]] = np.float32(1.0)
+    h_f, predicted = _two_layer(fin, f_w1, f_b1, f_w2, f_b2)
+    error = predicted - phi_both[n:]
+    raw = np.empty(n, np.float32)
+    half_eta = np.float32(0.5 * eta)
+    for i in range(n):
+        raw[i] = half_eta * (error[i] * error[i]).sum()
+    error *= np.float32(beta / n)
+    d_in = _two_layer_backward(fin, h_f, error, f_w1, f_w2, df_w1, df_b1, df_w2, df_b2)
+    d_both = np.empty((2 * n, k), np.float32)
+    d_both[:n] = d_pair[:, :k] + d_in[:, :k]
+    d_both[n:] = d_pair[:, k:]
+    _two_layer_backward(both, h_e, d_both, e_w1, e_w2, de_w1, de_b1, de_w2, de_b2)
+    return raw
+
+
+@njit(cache=True)
+def icm_raw_intrinsic(
+    states, actions, next_states, table, mark, uniq, e_w1, e_b1, e_w2, e_b2, f_w1, f_b1, f_w2, f_b2, eta
+):  # fmt: skip
+    """``ICM.raw_intrinsic``: ½η‖f(φ(s), a) − φ(s')‖² per transition, φ once per distinct
+    state (``mark`` −1 everywhere and ``uniq`` are scratch arrays of the model's size, left
+    as they were found); the one-hot product is a column of the forward model's weight."""
+    n = states.size
+    u = 0
+    slot = np.empty(2 * n, np.int64)
+    for i in range(2 * n):
+        s = states[i] if i < n else next_states[i - n]
+        if mark[s] < 0:
+            mark[s] = u
+            uniq[u] = s
+            u += 1
+        slot[i] = mark[s]
+    x = np.empty((u, table.shape[1]), np.float32)
+    for j in range(u):
+        x[j] = table[uniq[j]]
+    for j in range(u):
+        mark[uniq[j]] = -1
+    _, phi = _two_layer(x, e_w1, e_b1, e_w2, e_b2)
+    k = phi.shape[1]
+    projected = np.dot(phi, np.ascontiguousarray(f_w1[:, :k]).T)
+    hidden = np.empty((n, f_w1.shape[0]), np.float32)
+    for i in range(n):
+        hidden[i] = projected[slot[i]] + f_w1[:, k + actions[i]] + f_b1
+    hidden = np.maximum(hidden, np.float32(0.0))
+    predicted = np.dot(hidden, f_w2.T)
+    predicted += f_b2
+    raw = np.empty(n, np.float32)
+    half_eta = np.float32(0.5 * eta)
+    for i in range(n):
+        error = predicted[i] - phi[slot[n + i]]
+        raw[i] = half_eta * (error * error).sum()
+    return raw
+
+
+@njit(cache=True)
+def rnd_gradients(
+    x, scale, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3,
+    dw1, db1, dw2, db2, dw3, db3,
+):  # fmt: skip
+    """``RND.gradients``: dL/dθ of mean ‖predictor(s') − target(s')‖² into the predictor's
+    gradient views; returns the batch's raw rewards scale·‖predictor − target‖²."""
+    n = x.shape[0]
+    h1, h2, error = _three_layer(x, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3)
+    _, _, target = _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)
+    error -= target
+    raw = np.empty(n, np.float32)
+    scale32 = np.float32(scale)
+    for i in range(n):
+        raw[i] = scale32 * (error[i] * error[i]).sum()
+    error *= np.float32(2.0 / n)
+    _three_layer_backward(x, h1, h2, error, p_w2, p_w3, dw1, db1, dw2, db2, dw3, db3)
+    return raw
+
+
+@njit(cache=True)
+def rnd_raw_intrinsic(
+    next_states, table, mark, uniq, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3, scale
+):  # fmt: skip
+    """``RND.raw_intrinsic``: scale·‖predictor(s') − target(s')‖², once per distinct s'."""
+    n = next_states.size
+    u = 0
+    slot = np.empty(n, np.int64)
+    for i in range(n):
+        s = next_states[i]
+        if mark[s] < 0:
+            mark[s] = u
+            uniq[u] = s
+            u += 1
+        slot[i] = mark[s]
+    x = np.empty((u, table.shape[1]), np.float32)
+    for j in range(u):
+        x[j] = table[uniq[j]]
+        mark[uniq[j]] = -1
+    _, _, error = _three_layer(x, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3)
+    _, _, target = _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)
+    error -= target
+    scale32 = np.float32(scale)
+    per_state = np.empty(u, np.float32)
+    for j in range(u):
+        per_state[j] = scale32 * (error[j] * error[j]).sum()
+    raw = np.empty(n, np.float32)
+    for i in range(n):
+        raw[i] = per_state[slot[i]]
+    return raw

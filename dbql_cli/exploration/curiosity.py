@@ -65,6 +65,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from ..agents import compiled
 from ..agents.backprop import NumpyAdam, NumpyMLP
 from ..agents.networks import numpy_forward
 from ..agents.optim import FlatParameters, fused_adam_step, zero_grad
@@ -315,6 +316,7 @@ class ICM(CuriosityModule):
     """Intrinsic Curiosity Module (Pathak et al. 2017)."""
 
     kind = "icm"
+    _compiled: tuple[list[np.ndarray], list[np.ndarray]] | None = None  # train.backprop=numba
 
     def build(self, in_features: int, generator: torch.Generator) -> None:
         h, k, A = int(self.cfg.hidden), int(self.cfg.feature_dim), self.num_actions
@@ -346,6 +348,16 @@ class ICM(CuriosityModule):
         # columns are the forward loss's dφ(s)
         self._forward_np = NumpyMLP(self.forward_model, adam.grad_views(self.forward_model))
         self._one_hot = np.eye(self.num_actions, dtype=np.float32)
+        # train.backprop=numba: the whole of gradients() as one kernel (compiled.icm_gradients)
+        if self.backprop == "numba":
+            self._compiled = [p.detach().numpy() for p in self.trained_parameters()], self._grads
+            if self._table is not None:  # and raw_intrinsic, on compiled models
+                self._mark = np.full(self._table.shape[0], -1, dtype=np.int64)
+                self._uniq = np.empty(self._table.shape[0], dtype=np.int64)
+                zero = np.zeros(1, dtype=np.int64)
+                self.raw_intrinsic(zero, zero, zero)  # compile or load it now
+            x = np.zeros((1, self.encoder[0].in_features), dtype=np.float32)
+            self.gradients(x, np.zeros(1, dtype=np.int64), x)  # compile or load it now
 
     def networks(self) -> dict[str, nn.Module]:
         return {"encoder": self.encoder, "inverse": self.inverse, "forward": self.forward_model}
@@ -354,6 +366,14 @@ class ICM(CuriosityModule):
         return [self.encoder, self.inverse, self.forward_model]
 
     def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        if self._compiled is not None and self._table is not None:
+            weights = self._compiled[0]
+            encoder, forward = weights[:4], weights[8:]
+            s, a, s2 = (
+                np.asarray(v, dtype=np.int64) for v in (states, actions, next_states)
+            )  # one signature
+            table, mark, uniq = self._table, self._mark, self._uniq
+            return compiled.icm_raw_intrinsic(s, a, s2, table, mark, uniq, *encoder, *forward, self.eta)
         # φ and its forward-model projection once per distinct state (a DP target asks
         # for every outcome of every action of a few states: many repeats).
         uniq, inv = _distinct(np.concatenate([states, next_states]))
@@ -386,6 +406,10 @@ class ICM(CuriosityModule):
         return self.beta * forward_loss + (1.0 - self.beta) * inverse_loss
 
     def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
+        if self._compiled is not None:
+            weights, grads = self._compiled
+            self.batch_raw = compiled.icm_gradients(x, actions, x_next, self.eta, self.beta, *weights, *grads)
+            return self._grads
         n, beta = x.shape[0], self.beta
         both = self._encoder_np.forward(np.concatenate([x, x_next]))  # one pass for s and s'
         phi, phi_next = both[:n], both[n:]
@@ -422,6 +446,7 @@ class RND(CuriosityModule):
     """Random Network Distillation (Burda et al. 2019)."""
 
     kind = "rnd"
+    _compiled: tuple[list[np.ndarray], list[np.ndarray]] | None = None  # train.backprop=numba
 
     def build(self, in_features: int, generator: torch.Generator) -> None:
         h, k = int(self.cfg.hidden), int(self.cfg.feature_dim)
@@ -441,6 +466,20 @@ class RND(CuriosityModule):
 
     def bind_backprop(self, adam: NumpyAdam) -> None:
         self._predictor_np = NumpyMLP(self.predictor, adam.grad_views(self.predictor))
+        # train.backprop=numba: gradients() and raw_intrinsic() as kernels (compiled.rnd_*)
+        if self.backprop == "numba":
+            views = [
+                p.detach().numpy() for p in (*self.predictor.parameters(), *self.target_net.parameters())
+            ]
+            self._compiled = views, self._grads
+            x = np.zeros((1, self.predictor[0].in_features), dtype=np.float32)
+            self.gradients(x, np.zeros(1, dtype=np.int64), x)  # compile or load them now
+            if self._table is not None:
+                self._mark = np.full(self._table.shape[0], -1, dtype=np.int64)
+                self._uniq = np.empty(self._table.shape[0], dtype=np.int64)
+                self.raw_intrinsic(
+                    np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64)
+                )
 
     def networks(self) -> dict[str, nn.Module]:
         return {"target": self.target_net, "predictor": self.predictor}
@@ -449,6 +488,10 @@ class RND(CuriosityModule):
         return [self.predictor]
 
     def raw_intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        if self._compiled is not None and self._table is not None:
+            s2 = np.asarray(next_states, dtype=np.int64)  # one signature
+            table, mark, uniq = self._table, self._mark, self._uniq
+            return compiled.rnd_raw_intrinsic(s2, table, mark, uniq, *self._compiled[0], self.scale)
         uniq, inv = _distinct(next_states)  # once per distinct s'
         x = self.features(uniq)
         error = self._predict(x) - self._target(x)
@@ -472,6 +515,10 @@ class RND(CuriosityModule):
         return ((self._predict_t(x_next) - target) ** 2).sum(dim=1).mean()
 
     def gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> list[np.ndarray]:
+        if self._compiled is not None:
+            views, grads = self._compiled
+            self.batch_raw = compiled.rnd_gradients(x_next, self.scale, *views, *grads)
+            return self._grads
         error = self._predictor_np.forward(x_next) - self._target(x_next)
         self.batch_raw = self.scale * (error**2).sum(axis=1)
         error *= 2.0 / x_next.shape[0]
