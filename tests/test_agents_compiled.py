@@ -174,3 +174,26 @@ def test_compiled_curiosity_rewards_equal_the_numpy_ones(env: str, kind: str) ->
     got = modules[1].raw_intrinsic(s, a, s2)
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
     assert np.unique(want).size > 10 and np.all(modules[1]._mark == -1)
+
+
+@pytest.mark.parametrize("resample", [False, True])
+def test_compiled_noisy_acting_equals_the_numpy_rule(resample: bool) -> None:
+    """NoisyNet acts through its built noisy weights: the kernel sees the current sample."""
+    from dbql_cli.agents.targets import greedy_action
+
+    model = load_model("elevators")
+    torch.manual_seed(16)
+    agents = [
+        build_agent(AgentConfig(name="dbql"), model, 1, np.random.default_rng(17), noisy=True, backprop=m)
+        for m in ("numpy", "numba")
+    ]
+    assert agents[1]._compiled_acting is not None and agents[0]._compiled_acting is None
+    agents[1].load_state_dict(agents[0].state_dict())
+    states = np.flatnonzero(~model.terminal)[:300]
+    for _ in range(3):
+        if resample:  # a new sample for both (the same draws: same generator state)
+            for agent in agents:
+                agent.resample_noise()
+        got = [agents[1].compute_greedy_action(int(s)) for s in states]
+        want = [greedy_action(int(s), agents[0].v_acting, model, agents[0].gamma) for s in states]
+        assert got == want and len(set(got)) > 1

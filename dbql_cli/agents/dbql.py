@@ -33,6 +33,11 @@ from .targets import (
 )
 
 
+def _value_shaped(arrays: list[np.ndarray]) -> bool:
+    """Are these the (weight, bias) pairs of three float32 layers ending in one output?"""
+    return len(arrays) == 6 and arrays[4].shape[0] == 1 and all(a.dtype == np.float32 for a in arrays)
+
+
 class ValueAgent(Agent):
     """Acting through the transition function with V_θ (shared by all DBQL agents)."""
 
@@ -52,7 +57,13 @@ class ValueAgent(Agent):
         self._features = self._compiled_acting = None
         if self.backprop == "numba" and isinstance(self.model, CompiledModel):
             self._features = np.ascontiguousarray(self.model.features, dtype=np.float32)
-            self._compiled_acting = compiled.value_mlp(self.online)
+            # the acting weights: a plain network's views, a noisy one's built weights
+            plain = compiled.value_mlp(self.online)
+            built = getattr(self.online_forward, "weights", None)
+            if plain is not None:
+                self._compiled_acting = lambda: plain
+            elif built is not None and _value_shaped(built()):
+                self._compiled_acting = built
             if self._compiled_acting is not None:
                 self._compiled_greedy(0)  # compile or load it now, off the training clock
 
@@ -65,7 +76,7 @@ class ValueAgent(Agent):
         m = self.model
         return compiled.greedy_action(
             state, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next, m.out_prob, m.out_reward, m.terminal,
-            self._features, *self._compiled_acting, self.gamma,
+            self._features, *self._compiled_acting(), self.gamma,
         )  # fmt: skip
 
 

@@ -275,23 +275,39 @@ class ActingForward:
 
     def __init__(self, net: nn.Sequential) -> None:
         self._rebuild: list[Callable[[], None]] = []
+        self._built: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # noisy layer → (w, b)
         self._steps = _layer_steps(list(net.children()), self._built_noisy_step)
         self._stale = True
+        # Every linear layer's (weight, bias) for acting, in order: NumPy views of a plain
+        # layer's parameters, the built arrays of a noisy one (for the compiled acting rule).
+        self._arrays = [
+            a
+            for m in net.children()
+            if isinstance(m, (nn.Linear, NoisyLinear))
+            for a in (self._built[id(m)] if isinstance(m, NoisyLinear) else (_view(m.weight), _view(m.bias)))
+        ]
 
     def _built_noisy_step(self, m: NoisyLinear, relu: bool) -> Step:
         w = np.empty(tuple(m.weight_mu.shape), dtype=np.float32)
         b = np.empty(tuple(m.bias_mu.shape), dtype=np.float32)
         self._rebuild.append(_noisy_weights(m, w, b))
+        self._built[id(m)] = (w, b)
         return _linear_step(w, b, relu)
 
     def invalidate(self) -> None:
         self._stale = True
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def weights(self) -> list[np.ndarray]:
+        """(weight, bias) of every linear layer in order, as the next forward pass uses them
+        (noisy ones built for the current sample)."""
         if self._stale:
             for rebuild in self._rebuild:
                 rebuild()
             self._stale = False
+        return self._arrays
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        self.weights()
         for step in self._steps:
             x = step(x)
         return x
