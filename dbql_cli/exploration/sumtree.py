@@ -10,6 +10,10 @@ resume) is bit-identical to the one that was saved.
 
 :class:`MinTree` is the same shape with ``min`` instead of ``+``; the archive uses it to
 find the entry to evict (the lowest-priority leaf of its trie) in O(log N).
+
+The per-step root paths (an update, the eviction's argmin) are numba kernels on the node
+array: the same float operations in the same order as the Python loops they replace
+(bit-identical trees), without an interpreted step per level.
 """
 
 from __future__ import annotations
@@ -18,6 +22,42 @@ from array import array
 from typing import Any
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _sum_path(nodes, node, value):
+    """Set ``nodes[node]`` and recompute the sums up to the root: parent = left + right,
+    with the path's child the running total (the additions nodes[2p] + nodes[2p + 1] make)."""
+    nodes[node] = value
+    total = value
+    while node > 1:
+        sibling = nodes[node ^ 1]
+        total = total + sibling if node & 1 == 0 else sibling + total
+        node >>= 1
+        nodes[node] = total
+
+
+@njit(cache=True)
+def _min_path(nodes, node, value):
+    """Set ``nodes[node]`` and the minima above it, up to the first that stays."""
+    nodes[node] = value
+    node >>= 1
+    while node:
+        left, right = nodes[2 * node], nodes[2 * node + 1]
+        smaller = left if left <= right else right
+        if nodes[node] == smaller:
+            break  # the minimum above is unchanged
+        nodes[node] = smaller
+        node >>= 1
+
+
+@njit(cache=True)
+def _leftmost_min(nodes, size):
+    node = 1
+    while node < size:
+        node = 2 * node if nodes[2 * node] <= nodes[2 * node + 1] else 2 * node + 1
+    return node - size
 
 
 def _leaf_count(capacity: int) -> int:
@@ -40,6 +80,15 @@ class _Tree:
         # floats several times faster than NumPy scalars, for the per-step root paths).
         self._store = array("d", [self.fill]) * (2 * self.size)
         self.nodes = np.frombuffer(self._store, dtype=np.float64)
+        self._load_kernels()
+
+    @staticmethod
+    def _load_kernels() -> None:
+        """Compile (once per machine) or load the root-path kernels now, not in a training step."""
+        scratch = np.zeros(4)
+        _sum_path(scratch, 3, 0.0)
+        _min_path(scratch, 3, 0.0)
+        _leftmost_min(scratch, 2)
 
     @staticmethod
     def _combine(left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -125,15 +174,7 @@ class SumTree(_Tree):
         # floats along one root path, no NumPy ufunc calls.
         if not 0 <= index < self.capacity:
             raise IndexError(f"sum tree index {index} out of range [0, {self.capacity})")
-        nodes, node = self._store, self.size + index
-        nodes[node] = total = value
-        while node > 1:
-            # parent = left + right, with the path's child the running total (an exact
-            # recomputation: the same additions as nodes[2p] + nodes[2p + 1]).
-            sibling = nodes[node ^ 1]
-            total = total + sibling if node & 1 == 0 else sibling + total
-            node >>= 1
-            nodes[node] = total
+        _sum_path(self.nodes, self.size + index, value)
 
     def find(self, mass: float | np.ndarray) -> int | np.ndarray:
         """The leaf whose prefix-sum interval contains ``mass`` ∈ [0, total) (batched)."""
@@ -187,16 +228,7 @@ class MinTree(_Tree):
     def _update_one(self, index: int, value: float) -> None:
         if not 0 <= index < self.capacity:
             raise IndexError(f"min tree index {index} out of range [0, {self.capacity})")
-        nodes, node = self._store, self.size + index
-        nodes[node] = value
-        node >>= 1
-        while node:
-            left, right = nodes[2 * node], nodes[2 * node + 1]
-            smaller = left if left <= right else right
-            if nodes[node] == smaller:
-                break  # the minimum above is unchanged
-            nodes[node] = smaller
-            node >>= 1
+        _min_path(self.nodes, self.size + index, value)
 
     @property
     def min(self) -> float:
@@ -204,10 +236,6 @@ class MinTree(_Tree):
 
     def argmin(self) -> int:
         """The leftmost leaf holding the minimum (−1 when every leaf is ``inf``)."""
-        nodes = self._store
-        if not np.isfinite(nodes[1]):
+        if not np.isfinite(self._store[1]):
             return -1
-        node = 1
-        while node < self.size:
-            node = 2 * node if nodes[2 * node] <= nodes[2 * node + 1] else 2 * node + 1
-        return node - self.size
+        return int(_leftmost_min(self.nodes, self.size))
