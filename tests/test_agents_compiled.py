@@ -9,6 +9,7 @@ import torch
 
 from dbql_cli.agents import build_agent, compiled
 from dbql_cli.agents.backprop import NumpyAdam
+from dbql_cli.agents.base import Regression
 from dbql_cli.agents.networks import mlp
 from dbql_cli.agents.optim import FlatParameters
 from dbql_cli.agents.targets import dp_targets
@@ -197,3 +198,31 @@ def test_compiled_noisy_acting_equals_the_numpy_rule(resample: bool) -> None:
         got = [agents[1].compute_greedy_action(int(s)) for s in states]
         want = [greedy_action(int(s), agents[0].v_acting, model, agents[0].gamma) for s in states]
         assert got == want and len(set(got)) > 1
+
+
+@pytest.mark.parametrize("masked", [True, False])
+def test_compiled_dqn_targets_and_gradients_equal_the_numpy_ones(masked: bool) -> None:
+    from dbql_cli.agents.targets import dqn_targets
+    from dbql_cli.config import DQNConfig
+
+    model = load_model("blocksworld")
+    torch.manual_seed(18)
+    agent = build_agent(DQNConfig(mask=masked), model, 1, np.random.default_rng(19), backprop="numba")
+    assert agent._compiled_target is not None and agent._compiled_online is not None
+    rng = np.random.default_rng(20)
+    next_states = rng.choice(model.num_states, size=25)  # terminal ones too
+    done = rng.random(25) < 0.2
+    rewards = rng.normal(size=25)
+    got = agent._compiled_q_targets(rewards, next_states, done)
+    want = dqn_targets(rewards, next_states, done, agent._target_q, model, agent.gamma, masked=masked)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(got, rewards)  # the bootstrap term is there
+    # the Q step's gradients against autograd
+    states = rng.choice(np.flatnonzero(~model.terminal), size=25)
+    actions = rng.integers(0, model.num_actions, size=25)
+    x = np.ascontiguousarray(model.observe(states), dtype=np.float32)
+    agent._compiled_gradients(Regression(states, got, actions), x)
+    q = agent.online(torch.from_numpy(x)).gather(1, torch.from_numpy(actions).unsqueeze(1)).squeeze(1)
+    ((q - torch.from_numpy(got).float()) ** 2).mean().backward()
+    for g, p in zip(agent._adam.grad_views(agent.online), agent.online.parameters(), strict=True):
+        np.testing.assert_allclose(g, p.grad.numpy(), rtol=1e-4, atol=1e-4)

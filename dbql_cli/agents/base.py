@@ -84,15 +84,17 @@ class Agent:
             self._adam = NumpyAdam(self.optimizer, self._online_flat, compiled=backprop == "numba")
             grads = self._adam.grad_views(self.online)
             self._engine = NumpyMLP(self.online, grads)
-        # train.backprop=numba: the value network's step as one kernel (agents/compiled.py);
-        # None for other networks (Q networks, noisy layers, other shapes): NumpyMLP then.
+        # train.backprop=numba: a one-term step of the plain V or Q network as one kernel
+        # (agents/compiled.py); None for noisy layers and other shapes: NumpyMLP then.
         self._compiled_online = self._compiled_grads = None
-        if backprop == "numba" and self.kind == "value":
-            self._compiled_online = compiled.value_mlp(self.online)
-            self._compiled_grads = compiled.value_mlp(self.online, grads)
+        if backprop == "numba":
+            self._compiled_online = compiled.value_mlp(self.online, outputs=out)
+            self._compiled_grads = compiled.value_mlp(self.online, grads, outputs=out)
             if self._compiled_online is not None:  # compile or load it now, off the training clock
                 x = np.zeros((1, model.num_features), dtype=np.float32)
-                compiled.value_gradients(x, np.zeros(1), *self._compiled_online, *self._compiled_grads)
+                self._compiled_gradients(
+                    Regression(np.zeros(1, np.int64), np.zeros(1), self._no_actions()), x
+                )
         self.buffer = self.make_buffer()
         # state → greedy action under the current online weights: acting revisits states
         # between two learning steps (elevators, blocksworld: ~70 % of greedy decisions), and
@@ -206,7 +208,7 @@ class Agent:
         x = np.ascontiguousarray(x, dtype=np.float32)
         if self._compiled_online is not None and len(terms) == 1:
             with self.timers.section("backprop"):
-                compiled.value_gradients(x, terms[0].targets, *self._compiled_online, *self._compiled_grads)
+                self._compiled_gradients(terms[0], x)
                 self._adam.step()
             return
         out = self._engine.forward(x)
@@ -222,6 +224,18 @@ class Agent:
         with self.timers.section("backprop"):
             self._engine.backward(d_out)
             self._adam.step()
+
+    def _no_actions(self) -> np.ndarray | None:
+        return None if self.kind == "value" else np.zeros(1, dtype=np.int64)
+
+    def _compiled_gradients(self, term: Regression, x: np.ndarray) -> None:
+        """The gradients of one term through a kernel (``train.backprop=numba``)."""
+        weights, grads = self._compiled_online, self._compiled_grads
+        if term.actions is None:
+            compiled.value_gradients(x, term.targets, *weights, *grads)
+        else:
+            actions = np.asarray(term.actions, dtype=np.int64)
+            compiled.q_gradients(x, actions, term.targets, *weights, *grads)
 
     def observe(self, states: np.ndarray) -> torch.Tensor:
         """Network input of a batch of states (a row lookup on compiled models)."""

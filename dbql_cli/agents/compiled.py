@@ -49,13 +49,18 @@ class ValueMLP(NamedTuple):
     b3: np.ndarray
 
 
-def value_mlp(net: nn.Module, arrays: list[np.ndarray] | None = None) -> ValueMLP | None:
+def value_mlp(
+    net: nn.Module, arrays: list[np.ndarray] | None = None, outputs: int | None = 1
+) -> ValueMLP | None:
     """The views of ``net`` (or ``arrays`` in ``net.parameters()`` order, e.g. gradient
-    views) if it is the agents' plain value network — Linear, ReLU, Linear, ReLU, Linear
-    with one output — else None (other shapes keep the NumPy path)."""
+    views) if it is the agents' plain network — Linear, ReLU, Linear, ReLU, Linear with
+    ``outputs`` outputs (one: V; None: any, e.g. Q) — else None (other shapes keep the
+    NumPy path)."""
     layers = list(net.children()) if isinstance(net, nn.Sequential) else []
     kinds = [type(m) for m in layers]
-    if kinds != [nn.Linear, nn.ReLU, nn.Linear, nn.ReLU, nn.Linear] or layers[-1].out_features != 1:
+    if kinds != [nn.Linear, nn.ReLU, nn.Linear, nn.ReLU, nn.Linear]:
+        return None
+    if outputs is not None and layers[-1].out_features != outputs:
         return None
     if arrays is None:
         arrays = [p.detach().numpy() for p in net.parameters()]
@@ -360,3 +365,38 @@ def rnd_raw_intrinsic(
     for i in range(n):
         raw[i] = per_state[slot[i]]
     return raw
+
+
+# -- DQN ----------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1, w2, b2, w3, b3, gamma):
+    """``targets.dqn_targets``: r + γ·max_{a' (available)} Q_θ'(s', a'), r alone after
+    termination or where no action is available."""
+    n = next_states.size
+    x = np.empty((n, features.shape[1]), np.float32)
+    for i in range(n):
+        x[i] = features[next_states[i]]
+    _, _, q = _three_layer(x, w1, b1, w2, b2, w3, b3)
+    y = np.empty(n)
+    for i in range(n):
+        best = -np.inf
+        for a in range(q.shape[1]):
+            if (not masked or action_mask[next_states[i], a]) and q[i, a] > best:
+                best = q[i, a]
+        live = not done[i] and best > -np.inf
+        y[i] = np.float64(rewards[i]) + gamma * (np.float64(best) if live else 0.0)
+    return y
+
+
+@njit(cache=True)
+def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
+    """dL/dθ of L = mean((Q_θ(x)[a] − y)²) into the gradient views (overwritten)."""
+    n = x.shape[0]
+    h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
+    scale = np.float32(2.0 / n)
+    d = np.zeros_like(out)
+    for i in range(n):
+        d[i, actions[i]] = scale * (out[i, actions[i]] - np.float32(y[i]))
+    _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)

@@ -17,6 +17,8 @@ import numpy as np
 import torch
 
 from ..config import BY_HAND
+from ..envs.model import CompiledModel
+from . import compiled
 from .base import Agent, Regression
 from .buffers import ReplayBuffer
 from .networks import numpy_forward
@@ -44,6 +46,14 @@ class DQN(Agent):
         self.spec = {**self.spec, "masked": self.masked}
         self.q_acting = self.online_forward  # Q_θ(s, ·), one state at a time
         self._q_target = numpy_forward(self.target) if self.backprop in BY_HAND else None
+        # train.backprop=numba on a compiled model: the target as one kernel (compiled.q_targets)
+        self._compiled_target = None
+        if self.backprop == "numba" and isinstance(self.model, CompiledModel):
+            self._compiled_target = compiled.value_mlp(self.target, outputs=None)
+        if self._compiled_target is not None:
+            self._features = np.ascontiguousarray(self.model.features, dtype=np.float32)
+            none = np.zeros(0, dtype=np.int64)
+            self._compiled_q_targets(np.zeros(0), none, np.zeros(0, dtype=bool))  # compile or load it now
 
     def action_mask(self, state: int) -> np.ndarray:
         if self.masked:
@@ -67,19 +77,30 @@ class DQN(Agent):
         with torch.no_grad():
             return self.target(self.observe(states)).double().numpy()
 
+    def _compiled_q_targets(
+        self, rewards: np.ndarray, next_states: np.ndarray, done: np.ndarray
+    ) -> np.ndarray:
+        return compiled.q_targets(
+            rewards, next_states, done, self._features, self.model.action_mask, self.masked,
+            *self._compiled_target, self.gamma,
+        )  # fmt: skip
+
     def regressions(self) -> list[Regression]:
         batch = self.buffer.sample(self.cfg.batch_size, self.rng)
         with self.timers.section("target"):
             rewards = batch["reward"].astype(np.float64)
             if self.bonus_fn is not None:
                 rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
-            td_target = dqn_targets(
-                rewards,
-                batch["next_state"],
-                batch["done"],
-                self._target_q,
-                self.model,
-                self.gamma,
-                masked=self.masked,
-            )
+            if self._compiled_target is not None:
+                td_target = self._compiled_q_targets(rewards, batch["next_state"], batch["done"])
+            else:
+                td_target = dqn_targets(
+                    rewards,
+                    batch["next_state"],
+                    batch["done"],
+                    self._target_q,
+                    self.model,
+                    self.gamma,
+                    masked=self.masked,
+                )
         return [Regression(batch["state"], td_target, batch["action"])]
