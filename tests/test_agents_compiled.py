@@ -46,7 +46,7 @@ def test_value_gradients_equal_autograd() -> None:
     rng = np.random.default_rng(3)
     x = rng.normal(size=(25, 9)).astype(np.float32)
     y = rng.normal(scale=50.0, size=25)
-    compiled.value_gradients(x, y, *compiled.value_mlp(net), *compiled.value_mlp(net, grads))
+    compiled.value_gradients(x, y, *compiled.plain_mlp(net), *compiled.plain_mlp(net, grads))
     loss = ((net(torch.from_numpy(x)).squeeze(-1) - torch.from_numpy(y).float()) ** 2).mean()
     loss.backward()
     for g, p in zip(grads, net.parameters(), strict=True):
@@ -55,10 +55,10 @@ def test_value_gradients_equal_autograd() -> None:
 
 
 def test_only_the_plain_value_network_is_compiled() -> None:
-    assert compiled.value_mlp(mlp(4, 1, (64, 64))) is not None
-    assert compiled.value_mlp(mlp(4, 3, (64, 64))) is None  # Q network
-    assert compiled.value_mlp(mlp(4, 1, (32, 32, 32))) is None  # another shape
-    assert compiled.value_mlp(mlp(4, 1, (64, 64)).double()) is None
+    assert compiled.plain_mlp(mlp(4, 1, (64, 64))) is not None
+    assert compiled.plain_mlp(mlp(4, 3, (64, 64))) is None  # Q network
+    assert compiled.plain_mlp(mlp(4, 1, (32, 32, 32))) is None  # another shape
+    assert compiled.plain_mlp(mlp(4, 1, (64, 64)).double()) is None
 
 
 @pytest.mark.parametrize("env", ["elevators", "cdrive2", "gridworld"])

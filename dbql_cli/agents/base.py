@@ -12,6 +12,7 @@ import torch
 from torch.nn import functional
 
 from ..config import BY_HAND, AgentConfig
+from ..envs.model import CompiledModel
 from ..timers import Timers
 from . import compiled
 from .backprop import BACKPROP_MODES, NumpyAdam, NumpyMLP
@@ -85,11 +86,15 @@ class Agent:
             grads = self._adam.grad_views(self.online)
             self._engine = NumpyMLP(self.online, grads)
         # train.backprop=numba: a one-term step of the plain V or Q network as one kernel
-        # (agents/compiled.py); None for noisy layers and other shapes: NumpyMLP then.
-        self._compiled_online = self._compiled_grads = None
+        # (agents/compiled.py); None for noisy layers and other shapes: NumpyMLP then. On a
+        # compiled model the kernels of targets and acting read the network input of every
+        # state from one float32 table (None: those keep the NumPy path).
+        self._compiled_online = self._compiled_grads = self._features = None
+        if backprop == "numba" and isinstance(model, CompiledModel):
+            self._features = np.ascontiguousarray(model.features, dtype=np.float32)
         if backprop == "numba":
-            self._compiled_online = compiled.value_mlp(self.online, outputs=out)
-            self._compiled_grads = compiled.value_mlp(self.online, grads, outputs=out)
+            self._compiled_online = compiled.plain_mlp(self.online, outputs=out)
+            self._compiled_grads = compiled.plain_mlp(self.online, grads, outputs=out)
             if self._compiled_online is not None:  # compile or load it now, off the training clock
                 x = np.zeros((1, model.num_features), dtype=np.float32)
                 self._compiled_gradients(

@@ -37,7 +37,7 @@ from numba import njit
 from torch import nn
 
 
-class ValueMLP(NamedTuple):
+class PlainMLP(NamedTuple):
     """NumPy views of a Linear–ReLU–Linear–ReLU–Linear network's parameters (they follow
     every in-place update: Adam steps, soft updates, ``load_state_dict``)."""
 
@@ -49,9 +49,9 @@ class ValueMLP(NamedTuple):
     b3: np.ndarray
 
 
-def value_mlp(
+def plain_mlp(
     net: nn.Module, arrays: list[np.ndarray] | None = None, outputs: int | None = 1
-) -> ValueMLP | None:
+) -> PlainMLP | None:
     """The views of ``net`` (or ``arrays`` in ``net.parameters()`` order, e.g. gradient
     views) if it is the agents' plain network — Linear, ReLU, Linear, ReLU, Linear with
     ``outputs`` outputs (one: V; None: any, e.g. Q) — else None (other shapes keep the
@@ -66,7 +66,7 @@ def value_mlp(
         arrays = [p.detach().numpy() for p in net.parameters()]
     if any(a.dtype != np.float32 for a in arrays):
         return None
-    return ValueMLP(*arrays)
+    return PlainMLP(*arrays)
 
 
 @njit(cache=True)

@@ -19,7 +19,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import BY_HAND
-from ..envs.model import CompiledModel
 from . import compiled
 from .base import Agent, Regression
 from .buffers import NStepBuffer, NStepWindow, ReplayBuffer
@@ -51,14 +50,11 @@ class ValueAgent(Agent):
         target_value = numpy_value_function if self.backprop in BY_HAND else value_function
         self.v_target = target_value(self.target, self.model)
         self.acting_cache: dict = {}  # state → its CSR slices (the model is fixed)
-        # train.backprop=numba on a compiled model: the network input of every state as one
-        # float32 table for the kernels, and the acting rule as one (plain networks only:
-        # noisy layers act through their built weights in NumPy).
-        self._features = self._compiled_acting = None
-        if self.backprop == "numba" and isinstance(self.model, CompiledModel):
-            self._features = np.ascontiguousarray(self.model.features, dtype=np.float32)
-            # the acting weights: a plain network's views, a noisy one's built weights
-            plain = compiled.value_mlp(self.online)
+        # train.backprop=numba on a compiled model: the acting rule as one kernel, with a
+        # plain network's weights or a noisy one's built weights.
+        self._compiled_acting = None
+        if self._features is not None:
+            plain = compiled.plain_mlp(self.online)
             built = getattr(self.online_forward, "weights", None)
             if plain is not None:
                 self._compiled_acting = lambda: plain
@@ -92,7 +88,7 @@ class DBQLExpected(ValueAgent):
         # target as one kernel (compiled.expected_values), with its scratch arrays.
         self._compiled_target = None
         if self._features is not None and self.n == 1:
-            self._compiled_target = compiled.value_mlp(self.target)
+            self._compiled_target = compiled.plain_mlp(self.target)
         if self._compiled_target is not None:
             m = self.model
             self._mark = np.full(m.num_states, -1, dtype=np.int64)

@@ -17,7 +17,6 @@ import numpy as np
 import torch
 
 from ..config import BY_HAND
-from ..envs.model import CompiledModel
 from . import compiled
 from .base import Agent, Regression
 from .buffers import ReplayBuffer
@@ -48,12 +47,10 @@ class DQN(Agent):
         self._q_target = numpy_forward(self.target) if self.backprop in BY_HAND else None
         # train.backprop=numba on a compiled model: the target as one kernel (compiled.q_targets)
         self._compiled_target = None
-        if self.backprop == "numba" and isinstance(self.model, CompiledModel):
-            self._compiled_target = compiled.value_mlp(self.target, outputs=None)
-        if self._compiled_target is not None:
-            self._features = np.ascontiguousarray(self.model.features, dtype=np.float32)
-            none = np.zeros(0, dtype=np.int64)
-            self._compiled_q_targets(np.zeros(0), none, np.zeros(0, dtype=bool))  # compile or load it now
+        if self._features is not None:
+            self._compiled_target = compiled.plain_mlp(self.target, outputs=None)
+        if self._compiled_target is not None:  # compile or load it now
+            self._compiled_q_targets(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
 
     def action_mask(self, state: int) -> np.ndarray:
         if self.masked:
