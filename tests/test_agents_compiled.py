@@ -226,3 +226,36 @@ def test_compiled_dqn_targets_and_gradients_equal_the_numpy_ones(masked: bool) -
     ((q - torch.from_numpy(got).float()) ** 2).mean().backward()
     for g, p in zip(agent._adam.grad_views(agent.online), agent.online.parameters(), strict=True):
         np.testing.assert_allclose(g, p.grad.numpy(), rtol=1e-4, atol=1e-4)
+
+
+def test_compiled_noisy_learning_step_equals_the_numpy_one() -> None:
+    """NoisyNet's target (the target network's current sample) and its gradients for μ and
+    σ through the built noisy weights, against the NumPy forms."""
+    model = load_model("elevators")
+    torch.manual_seed(21)
+    agents = [
+        build_agent(AgentConfig(name="dbql"), model, 1, np.random.default_rng(22), noisy=True, backprop=m)
+        for m in ("numpy", "numba")
+    ]
+    numpy_agent, numba_agent = agents
+    assert numba_agent._compiled_noisy is not None and numba_agent._compiled_target is not None
+    numba_agent.load_state_dict(numpy_agent.state_dict())
+    for agent in agents:
+        agent._online_noise()  # the same draws (same generator state)
+        agent._target_noise()
+    states = np.random.default_rng(23).choice(np.flatnonzero(~model.terminal), size=25)
+    want_y = dp_targets(states, numpy_agent.v_target, model, numpy_agent.gamma, 1)
+    got_y = numba_agent._compiled_targets(states)
+    np.testing.assert_allclose(got_y, want_y, rtol=1e-5, atol=1e-5)
+    x = np.ascontiguousarray(model.observe(states), dtype=np.float32)
+    numpy_agent._engine.forward(x)
+    out = numpy_agent._engine.forward(x)
+    numpy_agent._engine.backward((2.0 / 25) * (out - want_y.astype(np.float32)[:, None]))
+    numba_agent._compiled_gradients(Regression(states, want_y), x)
+    for want, got in zip(
+        numpy_agent._adam.grad_views(numpy_agent.online),
+        numba_agent._adam.grad_views(numba_agent.online),
+        strict=True,
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+        assert np.abs(want).sum() > 0

@@ -16,9 +16,19 @@ from ..envs.model import CompiledModel
 from ..timers import Timers
 from . import compiled
 from .backprop import BACKPROP_MODES, NumpyAdam, NumpyMLP
-from .networks import NoiseSampler, acting_forward, build_network, network_spec, soft_update, soft_update_flat
+from .networks import (
+    NoiseSampler,
+    NoisyLinear,
+    acting_forward,
+    build_network,
+    network_spec,
+    soft_update,
+    soft_update_flat,
+)
 from .optim import FlatParameters, flat_adam_step, zero_grad
 from .targets import BonusFn, CacheStats
+
+_NOISY_VALUE = [NoisyLinear, torch.nn.ReLU, NoisyLinear, torch.nn.ReLU, NoisyLinear]  # layer types
 
 
 class Regression(NamedTuple):
@@ -89,7 +99,7 @@ class Agent:
         # (agents/compiled.py); None for noisy layers and other shapes: NumpyMLP then. On a
         # compiled model the kernels of targets and acting read the network input of every
         # state from one float32 table (None: those keep the NumPy path).
-        self._compiled_online = self._compiled_grads = self._features = None
+        self._compiled_online = self._compiled_grads = self._features = self._compiled_noisy = None
         if backprop == "numba" and isinstance(model, CompiledModel):
             self._features = np.ascontiguousarray(model.features, dtype=np.float32)
         if backprop == "numba":
@@ -109,6 +119,16 @@ class Agent:
         # The online network's acting forward (networks.acting_forward): a noisy one keeps its
         # noisy weights built until the weights or the noise change.
         self.online_forward = acting_forward(self.online)
+        # train.backprop=numba, a value network of three noisy layers: its step as one kernel
+        # through the built noisy weights (compiled.noisy_value_gradients) with its ε views.
+        layers = list(self.online.children())
+        if backprop == "numba" and [type(m) for m in layers] == _NOISY_VALUE and layers[-1].out_features == 1:
+            eps = [e.numpy() for m in layers if isinstance(m, NoisyLinear) for e in (m.eps_in, m.eps_out)]
+            self._compiled_noisy = eps, grads
+            x = np.zeros((1, model.num_features), dtype=np.float32)
+            self._compiled_gradients(
+                Regression(np.zeros(1, np.int64), np.zeros(1)), x
+            )  # compile or load it now
 
     # -- to be provided by the agents ---------------------------------------------------
 
@@ -211,7 +231,7 @@ class Agent:
             np.concatenate([t.states for t in terms]) if len(terms) > 1 else terms[0].states
         )
         x = np.ascontiguousarray(x, dtype=np.float32)
-        if self._compiled_online is not None and len(terms) == 1:
+        if (self._compiled_online is not None or self._compiled_noisy is not None) and len(terms) == 1:
             with self.timers.section("backprop"):
                 self._compiled_gradients(terms[0], x)
                 self._adam.step()
@@ -235,6 +255,12 @@ class Agent:
 
     def _compiled_gradients(self, term: Regression, x: np.ndarray) -> None:
         """The gradients of one term through a kernel (``train.backprop=numba``)."""
+        if self._compiled_noisy is not None:
+            eps, grads = self._compiled_noisy
+            self.online_forward.invalidate()  # the learning step drew a new sample
+            built = self.online_forward.weights()
+            compiled.noisy_value_gradients(x, term.targets, *built, *eps, *grads)
+            return
         weights, grads = self._compiled_online, self._compiled_grads
         if term.actions is None:
             compiled.value_gradients(x, term.targets, *weights, *grads)

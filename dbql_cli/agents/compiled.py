@@ -400,3 +400,40 @@ def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, 
     for i in range(n):
         d[i, actions[i]] = scale * (out[i, actions[i]] - np.float32(y[i]))
     _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
+
+
+# -- NoisyNet ---------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b):
+    """A factorized noisy layer's gradients from those of its built weight and bias:
+    dμ = dW, dσ = dW ⊙ (ε_out ⊗ ε_in), dμ_b = db, dσ_b = db ⊙ ε_out."""
+    d_mu[:] = dw
+    d_mu_b[:] = db
+    for i in range(dw.shape[0]):
+        d_sigma_b[i] = db[i] * e_out[i]
+        for j in range(dw.shape[1]):
+            d_sigma[i, j] = dw[i, j] * (e_out[i] * e_in[j])
+
+
+@njit(cache=True)
+def noisy_value_gradients(
+    x, y, w1, b1, w2, b2, w3, b3, e_in1, e_out1, e_in2, e_out2, e_in3, e_out3,
+    d_mu1, d_mu_b1, d_sigma1, d_sigma_b1, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2,
+    d_mu3, d_mu_b3, d_sigma3, d_sigma_b3,
+):  # fmt: skip
+    """:func:`value_gradients` of a value network of three noisy layers, through their
+    built weights (``networks.ActingForward.weights``) for the current noise sample."""
+    n = x.shape[0]
+    h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
+    scale = np.float32(2.0 / n)
+    d = np.empty_like(out)
+    for i in range(n):
+        d[i, 0] = scale * (out[i, 0] - np.float32(y[i]))
+    dw1, dw2, dw3 = np.empty_like(w1), np.empty_like(w2), np.empty_like(w3)
+    db1, db2, db3 = np.empty_like(b1), np.empty_like(b2), np.empty_like(b3)
+    _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
+    _noisy_layer_gradients(dw1, db1, e_in1, e_out1, d_mu1, d_mu_b1, d_sigma1, d_sigma_b1)
+    _noisy_layer_gradients(dw2, db2, e_in2, e_out2, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2)
+    _noisy_layer_gradients(dw3, db3, e_in3, e_out3, d_mu3, d_mu_b3, d_sigma3, d_sigma_b3)

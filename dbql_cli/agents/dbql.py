@@ -22,6 +22,7 @@ from ..config import BY_HAND
 from . import compiled
 from .base import Agent, Regression
 from .buffers import NStepBuffer, NStepWindow, ReplayBuffer
+from .networks import ActingForward, acting_forward
 from .targets import (
     dp_targets,
     greedy_action,
@@ -84,11 +85,23 @@ class DBQLExpected(ValueAgent):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        # train.backprop=numba, n = 1 on a compiled model with a plain value network: the
-        # target as one kernel (compiled.expected_values), with its scratch arrays.
+        # train.backprop=numba, n = 1 on a compiled model: the target as one kernel
+        # (compiled.expected_values), with its scratch arrays; _compiled_target gives the
+        # target network's weights (a noisy one's built for its current sample: the learning
+        # step draws one and the soft update moves μ and σ, so they are built per call).
         self._compiled_target = None
         if self._features is not None and self.n == 1:
-            self._compiled_target = compiled.plain_mlp(self.target)
+            plain = compiled.plain_mlp(self.target)
+            noisy = acting_forward(self.target)
+            if plain is not None:
+                self._compiled_target = lambda: plain
+            elif isinstance(noisy, ActingForward) and _value_shaped(noisy.weights()):
+
+                def built() -> list[np.ndarray]:
+                    noisy.invalidate()
+                    return noisy.weights()
+
+                self._compiled_target = built
         if self._compiled_target is not None:
             m = self.model
             self._mark = np.full(m.num_states, -1, dtype=np.int64)
@@ -136,7 +149,7 @@ class DBQLExpected(ValueAgent):
         m = self.model
         return compiled.expected_values(
             roots, m.state_ptr, m.pair_ptr, m.out_next, m.out_prob, m.out_reward, m.terminal,
-            self._features, *self._compiled_target, self.gamma, bonus, self._mark, self._uniq,
+            self._features, *self._compiled_target(), self.gamma, bonus, self._mark, self._uniq,
         )  # fmt: skip
 
 
