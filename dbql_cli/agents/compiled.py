@@ -24,7 +24,9 @@ SciPy's BLAS build and with sums in a plain loop, so targets and gradients equal
 mode's up to float32 rounding, not bit for bit: a run's numbers differ from
 ``train.backprop=numpy`` (which keeps the previous results) by rounding, as that mode's
 differ from ``torch``'s. tests/test_agents_compiled.py checks each kernel against the
-NumPy and torch forms. Kernels are compiled once per machine (numba's on-disk cache
+NumPy and torch forms. ``error_model="numpy"``: a division is IEEE (no Python-style
+zero check, which kept the loops from vectorizing: Adam on ICM's 44,740 weights took 101 µs
+per step, 28 µs vectorized, same bits). Kernels are compiled once per machine (numba's on-disk cache
 next to this file; ~8 s the first time) and loaded in well under a second afterwards.
 """
 
@@ -69,7 +71,7 @@ def plain_mlp(
     return PlainMLP(*arrays)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _three_layer(x, w1, b1, w2, b2, w3, b3):
     h1 = np.dot(x, w1.T)
     h1 += b1
@@ -82,7 +84,7 @@ def _three_layer(x, w1, b1, w2, b2, w3, b3):
     return h1, h2, out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def expected_values(
     roots, state_ptr, pair_ptr, out_next, out_prob, out_reward, terminal, features,
     w1, b1, w2, b2, w3, b3, gamma, bonus, mark, uniq,
@@ -133,7 +135,7 @@ def expected_values(
     return values, live, k
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _three_layer_backward(x, h1, h2, d_out, w2, w3, dw1, db1, dw2, db2, dw3, db3):
     """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3."""
     dw3[:] = np.dot(d_out.T, h2)
@@ -148,13 +150,13 @@ def _three_layer_backward(x, h1, h2, d_out, w2, w3, dw1, db1, dw2, db2, dw3, db3
     _column_sums(d1, db1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _column_sums(d, out):
     for j in range(out.size):
         out[j] = d[:, j].sum()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def value_gradients(x, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
     """dL/dθ of L = mean((V_θ(x) − y)²) into the gradient views (overwritten)."""
     n = x.shape[0]
@@ -166,7 +168,7 @@ def value_gradients(x, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
     _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_root, step_size):
     """θ ← θ − step_size · m / (√v + eps_root) after the moment updates, element by
     element with NumpyAdam's float32 operations in its order (all scalars float32)."""
@@ -179,7 +181,7 @@ def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_
         theta[i] -= (mi / (np.sqrt(vi) + eps_root)) * step_size
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def greedy_action(
     state, state_ptr, pair_ptr, pair_action, out_next, out_prob, out_reward, terminal, features,
     w1, b1, w2, b2, w3, b3, gamma,
@@ -208,7 +210,7 @@ def greedy_action(
 # -- the curiosity modules' networks (Linear, ReLU, Linear) ----------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _two_layer(x, w1, b1, w2, b2):
     h = np.dot(x, w1.T)
     h += b1
@@ -218,7 +220,7 @@ def _two_layer(x, w1, b1, w2, b2):
     return h, out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _two_layer_backward(x, h, d_out, w1, w2, dw1, db1, dw2, db2):
     """Gradients of a Linear–ReLU–Linear network into dw1 … db2; returns dL/dx."""
     dw2[:] = np.dot(d_out.T, h)
@@ -230,7 +232,7 @@ def _two_layer_backward(x, h, d_out, w1, w2, dw1, db1, dw2, db2):
     return np.dot(dh, w1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def icm_gradients(
     x, actions, x_next, eta, beta,
     e_w1, e_b1, e_w2, e_b2, i_w1, i_b1, i_w2, i_b2, f_w1, f_b1, f_w2, f_b2,
@@ -257,18 +259,32 @@ def icm_gradients(
         e[actions[i]] -= np.float32(1.0)
         p[i] = e * scale
     d_pair = _two_layer_backward(pair, h_i, p, i_w1, i_w2, di_w1, di_b1, di_w2, di_b2)
-    fin = np.zeros((n, f_w1.shape[1]), np.float32)
-    fin[:, :k] = phi_both[:n]
+    # forward model on cat(φ(s), one-hot a): the one-hot product is a column of its first
+    # weight, and so is that column's gradient (no (k + |A|)-wide products)
+    w_phi = np.ascontiguousarray(f_w1[:, :k])
+    pre = np.dot(phi_both[:n], w_phi.T)
     for i in range(n):
-        fin[i, k + actions[i]] = np.float32(1.0)
-    h_f, predicted = _two_layer(fin, f_w1, f_b1, f_w2, f_b2)
+        pre[i] += f_w1[:, k + actions[i]]
+    pre += f_b1
+    h_f = np.maximum(pre, np.float32(0.0))
+    predicted = np.dot(h_f, f_w2.T)
+    predicted += f_b2
     error = predicted - phi_both[n:]
     raw = np.empty(n, np.float32)
     half_eta = np.float32(0.5 * eta)
     for i in range(n):
         raw[i] = half_eta * (error[i] * error[i]).sum()
     error *= np.float32(beta / n)
-    d_in = _two_layer_backward(fin, h_f, error, f_w1, f_w2, df_w1, df_b1, df_w2, df_b2)
+    df_w2[:] = np.dot(error.T, h_f)
+    _column_sums(error, df_b2)
+    dh = np.dot(error, f_w2)
+    dh *= h_f > 0
+    df_w1[:, :k] = np.dot(dh.T, phi_both[:n])
+    df_w1[:, k:] = 0.0
+    for i in range(n):
+        df_w1[:, k + actions[i]] += dh[i]
+    _column_sums(dh, df_b1)
+    d_in = np.dot(dh, w_phi)
     d_both = np.empty((2 * n, k), np.float32)
     d_both[:n] = d_pair[:, :k] + d_in[:, :k]
     d_both[n:] = d_pair[:, k:]
@@ -276,7 +292,7 @@ def icm_gradients(
     return raw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def icm_raw_intrinsic(
     states, actions, next_states, table, mark, uniq, e_w1, e_b1, e_w2, e_b2, f_w1, f_b1, f_w2, f_b2, eta
 ):  # fmt: skip
@@ -315,7 +331,7 @@ def icm_raw_intrinsic(
     return raw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rnd_gradients(
     x, scale, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3,
     dw1, db1, dw2, db2, dw3, db3,
@@ -335,7 +351,7 @@ def rnd_gradients(
     return raw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rnd_raw_intrinsic(
     next_states, table, mark, uniq, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3, scale
 ):  # fmt: skip
@@ -370,7 +386,7 @@ def rnd_raw_intrinsic(
 # -- DQN ----------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1, w2, b2, w3, b3, gamma):
     """``targets.dqn_targets``: r + γ·max_{a' (available)} Q_θ'(s', a'), r alone after
     termination or where no action is available."""
@@ -390,7 +406,7 @@ def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1,
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
     """dL/dθ of L = mean((Q_θ(x)[a] − y)²) into the gradient views (overwritten)."""
     n = x.shape[0]
@@ -405,7 +421,7 @@ def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, 
 # -- NoisyNet ---------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b):
     """A factorized noisy layer's gradients from those of its built weight and bias:
     dμ = dW, dσ = dW ⊙ (ε_out ⊗ ε_in), dμ_b = db, dσ_b = db ⊙ ε_out."""
@@ -417,7 +433,7 @@ def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b
             d_sigma[i, j] = dw[i, j] * (e_out[i] * e_in[j])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def noisy_value_gradients(
     x, y, w1, b1, w2, b2, w3, b3, e_in1, e_out1, e_in2, e_out2, e_in3, e_out3,
     d_mu1, d_mu_b1, d_sigma1, d_sigma_b1, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2,
