@@ -453,3 +453,22 @@ def noisy_value_gradients(
     _noisy_layer_gradients(dw1, db1, e_in1, e_out1, d_mu1, d_mu_b1, d_sigma1, d_sigma_b1)
     _noisy_layer_gradients(dw2, db2, e_in2, e_out2, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2)
     _noisy_layer_gradients(dw3, db3, e_in3, e_out3, d_mu3, d_mu_b3, d_sigma3, d_sigma_b3)
+
+
+@njit(cache=True, error_model="numpy")
+def outcome_transitions(roots, state_ptr, pair_ptr, pair_action, out_next):
+    """(s, a, s') of every outcome of every available action of ``roots``, in CSR order
+    (``model.successors(roots)``'s): what an intrinsic bonus of the targets is asked for."""
+    total = 0
+    for s in roots:
+        total += pair_ptr[state_ptr[s + 1]] - pair_ptr[state_ptr[s]]
+    states = np.empty(total, np.int64)
+    actions = np.empty(total, np.int64)
+    nexts = np.empty(total, np.int64)
+    k = 0
+    for s in roots:
+        for p in range(state_ptr[s], state_ptr[s + 1]):
+            for o in range(pair_ptr[p], pair_ptr[p + 1]):
+                states[k], actions[k], nexts[k] = s, pair_action[p], out_next[o]
+                k += 1
+    return states, actions, nexts

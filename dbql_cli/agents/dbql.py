@@ -27,7 +27,6 @@ from .targets import (
     dp_targets,
     greedy_action,
     numpy_value_function,
-    outcome_bonus,
     sample_targets,
     value_function,
 )
@@ -107,7 +106,9 @@ class DBQLExpected(ValueAgent):
             self._mark = np.full(m.num_states, -1, dtype=np.int64)
             self._uniq = np.empty(m.num_states, dtype=np.int64)
             self._no_bonus = np.zeros(0, dtype=np.float64)
-            self._compiled_values(np.zeros(0, dtype=np.int64), self._no_bonus)  # compile or load it now
+            none = np.zeros(0, dtype=np.int64)  # compile or load them now
+            self._compiled_values(none, self._no_bonus)
+            compiled.outcome_transitions(none, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
 
     def make_buffer(self) -> ReplayBuffer:
         return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
@@ -138,8 +139,9 @@ class DBQLExpected(ValueAgent):
         m = self.model
         roots, root_inv = np.unique(states, return_inverse=True)
         bonus = self._no_bonus
-        if self.bonus_fn is not None:
-            bonus = outcome_bonus(self.bonus_fn, roots, m.successors(roots))
+        if self.bonus_fn is not None:  # targets._outcome_bonus, the transitions from a kernel
+            s, a, s2 = compiled.outcome_transitions(roots, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
+            bonus = np.asarray(self.bonus_fn(s, a, s2), dtype=np.float64)
         values, live, distinct = self._compiled_values(roots, bonus)
         self.cache.hits += states.size + live - roots.size - distinct
         self.cache.misses += roots.size + distinct

@@ -104,7 +104,7 @@ def expected_pair_values(
     )
 
 
-def outcome_bonus(bonus_fn: BonusFn | None, states: np.ndarray, succ: Successors) -> np.ndarray | None:
+def _outcome_bonus(bonus_fn: BonusFn | None, states: np.ndarray, succ: Successors) -> np.ndarray | None:
     if bonus_fn is None:
         return None
     s = states[succ.pair_state[succ.out_pair]]
@@ -251,7 +251,7 @@ def dp_targets(
         nxt, child_inv = np.unique(succ.out_next[live], return_inverse=True)
         inv = np.zeros(succ.out_next.size, dtype=np.int64)
         inv[live] = child_inv
-        levels.append((frontier, succ, inv, outcome_bonus(bonus_fn, frontier, succ)))
+        levels.append((frontier, succ, inv, _outcome_bonus(bonus_fn, frontier, succ)))
         lookups += int(live.sum())
         misses += nxt.size
         frontier = nxt
