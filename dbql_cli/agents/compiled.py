@@ -293,17 +293,13 @@ def icm_gradients(
 
 
 @njit(cache=True, error_model="numpy")
-def icm_raw_intrinsic(
-    states, actions, next_states, table, mark, uniq, e_w1, e_b1, e_w2, e_b2, f_w1, f_b1, f_w2, f_b2, eta
-):  # fmt: skip
-    """``ICM.raw_intrinsic``: ½η‖f(φ(s), a) − φ(s')‖² per transition, φ once per distinct
-    state (``mark`` −1 everywhere and ``uniq`` are scratch arrays of the model's size, left
-    as they were found); the one-hot product is a column of the forward model's weight."""
-    n = states.size
+def _distinct_rows(states, table, mark, uniq):
+    """(the table rows of the distinct ``states``, each input's row among them); ``mark``
+    (−1 everywhere) and ``uniq`` are scratch arrays of the model's size, left as found."""
     u = 0
-    slot = np.empty(2 * n, np.int64)
-    for i in range(2 * n):
-        s = states[i] if i < n else next_states[i - n]
+    slot = np.empty(states.size, np.int64)
+    for i in range(states.size):
+        s = states[i]
         if mark[s] < 0:
             mark[s] = u
             uniq[u] = s
@@ -312,8 +308,19 @@ def icm_raw_intrinsic(
     x = np.empty((u, table.shape[1]), np.float32)
     for j in range(u):
         x[j] = table[uniq[j]]
-    for j in range(u):
         mark[uniq[j]] = -1
+    return x, slot
+
+
+@njit(cache=True, error_model="numpy")
+def icm_raw_intrinsic(
+    states, actions, next_states, table, mark, uniq, e_w1, e_b1, e_w2, e_b2, f_w1, f_b1, f_w2, f_b2, eta
+):  # fmt: skip
+    """``ICM.raw_intrinsic``: ½η‖f(φ(s), a) − φ(s')‖² per transition, φ once per distinct
+    state (``mark`` −1 everywhere and ``uniq`` are scratch arrays of the model's size, left
+    as they were found); the one-hot product is a column of the forward model's weight."""
+    n = states.size
+    x, slot = _distinct_rows(np.concatenate((states, next_states)), table, mark, uniq)
     _, phi = _two_layer(x, e_w1, e_b1, e_w2, e_b2)
     k = phi.shape[1]
     projected = np.dot(phi, np.ascontiguousarray(f_w1[:, :k]).T)
@@ -357,19 +364,8 @@ def rnd_raw_intrinsic(
 ):  # fmt: skip
     """``RND.raw_intrinsic``: scale·‖predictor(s') − target(s')‖², once per distinct s'."""
     n = next_states.size
-    u = 0
-    slot = np.empty(n, np.int64)
-    for i in range(n):
-        s = next_states[i]
-        if mark[s] < 0:
-            mark[s] = u
-            uniq[u] = s
-            u += 1
-        slot[i] = mark[s]
-    x = np.empty((u, table.shape[1]), np.float32)
-    for j in range(u):
-        x[j] = table[uniq[j]]
-        mark[uniq[j]] = -1
+    x, slot = _distinct_rows(next_states, table, mark, uniq)
+    u = x.shape[0]
     _, _, error = _three_layer(x, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3)
     _, _, target = _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)
     error -= target
