@@ -137,17 +137,13 @@ def expected_values(
 
 @njit(cache=True, error_model="numpy")
 def _three_layer_backward(x, h1, h2, d_out, w2, w3, dw1, db1, dw2, db2, dw3, db3):
-    """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3."""
+    """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3: its last
+    layer, then the first two as a Linear–ReLU–Linear network."""
     dw3[:] = np.dot(d_out.T, h2)
     _column_sums(d_out, db3)
     d2 = np.dot(d_out, w3)
     d2 *= h2 > 0
-    dw2[:] = np.dot(d2.T, h1)
-    _column_sums(d2, db2)
-    d1 = np.dot(d2, w2)
-    d1 *= h1 > 0
-    dw1[:] = np.dot(d1.T, x)
-    _column_sums(d1, db1)
+    _hidden_backward(x, h1, d2, w2, dw1, db1, dw2, db2)
 
 
 @njit(cache=True, error_model="numpy")
@@ -221,15 +217,16 @@ def _two_layer(x, w1, b1, w2, b2):
 
 
 @njit(cache=True, error_model="numpy")
-def _two_layer_backward(x, h, d_out, w1, w2, dw1, db1, dw2, db2):
-    """Gradients of a Linear–ReLU–Linear network into dw1 … db2; returns dL/dx."""
+def _hidden_backward(x, h, d_out, w2, dw1, db1, dw2, db2):
+    """Gradients of a Linear–ReLU–Linear network (input x, hidden h) into dw1 … db2;
+    returns dL/d(first layer's output), whose product with w1 is dL/dx."""
     dw2[:] = np.dot(d_out.T, h)
     _column_sums(d_out, db2)
     dh = np.dot(d_out, w2)
     dh *= h > 0
     dw1[:] = np.dot(dh.T, x)
     _column_sums(dh, db1)
-    return np.dot(dh, w1)
+    return dh
 
 
 @njit(cache=True, error_model="numpy")
@@ -258,7 +255,7 @@ def icm_gradients(
         e /= e.sum()
         e[actions[i]] -= np.float32(1.0)
         p[i] = e * scale
-    d_pair = _two_layer_backward(pair, h_i, p, i_w1, i_w2, di_w1, di_b1, di_w2, di_b2)
+    d_pair = np.dot(_hidden_backward(pair, h_i, p, i_w2, di_w1, di_b1, di_w2, di_b2), i_w1)
     # forward model on cat(φ(s), one-hot a): the one-hot product is a column of its first
     # weight, and so is that column's gradient (no (k + |A|)-wide products)
     w_phi = np.ascontiguousarray(f_w1[:, :k])
@@ -288,7 +285,7 @@ def icm_gradients(
     d_both = np.empty((2 * n, k), np.float32)
     d_both[:n] = d_pair[:, :k] + d_in[:, :k]
     d_both[n:] = d_pair[:, k:]
-    _two_layer_backward(both, h_e, d_both, e_w1, e_w2, de_w1, de_b1, de_w2, de_b2)
+    _hidden_backward(both, h_e, d_both, e_w2, de_w1, de_b1, de_w2, de_b2)  # no dL/dx: s is data
     return raw
 
 
@@ -437,15 +434,9 @@ def noisy_value_gradients(
 ):  # fmt: skip
     """:func:`value_gradients` of a value network of three noisy layers, through their
     built weights (``networks.ActingForward.weights``) for the current noise sample."""
-    n = x.shape[0]
-    h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
-    scale = np.float32(2.0 / n)
-    d = np.empty_like(out)
-    for i in range(n):
-        d[i, 0] = scale * (out[i, 0] - np.float32(y[i]))
     dw1, dw2, dw3 = np.empty_like(w1), np.empty_like(w2), np.empty_like(w3)
     db1, db2, db3 = np.empty_like(b1), np.empty_like(b2), np.empty_like(b3)
-    _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
+    value_gradients(x, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3)  # of the built weights
     _noisy_layer_gradients(dw1, db1, e_in1, e_out1, d_mu1, d_mu_b1, d_sigma1, d_sigma_b1)
     _noisy_layer_gradients(dw2, db2, e_in2, e_out2, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2)
     _noisy_layer_gradients(dw3, db3, e_in3, e_out3, d_mu3, d_mu_b3, d_sigma3, d_sigma_b3)
