@@ -1,7 +1,7 @@
 """Go-Explore archive memory (issue 8): what a 100,000-episode run on elevators holds.
 
 The archive is bounded by construction (``capacity`` trie nodes, lowest-priority leaf
-evicted when full; dbql_cli/exploration/goexplore.py), so its memory after 100,000
+evicted when full; dbql_cli/exploration/archive.py), so its memory after 100,000
 episodes is its memory at capacity. Two measurements:
 
 1. *Growth*: ``dbql run env=elevators agent=dbql exploration=goexplore_icm`` for

@@ -107,7 +107,16 @@ def test_min_tree_argmin():
 
 def _check_trie(archive: Archive) -> None:
     live = np.flatnonzero(archive.live)
-    assert live.size == archive.size == len(archive.index)
+    assert live.size == archive.size == int((archive.table >= 0).sum())
+    # the index finds every live entry under its own key (evictions shifted probe runs back)
+    for node in live:
+        key = (
+            int(archive.parent[node]),
+            int(archive.start[node]),
+            int(archive.action[node]),
+            int(archive.state[node]),
+        )
+        assert archive.find(*key) == node
     parents = archive.parent[live]
     assert archive.live[parents[parents >= 0]].all()  # no entry lost a prefix
     counts = np.bincount(parents[parents >= 0], minlength=archive.capacity)
@@ -278,7 +287,7 @@ def test_a_random_start_state_is_a_derailment_at_step_0():
     path = _episode(ge, env, start=other, steps=3)
     assert ge.episode_stats() == (True, 0, True)
     assert ge.counts["derailed_at_start"] == 1
-    node = archive.index[archive._key(-1, other, path[0][1], path[0][2])]
+    node = archive.find(-1, other, path[0][1], path[0][2])
     assert archive.start[node] == other and archive.depth[node] == 1  # a trajectory from `other`
 
 
