@@ -259,3 +259,23 @@ def test_compiled_noisy_learning_step_equals_the_numpy_one() -> None:
     ):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
         assert np.abs(want).sum() > 0
+
+
+@pytest.mark.parametrize("masked", [True, False])
+def test_compiled_dqn_acting_equals_the_numpy_rule(masked: bool) -> None:
+    from dbql_cli.config import DQNConfig
+
+    model = load_model("blocksworld")
+    torch.manual_seed(21)
+    agents = [
+        build_agent(DQNConfig(mask=masked), model, 1, np.random.default_rng(22), backprop=mode)
+        for mode in ("numpy", "numba")
+    ]
+    agents[1].online.load_state_dict(agents[0].online.state_dict())
+    assert agents[0]._compiled_acting is None and agents[1]._compiled_acting is not None
+    states = np.flatnonzero(~model.terminal)[:400]
+    got = [agents[1].compute_greedy_action(int(s)) for s in states]
+    want = [agents[0].compute_greedy_action(int(s)) for s in states]
+    assert got == want and len(set(got)) > 3
+    available = [model.pair_index[s, a] >= 0 for s, a in zip(states, got, strict=True)]
+    assert all(available) if masked else not all(available)  # unmasked: it picks unavailable ones

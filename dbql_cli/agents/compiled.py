@@ -400,6 +400,18 @@ def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1,
 
 
 @njit(cache=True, error_model="numpy")
+def q_greedy_action(state, features, action_mask, masked, w1, b1, w2, b2, w3, b3):
+    """DQN's acting rule: the first action maximizing Q_θ(s, ·) (over the available ones
+    when ``masked``; −1 if none is available)."""
+    _, _, q = _three_layer(features[state : state + 1], w1, b1, w2, b2, w3, b3)
+    best, action = -np.inf, -1
+    for a in range(q.shape[1]):
+        if (not masked or action_mask[state, a]) and (action < 0 or q[0, a] > best):
+            best, action = q[0, a], a
+    return action
+
+
+@njit(cache=True, error_model="numpy")
 def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
     """dL/dθ of L = mean((Q_θ(x)[a] − y)²) into the gradient views (overwritten)."""
     n = x.shape[0]

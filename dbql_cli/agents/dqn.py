@@ -51,6 +51,12 @@ class DQN(Agent):
             self._compiled_target = compiled.plain_mlp(self.target, outputs=None)
         if self._compiled_target is not None:  # compile or load it now
             self._compiled_q_targets(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
+        # ... and the acting rule as one kernel (compiled.q_greedy_action)
+        self._compiled_acting = (
+            compiled.plain_mlp(self.online, outputs=None) if self._features is not None else None
+        )
+        if self._compiled_acting is not None:
+            self.compute_greedy_action(0)
 
     def action_mask(self, state: int) -> np.ndarray:
         if self.masked:
@@ -58,6 +64,10 @@ class DQN(Agent):
         return np.ones(self.model.num_actions, dtype=bool)
 
     def compute_greedy_action(self, state: int) -> int:
+        if self._compiled_acting is not None:
+            return compiled.q_greedy_action(
+                state, self._features, self.model.action_mask, self.masked, *self._compiled_acting
+            )
         s = np.asarray([state])
         q = self.q_acting(np.ascontiguousarray(self.model.observe(s), dtype=np.float32))[0]
         if not self.masked:
