@@ -279,3 +279,24 @@ def test_compiled_dqn_acting_equals_the_numpy_rule(masked: bool) -> None:
     assert got == want and len(set(got)) > 3
     available = [model.pair_index[s, a] >= 0 for s, a in zip(states, got, strict=True)]
     assert all(available) if masked else not all(available)  # unmasked: it picks unavailable ones
+
+
+def test_compiled_soft_update_gives_torchs_lerp_bits() -> None:
+    rng = np.random.default_rng(23)
+    for size in (1, 7, 64, 5697, 44741):  # vector lengths with and without a scalar tail
+        target, online = (rng.normal(size=size).astype(np.float32) for _ in range(2))
+        want = torch.from_numpy(target.copy()).lerp_(torch.from_numpy(online), 0.005).numpy()
+        compiled.soft_update(target, online, np.float32(0.005))
+        assert np.array_equal(target.view(np.int32), want.view(np.int32))
+
+
+def test_compiled_unique_inverse_equals_numpys() -> None:
+    rng = np.random.default_rng(24)
+    mark = np.full(300, -1, dtype=np.int64)
+    for size in (0, 1, 25, 200):
+        values = rng.integers(0, 300, size=size)
+        uniq, inverse = compiled.unique_inverse(values, mark)
+        want_uniq, want_inverse = np.unique(values, return_inverse=True)
+        np.testing.assert_array_equal(uniq, want_uniq)
+        np.testing.assert_array_equal(inverse, want_inverse)
+        assert (mark == -1).all()  # the scratch array is left as found

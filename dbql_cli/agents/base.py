@@ -110,6 +110,13 @@ class Agent:
                 self._compiled_gradients(
                     Regression(np.zeros(1, np.int64), np.zeros(1), self._no_actions()), x
                 )
+        # ... and the soft update on NumPy views of the flat parameters (torch's lerp_ bits)
+        self._soft_update_views = None
+        if backprop == "numba":
+            self._soft_update_views = (self._target_flat.flat.numpy(), self._online_flat.flat.numpy())
+            compiled.soft_update(
+                self._soft_update_views[0][:0], self._soft_update_views[1][:0], np.float32(0)
+            )
         self.buffer = self.make_buffer()
         # state → greedy action under the current online weights: acting revisits states
         # between two learning steps (elevators, blocksworld: ~70 % of greedy decisions), and
@@ -205,10 +212,12 @@ class Agent:
                     loss.backward()
                     flat_adam_step(self.optimizer, self._online_flat)  # = self.optimizer.step(), bit for bit
             with self.timers.section("soft_update"):
-                if self._online_flat.intact() and self._target_flat.intact():
-                    soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
-                else:
+                if not (self._online_flat.intact() and self._target_flat.intact()):
                     soft_update(self._target_params, self._online_params, self.cfg.tau)
+                elif self._soft_update_views is not None:
+                    compiled.soft_update(*self._soft_update_views, np.float32(self.cfg.tau))
+                else:
+                    soft_update_flat(self._target_flat.flat, self._online_flat.flat, self.cfg.tau)
         self.weights_changed()
 
     def loss(self) -> torch.Tensor:

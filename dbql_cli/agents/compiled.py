@@ -177,6 +177,30 @@ def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_
         theta[i] -= (mi / (np.sqrt(vi) + eps_root)) * step_size
 
 
+@njit(cache=True, fastmath={"contract"})
+def soft_update(target, online, tau):
+    """θ' ← θ' + τ·(θ − θ') on flat float32 parameters: torch's ``lerp_`` for τ < ½, whose
+    vector kernel is one fused multiply-add per element; ``contract`` lets LLVM fuse the
+    same way, which gives ``lerp_``'s bits (tested against it)."""
+    for i in range(target.size):
+        target[i] = target[i] + tau * (online[i] - target[i])
+
+
+@njit(cache=True)
+def unique_inverse(values, mark):
+    """``np.unique(values, return_inverse=True)`` of state indices; ``mark`` (−1 everywhere,
+    the model's size) is scratch, left as found."""
+    uniq = np.unique(values)
+    for j in range(uniq.size):
+        mark[uniq[j]] = j
+    inverse = np.empty(values.size, np.int64)
+    for i in range(values.size):
+        inverse[i] = mark[values[i]]
+    for j in range(uniq.size):
+        mark[uniq[j]] = -1
+    return uniq, inverse
+
+
 @njit(cache=True, error_model="numpy")
 def greedy_action(
     state, state_ptr, pair_ptr, pair_action, out_next, out_prob, out_reward, terminal, features,

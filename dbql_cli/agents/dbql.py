@@ -109,6 +109,7 @@ class DBQLExpected(ValueAgent):
             none = np.zeros(0, dtype=np.int64)  # compile or load them now
             self._compiled_values(none, self._no_bonus)
             compiled.outcome_transitions(none, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
+            compiled.unique_inverse(none, self._mark)
 
     def make_buffer(self) -> ReplayBuffer:
         return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
@@ -137,7 +138,7 @@ class DBQLExpected(ValueAgent):
         """:func:`dp_targets` with n = 1 (same bonus call, same cache statistics) through
         :func:`compiled.expected_values`."""
         m = self.model
-        roots, root_inv = np.unique(states, return_inverse=True)
+        roots, root_inv = compiled.unique_inverse(states, self._mark)
         bonus = self._no_bonus
         if self.bonus_fn is not None:  # targets._outcome_bonus, the transitions from a kernel
             s, a, s2 = compiled.outcome_transitions(roots, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
