@@ -19,9 +19,10 @@ class Timers:
         self.totals: dict[str, float] = defaultdict(float)
         self.counts: dict[str, int] = defaultdict(int)
 
-    def add(self, name: str, seconds: float) -> None:
+    def add(self, name: str, seconds: float, count: int = 1) -> None:
+        """``count`` timed calls of ``name`` that took ``seconds`` in all."""
         self.totals[name] += seconds
-        self.counts[name] += 1
+        self.counts[name] += count
 
     @contextlib.contextmanager
     def section(self, name: str) -> Iterator[None]:

@@ -142,11 +142,10 @@ class Stepper:
 
     def step(self, state: int, action: int) -> tuple[int, float]:
         if self.fast:
-            try:
-                s2, r = self.model.step_one(state, action, self.rng)
+            try:  # (int, float) from the model's Python-list tables
+                return self.model.step_one(state, action, self.rng)
             except ValueError:  # unavailable action (checked before any draw)
                 return int(state), self.invalid_action_reward
-            return int(s2), float(r)
         if not self.model.masks(np.asarray([state]))[0][int(action)]:
             return int(state), self.invalid_action_reward
         nxt, rew = self.model.step(np.asarray([state]), np.asarray([action]), self.rng)
@@ -464,7 +463,7 @@ class Trainer:
         terminated = env.is_terminal(s)
         exploration.start_episode(s)
         epsilon = exploration.epsilon
-        ret = intrinsic = 0.0
+        ret = intrinsic = acting = 0.0
         length = 0
         while not terminated and length < T:
             t0 = time.perf_counter()
@@ -473,13 +472,14 @@ class Trainer:
             terminated = env.is_terminal(s2)
             agent.remember(s, a, r, s2, terminated)
             intrinsic += exploration.observe(s, a, r, s2, terminated)
-            timers.add("acting", time.perf_counter() - t0)
+            acting += time.perf_counter() - t0
             ret += r
             length += 1
             self.global_step += 1
             if self.global_step % C == 0 and agent.can_learn(self.global_step):
                 agent.learn()
             s = s2
+        timers.add("acting", acting, length)  # the episode's decisions, summed here (hot path)
         agent.end_episode(s, terminated)
         exploration.end_episode()
         intrinsic += exploration.episode_intrinsic()

@@ -34,6 +34,16 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
+    def add_one(self, value: Any) -> None:
+        """:meth:`add` of a one-field buffer (e.g. DBQL's visited states): the per-step
+        hot path without a keyword dict."""
+        (array,) = self.data.values()
+        i = self.pos
+        array[i] = value
+        self.pos = i + 1 if i + 1 < self.capacity else 0
+        if self.size < self.capacity:
+            self.size += 1
+
     def add(self, **values: Any) -> None:
         i = self.pos
         for name, array in self.data.items():

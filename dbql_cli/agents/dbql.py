@@ -115,7 +115,7 @@ class DBQLExpected(ValueAgent):
         return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
-        self.buffer.add(state=state)
+        self.buffer.add_one(state)
 
     def regressions(self) -> list[Regression]:
         states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
