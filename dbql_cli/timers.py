@@ -2,14 +2,28 @@
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections import defaultdict
-from collections.abc import Iterator
 from typing import Any
 
 #: The sections every agent reports, so that reports can compare them.
 SECTIONS = ("episode", "acting", "learning_step", "target", "backprop", "soft_update")
+
+
+class _Section:
+    """``Timers.section``: a plain class, not ``contextlib.contextmanager``, whose generator
+    costs ~2 µs per use (several per learning step)."""
+
+    __slots__ = ("timers", "name", "started")
+
+    def __init__(self, timers: Timers, name: str) -> None:
+        self.timers, self.name = timers, name
+
+    def __enter__(self) -> None:
+        self.started = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        self.timers.add(self.name, time.perf_counter() - self.started)
 
 
 class Timers:
@@ -24,13 +38,10 @@ class Timers:
         self.totals[name] += seconds
         self.counts[name] += count
 
-    @contextlib.contextmanager
-    def section(self, name: str) -> Iterator[None]:
-        started = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.add(name, time.perf_counter() - started)
+    def section(self, name: str) -> _Section:
+        """A context manager that adds its block's wall time to ``name`` (also when the
+        block raises)."""
+        return _Section(self, name)
 
     def means(self) -> dict[str, float]:
         return {k: self.totals[k] / self.counts[k] for k in self.totals if self.counts[k]}

@@ -51,6 +51,11 @@ class ReplayBuffer:
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def sample_one(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """:meth:`sample` of a one-field buffer: that field's array (the same draws)."""
+        (array,) = self.data.values()
+        return array[rng.integers(0, self.size, size=batch_size)]
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, size=batch_size)
         return {name: array[idx] for name, array in self.data.items()}

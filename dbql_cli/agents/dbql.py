@@ -118,7 +118,7 @@ class DBQLExpected(ValueAgent):
         self.buffer.add_one(state)
 
     def regressions(self) -> list[Regression]:
-        states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
+        states = self.buffer.sample_one(self.cfg.batch_size, self.rng)
         with self.timers.section("target"):
             if self._compiled_target is not None:
                 td_target = self._compiled_targets(states)
