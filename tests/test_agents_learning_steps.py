@@ -63,6 +63,15 @@ def record_samples(buffer) -> list[dict]:
         return batch
 
     buffer.sample = sample
+    original_one = buffer.sample_one
+
+    def sample_one(batch_size, rng):  # a one-field buffer's draw (DBQL's visited states)
+        (name,) = buffer.data
+        values = original_one(batch_size, rng)
+        seen.append({name: values})
+        return values
+
+    buffer.sample_one = sample_one
     return seen
 
 
