@@ -52,3 +52,19 @@ def test_scalar_find_equals_the_batched_search():
     scalar = np.array([tree.find(float(m)) for m in masses])
     np.testing.assert_array_equal(scalar, batched)
     assert priorities[scalar].min() > 0
+
+
+def test_a_replay_penalty_lowers_the_replayed_entrys_priority_in_both_trees():
+    archive = Archive(50, return_weight=0.0, replay_penalty=0.1)
+    inner = archive.add(-1, 0, 1, 5, 0.0, 0.5)
+    leaf = archive.add(inner, 0, 2, 6, 0.0, 0.5)
+    for node in (inner, leaf):
+        archive.replayed(node)
+        archive.replayed(node)
+        assert archive.priority(node) == max(archive.floor, 0.5 - 0.1 * 2)
+        assert archive.priorities.leaves[node] == archive.priority(node)
+    assert archive.leaf_priorities.leaves[leaf] == archive.priority(leaf)
+    assert archive.leaf_priorities.leaves[inner] == np.inf  # an inner node is never evicted
+    rebuilt = SumTree(50)
+    rebuilt.load_state_dict(archive.priorities.state_dict())
+    assert np.array_equal(rebuilt.nodes, archive.priorities.nodes)  # the root paths were updated

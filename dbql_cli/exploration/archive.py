@@ -121,6 +121,14 @@ def _set_priority(node, p, children, sum_nodes, min_nodes):
 
 
 @njit(cache=True)
+def _refresh(node, r_i, a_ret, a_intrinsic, a_replays, a_children, sum_nodes, min_nodes, weights):
+    """A stored entry's new intrinsic value and the priority that follows from it."""
+    a_intrinsic[node] = r_i
+    p = priority_of(r_i, a_ret[node], a_replays[node], *weights)
+    _set_priority(node, p, a_children, sum_nodes, min_nodes)
+
+
+@njit(cache=True)
 def archive_steps(
     ops, values, next_states, rewards, intrinsics, start, node,
     a_parent, a_action, a_state, a_start, a_depth, a_ret, a_intrinsic, a_replays, a_children, a_live,
@@ -136,22 +144,18 @@ def archive_steps(
     - FOLLOW: a replayed step; the trajectory's node is now ``values[i]``;
     - REFRESH: the replay's last step: as FOLLOW, and ``values[i]`` gets the new value.
     """
-    capacity = a_parent.size
+    capacity, weights = a_parent.size, (return_weight, replay_penalty, floor)
     for i in range(ops.size):
         r_i = intrinsics[i]
         if ops[i] != ADD:
             node = values[i]
             if ops[i] == REFRESH:
-                a_intrinsic[node] = r_i
-                p = priority_of(r_i, a_ret[node], a_replays[node], return_weight, replay_penalty, floor)
-                _set_priority(node, p, a_children, sum_nodes, min_nodes)
+                _refresh(node, r_i, a_ret, a_intrinsic, a_replays, a_children, sum_nodes, min_nodes, weights)
             continue
         parent, action, state, reward = node, values[i], next_states[i], rewards[i]
         found, h = _lookup(table, parent, start, action, state, a_parent, a_start, a_action, a_state)
-        if found >= 0:
-            a_intrinsic[found] = r_i
-            p = priority_of(r_i, a_ret[found], a_replays[found], return_weight, replay_penalty, floor)
-            _set_priority(found, p, a_children, sum_nodes, min_nodes)
+        if found >= 0:  # the trajectory is stored: refresh its node
+            _refresh(found, r_i, a_ret, a_intrinsic, a_replays, a_children, sum_nodes, min_nodes, weights)
             node = found
             continue
         if parent >= 0:
@@ -176,9 +180,7 @@ def archive_steps(
             if up >= 0:
                 a_children[up] -= 1
                 if a_children[up] == 0:
-                    p = priority_of(
-                        a_intrinsic[up], a_ret[up], a_replays[up], return_weight, replay_penalty, floor
-                    )
+                    p = priority_of(a_intrinsic[up], a_ret[up], a_replays[up], *weights)
                     _min_path(min_nodes, min_nodes.size // 2 + up, p)
             counts[_SIZE] -= 1
             counts[_EVICTIONS] += 1
@@ -194,8 +196,7 @@ def archive_steps(
         a_live[node] = True
         table[h] = node
         counts[_SIZE] += 1
-        p = priority_of(r_i, ret, 0, return_weight, replay_penalty, floor)
-        _set_priority(node, p, a_children, sum_nodes, min_nodes)
+        _set_priority(node, priority_of(r_i, ret, 0, *weights), a_children, sum_nodes, min_nodes)
     return node
 
 
@@ -344,10 +345,9 @@ class Archive:
         """Count a replay (the optional penalty lowers the priority)."""
         self.replays[node] += 1
         if self.replay_penalty:
-            p = self.priority(node)
-            self.priorities.update(node, p)
-            if self.children[node] == 0:
-                self.leaf_priorities.update(node, p)
+            _set_priority(
+                node, self.priority(node), self.children, self.priorities.nodes, self.leaf_priorities.nodes
+            )
 
     # -- reading ----------------------------------------------------------------------------
 
