@@ -43,6 +43,7 @@ from threadpoolctl import threadpool_limits
 from .agents import Agent, build_agent
 from .agents.policy import checkpoint_name, make_checkpoint, save_checkpoint
 from .atomic import atomic_write_text
+from .compiled_steps import LEARN, PYTHON, UPDATE, CompiledSteps
 from .config import Config
 from .envs import registry
 from .errors import DbqlError
@@ -287,6 +288,19 @@ class Trainer:
             bonus_fn=self.exploration.bonus_fn,
             backprop=cfg.train.backprop,
         )
+        # The decisions between learning steps as one kernel where agent and technique allow
+        # (compiled_steps.py: the same draws, the same numbers)
+        self.compiled_steps: CompiledSteps | None = None
+        if (
+            cfg.train.backprop == "numba"
+            and self.env.fast
+            and self.agent.compiled_acting() is not None
+            and self.agent.compiled_buffer_fields() is not None
+        ):
+            self.compiled_steps = CompiledSteps(
+                self.model, self.streams.env, self.streams.explore, self.agent,
+                cfg.env.invalid_action_reward, cfg.train.max_episode_steps,
+            )  # fmt: skip
         self.rows: list[tuple] = []
         self.lines: list[str] = []
         self.episode = self.global_step = 0
@@ -465,8 +479,22 @@ class Trainer:
         epsilon = exploration.epsilon
         ret = intrinsic = acting = 0.0
         length = 0
+        fast = self.compiled_steps
         while not terminated and length < T:
             t0 = time.perf_counter()
+            plan = exploration.compiled_plan() if fast is not None else None
+            if plan is not None:  # the decisions up to the next event in one kernel call
+                segment = fast.run(s, ret, length, self.global_step, plan)
+                length, self.global_step, pending, logged = fast.counters[[0, 1, 4, 5]].tolist()
+                exploration.compiled_steps_done(pending, logged, bool(segment.flags & UPDATE))
+                s, ret = segment.state, segment.ret
+                terminated = env.is_terminal(s)
+                acting += time.perf_counter() - t0
+                if segment.flags & LEARN:
+                    agent.learn()
+                if not segment.flags & PYTHON:
+                    continue
+                t0 = time.perf_counter()  # a state without choices: the Python step below
             a = exploration.select_action(agent, s)
             s2, r = env.step(s, a)
             terminated = env.is_terminal(s2)

@@ -5,6 +5,7 @@ action rule (``dqn.py``, ``dbql.py``)."""
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -123,6 +124,7 @@ class Agent:
         # the same computation on the same weights gives the same action. Cleared whenever
         # the weights or the noise sample change (learn, resample_noise, load_state_dict).
         self.greedy_cache: dict[int, int] = {}
+        self.weights_version = 0  # counts weights_changed calls (the compiled loop's cache key)
         # The online network's acting forward (networks.acting_forward): a noisy one keeps its
         # noisy weights built until the weights or the noise change.
         self.online_forward = acting_forward(self.online)
@@ -155,6 +157,27 @@ class Agent:
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         raise NotImplementedError
 
+    def compiled_acting(self) -> tuple[bool, bool, Callable[[], tuple[np.ndarray, ...]]] | None:
+        """For the compiled loop (compiled_steps.py): (acts through V, chooses among the
+        available actions only, a callable giving the acting network's current weights), or
+        None if this agent's decisions need Python."""
+        return None
+
+    def _own_acting_rule(self, cls: type) -> bool:
+        """Does this agent act by ``cls``'s rule through :meth:`greedy_action`'s cache (and
+        not by a subclass's or a patched one, which the compiled loop would bypass)?"""
+        kind = type(self)
+        return (
+            kind.greedy_action is Agent.greedy_action
+            and kind.compute_greedy_action is cls.compute_greedy_action
+        )
+
+    def compiled_buffer_fields(self) -> tuple[str, ...] | None:
+        """The replay buffer fields that :meth:`remember` fills, for the compiled loop:
+        ``("state",)`` or ``("state", "action", "reward", "next_state", "done")``; None if
+        remembering is more than one buffer slot per step (n-step windows, path caches)."""
+        return None
+
     def regressions(self) -> list[Regression]:
         """Sample minibatch(es), compute their TD targets (timed as ``target``); the loss
         is the sum of the returned terms."""
@@ -175,6 +198,7 @@ class Agent:
         cache and the acting forward's built noisy weights. Called by learn,
         resample_noise and load_state_dict; whoever changes the weights otherwise calls it."""
         self.greedy_cache.clear()
+        self.weights_version += 1
         invalidate = getattr(self.online_forward, "invalidate", None)
         if invalidate is not None:
             invalidate()

@@ -68,6 +68,11 @@ class ValueAgent(Agent):
             return self._compiled_greedy(state)
         return greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
 
+    def compiled_acting(self):
+        if self._compiled_acting is None or not self._own_acting_rule(ValueAgent):
+            return None
+        return True, True, self._compiled_acting
+
     def _compiled_greedy(self, state: int) -> int:
         m = self.model
         return compiled.greedy_action(
@@ -116,6 +121,9 @@ class DBQLExpected(ValueAgent):
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         self.buffer.add_one(state)
+
+    def compiled_buffer_fields(self) -> tuple[str, ...] | None:
+        return ("state",) if type(self).remember is DBQLExpected.remember else None
 
     def regressions(self) -> list[Regression]:
         states = self.buffer.sample_one(self.cfg.batch_size, self.rng)

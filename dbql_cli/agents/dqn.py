@@ -52,9 +52,8 @@ class DQN(Agent):
         if self._compiled_target is not None:  # compile or load it now
             self._compiled_q_targets(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
         # ... and the acting rule as one kernel (compiled.q_greedy_action)
-        self._compiled_acting = (
-            compiled.plain_mlp(self.online, outputs=None) if self._features is not None else None
-        )
+        acting = compiled.plain_mlp(self.online, outputs=None) if self._features is not None else None
+        self._compiled_acting = None if acting is None else (lambda: acting)  # as ValueAgent's
         if self._compiled_acting is not None:
             self.compute_greedy_action(0)
 
@@ -66,7 +65,7 @@ class DQN(Agent):
     def compute_greedy_action(self, state: int) -> int:
         if self._compiled_acting is not None:
             return compiled.q_greedy_action(
-                state, self._features, self.model.action_mask, self.masked, *self._compiled_acting
+                state, self._features, self.model.action_mask, self.masked, *self._compiled_acting()
             )
         s = np.asarray([state])
         q = self.q_acting(np.ascontiguousarray(self.model.observe(s), dtype=np.float32))[0]
@@ -76,6 +75,16 @@ class DQN(Agent):
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
+
+    def compiled_acting(self):
+        if self._compiled_acting is None or not self._own_acting_rule(DQN):
+            return None
+        return False, self.masked, self._compiled_acting
+
+    def compiled_buffer_fields(self) -> tuple[str, ...] | None:
+        if type(self).remember is not DQN.remember:
+            return None
+        return ("state", "action", "reward", "next_state", "done")
 
     def _target_q(self, states: np.ndarray) -> np.ndarray:
         if self._q_target is not None:

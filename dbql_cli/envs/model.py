@@ -130,6 +130,11 @@ class CompiledModel:
 
     # -- sampling ---------------------------------------------------------------------
 
+    @property
+    def outcome_cum(self) -> np.ndarray:
+        """float64 [O]: outcome j of pair p is sampled for p + u ∈ [cum[j-1], cum[j])."""
+        return self._cum
+
     def sample_initial(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
         u = rng.random(size if size is not None else 1)
         states = self.init_states[np.searchsorted(self._init_cum, u, side="right")]

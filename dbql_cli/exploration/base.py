@@ -10,12 +10,23 @@ replay and ``select_action`` follows it until derailment.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ..config import ExplorationConfig
 from ..timers import Timers
+
+
+class CompiledPlan(NamedTuple):
+    """A technique's part of the compiled loop (see :meth:`Exploration.compiled_plan`)."""
+
+    epsilon: float  # ε of the ε-greedy choice
+    draw_epsilon: bool  # ε-greedy (one uniform draw per decision) or greedy (no draw)
+    #: (steps already pending, (states, actions, next_states)) of a curiosity update's batch
+    pending: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+    #: (actions, next states, rewards) arrays the exploring steps are logged into (Go-Explore)
+    log: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 class Exploration:
@@ -62,6 +73,15 @@ class Exploration:
 
     def end_episode(self) -> None:
         pass
+
+    def compiled_plan(self) -> CompiledPlan | None:
+        """How the next decisions run in the compiled loop (compiled_steps.py), or None if
+        they need :meth:`select_action` and :meth:`observe` in Python."""
+        return None
+
+    def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
+        """After compiled decisions: the pending batch now holds ``pending`` steps (and is
+        full if ``update``), ``logged`` steps were written to the plan's log."""
 
     def episode_intrinsic(self) -> float:
         """Intrinsic reward of the episode just ended that :meth:`observe` did not return

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .base import CompiledPlan
 from .curiosity import CuriosityModule, build_curiosity
 from .egreedy import EGreedy
 
@@ -73,12 +74,31 @@ class CuriosityBonus(EGreedy):
         states[i], actions[i], next_states[i] = state, action, next_state
         self._count = i + 1
         if self._count == states.size:
-            with self.timers.section("curiosity_update"):
-                rewards = self.module.update(states, actions, next_states)
-            if self.defer:  # the pending steps' rewards, from the update's forward pass
-                self._scored_rewards(rewards[self._scored :])
-            self._count = self._scored = 0
+            self._update()
         return r_i
+
+    def _update(self) -> None:
+        """One module update on the full pending batch."""
+        with self.timers.section("curiosity_update"):
+            rewards = self.module.update(*self._columns)
+        if self.defer:  # the pending steps' rewards, from the update's forward pass
+            self._scored_rewards(rewards[self._scored :])
+        self._count = self._scored = 0
+
+    def compiled_plan(self) -> CompiledPlan | None:
+        kind = type(self)
+        if (
+            not self.defer
+            or kind.select_action is not EGreedy.select_action
+            or kind.observe is not CuriosityBonus.observe
+        ):
+            return None  # a reward per step from Python, or another rule
+        return CompiledPlan(self._epsilon, True, (self._count, self._columns))
+
+    def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
+        self._count = pending
+        if update:
+            self._update()
 
     def _score_pending(self) -> None:
         """Add the intrinsic rewards of the pending steps not yet logged (one batch)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import Exploration
+from .base import CompiledPlan, Exploration
 
 
 class EGreedy(Exploration):
@@ -22,6 +22,14 @@ class EGreedy(Exploration):
         if self.rng.random() < self._epsilon:
             return self.random_action(state, agent)
         return agent.greedy_action(state)
+
+    def compiled_plan(self) -> CompiledPlan | None:
+        if (
+            type(self).select_action is not EGreedy.select_action
+            or type(self).observe is not Exploration.observe
+        ):
+            return None
+        return CompiledPlan(self._epsilon, True)
 
     def end_episode(self) -> None:
         self._epsilon = max(float(self.cfg.end), self._epsilon * float(self.cfg.decay))

@@ -29,7 +29,7 @@ import numpy as np
 from ..config import ExplorationConfig
 from ..timers import Timers
 from .archive import ADD, FOLLOW, REFRESH, Archive
-from .base import Exploration
+from .base import CompiledPlan, Exploration
 
 __all__ = ["Archive", "GoExplore"]
 
@@ -67,11 +67,11 @@ class GoExplore(Exploration):
         )
         self.counts = {"returns": 0, "completed": 0, "derailments": 0, "derailed_at_start": 0}
         self._reset_episode(-1)
+        self._log = tuple(np.zeros(0, dtype) for dtype in (np.int64, np.int64, np.float64))
 
     def _reset_episode(self, start: int) -> None:
         self.start = start
         self.node = -1  # the archive node of the episode's trajectory so far (-1: empty)
-        self.ret = 0.0
         self.plan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # actions, states, nodes
         self.target = -1  # the sampled entry
         self.k = 0  # steps of the plan reproduced so far
@@ -121,7 +121,6 @@ class GoExplore(Exploration):
         return self.inner.select_action(agent, state)
 
     def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
-        self.ret += reward
         step = (ADD, action, next_state, reward)  # exploring: the trajectory so far enters the archive
         if self.plan is not None:
             actions, states, nodes = self.plan
@@ -142,6 +141,22 @@ class GoExplore(Exploration):
         if not self.inner.defer:
             self._archive_steps((r_i,))
         return r_i
+
+    def compiled_plan(self) -> CompiledPlan | None:
+        inner = self.inner.compiled_plan()
+        own = type(self).select_action is GoExplore.select_action and type(self).observe is GoExplore.observe
+        if self.plan is not None or inner is None or inner.pending is None or not own:
+            return None  # returning (Python) or a technique without a pending batch
+        if self._log[0].size < inner.pending[1][0].size:
+            self._log = tuple(
+                np.zeros(inner.pending[1][0].size, dtype) for dtype in (np.int64, np.int64, np.float64)
+            )
+        return inner._replace(log=self._log)  # exploring: each step's ADD goes to the log
+
+    def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
+        actions, next_states, rewards = (column[:logged].tolist() for column in self._log)
+        self._steps.extend(zip([ADD] * logged, actions, next_states, rewards))
+        self.inner.compiled_steps_done(pending, logged, update)
 
     def _archive_steps(self, rewards: np.ndarray | tuple[float, ...]) -> None:
         """Apply the waiting steps, in order, with their intrinsic values ``rewards``."""

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import Exploration
+from .base import CompiledPlan, Exploration
 
 
 class NoisyNet(Exploration):
@@ -39,3 +39,8 @@ class NoisyNet(Exploration):
         if self.per_decision:
             agent.resample_noise()
         return agent.greedy_action(state)
+
+    def compiled_plan(self) -> CompiledPlan | None:
+        if self.per_decision or type(self).select_action is not NoisyNet.select_action:
+            return None
+        return CompiledPlan(0.0, False)  # the held sample's greedy action, no draw
