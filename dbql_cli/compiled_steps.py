@@ -20,12 +20,12 @@ numbers are those of the Python loop, bit for bit (tests/test_compiled_steps.py)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numba import njit
 
+from . import pcg64
 from .agents import compiled
 
 #: :func:`decision_steps` stopped after a step because ...
@@ -72,8 +72,8 @@ def _sample_outcome(p, u, pair_ptr, cum):
 def decision_steps(
     counters, state, ret,
     horizon, learn_every, batch_size, learning_starts,
-    explore_rng, epsilon, draw_epsilon,
-    env_rng, pair_index, pair_ptr, cum, out_next, out_reward, terminal, invalid_reward,
+    explore_meta, explore_words, epsilon, draw_epsilon,
+    env_words, pair_index, pair_ptr, cum, out_next, out_reward, terminal, invalid_reward,
     value_acting, state_ptr, pair_action, out_prob, features, gamma, action_mask, masked,
     w1, b1, w2, b2, w3, b3,
     cache_stamp, cache_action, version,
@@ -97,9 +97,11 @@ def decision_steps(
         # EGreedy.select_action: one uniform draw, then a uniform choice or the greedy action
         explore = False
         if draw_epsilon:
-            explore = explore_rng.random() < epsilon
+            explore = pcg64.random(explore_words) < epsilon
         if explore:
-            action = _kth_available(action_mask, masked, state, explore_rng.integers(0, n_choices))
+            action = _kth_available(
+                action_mask, masked, state, pcg64.integers(explore_meta, explore_words, n_choices)
+            )
         elif cache_stamp[state] == version:
             action = cache_action[state]
         else:
@@ -133,7 +135,7 @@ def decision_steps(
         if p < 0:
             next_state, reward = state, invalid_reward
         else:
-            o = _sample_outcome(p, env_rng.random(), pair_ptr, cum)
+            o = _sample_outcome(p, pcg64.random(env_words), pair_ptr, cum)
             next_state, reward = out_next[o], np.float64(out_reward[o])
         done = terminal[next_state]
         # agent.remember: the replay buffer's next slot
@@ -169,23 +171,20 @@ def decision_steps(
     return state, ret, flags
 
 
-@dataclass
-class Segment:
-    """What :meth:`CompiledSteps.run` did: the decisions' end state, return and events."""
-
-    state: int
-    ret: float
-    flags: int
-
-
 class CompiledSteps:
     """:func:`decision_steps` bound to one run's model, streams, agent and buffer."""
 
-    def __init__(self, model: Any, env_rng: np.random.Generator, explore_rng: np.random.Generator,
-                 agent: Any, invalid_action_reward: float, horizon: int) -> None:  # fmt: skip
-        self.agent, self.explore_rng, self.env_rng = agent, explore_rng, env_rng
-        acting = agent.compiled_acting()
-        self.value_acting, self.masked, self._weights = acting
+    def __init__(
+        self,
+        model: Any,
+        env: pcg64.Stream,
+        explore: pcg64.Stream,
+        agent: Any,
+        invalid_action_reward: float,
+        horizon: int,
+    ) -> None:
+        self.agent, self.explore, self.env = agent, explore, env
+        self.value_acting, self.masked, self._weights = agent.compiled_acting()
         buffer = agent.buffer
         fields = [buffer.data[name] for name in agent.compiled_buffer_fields()]
         self.full = len(fields) == 5
@@ -197,9 +196,8 @@ class CompiledSteps:
                 np.zeros(0, np.bool_),
             ]
         self.buffer, self.fields = buffer, tuple(fields)
-        m = model
-        self.cfg = agent.cfg
-        self.horizon = int(horizon)
+        m, cfg = model, agent.cfg
+        self.limits = (int(horizon), int(cfg.learn_every), int(cfg.batch_size), int(cfg.learning_starts))
         self.model_args = (
             m.pair_index, m.pair_ptr, m.outcome_cum, m.out_next, m.out_reward, m.terminal, float(invalid_action_reward),
         )  # fmt: skip
@@ -211,62 +209,58 @@ class CompiledSteps:
             float(agent.gamma),
             m.action_mask,
         )
+        # the greedy action of each state under weights_version cache_stamp[state]
         self.cache_stamp = np.full(m.num_states, -1, dtype=np.int64)
         self.cache_action = np.zeros(m.num_states, dtype=np.int64)
         self.counters = np.zeros(6, dtype=np.int64)
-        self._none_i = np.zeros(0, dtype=np.int64)
-        self._none_f = np.zeros(0, dtype=np.float64)
+        self._none = (np.zeros(0, dtype=np.int64),) * 5 + (np.zeros(0, dtype=np.float64),)
         self._warm_up(int(m.init_states[0]))
+
+    @classmethod
+    def build(cls, model: Any, env_rng: np.random.Generator, explore_rng: np.random.Generator, agent: Any,
+              invalid_action_reward: float, horizon: int) -> CompiledSteps | None:  # fmt: skip
+        """The kernel for this run, or None where its decisions need the Python loop."""
+        env, explore = pcg64.stream(env_rng), pcg64.stream(explore_rng)
+        if env is None or explore is None or not hasattr(model, "outcome_cum"):
+            return None
+        if agent.compiled_acting() is None or agent.compiled_buffer_fields() is None:
+            return None
+        return cls(model, env, explore, agent, invalid_action_reward, horizon)
 
     def _warm_up(self, state: int) -> None:
         """Compile (or load) the kernel now, off the training clock: one decision on copies
         of the streams, buffer and cache."""
-
-        def copy(rng: np.random.Generator) -> np.random.Generator:
-            clone = np.random.default_rng()
-            clone.bit_generator.state = rng.bit_generator.state
-            return clone
-
-        fields = tuple(np.zeros(max(1, f.size and 1), f.dtype) for f in self.fields)
-        stamps = np.full_like(self.cache_stamp, -1)
-        counters = np.zeros(6, dtype=np.int64)
-        counters[4] = counters[5] = -1
-        none_i, none_f = self._none_i, self._none_f
+        env, explore = (
+            pcg64.stream(np.random.Generator(np.random.PCG64()))
+            for _ in range(2)
+        )  # fmt: skip
+        fields = tuple(np.zeros(1, f.dtype) for f in self.fields)
+        counters = np.array([0, 0, 0, 0, -1, -1], dtype=np.int64)
         decision_steps(
             counters, state, 0.0, 1, 1, 1, 0,
-            copy(self.explore_rng), 0.5, True,
-            copy(self.env_rng), *self.model_args,
-            self.value_acting, *self.acting_args, self.masked,
-            *self._weights(),
-            stamps, np.zeros_like(self.cache_action), 0,
-            *fields, self.full, 1,
-            none_i, none_i, none_i, none_i, none_i, none_f,
+            explore.meta, explore.words, 0.5, True, env.words, *self.model_args,
+            self.value_acting, *self.acting_args, self.masked, *self._weights(),
+            np.full_like(self.cache_stamp, -1), np.zeros_like(self.cache_action), 0,
+            *fields, self.full, 1, *self._none,
         )  # fmt: skip
 
-    def run(self, state: int, ret: float, length: int, global_step: int, plan: Any) -> Segment:
+    def run(self, state: int, ret: float, length: int, global_step: int, plan: Any) -> tuple[int, float, int]:
         """Decisions from ``state`` (``length`` made in the episode so far) under the
-        technique's ``plan`` (:meth:`Exploration.compiled_plan`) up to the next event."""
-        c, b, cfg = self.counters, self.buffer, self.cfg
-        epsilon, draw_epsilon, pending, log = plan
+        technique's ``plan`` (:meth:`Exploration.compiled_plan`) up to the next event:
+        (state, return, flags); the counters hold the rest."""
+        c, b = self.counters, self.buffer
         c[0], c[1], c[2], c[3] = length, global_step, b.pos, b.size
-        if pending is None:
-            c[4], pend = -1, (self._none_i, self._none_i, self._none_i)
-        else:
-            c[4], pend = pending[0], pending[1]
-        if log is None:
-            c[5], log_arrays = -1, (self._none_i, self._none_i, self._none_f)
-        else:
-            c[5], log_arrays = 0, log
+        pending, log, none = plan.pending, plan.log, self._none
+        c[4], pend = (-1, none[:3]) if pending is None else (pending[0], pending[1])
+        c[5], log_arrays = (-1, none[3:]) if log is None else (0, log)
         state, ret, flags = decision_steps(
-            c, state, ret,
-            self.horizon, int(cfg.learn_every), int(cfg.batch_size), int(cfg.learning_starts),
-            self.explore_rng, float(epsilon), draw_epsilon,
-            self.env_rng, *self.model_args,
-            self.value_acting, *self.acting_args, self.masked,
-            *self._weights(),
+            c, state, ret, *self.limits,
+            self.explore.meta, self.explore.words, float(plan.epsilon), plan.draw_epsilon, self.env.words,
+            *self.model_args,
+            self.value_acting, *self.acting_args, self.masked, *self._weights(),
             self.cache_stamp, self.cache_action, self.agent.weights_version,
             *self.fields, self.full, b.capacity,
             *pend, *log_arrays,
         )  # fmt: skip
         b.pos, b.size = int(c[2]), int(c[3])
-        return Segment(int(state), float(ret), int(flags))
+        return int(state), ret, int(flags)

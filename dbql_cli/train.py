@@ -291,13 +291,8 @@ class Trainer:
         # The decisions between learning steps as one kernel where agent and technique allow
         # (compiled_steps.py: the same draws, the same numbers)
         self.compiled_steps: CompiledSteps | None = None
-        if (
-            cfg.train.backprop == "numba"
-            and self.env.fast
-            and self.agent.compiled_acting() is not None
-            and self.agent.compiled_buffer_fields() is not None
-        ):
-            self.compiled_steps = CompiledSteps(
+        if cfg.train.backprop == "numba" and self.env.fast:
+            self.compiled_steps = CompiledSteps.build(
                 self.model, self.streams.env, self.streams.explore, self.agent,
                 cfg.env.invalid_action_reward, cfg.train.max_episode_steps,
             )  # fmt: skip
@@ -484,15 +479,14 @@ class Trainer:
             t0 = time.perf_counter()
             plan = exploration.compiled_plan() if fast is not None else None
             if plan is not None:  # the decisions up to the next event in one kernel call
-                segment = fast.run(s, ret, length, self.global_step, plan)
-                length, self.global_step, pending, logged = fast.counters[[0, 1, 4, 5]].tolist()
-                exploration.compiled_steps_done(pending, logged, bool(segment.flags & UPDATE))
-                s, ret = segment.state, segment.ret
+                s, ret, flags = fast.run(s, ret, length, self.global_step, plan)
+                length, self.global_step, _, _, pending, logged = fast.counters.tolist()
+                exploration.compiled_steps_done(pending, logged, bool(flags & UPDATE))
                 terminated = env.is_terminal(s)
                 acting += time.perf_counter() - t0
-                if segment.flags & LEARN:
+                if flags & LEARN:
                     agent.learn()
-                if not segment.flags & PYTHON:
+                if not flags & PYTHON:
                     continue
                 t0 = time.perf_counter()  # a state without choices: the Python step below
             a = exploration.select_action(agent, s)

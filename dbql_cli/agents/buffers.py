@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import pcg64
 from .targets import Paths
 
 
@@ -30,6 +31,8 @@ class ReplayBuffer:
         }
         self.pos = 0
         self.size = 0
+        self._stream_rng: np.random.Generator | None = None  # the generator of _stream
+        self._stream: pcg64.Stream | None = None
 
     def __len__(self) -> int:
         return self.size
@@ -54,11 +57,22 @@ class ReplayBuffer:
     def sample_one(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
         """:meth:`sample` of a one-field buffer: that field's array (the same draws)."""
         (array,) = self.data.values()
-        return array[rng.integers(0, self.size, size=batch_size)]
+        return array[self.indices(batch_size, rng)]
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        idx = rng.integers(0, self.size, size=batch_size)
+        idx = self.indices(batch_size, rng)
         return {name: array[idx] for name, array in self.data.items()}
+
+    def indices(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """``rng.integers(0, size, size=batch_size)``: uniform with replacement. A PCG64
+        generator draws them in a kernel (pcg64.py: the same numbers, ~1 µs instead of ~8)."""
+        if rng is not self._stream_rng:
+            self._stream_rng, self._stream = rng, pcg64.stream(rng)
+        if self._stream is None or not 0 < self.size <= 2**32:
+            return rng.integers(0, self.size, size=batch_size)
+        out = np.empty(batch_size, dtype=np.int64)
+        pcg64.integers_fill(self._stream.meta, self._stream.words, self.size, out)
+        return out
 
     # Resume snapshots keep only the filled part.
     def state_dict(self) -> dict[str, Any]:
