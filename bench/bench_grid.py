@@ -265,9 +265,17 @@ def measure_all(cells: dict[Cell, int]) -> dict[Cell, Sample]:
     return samples
 
 
-def startup_seconds() -> float:
+def startup_seconds() -> tuple[float, float]:
     """A ``dbql run`` process's time outside its training loop (imports, model load from the
-    compile cache, config): one 1-episode run, process wall time minus its training time."""
+    compile cache, config, kernels from numba's cache): (first, second) of two 1-episode
+    runs, process wall time minus training time. The first of a fresh checkout also
+    compiles the kernels into numba's on-disk cache, which every later job loads: the
+    grid's jobs pay the second."""
+    first = _startup_once()
+    return first, _startup_once()
+
+
+def _startup_once() -> float:
     with tempfile.TemporaryDirectory() as tmp:
         env = os.environ | {"PYTHONPATH": str(ROOT)}
         cmd = [sys.executable, "-m", "dbql_cli.cli", "run", "env=elevators", "train.episodes=1"]
@@ -289,7 +297,7 @@ def _hours(seconds: float) -> str:
 def run(quick: bool = False) -> str:
     started = time.perf_counter()
     sample_episodes = SAMPLE[quick]
-    startup = startup_seconds()
+    cold_startup, startup = startup_seconds()
     rows: list[str] = []
     totals: dict[str, tuple[float, float, int, int]] = {}  # preset → (wall s, cpu s, measured, missing jobs)
     missing_all: set[str] = set()
@@ -394,7 +402,9 @@ def run(quick: bool = False) -> str:
         "(under-) estimated. Seeds are assumed to cost alike.",
         "Each job adds its file-writing time (io: off the training clock, but elapsed; the sample's io "
         "seconds per checkpoint, log flushes included, × the preset's checkpoints per job) and "
-        f"{startup:.1f} s of start-up (imports, model from the compile cache; measured once). Jobs run "
+        f"{startup:.1f} s of start-up (imports, model from the compile cache, kernels from numba's "
+        f"cache; the second of two runs: the first took {cold_startup:.1f} s, compiling what the "
+        "checkout had not compiled yet, once for all jobs). Jobs run "
         f"{PARALLEL_JOBS} at a time: hours = Σ job seconds / {PARALLEL_JOBS}.",
         "thesis_nstep_timeout: its budgets are training seconds, so its time is the budgets "
         f"({'; '.join(timeout_lines) or 'preset not in this build'}) plus io (largest measured per checkpoint, "

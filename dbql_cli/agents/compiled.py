@@ -451,6 +451,17 @@ def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, 
 
 
 @njit(cache=True, error_model="numpy")
+def build_noisy_layer(e_out, e_in, sigma_w, mu_w, w, sigma_b, mu_b, b):
+    """w = (ε_out ⊗ ε_in)⊙σ_w + μ_w and b = σ_b⊙ε_out + μ_b, each element with the float32
+    operations of NumPy's ``multiply.outer``, ``multiply``, ``add`` (the same bits)."""
+    for i in range(w.shape[0]):
+        for j in range(w.shape[1]):
+            w[i, j] = (e_out[i] * e_in[j]) * sigma_w[i, j] + mu_w[i, j]
+        b[i] = sigma_b[i] * e_out[i] + mu_b[i]
+
+
+
+@njit(cache=True, error_model="numpy")
 def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b):
     """A factorized noisy layer's gradients from those of its built weight and bias:
     dμ = dW, dσ = dW ⊙ (ε_out ⊗ ε_in), dμ_b = db, dσ_b = db ⊙ ε_out."""

@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from .compiled import build_noisy_layer
+
 #: one layer (and its ReLU) of a NumPy forward pass
 Step = Callable[[np.ndarray], np.ndarray]
 
@@ -318,12 +320,8 @@ def _noisy_weights(m: NoisyLinear, w: np.ndarray, b: np.ndarray) -> Callable[[],
     mu_w, sig_w, mu_b, sig_b = (_view(t) for t in (m.weight_mu, m.weight_sigma, m.bias_mu, m.bias_sigma))
     e_in, e_out = _view(m.eps_in), _view(m.eps_out)
 
-    def rebuild() -> None:
-        np.multiply.outer(e_out, e_in, out=w)
-        np.multiply(w, sig_w, out=w)
-        np.add(w, mu_w, out=w)
-        np.multiply(sig_b, e_out, out=b)
-        np.add(b, mu_b, out=b)
+    def rebuild() -> None:  # the same float32 operations in one kernel call (~1 µs, not ~9)
+        build_noisy_layer(e_out, e_in, sig_w, mu_w, w, sig_b, mu_b, b)
 
     return rebuild
 
