@@ -306,7 +306,9 @@ def test_noisy_layer_build_has_numpys_bits():
     """compiled.build_noisy_layer = NumPy's multiply.outer, multiply, add, bit for bit."""
     rng = np.random.default_rng(4)
     out_f, in_f = 37, 53
-    e_out, e_in, mu_b, sigma_b = (rng.standard_normal(n).astype(np.float32) for n in (out_f, in_f, out_f, out_f))
+    e_out, e_in, mu_b, sigma_b = (
+        rng.standard_normal(n).astype(np.float32) for n in (out_f, in_f, out_f, out_f)
+    )
     mu_w, sigma_w = (rng.standard_normal((out_f, in_f)).astype(np.float32) for _ in range(2))
     w, b = np.empty((out_f, in_f), np.float32), np.empty(out_f, np.float32)
     compiled.build_noisy_layer(e_out, e_in, sigma_w, mu_w, w, sigma_b, mu_b, b)

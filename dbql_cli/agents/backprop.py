@@ -199,6 +199,8 @@ class NumpyAdam:
         tensor (created as torch does on a first step; re-flattened after
         ``load_state_dict`` replaced them)."""
         state = self.optimizer.state
+        if self._moments is not None and self._unchanged(state):
+            return self._moments
         states = [state.get(p) for p in self.params]
         if any(not s or "exp_avg" not in s for s in states):
             for p in self.params:
@@ -219,6 +221,22 @@ class NumpyAdam:
             self._step_tensors = [s["step"] for s in states]
             self._steps = _view(steps)
         return self._moments
+
+    def _unchanged(self, state: dict) -> bool:
+        """Does ``optimizer.state`` still hold, per parameter, the moment views and step
+        tensor of the last flattening? (One pass; the per-step path.)"""
+        for p, avg, sq, step in zip(
+            self.params, self._moments.avg_views, self._moments.sq_views, self._step_tensors
+        ):
+            s = state.get(p)
+            if (
+                s is None
+                or s.get("exp_avg") is not avg
+                or s.get("exp_avg_sq") is not sq
+                or s.get("step") is not step
+            ):
+                return False
+        return True
 
     def _stale_steps(self, states: list[dict]) -> bool:
         return any(s["step"] is not t for s, t in zip(states, self._step_tensors, strict=True))

@@ -460,7 +460,6 @@ def build_noisy_layer(e_out, e_in, sigma_w, mu_w, w, sigma_b, mu_b, b):
         b[i] = sigma_b[i] * e_out[i] + mu_b[i]
 
 
-
 @njit(cache=True, error_model="numpy")
 def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b):
     """A factorized noisy layer's gradients from those of its built weight and bias:

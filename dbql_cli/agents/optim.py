@@ -88,7 +88,7 @@ class FlatParameters:
 
     def intact(self) -> bool:
         """Still views of :attr:`flat` (``module.double()`` or a ``.data`` swap breaks it)?"""
-        return all(p.data_ptr() == ptr for p, ptr in zip(self.params, self._pointers, strict=True))
+        return [p.data_ptr() for p in self.params] == self._pointers  # ints: one list comparison
 
 
 class _FlatState:
