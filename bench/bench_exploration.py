@@ -42,7 +42,7 @@ REGIMES = {"start": [], "late": ["exploration.start=0.1"]}
 #: Options measured beside the defaults: (technique, extra overrides); rows without a target.
 VARIANTS = {"noisynet, resample=decision": ("noisynet", ["exploration.resample=decision"])}
 
-#: How to read the ratios (updated 2026-12-15 19:40 UTC).
+#: How to read the ratios (updated 2026-12-17 01:00 UTC).
 READING = (
     "*Reading the ratios.* They divide by `egreedy`, whose cost per decision fell about 3× "
     "during 2026-12-15 (learning steps in NumPy, `train.backprop=numpy`; a per-state "
@@ -57,7 +57,15 @@ READING = (
     "on elevators: three small MLPs forward and backward plus Adam on 17,193 weights) and the "
     "bonus of every outcome in each DP target (≈ 75 µs for a 25-state elevators batch). In "
     "the *start* regime ε-greedy acts almost only at random, which costs nothing, so that is "
-    "where those additions weigh most (elevators `icm`: 1.8–2.2× over this day's runs, around its 2× target)."
+    "where those additions weigh most (elevators `icm`: 1.8–2.2× over this day's runs, around its 2× target). "
+    "Since 2026-12-17 the decisions between learning steps run as one compiled kernel "
+    "(`dbql_cli/compiled_steps.py`, returns identical), which took more than half off "
+    "`egreedy` (elevators *start* 2.00 → 0.88 ms/episode on the AMD machine) and less off "
+    "the techniques, whose module updates and target bonuses are the small matrix products "
+    "above (elevators *start* `icm` 3.71 → 2.34, `rnd` 3.19 → 2.02, `goexplore_icm` 3.62 → "
+    "2.83; firewire *start* `icm` 3.19 → 1.84). Every technique is faster than when these "
+    "targets were met, and `icm`, `rnd` and `goexplore_icm` now sit above them: the targets "
+    "were set against an `egreedy` twice as slow as this one."
 )
 
 
