@@ -266,6 +266,11 @@ def _group_keys(head: str) -> list[str]:
     return sorted({f.name for cls in classes.get(head, []) for f in dataclasses.fields(cls)})
 
 
+def _option_name(cls: type, group: str) -> str:
+    options = schema.AGENTS if group == "agent" else schema.EXPLORATIONS
+    return next((name for name, c in options.items() if c is cls), cls.__name__)
+
+
 def explain(exc: BaseException) -> str:
     """One line for Hydra's and OmegaConf's errors: what is wrong, and what is allowed."""
     if isinstance(exc, MissingConfigException) and exc.missing_cfg_file and exc.options is not None:
@@ -289,6 +294,10 @@ def explain(exc: BaseException) -> str:
         head = key.rpartition(".")[0]
         known = _group_keys(head if head in ("agent", "exploration", "train", "env", "experiment") else "")
         where = f"keys of {head}" if head else "top-level keys"
+        chosen = getattr(cause, "object_type", None)  # the selected option's schema, e.g. NoisyNetConfig
+        if head in ("agent", "exploration") and dataclasses.is_dataclass(chosen):
+            known = sorted(f.name for f in dataclasses.fields(chosen))
+            where = f"keys of {head}={_option_name(chosen, head)}"
         return f"unknown config key {key!r}; {where}: {', '.join(known)}"
     if isinstance(exc, OverrideParseException):
         return f"cannot parse the command line: {str(exc).strip().splitlines()[0]}"

@@ -48,7 +48,11 @@ def error_of(capsys, *args: str) -> str:
             ["train.episodez=3"],
             "unknown config key 'train.episodez'; keys of train: backprop, checkpoint_every_episodes",
         ),
-        (["agent.momentum=3"], "unknown config key 'agent.momentum'; keys of agent: batch_size"),
+        (["agent.momentum=3"], "unknown config key 'agent.momentum'; keys of agent=dbql: batch_size"),
+        (  # the keys of the chosen technique, not of all of them (noisynet has no ε decay)
+            ["exploration=noisynet", "exploration.decay=0.9"],
+            "unknown config key 'exploration.decay'; keys of exploration=noisynet: name, resample, sigma0",
+        ),
         (["agent=dbql", "n=2"], "invalid value n=2 for agent=dbql; allowed: 1 (use agent=dbql_dp"),
         (["agent=dqn", "n=3"], "invalid value n=3 for agent=dqn; allowed: 1"),
         (["agent.lr=[1"], "cannot parse the command line"),
