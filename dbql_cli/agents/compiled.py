@@ -285,7 +285,9 @@ def icm_gradients(
     w_phi = np.ascontiguousarray(f_w1[:, :k])
     pre = np.dot(phi_both[:n], w_phi.T)
     for i in range(n):
-        pre[i] += f_w1[:, k + actions[i]]
+        column = k + actions[i]
+        for j in range(pre.shape[1]):
+            pre[i, j] += f_w1[j, column]
     pre += f_b1
     h_f = np.maximum(pre, np.float32(0.0))
     predicted = np.dot(h_f, f_w2.T)
@@ -294,7 +296,7 @@ def icm_gradients(
     raw = np.empty(n, np.float32)
     half_eta = np.float32(0.5 * eta)
     for i in range(n):
-        raw[i] = half_eta * (error[i] * error[i]).sum()
+        raw[i] = half_eta * _squared_norm(error, i)
     error *= np.float32(beta / n)
     df_w2[:] = np.dot(error.T, h_f)
     _column_sums(error, df_b2)
@@ -303,7 +305,9 @@ def icm_gradients(
     df_w1[:, :k] = np.dot(dh.T, phi_both[:n])
     df_w1[:, k:] = 0.0
     for i in range(n):
-        df_w1[:, k + actions[i]] += dh[i]
+        column = k + actions[i]
+        for j in range(dh.shape[1]):
+            df_w1[j, column] += dh[i, j]
     _column_sums(dh, df_b1)
     d_in = np.dot(dh, w_phi)
     d_both = np.empty((2 * n, k), np.float32)
@@ -311,6 +315,25 @@ def icm_gradients(
     d_both[n:] = d_pair[:, k:]
     _hidden_backward(both, h_e, d_both, e_w2, de_w1, de_b1, de_w2, de_b2)  # no dL/dx: s is data
     return raw
+
+
+@njit(cache=True, error_model="numpy")
+def _squared_norm(a, i):
+    """``(a[i] * a[i]).sum()`` without the temporary row: float32, summed in order."""
+    total = np.float32(0.0)
+    for j in range(a.shape[1]):
+        total += a[i, j] * a[i, j]
+    return total
+
+
+@njit(cache=True, error_model="numpy")
+def _squared_distance(a, i, b, r):
+    """``((a[i] − b[r]) ** 2).sum()`` as :func:`_squared_norm` of the difference row."""
+    total = np.float32(0.0)
+    for j in range(a.shape[1]):
+        e = a[i, j] - b[r, j]
+        total += e * e
+    return total
 
 
 @njit(cache=True, error_model="numpy")
@@ -345,17 +368,19 @@ def icm_raw_intrinsic(
     _, phi = _two_layer(x, e_w1, e_b1, e_w2, e_b2)
     k = phi.shape[1]
     projected = np.dot(phi, np.ascontiguousarray(f_w1[:, :k]).T)
-    hidden = np.empty((n, f_w1.shape[0]), np.float32)
-    for i in range(n):
-        hidden[i] = projected[slot[i]] + f_w1[:, k + actions[i]] + f_b1
+    width = f_w1.shape[0]
+    hidden = np.empty((n, width), np.float32)
+    for i in range(n):  # element by element: no temporary rows (the same float32 sums)
+        row, column = slot[i], k + actions[i]
+        for j in range(width):
+            hidden[i, j] = projected[row, j] + f_w1[j, column] + f_b1[j]
     hidden = np.maximum(hidden, np.float32(0.0))
     predicted = np.dot(hidden, f_w2.T)
     predicted += f_b2
     raw = np.empty(n, np.float32)
     half_eta = np.float32(0.5 * eta)
     for i in range(n):
-        error = predicted[i] - phi[slot[n + i]]
-        raw[i] = half_eta * (error * error).sum()
+        raw[i] = half_eta * _squared_distance(predicted, i, phi, slot[n + i])
     return raw
 
 
@@ -373,7 +398,7 @@ def rnd_gradients(
     raw = np.empty(n, np.float32)
     scale32 = np.float32(scale)
     for i in range(n):
-        raw[i] = scale32 * (error[i] * error[i]).sum()
+        raw[i] = scale32 * _squared_norm(error, i)
     error *= np.float32(2.0 / n)
     _three_layer_backward(x, h1, h2, error, p_w2, p_w3, dw1, db1, dw2, db2, dw3, db3)
     return raw
@@ -393,7 +418,7 @@ def rnd_raw_intrinsic(
     scale32 = np.float32(scale)
     per_state = np.empty(u, np.float32)
     for j in range(u):
-        per_state[j] = scale32 * (error[j] * error[j]).sum()
+        per_state[j] = scale32 * _squared_norm(error, j)
     raw = np.empty(n, np.float32)
     for i in range(n):
         raw[i] = per_state[slot[i]]
