@@ -10,9 +10,10 @@ and ``rnd`` collecting their update's batch; Go-Explore's exploring phase loggin
 archive steps), :func:`decision_steps` runs the decisions up to the next event that needs
 Python — a learning step, a curiosity update, the episode's end — in one call.
 
-It makes the same random draws in the same order from the same generators: numba's
-``np.random.Generator`` advances the Python object's bit generator and implements
-``random()`` and ``integers(0, n)`` as NumPy does. The greedy action is the same kernel
+It makes the same random draws in the same order from the same generators: the kernel
+advances the run's PCG64 generators on their own state (:mod:`dbql_cli.pcg64`, NumPy's
+``random()`` and ``integers(0, n)``; a run on another bit generator keeps the Python loop).
+The greedy action is the same kernel
 the agents call (``compiled.greedy_action`` / ``q_greedy_action``), kept per state until
 the weights change (:attr:`Agent.weights_version`), like the agents' own cache. So a run's
 numbers are those of the Python loop, bit for bit (tests/test_compiled_steps.py).
@@ -228,8 +229,8 @@ class CompiledSteps:
         return cls(model, env, explore, agent, invalid_action_reward, horizon)
 
     def _warm_up(self, state: int) -> None:
-        """Compile (or load) the kernel now, off the training clock: one decision on copies
-        of the streams, buffer and cache."""
+        """Compile (or load) the kernel now, off the training clock: one decision on
+        throwaway streams, buffer and cache."""
         env, explore = (
             pcg64.stream(np.random.Generator(np.random.PCG64()))
             for _ in range(2)
