@@ -60,12 +60,12 @@ READING = (
     "where those additions weigh most (elevators `icm`: 1.8–2.2× over this day's runs, around its 2× target). "
     "Since 2026-12-17 the decisions between learning steps run as one compiled kernel "
     "(`dbql_cli/compiled_steps.py`, returns identical), which took more than half off "
-    "`egreedy` (elevators *start* 2.00 → 0.88 ms/episode on the AMD machine) and less off "
+    "`egreedy` (elevators *start* 2.00 → 0.9–1.0 ms/episode on the AMD machine) and less off "
     "the techniques, whose module updates and target bonuses are the small matrix products "
-    "above (elevators *start* `icm` 3.71 → 2.34, `rnd` 3.19 → 2.02, `goexplore_icm` 3.62 → "
-    "2.83; firewire *start* `icm` 3.19 → 1.84). Every technique is faster than when these "
-    "targets were met, and `icm`, `rnd` and `goexplore_icm` now sit above them: the targets "
-    "were set against an `egreedy` twice as slow as this one."
+    "above (elevators *start* `icm` 3.71 → 2.2–2.3, `rnd` 3.19 → 2.0–2.1, `goexplore_icm` "
+    "3.62 → 2.8; firewire *start* `icm` 3.19 → 1.9). Every technique is faster than when these "
+    "targets were met; `icm` and `rnd` now sit above their 2× (and `goexplore_icm` at 2.9–3.2×, "
+    "around its 3×): the targets were set against an `egreedy` twice as slow as this one."
 )
 
 
