@@ -181,13 +181,15 @@ class CompiledSteps:
         env: pcg64.Stream,
         explore: pcg64.Stream,
         agent: Any,
+        acting: tuple[bool, bool, Any],
+        buffer_fields: tuple[str, ...],
         invalid_action_reward: float,
         horizon: int,
     ) -> None:
         self.agent, self.explore, self.env = agent, explore, env
-        self.value_acting, self.masked, self._weights = agent.compiled_acting()
+        self.value_acting, self.masked, self._weights = acting
         buffer = agent.buffer
-        fields = [buffer.data[name] for name in agent.compiled_buffer_fields()]
+        fields = [buffer.data[name] for name in buffer_fields]
         self.full = len(fields) == 5
         if not self.full:  # dummies of the full buffer's types
             fields += [
@@ -224,9 +226,10 @@ class CompiledSteps:
         env, explore = pcg64.stream(env_rng), pcg64.stream(explore_rng)
         if env is None or explore is None or not hasattr(model, "outcome_cum"):
             return None
-        if agent.compiled_acting() is None or agent.compiled_buffer_fields() is None:
+        acting, fields = agent.compiled_acting(), agent.compiled_buffer_fields()
+        if acting is None or fields is None:
             return None
-        return cls(model, env, explore, agent, invalid_action_reward, horizon)
+        return cls(model, env, explore, agent, acting, fields, invalid_action_reward, horizon)
 
     def _warm_up(self, state: int) -> None:
         """Compile (or load) the kernel now, off the training clock: one decision on

@@ -15,6 +15,7 @@ from omegaconf import OmegaConf
 from dbql_cli.agents import DQN
 from dbql_cli.compiled_steps import _sample_outcome
 from dbql_cli.envs.registry import load_model
+from dbql_cli.exploration.egreedy import EGreedy
 from dbql_cli.run_app import compose_config
 from dbql_cli.train import Trainer
 
@@ -112,6 +113,10 @@ def test_per_decision_noise_and_patched_rules_keep_the_python_loop(tmp_path, mon
     assert noisy.exploration.compiled_plan() is None
     monkeypatch.setattr(DQN, "greedy_action", lambda self, s: 0)
     assert trainer(["env=cdrive2", "agent=dqn"], tmp_path / "b", True).compiled_steps is None
+    patched = trainer(["env=gridworld", "exploration=icm"], tmp_path / "c", True)
+    assert patched.exploration.compiled_plan() is not None
+    monkeypatch.setattr(EGreedy, "select_action", lambda self, agent, s: 0)
+    assert patched.exploration.compiled_plan() is None  # a rule the kernel would bypass
 
 
 def test_outcome_sampling_equals_bisect_on_the_model():

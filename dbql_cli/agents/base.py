@@ -163,14 +163,12 @@ class Agent:
         None if this agent's decisions need Python."""
         return None
 
-    def _own_acting_rule(self, cls: type) -> bool:
-        """Does this agent act by ``cls``'s rule through :meth:`greedy_action`'s cache (and
-        not by a subclass's or a patched one, which the compiled loop would bypass)?"""
+    def _acting_rules_are(self, rules: tuple[Callable, Callable]) -> bool:
+        """Are :meth:`greedy_action` and :meth:`compute_greedy_action` the functions ``rules``
+        (captured at import: the rule the compiled loop reproduces), not a subclass's or a
+        patched one, which the compiled loop would bypass?"""
         kind = type(self)
-        return (
-            kind.greedy_action is Agent.greedy_action
-            and kind.compute_greedy_action is cls.compute_greedy_action
-        )
+        return kind.greedy_action is rules[0] and kind.compute_greedy_action is rules[1]
 
     def compiled_buffer_fields(self) -> tuple[str, ...] | None:
         """The replay buffer fields that :meth:`remember` fills, for the compiled loop:

@@ -69,7 +69,7 @@ class ValueAgent(Agent):
         return greedy_action(state, self.v_acting, self.model, self.gamma, self.acting_cache)
 
     def compiled_acting(self):
-        if self._compiled_acting is None or not self._own_acting_rule(ValueAgent):
+        if self._compiled_acting is None or not self._acting_rules_are(_ACTING):
             return None
         return True, True, self._compiled_acting
 
@@ -228,3 +228,7 @@ class DBQLSample(ValueAgent):
         if self.n > 1:
             self.nbuffer.load_state_dict(state["nbuffer"])
             self.window.load_state_dict(state["window"])
+
+
+#: the acting rule compiled_acting stands for, as imported (a later patch keeps the Python loop)
+_ACTING = (Agent.greedy_action, ValueAgent.compute_greedy_action)

@@ -77,7 +77,7 @@ class DQN(Agent):
         self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
 
     def compiled_acting(self):
-        if self._compiled_acting is None or not self._own_acting_rule(DQN):
+        if self._compiled_acting is None or not self._acting_rules_are(_ACTING):
             return None
         return False, self.masked, self._compiled_acting
 
@@ -120,3 +120,7 @@ class DQN(Agent):
                     masked=self.masked,
                 )
         return [Regression(batch["state"], td_target, batch["action"])]
+
+
+#: the acting rule compiled_acting stands for, as imported (a later patch keeps the Python loop)
+_ACTING = (Agent.greedy_action, DQN.compute_greedy_action)

@@ -10,6 +10,7 @@ replay and ``select_action`` follows it until derailment.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -78,6 +79,13 @@ class Exploration:
         """How the next decisions run in the compiled loop (compiled_steps.py), or None if
         they need :meth:`select_action` and :meth:`observe` in Python."""
         return None
+
+    def _rules_are(self, rules: tuple[Callable, Callable]) -> bool:
+        """Are this technique's :meth:`select_action` and :meth:`observe` the functions
+        ``rules`` (captured at import: the rules a :meth:`compiled_plan` reproduces), not a
+        subclass's or a patched one?"""
+        kind = type(self)
+        return kind.select_action is rules[0] and kind.observe is rules[1]
 
     def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
         """After compiled decisions: the pending batch now holds ``pending`` steps (and is

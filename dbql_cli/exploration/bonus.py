@@ -86,12 +86,7 @@ class CuriosityBonus(EGreedy):
         self._count = self._scored = 0
 
     def compiled_plan(self) -> CompiledPlan | None:
-        kind = type(self)
-        if (
-            not self.defer
-            or kind.select_action is not EGreedy.select_action
-            or kind.observe is not CuriosityBonus.observe
-        ):
+        if not self.defer or not self._rules_are(_RULES):
             return None  # a reward per step from Python, or another rule
         return CompiledPlan(self._epsilon, True, (self._count, self._columns))
 
@@ -142,3 +137,7 @@ class CuriosityBonus(EGreedy):
             column[: self._count] = pending[k]
         # Snapshots are taken between episodes, after end_episode logged every pending step.
         self._scored, self._episode_intrinsic = self._count, 0.0
+
+
+#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
+_RULES = (EGreedy.select_action, CuriosityBonus.observe)

@@ -24,10 +24,7 @@ class EGreedy(Exploration):
         return agent.greedy_action(state)
 
     def compiled_plan(self) -> CompiledPlan | None:
-        if (
-            type(self).select_action is not EGreedy.select_action
-            or type(self).observe is not Exploration.observe
-        ):
+        if not self._rules_are(_RULES):
             return None
         return CompiledPlan(self._epsilon, True)
 
@@ -39,3 +36,7 @@ class EGreedy(Exploration):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._epsilon = float(state["epsilon"])
+
+
+#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
+_RULES = (EGreedy.select_action, Exploration.observe)

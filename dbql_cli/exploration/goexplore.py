@@ -144,7 +144,7 @@ class GoExplore(Exploration):
 
     def compiled_plan(self) -> CompiledPlan | None:
         inner = self.inner.compiled_plan()
-        own = type(self).select_action is GoExplore.select_action and type(self).observe is GoExplore.observe
+        own = self._rules_are(_RULES)
         if self.plan is not None or inner is None or inner.pending is None or not own:
             return None  # returning (Python) or a technique without a pending batch
         if self._log[0].size < inner.pending[1][0].size:
@@ -197,3 +197,7 @@ class GoExplore(Exploration):
         self.inner.load_state_dict(state["inner"])
         self.archive.load_state_dict(state["archive"])
         self.counts = {k: int(v) for k, v in state["counts"].items()}
+
+
+#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
+_RULES = (GoExplore.select_action, GoExplore.observe)

@@ -41,6 +41,10 @@ class NoisyNet(Exploration):
         return agent.greedy_action(state)
 
     def compiled_plan(self) -> CompiledPlan | None:
-        if self.per_decision or type(self).select_action is not NoisyNet.select_action:
+        if self.per_decision or not self._rules_are(_RULES):
             return None
         return CompiledPlan(0.0, False)  # the held sample's greedy action, no draw
+
+
+#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
+_RULES = (NoisyNet.select_action, Exploration.observe)
