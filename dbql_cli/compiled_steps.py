@@ -108,23 +108,9 @@ def decision_steps(
         else:
             if value_acting:
                 action = compiled.greedy_action(
-                    state,
-                    state_ptr,
-                    pair_ptr,
-                    pair_action,
-                    out_next,
-                    out_prob,
-                    out_reward,
-                    terminal,
-                    features,
-                    w1,
-                    b1,
-                    w2,
-                    b2,
-                    w3,
-                    b3,
-                    gamma,
-                )
+                    state, state_ptr, pair_ptr, pair_action, out_next, out_prob, out_reward, terminal,
+                    features, w1, b1, w2, b2, w3, b3, gamma,
+                )  # fmt: skip
             else:
                 action = compiled.q_greedy_action(
                     state, features, action_mask, masked, w1, b1, w2, b2, w3, b3
@@ -205,13 +191,8 @@ class CompiledSteps:
             m.pair_index, m.pair_ptr, m.outcome_cum, m.out_next, m.out_reward, m.terminal, float(invalid_action_reward),
         )  # fmt: skip
         self.acting_args = (
-            m.state_ptr,
-            m.pair_action,
-            m.out_prob,
-            agent._features,
-            float(agent.gamma),
-            m.action_mask,
-        )
+            m.state_ptr, m.pair_action, m.out_prob, agent._features, float(agent.gamma), m.action_mask,
+        )  # fmt: skip
         # the greedy action of each state under weights_version cache_stamp[state]
         self.cache_stamp = np.full(m.num_states, -1, dtype=np.int64)
         self.cache_action = np.zeros(m.num_states, dtype=np.int64)

@@ -113,6 +113,9 @@ def test_per_decision_noise_and_patched_rules_keep_the_python_loop(tmp_path, mon
     assert noisy.exploration.compiled_plan() is None
     monkeypatch.setattr(DQN, "greedy_action", lambda self, s: 0)
     assert trainer(["env=cdrive2", "agent=dqn"], tmp_path / "b", True).compiled_steps is None
+    monkeypatch.undo()
+    monkeypatch.setattr(DQN, "remember", lambda self, *transition: None)
+    assert trainer(["env=cdrive2", "agent=dqn"], tmp_path / "d", True).compiled_steps is None
     patched = trainer(["env=gridworld", "exploration=icm"], tmp_path / "c", True)
     assert patched.exploration.compiled_plan() is not None
     monkeypatch.setattr(EGreedy, "select_action", lambda self, agent, s: 0)

@@ -123,7 +123,7 @@ class DBQLExpected(ValueAgent):
         self.buffer.add_one(state)
 
     def compiled_buffer_fields(self) -> tuple[str, ...] | None:
-        return ("state",) if type(self).remember is DBQLExpected.remember else None
+        return ("state",) if type(self).remember is _REMEMBER else None
 
     def regressions(self) -> list[Regression]:
         states = self.buffer.sample_one(self.cfg.batch_size, self.rng)
@@ -232,3 +232,4 @@ class DBQLSample(ValueAgent):
 
 #: the acting rule compiled_acting stands for, as imported (a later patch keeps the Python loop)
 _ACTING = (Agent.greedy_action, ValueAgent.compute_greedy_action)
+_REMEMBER = DBQLExpected.remember  # the one-slot state the compiled loop writes

@@ -82,7 +82,7 @@ class DQN(Agent):
         return False, self.masked, self._compiled_acting
 
     def compiled_buffer_fields(self) -> tuple[str, ...] | None:
-        if type(self).remember is not DQN.remember:
+        if type(self).remember is not _REMEMBER:
             return None
         return ("state", "action", "reward", "next_state", "done")
 
@@ -124,3 +124,4 @@ class DQN(Agent):
 
 #: the acting rule compiled_acting stands for, as imported (a later patch keeps the Python loop)
 _ACTING = (Agent.greedy_action, DQN.compute_greedy_action)
+_REMEMBER = DQN.remember  # the one-slot transition the compiled loop writes

@@ -67,7 +67,8 @@ class GoExplore(Exploration):
         )
         self.counts = {"returns": 0, "completed": 0, "derailments": 0, "derailed_at_start": 0}
         self._reset_episode(-1)
-        self._log = tuple(np.zeros(0, dtype) for dtype in (np.int64, np.int64, np.float64))
+        #: (actions, next states, rewards) of the compiled loop's exploring steps, sized on first use
+        self._log: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _reset_episode(self, start: int) -> None:
         self.start = start
@@ -147,10 +148,9 @@ class GoExplore(Exploration):
         own = self._rules_are(_RULES)
         if self.plan is not None or inner is None or inner.pending is None or not own:
             return None  # returning (Python) or a technique without a pending batch
-        if self._log[0].size < inner.pending[1][0].size:
-            self._log = tuple(
-                np.zeros(inner.pending[1][0].size, dtype) for dtype in (np.int64, np.int64, np.float64)
-            )
+        size = inner.pending[1][0].size  # a segment logs at most the pending batch's size
+        if self._log is None or self._log[0].size < size:
+            self._log = (np.zeros(size, np.int64), np.zeros(size, np.int64), np.zeros(size, np.float64))
         return inner._replace(log=self._log)  # exploring: each step's ADD goes to the log
 
     def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
