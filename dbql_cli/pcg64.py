@@ -12,14 +12,31 @@ two NumPy arrays that alias the C state of a ``PCG64`` bit generator (NumPy's de
 The kernels below advance that state exactly as NumPy's C code does (pcg64.h, the XSL-RR
 output of the 128-bit LCG step; distributions.c's ``next_double`` and Lemire's bounded
 integers with 32-bit draws), so a draw in a kernel is the draw the Python ``Generator``
-would have made and the Python object sees the advanced state. The layout is checked
-against ``bit_generator.state`` when a stream is made (:func:`stream`: None where it does
-not hold), and tests/test_pcg64.py compares long mixed sequences with NumPy's.
+would have made and the Python object sees the advanced state.
+
+That layout is NumPy's private business, so :func:`stream` trusts it only after two checks,
+and otherwise returns None (the callers then draw through NumPy: the same numbers, slower)
+and logs one warning per process naming the NumPy version:
+
+1. *Before any pointer is followed*: the address NumPy documents (``bits.ctypes.state_address``)
+   and the ``pcg_state`` pointer read there must both lie inside the bit generator object's
+   own memory (``id(bits)`` to ``id(bits) + __basicsize__``: Cython keeps both structs in the
+   object), aligned and not overlapping; only then are the words read, and they must equal
+   ``bits.state`` — on a copy set to distinctive values, so two fields that trade places
+   cannot hide behind equal contents.
+2. *The draws*: on a copy of the generator (a fresh ``Generator`` with the same state, whose
+   own C state the check aliases) the kernels draw a few hundred values of each kind used —
+   ``random()``, ``integers(0, n)`` for n from 1 to 2^32 (the buffered 32-bit halves and
+   Lemire's rejection), the two interleaved, ``integers_fill`` — and NumPy draws the same
+   from another copy; numbers and final states must be equal. The real generator is only
+   read. This costs ~2 ms per stream (a few streams per run).
 """
 
 from __future__ import annotations
 
 import ctypes
+import logging
+import sys
 from typing import NamedTuple
 
 import numpy as np
@@ -30,6 +47,29 @@ _MULT_HI, _MULT_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF645
 _LOW32 = np.uint64(0xFFFFFFFF)
 _U32 = np.uint64(32)
 
+# pcg64_state as uint32 words (numpy/random/src/pcg64/pcg64.h): the pointer's low and high
+# words, has_uint32, uinteger. The kernels index meta[2] and meta[3] literally (numba
+# freezes globals when it compiles, and caches the result on disk).
+_POINTER, _HAS_UINT32, _UINTEGER = 0, 2, 3
+_META_BYTES, _WORDS_BYTES = 16, 32
+
+# what the check draws: integers(0, n) for each bound (1: no draw; 2**32: the raw 32-bit
+# half; 2**31 + 7: rejection about half of the time), then random() and integers(0, b)
+# interleaved, then integers_fill
+_COUNT = 256
+_BOUNDS = np.array([1, 2, 3, 10, 1000, 65_537, 2**31 + 7, 2**32 - 1, 2**32], dtype=np.int64)
+_MIXED = np.resize(np.array([5, 1, 2**32, 7, 2**31 + 7, 3, 100_003, 2], dtype=np.int64), _COUNT)
+_FILL_BOUNDS = np.array([777, 2**31 + 7], dtype=np.int64)
+# a state whose every field differs from the others (has_uint32 = 1, inc odd)
+_PROBE = {
+    "state": {"state": 0x0123456789ABCDEF_FEDCBA9876543210, "inc": 0x13579BDF02468ACE_ECA86420FDB97531},
+    "has_uint32": 1,
+    "uinteger": 0x9E3779B9,
+}
+
+_log = logging.getLogger("dbql.pcg64")
+_warned = False
+
 
 class Stream(NamedTuple):
     """Views of a PCG64 generator's state (keep ``generator`` alive while they are used)."""
@@ -39,25 +79,120 @@ class Stream(NamedTuple):
     generator: np.random.Generator
 
 
+class _Doubt(Exception):
+    """The generator's C state is not laid out (or does not draw) as the kernels assume."""
+
+
 def stream(generator: np.random.Generator) -> Stream | None:
-    """The state views of ``generator``, or None if it is not a PCG64 laid out as above."""
+    """The state views of ``generator``; None if it is not a PCG64 (silently) or if the
+    layout or the draws do not match NumPy's (with one warning per process)."""
     bits = generator.bit_generator
     if type(bits) is not np.random.PCG64:
         return None
-    meta = np.ctypeslib.as_array((ctypes.c_uint32 * 4).from_address(bits.ctypes.state_address))
-    pointer = int(meta[0]) | (int(meta[1]) << 32)
-    words = np.ctypeslib.as_array((ctypes.c_uint64 * 4).from_address(pointer))
-    state = bits.state
-    expected = (
-        state["state"]["state"] & _MASK64, state["state"]["state"] >> 64,
-        state["state"]["inc"] & _MASK64, state["state"]["inc"] >> 64,
-    )  # fmt: skip
-    if tuple(int(w) for w in words) != expected or (int(meta[2]), int(meta[3])) != (
-        state["has_uint32"],
-        state["uinteger"],
-    ):
+    try:
+        meta, words = _views(bits)
+        _check_draws(bits.state)
+    except Exception as error:  # any surprise means: do not trust the layout
+        _fall_back(error)
         return None
     return Stream(meta, words, generator)
+
+
+def _fall_back(error: Exception) -> None:
+    global _warned
+    if not _warned:
+        _warned = True
+        _log.warning(
+            "NumPy %s's PCG64 does not match dbql's kernels (%s): drawing through NumPy instead "
+            "(the same numbers, slower)",
+            np.__version__,
+            error if isinstance(error, _Doubt) else f"{type(error).__name__}: {error}",
+        )
+
+
+def _inside(address: int, size: int, base: int, end: int) -> bool:
+    return base <= address and address + size <= end and address % 8 == 0
+
+
+def _views(bits: np.random.PCG64) -> tuple[np.ndarray, np.ndarray]:
+    """``meta`` and ``words`` of ``bits``, each address checked before it is read, and
+    their contents checked against ``bits.state``."""
+    if sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
+        raise _Doubt(f"a {sys.byteorder}-endian {8 * ctypes.sizeof(ctypes.c_void_p)}-bit platform")
+    base = id(bits)
+    end = base + type(bits).__basicsize__
+    interface = bits.ctypes
+    address = interface.state_address
+    if interface.state.value != address or not _inside(address, _META_BYTES, base, end):
+        raise _Doubt("its state struct is not inside the bit generator object")
+    meta = np.ctypeslib.as_array((ctypes.c_uint32 * 4).from_address(address))
+    pointer = int(meta[_POINTER]) | (int(meta[_POINTER + 1]) << 32)
+    if not _inside(pointer, _WORDS_BYTES, base, end) or (
+        pointer < address + _META_BYTES and address < pointer + _WORDS_BYTES
+    ):
+        raise _Doubt("its pcg_state pointer does not point into the bit generator object")
+    words = np.ctypeslib.as_array((ctypes.c_uint64 * 4).from_address(pointer))
+    state = bits.state
+    s, inc = state["state"]["state"], state["state"]["inc"]
+    if [int(w) for w in words] != [s & _MASK64, s >> 64, inc & _MASK64, inc >> 64]:
+        raise _Doubt("its 128-bit state and increment are not where the kernels read them")
+    if (int(meta[_HAS_UINT32]), int(meta[_UINTEGER])) != (state["has_uint32"], state["uinteger"]):
+        raise _Doubt("its has_uint32/uinteger fields are not where the kernels read them")
+    return meta, words
+
+
+def _copy(state: dict) -> np.random.Generator:
+    twin = np.random.Generator(np.random.PCG64(0))
+    twin.bit_generator.state = state
+    return twin
+
+
+def _check_draws(state: dict) -> None:
+    """Kernels on one copy of ``state`` against NumPy on another (see the module text)."""
+    ours = _copy({**state, **_PROBE})
+    meta, words = _views(ours.bit_generator)  # distinctive contents: no field can hide
+    ours.bit_generator.state = state
+    doubles = np.empty(_COUNT)
+    ints = np.empty((_BOUNDS.size, _COUNT), dtype=np.int64)
+    mixed_doubles, mixed_ints = np.empty(_MIXED.size), np.empty(_MIXED.size, dtype=np.int64)
+    fills = np.empty((_FILL_BOUNDS.size, _COUNT), dtype=np.int64)
+    _draws(meta, words, _BOUNDS, _MIXED, _FILL_BOUNDS, doubles, ints, mixed_doubles, mixed_ints, fills)
+    theirs = _copy(state)
+    agree = np.array_equal(doubles, theirs.random(_COUNT))
+    for j, n in enumerate(_BOUNDS):
+        agree &= np.array_equal(ints[j], theirs.integers(0, n, size=_COUNT))
+    random_, integers_ = theirs.random, theirs.integers
+    pairs = [(random_(), integers_(0, n)) for n in _MIXED.tolist()]
+    agree &= np.array_equal(mixed_doubles, [d for d, _ in pairs])
+    agree &= np.array_equal(mixed_ints, [i for _, i in pairs])
+    for j, n in enumerate(_FILL_BOUNDS):
+        agree &= np.array_equal(fills[j], theirs.integers(0, n, size=_COUNT))
+    if not agree:
+        raise _Doubt("the kernels' draws differ from NumPy's")
+    # NumPy goes on from the kernels' state (an odd number of 32-bit halves: one stays
+    # buffered), then the kernels from NumPy's, as in a run
+    agree = np.array_equal(ours.integers(0, 2**32, size=3), theirs.integers(0, 2**32, size=3))
+    tail = np.empty(5, dtype=np.int64)
+    integers_fill(meta, words, 2**32, tail)
+    if not agree or not np.array_equal(tail, theirs.integers(0, 2**32, size=5)):
+        raise _Doubt("the kernels and NumPy's C code disagree on the buffered 32-bit half")
+    if ours.bit_generator.state != theirs.bit_generator.state:
+        raise _Doubt("the kernels leave another state than NumPy's draws")
+
+
+@njit(cache=True)
+def _draws(meta, words, bounds, mixed, fill_bounds, doubles, ints, mixed_doubles, mixed_ints, fills):
+    """What :func:`_check_draws` compares: every kind of draw the kernels make."""
+    for i in range(doubles.size):
+        doubles[i] = random(words)
+    for j in range(bounds.size):
+        for i in range(ints.shape[1]):
+            ints[j, i] = integers(meta, words, bounds[j])
+    for i in range(mixed.size):
+        mixed_doubles[i] = random(words)
+        mixed_ints[i] = integers(meta, words, mixed[i])
+    for j in range(fill_bounds.size):
+        integers_fill(meta, words, fill_bounds[j], fills[j])
 
 
 @njit(cache=True)
