@@ -88,6 +88,7 @@ import pandas as pd
 
 from . import smoothing
 from .load import RunSet
+from .order import METHOD_ORDER, TIMER_SECTIONS
 
 LEARNED_THRESHOLD = 0.0
 LEARNED_MIN_TAIL = 0.10
@@ -102,8 +103,6 @@ STABLE_LAST_K = 5
 
 MEASURES = ("return", "grp")
 AXES = ("episodes", "time")
-#: Preference order of DSMC methods for the policy's numbers.
-_METHOD_ORDER = ("exact", "smc")
 #: dsmc.csv rows of the env rather than of a checkpoint.
 REFERENCE_METHODS = ("optimal", "random")
 CURVE_TRAIN = "seed-mean SMA (k = {k})"
@@ -387,8 +386,8 @@ def _horizon_sort(h: str) -> float:
 
 def _policy_rows(f: pd.DataFrame) -> tuple[pd.DataFrame, str | None]:
     """The rows of the preferred evaluation method of one run at one horizon."""
-    methods = [m for m in _METHOD_ORDER if (f["method"] == m).any()]
-    others = sorted(set(f["method"]) - set(_METHOD_ORDER) - set(REFERENCE_METHODS))
+    methods = [m for m in METHOD_ORDER if (f["method"] == m).any()]
+    others = sorted(set(f["method"]) - set(METHOD_ORDER) - set(REFERENCE_METHODS))
     for m in methods + others:
         return f[f["method"] == m], m
     return f.iloc[0:0], None
@@ -754,17 +753,6 @@ def _comparable(a: Analysis, ga: str, gb: str, p: Params):
             da, db = a.dsmc.get(ga, {}).get(measure), a.dsmc.get(gb, {}).get(measure)
             pair = (da.mean.get(axis) if da else None, db.mean.get(axis) if db else None)
             yield f"dsmc_{measure}", axis, pair, tie, (None, None), CURVE_DSMC
-
-
-TIMER_SECTIONS = (
-    "episode",
-    "acting",
-    "learning_step",
-    "target",
-    "backprop",
-    "soft_update",
-    "matrix_build",
-)
 
 
 def _timers_table(a: Analysis) -> pd.DataFrame:

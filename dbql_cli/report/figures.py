@@ -41,7 +41,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from .analysis import AXES, TIMER_SECTIONS, Analysis, envs, families  # noqa: E402
+from .analysis import AXES, Analysis, envs, families  # noqa: E402
+from .order import THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
 
 KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
 MAX_LINE_POINTS = 2000
@@ -95,18 +96,6 @@ SPARE_PALETTE = (
 )
 #: One colour per n-step value, the same in every report.
 N_COLOURS = {1: "#0072B2", 2: "#E69F00", 3: "#009E73", 4: "#D55E00", 5: "#CC79A7", 6: "#56B4E9", 7: "#000000"}
-AGENT_ORDER = ("dqn", "dbql_s", "dbql", "dbql_dp", "dbql_m")
-EXPLORATION_ORDER = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
-#: The exploration grid of the thesis, in its order: DQN+ε-greedy and DBQL × every technique.
-THESIS_GRID = (
-    ("dqn", "egreedy"),
-    ("dbql", "egreedy"),
-    ("dbql", "noisynet"),
-    ("dbql", "icm"),
-    ("dbql", "rnd"),
-    ("dbql", "goexplore_icm"),
-    ("dbql", "goexplore_rnd"),
-)
 #: Their fixed colours (Okabe–Ito, colourblind-safe; black for the DQN baseline).
 THESIS_COLOURS = dict(
     zip(
@@ -149,29 +138,6 @@ class Figure:
 
 def n_colour(n: int) -> str:
     return N_COLOURS.get(int(n), PALETTE[(int(n) - 1) % len(PALETTE)])
-
-
-def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
-    return (seq.index(value) if value in seq else len(seq), value)
-
-
-def config_sort_key(c) -> tuple:
-    """Legend order: the thesis's (DQN, then DBQL × egreedy, noisynet, icm, rnd, Go-Explore),
-    then the other agents and explorations, then n."""
-    pair = (c["agent"], c["exploration"])
-    thesis = THESIS_GRID.index(pair) if pair in THESIS_GRID else len(THESIS_GRID)
-    return (
-        thesis,
-        _order(AGENT_ORDER, c["agent"]),
-        _order(EXPLORATION_ORDER, c["exploration"]),
-        int(c["n"]),
-        str(c["variant"]),
-    )
-
-
-def ordered_configs(cfg):
-    """``cfg`` (a configs frame) in legend order."""
-    return sorted((c for _, c in cfg.iterrows()), key=config_sort_key)
 
 
 def variant_colours(a: Analysis) -> dict[str, str]:

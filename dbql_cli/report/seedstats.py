@@ -44,6 +44,8 @@ import pandas as pd
 import scipy.stats
 from rliable import metrics
 
+from .order import ordered_configs
+
 CONFIDENCE = 0.95
 SCORE_DECIMALS = 9
 PROFILE_TAUS = np.linspace(0.0, 1.0, 51)
@@ -134,12 +136,6 @@ def _value_at(seed: pd.DataFrame, episode: float | None) -> float:
     return float(f["value"].iloc[-1]) if len(f) else math.nan
 
 
-def _config_order(a: Any) -> list[pd.Series]:
-    from .figures import config_sort_key
-
-    return sorted((c for _, c in a.configs.iterrows()), key=config_sort_key)
-
-
 def compute(a: Any) -> SeedStats:
     """IQM, probability of improvement and performance profiles of an ``Analysis``."""
     p = a.params
@@ -148,7 +144,7 @@ def compute(a: Any) -> SeedStats:
     profiles: dict[str, list] = {}
     budgets: dict[str, list[tuple[str, float]]] = {}
     finals: dict[str, dict[str, np.ndarray]] = {}  # variant -> env -> final GRP per seed
-    ordered = _config_order(a)
+    ordered = ordered_configs(a.configs)
     for env in dict.fromkeys(c["env"] for c in ordered):
         cfgs = [c for c in ordered if c["env"] == env and "grp" in a.dsmc.get(c["group"], {})]
         if not cfgs:

@@ -29,7 +29,8 @@ from typing import Any
 import pandas as pd
 
 from ..atomic import atomic_write_text
-from .analysis import TIMER_SECTIONS, Analysis
+from .analysis import Analysis
+from .order import TIMER_SECTIONS
 
 
 @dataclasses.dataclass

@@ -1,0 +1,58 @@
+"""The report's fixed orders: configurations in legends and tables, timer sections, DSMC
+methods. A leaf module (it imports nothing of the report, nor pandas), so that
+``analysis``, ``seedstats``, ``figures`` and ``tables`` all sort the same way without
+importing each other."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+AGENT_ORDER = ("dqn", "dbql_s", "dbql", "dbql_dp", "dbql_m")
+EXPLORATION_ORDER = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
+#: The exploration grid of the thesis, in its order: DQN+ε-greedy and DBQL × every technique.
+THESIS_GRID = (
+    ("dqn", "egreedy"),
+    ("dbql", "egreedy"),
+    ("dbql", "noisynet"),
+    ("dbql", "icm"),
+    ("dbql", "rnd"),
+    ("dbql", "goexplore_icm"),
+    ("dbql", "goexplore_rnd"),
+)
+#: Sections of timers.json that the timers table and figure show, in this order.
+TIMER_SECTIONS = (
+    "episode",
+    "acting",
+    "learning_step",
+    "target",
+    "backprop",
+    "soft_update",
+    "matrix_build",
+)
+#: Preference order of DSMC methods for the policy's numbers.
+METHOD_ORDER = ("exact", "smc")
+
+
+def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
+    return (seq.index(value) if value in seq else len(seq), value)
+
+
+def config_sort_key(c: Any) -> tuple:
+    """Legend order: the thesis's (DQN, then DBQL × egreedy, noisynet, icm, rnd, Go-Explore),
+    then the other agents and explorations, then n."""
+    pair = (c["agent"], c["exploration"])
+    thesis = THESIS_GRID.index(pair) if pair in THESIS_GRID else len(THESIS_GRID)
+    return (
+        thesis,
+        _order(AGENT_ORDER, c["agent"]),
+        _order(EXPLORATION_ORDER, c["exploration"]),
+        int(c["n"]),
+        str(c["variant"]),
+    )
+
+
+def ordered_configs(cfg: Any) -> list[Any]:
+    """The rows of ``cfg`` (a configs frame) in legend order."""
+    rows: Iterable[Any] = (c for _, c in cfg.iterrows())
+    return sorted(rows, key=config_sort_key)
