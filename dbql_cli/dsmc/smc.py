@@ -1,10 +1,9 @@
 """Statistical model checking of a deterministic policy on the batch env (spec §6).
 
 N runs are simulated at once on :class:`~dbql_cli.envs.vector.BatchEnv`. A policy is
-either one action per state (an array: simulation is then pure array indexing) or a
-function from state indices to actions; a function is asked once per newly reached state,
-batched over all runs of a step, and its answers are kept (a greedy policy is
-deterministic), so a network forward pass never sees the same state twice.
+one action per state, or a function from state indices to actions, called once on all
+decision states (:func:`~dbql_cli.dsmc.exact.policy_actions`); simulation is then pure
+array indexing.
 """
 
 from __future__ import annotations
@@ -22,59 +21,27 @@ from ..envs.model import CompiledModel, concat_ranges
 from ..envs.vector import BatchEnv
 from ..errors import DbqlError
 from .bounds import Estimate, Precision, SequentialSchedule, estimate, narrow_enough
+from .exact import policy_actions
 
-PolicyFn = Callable[[np.ndarray], np.ndarray]
-Policy = np.ndarray | PolicyFn
+Policy = np.ndarray | Callable[[np.ndarray], np.ndarray]
 
 # Unbounded SMC needs *some* end: runs are capped here and the cap is reported (cut_off).
 DEFAULT_MAX_RUN_LENGTH = 10_000
 DEFAULT_BATCH_SIZE = 1 << 15
 
 
-class ActionTable:
-    """Actions of a deterministic policy per state, filled on demand (-2 = not asked yet)."""
-
-    def __init__(self, model: CompiledModel, policy: Policy) -> None:
-        self.model = model
-        if callable(policy):
-            self._fn: PolicyFn | None = policy
-            self.table = np.full(model.num_states, -2, dtype=np.int64)
-            # Terminal states need no decision (and a greedy policy may not define one).
-            self.table[model.terminal] = -1
-        else:
-            self._fn = None
-            self.table = np.asarray(policy, dtype=np.int64)
-            if self.table.shape != (model.num_states,):
-                raise DbqlError(
-                    f"policy has {self.table.shape[0]} actions; the model has {model.num_states} states"
-                )
-            self._check(np.flatnonzero(~model.terminal))
-
-    def __call__(self, states: np.ndarray) -> np.ndarray:
-        if self._fn is not None:
-            ask = np.unique(states[self.table[states] == -2])
-            if ask.size:
-                acts = np.asarray(self._fn(ask), dtype=np.int64).reshape(-1)
-                if acts.shape != ask.shape:
-                    raise DbqlError(f"policy returned {acts.shape[0]} actions for {ask.shape[0]} states")
-                self.table[ask] = acts
-                self._check(ask)
-        return self.table[states]
-
-    @property
-    def complete(self) -> bool:
-        return bool((self.table != -2).all())
-
-    def _check(self, states: np.ndarray) -> None:
-        acts = self.table[states]
-        ok = (acts >= 0) & (acts < self.model.num_actions)
-        ok[ok] = self.model.action_mask[states[ok], acts[ok]]
-        if not ok.all():
-            s = int(states[~ok][0])
-            raise DbqlError(
-                f"policy picks unavailable action {int(self.table[s])} in state {s} "
-                f"({int((~ok).sum())} non-terminal states affected)"
-            )
+def check_available(model: CompiledModel, actions: np.ndarray) -> None:
+    """Every non-terminal state's action is available (a one-line DbqlError otherwise)."""
+    states = np.flatnonzero(~model.terminal)
+    acts = actions[states]
+    ok = (acts >= 0) & (acts < model.num_actions)
+    ok[ok] = model.action_mask[states[ok], acts[ok]]
+    if not ok.all():
+        s = int(states[~ok][0])
+        raise DbqlError(
+            f"policy picks unavailable action {int(actions[s])} in state {s} "
+            f"({int((~ok).sum())} non-terminal states affected)"
+        )
 
 
 def return_bounds(model: CompiledModel, horizon: int | None) -> tuple[float, float]:
@@ -140,7 +107,7 @@ class RunStats:
 
 def simulate(
     model: CompiledModel,
-    actions: ActionTable,
+    actions: np.ndarray,
     n: int,
     max_steps: int,
     rng: np.random.Generator,
@@ -168,7 +135,7 @@ def simulate(
             env.done |= stuck[env.states]
             cut |= stuck[env.states] & stuck_is_cut_off
         while not env.done.all():
-            states, rewards, terminated, truncated = env.step(actions(env.states))
+            states, rewards, terminated, truncated = env.step(actions[env.states])
             returns += rewards
             # A goal counts only when entered by a decision, as in the exact evaluation.
             goal |= terminated & model.goal[states]
@@ -197,7 +164,7 @@ class SmcResult:
 
 def smc(
     model: CompiledModel,
-    policy: Policy | ActionTable,
+    policy: Policy,
     horizon: int | None,
     precision: Precision | None = None,
     *,
@@ -212,7 +179,7 @@ def smc(
     Fixed mode runs the Okamoto N for ``precision``; sequential mode stops at the first
     look of :class:`SequentialSchedule` where the intervals are within ±ε (sound by a
     union bound over the looks; see :mod:`dbql_cli.dsmc.bounds`). With ``detect_stuck``
-    (and a policy known in every state) runs are stopped once they enter a state from
+    runs are stopped once they enter a state from
     which they can never terminate (:func:`never_terminating`): within a horizon the
     results are the same in distribution, only faster; unbounded, such runs count as
     ending without goal or reward (which they do) instead of as capped runs of unknown
@@ -223,13 +190,14 @@ def smc(
         raise DbqlError("SMC needs a compiled model (the env uses the on-the-fly backend)")
     if horizon is not None and horizon < 1:
         raise DbqlError(f"horizon must be >= 1, got {horizon}")
-    table = policy if isinstance(policy, ActionTable) else ActionTable(model, policy)
+    actions = policy_actions(model, policy)
+    check_available(model, actions)
     lo, hi = return_bounds(model, horizon)
     p = dataclasses.replace(precision or Precision(), return_low=lo, return_high=hi)
     max_steps = horizon if horizon is not None else int(max_run_length)
     unknown = horizon is None
     rng = np.random.default_rng(seed)
-    stuck = never_terminating(model, table.table) if detect_stuck and table.complete else None
+    stuck = never_terminating(model, actions) if detect_stuck else None
     sim = dict(stuck=stuck, stuck_is_cut_off=horizon is not None)
     stats = RunStats()
 
@@ -247,12 +215,12 @@ def smc(
         )
 
     if not sequential:
-        stats = simulate(model, table, p.fixed_n(), max_steps, rng, batch_size, **sim)
+        stats = simulate(model, actions, p.fixed_n(), max_steps, rng, batch_size, **sim)
         est = estimate_now(p.delta)
     else:
         schedule = SequentialSchedule.for_precision(p)
         for k, (look, delta_k) in enumerate(zip(schedule.looks, schedule.deltas)):
-            stats.add(simulate(model, table, look - stats.n, max_steps, rng, batch_size, **sim))
+            stats.add(simulate(model, actions, look - stats.n, max_steps, rng, batch_size, **sim))
             last = k == len(schedule.looks) - 1
             # The last look's Hoeffding interval guarantees the stop.
             est = estimate_now(delta_k, bernstein=not last)
