@@ -40,7 +40,7 @@ class Side(Timing):
 
 
 def train(model: str, agent: str, n: int, episodes: int) -> Side:
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     with tempfile.TemporaryDirectory() as tmp:
         overrides = [f"env={model}", f"agent={agent}", f"n={n}", f"seed={SEED}", f"train.episodes={episodes}"]

@@ -4,7 +4,7 @@
 Every technique registered in ``dbql_cli.exploration.EXPLORATION_CLASSES`` is measured
 (so new techniques join automatically). Each configuration trains from scratch with the
 same seed and hyperparameters for the same number of episodes, in process
-(:func:`dbql_cli.run_app.train_in_process`, wall time of the training loop including its
+(:func:`dbql_cli.jobs.train_in_process`, wall time of the training loop including its
 file writes); configurations are run round-robin ``REPEATS`` times and the best is kept,
 so that load on the machine hits all of them alike.
 
@@ -77,7 +77,7 @@ def target_of(name: str) -> float | None:
 
 def train(model: str, technique: str, regime: str, episodes: int) -> Timing:
     """``technique``: a registered name or a :data:`VARIANTS` key."""
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     name, extra = VARIANTS.get(technique, (technique, []))
     overrides = [

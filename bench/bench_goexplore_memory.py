@@ -31,7 +31,7 @@ TARGET_EPISODES = 100_000
 
 
 def growth(episodes: int) -> dict:
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     with tempfile.TemporaryDirectory() as tmp:
         s = train_in_process(

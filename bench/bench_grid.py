@@ -9,7 +9,7 @@ by the number of seeds):
 
 - *episode presets* (``thesis_exploration``, ``thesis_nstep_episodes``): a run of
   ``SAMPLE`` episodes (at most the preset's own) from scratch
-  (:func:`dbql_cli.run_app.train_in_process`, the real training loop); its per-episode
+  (:func:`dbql_cli.jobs.train_in_process`, the real training loop); its per-episode
   ``wall_time`` (training only, file writes are off the clock) is read in three windows.
   Episode cost changes as learning progresses (ε decays from 1.0 by ×0.999 per episode, to
   its floor 0.1 after ~2,300 episodes; a cell that learns has ever shorter episodes:
@@ -214,7 +214,7 @@ def measure(cell: Cell, episodes: int) -> Sample:
     import numpy as np
     import pandas as pd
 
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     overrides = [
         f"env={cell.env}",

@@ -54,7 +54,7 @@ def final_grp(run_dir: Path) -> float:
 
 
 def measure(technique: str, seed: int, episodes: int, root: Path) -> dict:
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     run_dir = root / f"{technique}-seed{seed}"
     started = time.perf_counter()

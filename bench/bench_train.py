@@ -4,7 +4,7 @@ against the thesis-style reference (bench/reference_dbql.py), in one run.
 Per model (cdrive, racetrack_mogym) and n, both sides train from scratch with the same
 hyperparameters (thesis §9.1) and seed for the same number of episodes:
 
-- *dbql*: our runner (:func:`dbql_cli.run_app.train_in_process`: the training loop with
+- *dbql*: our runner (:func:`dbql_cli.jobs.train_in_process`: the training loop with
   its ``wall_time``, which excludes file writes, batched DP targets on the compiled model), best of ``REPEATS``;
 - *reference*: recursive DP per sampled state with dict memo, one forward pass per leaf,
   on MoGym (``momba.gym``) with a dict cache of T(s) keyed by the state vector, starting
@@ -62,7 +62,7 @@ def ours(model: str, n: int, episodes: int) -> Side:
     """Our runner, in process (wall time of the training loop, as summary.json reports)."""
     import json
 
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     with tempfile.TemporaryDirectory() as tmp:
         overrides = [f"env={model}", "agent=dbql_dp", f"n={n}", f"seed={SEED}", f"train.episodes={episodes}"]

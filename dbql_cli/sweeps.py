@@ -21,12 +21,12 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from . import config as schema
+from .compose import MULTIRUN_FILE, compose_dict, explain, job_config, merge_overrides, to_config
 from .errors import DbqlError
 
 log = logging.getLogger("dbql.run")
 
 BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
-MULTIRUN_FILE = "multirun.yaml"  # written into the sweep dir by Hydra's sweepers
 
 
 @dataclasses.dataclass
@@ -58,16 +58,9 @@ class Plan:
         return self.sweeper == BASIC_SWEEPER
 
 
-def _compose(overrides: list[str], hydra_config: bool = False) -> DictConfig:
-    from .run_app import compose_dict
-
-    return compose_dict(overrides, hydra_config=hydra_config)
-
-
-def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], parser: Any) -> DictConfig:
-    """The job's config. Hydra's compose takes ~0.2 s, so jobs that differ only in plain
-    values (``seed=2``, ``n=3``, ``train.episodes=…``) share one composition of their
-    group choices, with the values set on a copy (the schema checks their types)."""
+def _split(job: list[str], parser: Any) -> tuple[tuple[str, ...], list[Any]]:
+    """A job's overrides as (the ones that choose what is composed: groups, ``+``/``~``,
+    ``hydra.searchpath``; the plain values, e.g. ``seed=2``, parsed)."""
     from .paths import CONF_DIR
 
     groups = {p.name for p in CONF_DIR.iterdir() if p.is_dir()}
@@ -80,15 +73,22 @@ def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], pa
             and override.package is None
         )
         (values if plain and "/" not in key else structure).append(override)
-    key = tuple(o.input_line for o in structure)
+    return tuple(o.input_line for o in structure), values
+
+
+def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], parser: Any) -> DictConfig:
+    """The job's config. Hydra's compose takes ~0.2 s, so jobs that differ only in plain
+    values (``seed=2``, ``n=3``, ``train.episodes=…``) share one composition of their
+    group choices, with the values set on a copy (the schema checks their types)."""
+    key, values = _split(job, parser)
     if key not in composed:
-        composed[key] = _compose(list(key))
+        composed[key] = compose_dict(list(key))
     cfg = copy.deepcopy(composed[key])
     for override in values:
         try:
             OmegaConf.update(cfg, override.key_or_group, override.value(), merge=True)
         except OmegaConfBaseException:  # e.g. an unknown key: Hydra's own message
-            return _compose(job)
+            return compose_dict(job)
     return cfg
 
 
@@ -107,15 +107,13 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.types import RunMode
 
-    from .run_app import explain, to_config
-
     parser = OverridesParser.create()
     try:
         parsed = parser.parse_overrides(overrides)
     except HydraException as exc:
         raise DbqlError(explain(exc)) from None
     base = [o.input_line for o in parsed if not o.is_sweep_override()]
-    hcfg = _compose(base, hydra_config=True)
+    hcfg = compose_dict(base, hydra_config=True)
     multirun = multirun or hcfg.hydra.mode == RunMode.MULTIRUN
     sweeper = str(hcfg.hydra.sweeper._target_)
     preset = OmegaConf.select(hcfg, "experiment.name")
@@ -145,7 +143,10 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)
     if not compose:
         return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials)
-    composed: dict[tuple[str, ...], DictConfig] = {}
+    # The base's composition (made above for Hydra's settings) serves the jobs that share
+    # its group choices: a single run composes once here instead of twice.
+    base_job = [o for o in base if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))]
+    composed = {_split(base_job, parser)[0]: job_config(hcfg)}
     for num, job in enumerate(job_lists):
         distinct = [o for o in job if o.split("=", 1)[0] in sweep_keys]
         try:
@@ -188,36 +189,38 @@ def is_multirun_dir(path: Path) -> bool:
     return (path / MULTIRUN_FILE).is_file()
 
 
-def resume_overrides(sweep_dir: Path, extra: list[str]) -> list[str]:
-    """``dbql run -m`` arguments that relaunch the multirun in ``sweep_dir`` into the same
-    directory with ``train.resume=true``: every job gets its old number and directory, so
-    complete jobs are skipped, killed ones continue from their last snapshot (or restart
-    if they had none), and jobs that never started run now."""
-    from .run_app import _merge_overrides
-
+def load_multirun(sweep_dir: Path) -> DictConfig:
+    """The sweep's record (``multirun.yaml``: its overrides and Hydra settings)."""
     try:
         saved = OmegaConf.load(sweep_dir / MULTIRUN_FILE)
-        task = [str(o) for o in saved.hydra.overrides.task]
-        hydra_overrides = [str(o) for o in saved.hydra.overrides.hydra]
+        missing = [k for k in ("task", "hydra") if k not in saved.hydra.overrides]
+        if missing:
+            raise KeyError(f"no hydra.overrides.{missing[0]}")
     except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DbqlError(f"cannot resume {sweep_dir}: unreadable {MULTIRUN_FILE} ({first})") from None
-    if "optuna" in str(OmegaConf.select(saved, "hydra.sweeper._target_")).lower():
-        from . import tuning
+    assert isinstance(saved, DictConfig)
+    return saved
 
-        return tuning.resume_overrides(sweep_dir, saved, extra)
+
+def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> list[str]:
+    """``dbql run -m`` arguments that relaunch the grid multirun in ``sweep_dir`` (its
+    record ``saved``, :func:`load_multirun`) into the same directory with
+    ``train.resume=true``: every job gets its old number and directory, so complete jobs
+    are skipped, killed ones continue from their last snapshot (or restart if they had
+    none), and jobs that never started run now."""
     if str(OmegaConf.select(saved, "hydra.sweeper._target_")) != BASIC_SWEEPER:
         raise DbqlError(
             f"cannot resume {sweep_dir}: only grid multiruns and Optuna studies can be resumed as a whole"
         )
     drop = ("hydra.sweep.dir=", "hydra.mode=", "train.resume=")
-    task = [o for o in task if not o.startswith(drop)]
-    hydra_overrides = [o for o in hydra_overrides if not o.startswith(drop)]
+    task = [o for o in map(str, saved.hydra.overrides.task) if not o.startswith(drop)]
+    hydra_overrides = [o for o in map(str, saved.hydra.overrides.hydra) if not o.startswith(drop)]
     quoted = str(sweep_dir).replace("\\", "\\\\").replace("'", "\\'")
     return [
         "-m",
         *hydra_overrides,
-        *_merge_overrides(task, extra),
+        *merge_overrides(task, extra),
         f"hydra.sweep.dir='{quoted}'",
         "train.resume=true",
     ]

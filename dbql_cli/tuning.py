@@ -22,11 +22,11 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from .atomic import atomic_write_text
+from .compose import MULTIRUN_FILE, merge_overrides
 from .errors import DbqlError
 
 log = logging.getLogger("dbql.run")
 
-MULTIRUN_FILE = "multirun.yaml"
 RESULTS_FILE = "optimization_results.yaml"  # written by the Optuna sweeper
 TUNED_GROUPS = ("agent", "exploration")
 
@@ -83,11 +83,14 @@ def _absolute_storage(storage: str, cwd: str) -> str:
     return storage
 
 
+def is_study(saved: DictConfig) -> bool:
+    """Whether a sweep's record (``multirun.yaml``) is an Optuna study's."""
+    return "optuna" in str(OmegaConf.select(saved, "hydra.sweeper._target_")).lower()
+
+
 def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> list[str]:
     """Arguments that continue the Optuna study of ``sweep_dir`` (see the module docstring)."""
     import optuna
-
-    from .run_app import _merge_overrides
 
     storage = OmegaConf.select(saved, "hydra.sweeper.storage")
     if not storage:
@@ -122,7 +125,7 @@ def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> li
     return [
         "-m",
         *hydra_overrides,
-        *_merge_overrides(task, extra),
+        *merge_overrides(task, extra),
         f"hydra.sweep.dir='{quoted}'",
         f"hydra.sweeper.storage='{storage}'",
         f"hydra.sweeper.n_trials={missing}",

@@ -12,6 +12,7 @@ from omegaconf import OmegaConf
 from dbql_cli.agents import DQN
 from dbql_cli.agents.policy import greedy_policy, load_checkpoint
 from dbql_cli.agents.targets import greedy_actions
+from dbql_cli.compose import compose_config
 from dbql_cli.config import AGENTS, EGreedyConfig
 from dbql_cli.dsmc.exact import exact
 from dbql_cli.dsmc.runner import evaluate_checkpoint
@@ -21,7 +22,7 @@ from dbql_cli.envs import DbqlEnv
 from dbql_cli.envs.optimal import optimal_values
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.egreedy import EGreedy
-from dbql_cli.run_app import compose_config, train_in_process
+from dbql_cli.jobs import train_in_process
 from dbql_cli.train import Stepper, Trainer
 
 

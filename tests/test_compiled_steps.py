@@ -14,9 +14,9 @@ from omegaconf import OmegaConf
 
 from dbql_cli.agents import DQN
 from dbql_cli.compiled_steps import _sample_outcome
+from dbql_cli.compose import compose_config
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.egreedy import EGreedy
-from dbql_cli.run_app import compose_config
 from dbql_cli.train import Trainer
 
 #: (overrides, episodes): each agent and technique the kernel runs, on small models

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
+from dbql_cli.compose import compose_config
 from dbql_cli.config import ConfigError, ICMConfig, RNDConfig
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration import build_exploration
 from dbql_cli.exploration.curiosity import build_curiosity
-from dbql_cli.run_app import compose_config
 
 CONFIGS = {"icm": ICMConfig, "rnd": RNDConfig}
 

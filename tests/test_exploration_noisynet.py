@@ -23,10 +23,10 @@ from dbql_cli.agents.networks import (
 )
 from dbql_cli.agents.policy import greedy_policy, make_checkpoint, network_from_checkpoint
 from dbql_cli.agents.targets import greedy_actions, value_function
+from dbql_cli.compose import compose_config
 from dbql_cli.config import ConfigError, DBQLConfig, DQNConfig, NoisyNetConfig
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.noisynet import NoisyNet
-from dbql_cli.run_app import compose_config
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -224,7 +224,7 @@ def test_agent_with_a_zero_bonus_learns_exactly_as_without(model):
 
 def test_dsmc_evaluates_a_dbql_m_checkpoint(tmp_path):
     from dbql_cli.dsmc.runner import evaluate_checkpoint
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     train_in_process(["env=cdrive2", "agent=dbql_m", "n=2", "train.episodes=30"], tmp_path / "run")
     ckpt = sorted((tmp_path / "run" / "checkpoints").iterdir())[-1]

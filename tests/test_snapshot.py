@@ -14,7 +14,7 @@ import torch
 from dbql_cli import atomic, snapshot
 from dbql_cli.agents.buffers import ReplayBuffer
 from dbql_cli.errors import DbqlError
-from dbql_cli.run_app import train_in_process
+from dbql_cli.jobs import train_in_process
 from dbql_cli.snapshot import BLOCK_BYTES, AppendOnly, SnapshotStore
 
 

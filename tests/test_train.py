@@ -264,7 +264,7 @@ def test_a_run_flushes_subnormals_unless_told_not_to(tmp_path):
     where arithmetic is ~20× slower (an elevators Adam step: 96 µs instead of 19). A run
     sets FTZ/DAZ for its thread, in NumPy as in torch; train.flush_denormals=false keeps
     subnormals (earlier versions' bits)."""
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     torch.set_flush_denormal(False)  # an earlier run in this process may have set it
     subnormal = np.array([1e-39], dtype=np.float32)
@@ -287,7 +287,7 @@ def test_a_run_limits_numpys_blas_threads_like_torchs(tmp_path):
     31–34 s instead of 6–9 s). A run applies train.torch_threads to NumPy's BLAS too."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from dbql_cli.run_app import train_in_process
+    from dbql_cli.jobs import train_in_process
 
     def blas_threads() -> set[int]:
         return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from dbql_cli.run_app import train_in_process
+from dbql_cli.jobs import train_in_process
 
 # (env, episodes, threshold for the SMA-100 training return)
 ENVS = {"gridworld": (1500, 60.0), "cdrive2": (800, 65.0)}

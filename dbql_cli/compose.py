@@ -1,0 +1,144 @@
+"""Hydra composition of ``dbql run`` configs, outside the command line.
+
+- :func:`compose_dict` / :func:`compose_config`: the config of ``dbql run <overrides>``
+  (``conf/`` + the overrides), validated into :class:`dbql_cli.config.Config` by
+  :func:`to_config`;
+- :func:`explain`: Hydra's and OmegaConf's multi-line errors as one line naming what is
+  allowed (every error of this module is a one-line :class:`DbqlError`);
+- :func:`merge_overrides`: a saved override list updated by new ones (resume);
+- :data:`MULTIRUN_FILE`: the record Hydra's sweepers write into a sweep directory.
+
+Used by ``dbql run`` (``run_app``, ``sweeps``, ``tuning``) and by library callers (tests,
+benchmarks, notebooks: :func:`dbql_cli.jobs.train_in_process`). Imports neither the
+training code nor torch.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import re
+
+from hydra.errors import HydraException, MissingConfigException, OverrideParseException
+from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
+
+from . import config as schema
+from .envs import registry
+from .envs.config import EnvConfig
+from .errors import DbqlError
+from .paths import CONF_DIR
+
+#: Written into the sweep directory by Hydra's sweepers (and by tuning's callback).
+MULTIRUN_FILE = "multirun.yaml"
+
+schema.register()
+
+
+def to_config(cfg: DictConfig) -> schema.Config:
+    """The validated objects of a composed config (ranges checked in ``__post_init__``)."""
+    try:
+        obj = OmegaConf.to_object(cfg)
+    except OmegaConfBaseException as exc:
+        raise DbqlError(explain(exc)) from None
+    assert isinstance(obj, schema.Config)
+    registry.validate(obj.env)  # the env group's own checks (names of modes, ranges)
+    return obj
+
+
+def compose_dict(overrides: list[str], *, hydra_config: bool = False) -> DictConfig:
+    """Hydra's composition of ``dbql run <overrides>`` (with the ``hydra`` node if asked),
+    outside Hydra's job machinery; its errors become one-line :class:`DbqlError`s."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return compose("config", overrides=overrides, return_hydra_config=hydra_config)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise DbqlError(explain(exc)) from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def job_config(hydra_cfg: DictConfig) -> DictConfig:
+    """A composition with the ``hydra`` node (``compose_dict(..., hydra_config=True)``)
+    as the job's config: what ``compose_dict`` of the same overrides returns, without
+    composing again."""
+    cfg = copy.deepcopy(hydra_cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
+
+
+def compose_config(overrides: list[str]) -> tuple[schema.Config, DictConfig]:
+    """The validated config of ``dbql run <overrides>`` without running Hydra's job
+    machinery (for tests, benchmarks and notebooks)."""
+    cfg = compose_dict(overrides)
+    return to_config(cfg), cfg
+
+
+def override_key(override: str) -> str:
+    """``+agent.lr=0.1`` → ``agent.lr``."""
+    return override.split("=", 1)[0].lstrip("+~")
+
+
+def merge_overrides(saved: list[str], extra: list[str]) -> list[str]:
+    """Saved overrides with those of the same key replaced by ``extra`` (later wins)."""
+    keys = {override_key(o) for o in extra}
+    return [o for o in saved if override_key(o) not in keys] + extra
+
+
+# -- error messages -------------------------------------------------------------------------
+
+
+def _group_keys(head: str) -> list[str]:
+    classes: dict[str, list[type]] = {
+        "agent": list(schema.AGENTS.values()),
+        "exploration": list(schema.EXPLORATIONS.values()),
+        "train": [schema.TrainConfig],
+        "env": [EnvConfig],
+        "experiment": [schema.ExperimentConfig],
+        "": [schema.Config],
+    }
+    return sorted({f.name for cls in classes.get(head, []) for f in dataclasses.fields(cls)})
+
+
+def _option_name(cls: type, group: str) -> str:
+    options = schema.AGENTS if group == "agent" else schema.EXPLORATIONS
+    return next((name for name, c in options.items() if c is cls), cls.__name__)
+
+
+def explain(exc: BaseException) -> str:
+    """One line for Hydra's and OmegaConf's errors: what is wrong, and what is allowed."""
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file and exc.options is not None:
+        group, _, option = exc.missing_cfg_file.rpartition("/")
+        options = sorted(o for o in exc.options if not o.startswith("schema"))
+        return f"unknown {group} {option!r}; allowed: {', '.join(options)}"
+    inner: BaseException | None = exc
+    while inner is not None:  # raised by our resolvers (e.g. experiment.scale), wrapped by OmegaConf
+        if isinstance(inner, DbqlError):
+            return str(inner)
+        inner = inner.__cause__ or inner.__context__
+    cause = exc.__cause__ if exc.__cause__ is not None else exc
+    if isinstance(cause, ValidationError) and getattr(cause, "full_key", None):
+        allowed = schema.allowed_values(str(cause.full_key))
+        value = cause.value if hasattr(cause, "value") else None
+        hint = f"; allowed: {allowed}" if allowed else ""
+        return f"invalid value {cause.full_key}={value!r}{hint}"
+    if isinstance(cause, (ConfigAttributeError, ConfigKeyError)):
+        match = re.search(r"Could not override '([^']+)'", str(exc))
+        key = match.group(1) if match else str(getattr(cause, "full_key", "") or "")
+        head = key.rpartition(".")[0]
+        known = _group_keys(head if head in ("agent", "exploration", "train", "env", "experiment") else "")
+        where = f"keys of {head}" if head else "top-level keys"
+        chosen = getattr(cause, "object_type", None)  # the selected option's schema, e.g. NoisyNetConfig
+        if head in ("agent", "exploration") and dataclasses.is_dataclass(chosen):
+            known = sorted(f.name for f in dataclasses.fields(chosen))
+            where = f"keys of {head}={_option_name(chosen, head)}"
+        return f"unknown config key {key!r}; {where}: {', '.join(known)}"
+    if isinstance(exc, OverrideParseException):
+        return f"cannot parse the command line: {str(exc).strip().splitlines()[0]}"
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    return lines[0] if lines else type(exc).__name__
