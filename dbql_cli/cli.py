@@ -1,4 +1,9 @@
-"""The ``dbql`` command: a thin dispatcher over the packages."""
+"""The ``dbql`` command: a thin dispatcher over the packages.
+
+Each command's module is imported only when that command runs (``dbql report`` does not
+import the DSMC code, nor ``dbql run`` the report's), except for ``dbql --help`` and
+errors, which list them all.
+"""
 
 from __future__ import annotations
 
@@ -11,21 +16,45 @@ from . import __version__
 from .errors import DbqlError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _add_models(sub: argparse._SubParsersAction) -> None:
     from . import models_cmd
 
+    models_cmd.add_parser(sub)
+
+
+def _add_dsmc(sub: argparse._SubParsersAction) -> None:
+    from .dsmc import cli as dsmc_cli
+
+    dsmc_cli.add_parser(sub)
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    from .report import cli as report_cli
+
+    report_cli.add_parser(sub)
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    # `dbql run` goes to its Hydra app before argparse (see main); listed here for --help.
+    sub.add_parser(
+        "run", help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False
+    )
+
+
+COMMANDS = {"models": _add_models, "dsmc": _add_dsmc, "report": _add_report, "run": _add_run}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of ``dbql``; with ``command``, of that one command only (its module alone
+    is imported), else of every command."""
     parser = argparse.ArgumentParser(
         prog="dbql", description="Deep RL experiments on JANI models (DBQL, DQN, DSMC)."
     )
     parser.add_argument("--version", action="version", version=f"dbql {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    models_cmd.add_parser(sub)
-    __import__("dbql_cli.dsmc.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql dsmc
-    __import__("dbql_cli.report.cli", fromlist=["add_parser"]).add_parser(sub)  # dbql report
-    # `dbql run` goes to its Hydra app before argparse (see main); listed here for --help.
-    sub.add_parser(
-        "run", help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False
-    )
+    for name, add in COMMANDS.items():
+        if command in (None, name):
+            add(sub)
     return parser
 
 
@@ -37,7 +66,10 @@ def main(argv: list[str] | None = None) -> int:
             from .run_app import main as run_main
 
             return run_main(argv[1:])
-        args = build_parser().parse_args(argv)
+        command = argv[0] if argv and argv[0] in COMMANDS else None
+        if argv == ["--version"]:
+            command = ""  # no command's module
+        args = build_parser(command).parse_args(argv)
         return int(args.func(args) or 0)
     except DbqlError as exc:
         if os.environ.get("DBQL_DEBUG"):

@@ -1,4 +1,5 @@
-"""``dbql models``: list, fetch and inspect the environments' models."""
+"""``dbql models``: list, fetch and inspect the environments' models (the env registry,
+momba and SciPy are imported when the command runs, not when ``dbql`` builds its parser)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,6 @@ import json
 import sys
 import time
 
-from omegaconf import OmegaConf
-
-from .envs import registry
-from .envs.optimal import optimal_value
 from .errors import DbqlError
 
 
@@ -34,6 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _status(cfg) -> str:
+    from .envs import registry
+
     if cfg.generator:
         return f"generated ({cfg.generator})"
     try:
@@ -43,6 +42,8 @@ def _status(cfg) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .envs import registry
+
     if args.models_cmd == "list":
         for name in registry.env_names():
             cfg = registry.env_config(name)
@@ -62,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
     bad = [item for item in args.set if "=" not in item]
     if bad:
         raise DbqlError(f"--set expects KEY=VALUE, got {bad[0]!r}")
+    from omegaconf import OmegaConf
+
+    from .envs.optimal import optimal_value
+
     overrides = OmegaConf.to_container(OmegaConf.from_dotlist(args.set))
     cfg = registry.env_config(args.name, **overrides)
     built = registry.build(cfg)
