@@ -26,9 +26,11 @@ run: install
 test: install
 	$(BIN)/python -m pytest -n 2 tests
 
+# Style, and the layers of dbql_cli (import-linter: the contracts in pyproject.toml).
 lint:
 	$(BIN)/ruff check dbql_cli tests bench
 	$(BIN)/ruff format --check dbql_cli tests bench
+	$(BIN)/lint-imports --no-cache --no-logo
 
 format:
 	$(BIN)/ruff format dbql_cli tests bench
