@@ -136,6 +136,14 @@ class DQNConfig(AgentConfig):
 
 
 @dataclasses.dataclass
+class DDQNConfig(DQNConfig):
+    """Double DQN: DQN's settings; the target scores the online network's argmax with the
+    target network."""
+
+    name: str = "ddqn"
+
+
+@dataclasses.dataclass
 class DBQLSConfig(AgentConfig):
     """Sample updates; with n > 1 also the Rainbow n-step buffer (NBuffer)."""
 
@@ -170,13 +178,14 @@ class DBQLMConfig(AgentConfig):
 
 AGENTS: dict[str, type[AgentConfig]] = {
     "dqn": DQNConfig,
+    "ddqn": DDQNConfig,
     "dbql_s": DBQLSConfig,
     "dbql": DBQLConfig,
     "dbql_dp": DBQLDPConfig,
     "dbql_m": DBQLMConfig,
 }
 #: Agents that only have a 1-step form.
-ONE_STEP_AGENTS = ("dqn", "dbql")
+ONE_STEP_AGENTS = ("dqn", "ddqn", "dbql")
 
 
 # -- exploration (spec §4) ---------------------------------------------------------------------
@@ -291,13 +300,10 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
 
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
-#: how learning steps (the agents' networks, the ICM/RND modules) compute gradients and Adam
-#: steps: by hand in NumPy with compiled kernels where they pay (agents/compiled.py: the
-#: value network's step, the 1-step expected target, Adam), in NumPy alone (agents/backprop.py;
-#: the previous default's bits), or torch autograd + torch.optim.Adam (earlier versions' bits)
-BACKPROP_MODES = ("numba", "numpy", "torch")
-#: the modes that compute gradients by hand (NumpyMLP / NumpyAdam)
-BY_HAND = ("numba", "numpy")
+#: the learner's implementation (nn/learner.py): numba kernels where they apply (the run
+#: says in its log and summary.json where a part runs otherwise), or torch autograd +
+#: torch.optim.Adam (the reference, any network shape)
+BACKPROP_MODES = ("numba", "torch")
 
 
 @dataclasses.dataclass
@@ -321,12 +327,14 @@ class TrainConfig:
     # made runs 3–5× slower)
     torch_threads: int = field(1, at_least(1))
     backprop: str = field("numba", one_of(*BACKPROP_MODES))
-    # Flush float32 subnormals to zero in the training thread (torch.set_flush_denormal:
-    # FTZ/DAZ, which NumPy's ufuncs obey too). Adam's first moment of a weight whose gradient
-    # is zero in most minibatches (sparse integer features, dead ReLUs) decays by β1 = 0.9 per
-    # step through the subnormal range, where every float operation is ~20× slower: after
-    # 1,500 elevators episodes 3,923 of 5,697 moments were subnormal and an Adam step took
-    # 96 µs instead of 19. false: earlier versions' bits.
+    # the decisions between learning steps as one numba kernel (compiled_steps.py) where the
+    # agent and technique declare that it reproduces them; false: the Python loop
+    compiled_loop: bool = True
+    # Flush float32 subnormals to zero: Adam's moments in the numba kernel, the training
+    # thread's FTZ/DAZ flags with torch (torch.set_flush_denormal). Adam's first moment of a
+    # weight whose gradient is zero in most minibatches (sparse integer features, dead ReLUs)
+    # decays by β1 = 0.9 per step through the subnormal range, where every float operation is
+    # ~20× slower (measured: an Adam step 96 µs instead of 19 after 1,500 elevators episodes).
     flush_denormals: bool = True
     # Several seeds in one job, one after another (for tuning: the objective returned to the
     # sweeper is their mean, so one lucky seed cannot win); each seed trains in the job

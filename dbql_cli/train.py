@@ -37,17 +37,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from threadpoolctl import threadpool_limits
 
 from .agents import Agent, build_agent
-from .agents.policy import checkpoint_name, make_checkpoint, save_checkpoint
 from .atomic import atomic_write_text
 from .compiled_steps import LEARN, PYTHON, UPDATE, CompiledSteps
 from .config import Config
 from .envs import registry
 from .errors import DbqlError
 from .exploration import Exploration, build_exploration
+from .nn.checkpoint import checkpoint_name, make_checkpoint, save_checkpoint
 from .snapshot import AppendOnly, SnapshotStore
 from .timers import Timers
 
@@ -89,16 +88,18 @@ def format_row(row: tuple) -> str:
 
 class Streams:
     """Independent random streams derived from the seed: the env's dynamics, exploration,
-    and replay sampling (so that, e.g., greedy decisions do not shift the env's draws)."""
+    replay sampling, and the networks' initial weights (so that, e.g., greedy decisions do
+    not shift the env's draws). Python's and NumPy's global generators are seeded too;
+    nothing draws from torch's (the learner's noise has its own stream, in its state)."""
 
     def __init__(self, seed: int) -> None:
         random.seed(seed)
         np.random.seed(seed % 2**32)
-        torch.manual_seed(seed)
-        env, explore, replay = np.random.SeedSequence(seed).spawn(3)
+        env, explore, replay, networks = np.random.SeedSequence(seed).spawn(4)
         self.env = np.random.default_rng(env)
         self.explore = np.random.default_rng(explore)
         self.replay = np.random.default_rng(replay)
+        self.networks = np.random.default_rng(networks)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -107,7 +108,6 @@ class Streams:
             "replay": self.replay.bit_generator.state,
             "python": random.getstate(),
             "numpy": np.random.get_state(),
-            "torch": torch.get_rng_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -116,7 +116,6 @@ class Streams:
         self.replay.bit_generator.state = state["replay"]
         random.setstate(state["python"])
         np.random.set_state(state["numpy"])
-        torch.set_rng_state(state["torch"])
 
 
 class Stepper:
@@ -261,14 +260,16 @@ class Trainer:
         progress: str | None = None,
     ) -> None:
         self.cfg, self.run_dir, self.env_dict, self.config_text = cfg, Path(run_dir), env_dict, config_text
-        torch.set_num_threads(cfg.train.torch_threads)
-        # NumPy's BLAS too (OpenBLAS starts one thread per core): the learning step's products
-        # run in NumPy (train.backprop=numpy), and with several jobs per machine extra BLAS
-        # threads only contend. Process-wide, like torch.set_num_threads.
+        # BLAS threads (OpenBLAS starts one per core): with several jobs per machine extra
+        # threads only contend. Process-wide; torch's own pool where torch is used.
         threadpool_limits(limits=cfg.train.torch_threads, user_api="blas")
-        # Per thread (the CPU's FTZ/DAZ flags), set either way so that a run does not inherit
-        # an earlier run's setting in the same thread; see TrainConfig.flush_denormals.
-        torch.set_flush_denormal(cfg.train.flush_denormals)
+        if cfg.train.backprop == "torch":
+            import torch
+
+            torch.set_num_threads(cfg.train.torch_threads)
+            # Per thread (the CPU's FTZ/DAZ flags), set so that a run does not inherit an
+            # earlier run's setting in the same thread; see TrainConfig.flush_denormals.
+            torch.set_flush_denormal(cfg.train.flush_denormals)
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
         self.env = Stepper(self.model, self.streams.env, cfg.env.invalid_action_reward)
@@ -287,15 +288,30 @@ class Trainer:
             sigma0=self.exploration.sigma0,
             bonus_fn=self.exploration.bonus_fn,
             backprop=cfg.train.backprop,
+            net_rng=self.streams.networks,
         )
         # The decisions between learning steps as one kernel where agent and technique allow
         # (compiled_steps.py: the same draws, the same numbers)
         self.compiled_steps: CompiledSteps | None = None
-        if cfg.train.backprop == "numba" and self.env.fast:
+        if cfg.train.backprop == "numba" and cfg.train.compiled_loop and self.env.fast:
             self.compiled_steps = CompiledSteps.build(
                 self.model, self.streams.env, self.streams.explore, self.agent,
                 cfg.env.invalid_action_reward, cfg.train.max_episode_steps,
             )  # fmt: skip
+        for adam in (
+            self.agent.learner.adam,
+            getattr(getattr(self.exploration, "module", None), "adam", None),
+        ):
+            if adam is not None and hasattr(adam, "flush"):
+                adam.flush = cfg.train.flush_denormals
+        self.implementation = self.implementations()
+        if cfg.train.backprop == "numba":
+            slow = {part: impl for part, impl in self.implementation.items() if impl != "numba"}
+            if slow:
+                log.info(
+                    "train.backprop=numba: %s (no kernel for this configuration)",
+                    ", ".join(f"{part} runs on {impl}" for part, impl in slow.items()),
+                )
         self.rows: list[tuple] = []
         self.lines: list[str] = []
         self.episode = self.global_step = 0
@@ -311,6 +327,16 @@ class Trainer:
             t.log_every_seconds,
             f"{cfg.env.name}/{cfg.agent.name}-{cfg.exploration.name}-n{cfg.n}/seed{cfg.seed}",
         )
+
+    def implementations(self) -> dict[str, str]:
+        """Which implementation ran each part (summary.json ``implementation``): the agent's
+        acting, target and learning step, the curiosity module's update, the decision loop."""
+        parts = self.agent.implementations()
+        module = getattr(self.exploration, "module", None)
+        if module is not None:
+            parts["curiosity"] = module.adam.implementation
+        parts["decision_loop"] = "numba" if self.compiled_steps is not None else "python"
+        return parts
 
     # -- files ------------------------------------------------------------------------------
 
@@ -367,6 +393,7 @@ class Trainer:
             "final_epsilon": self.exploration.epsilon,
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
+            "implementation": self.implementation,
             **self.exploration.stats(),
             # Off the clock (not in wall_time): file writes, and DSMC during training.
             "io_seconds": self.timers.totals.get("io", 0.0),
@@ -391,7 +418,7 @@ class Trainer:
             agent=self.cfg.agent.name,
             network=self.agent.spec,
             gamma=self.agent.gamma,
-            net=self.agent.online,
+            state=self.agent.learner.parameters("online"),
             feature_names=list(self.model.feature_names),
             env=self.env_dict,
             n=self.cfg.n,

@@ -11,6 +11,7 @@ from ..config import AgentConfig
 from ..timers import Timers
 from .base import Agent
 from .dbql import DBQLExpected, DBQLSample
+from .ddqn import DoubleDQN
 from .dqn import DQN
 from .nstep_matrix import DBQLMatrix
 from .targets import BonusFn
@@ -18,6 +19,7 @@ from .targets import BonusFn
 #: agent name (conf/agent/<name>.yaml) → class
 AGENT_CLASSES: dict[str, type[Agent]] = {
     "dqn": DQN,
+    "ddqn": DoubleDQN,
     "dbql_s": DBQLSample,
     "dbql": DBQLExpected,  # = dbql_dp with n = 1
     "dbql_dp": DBQLExpected,
@@ -35,14 +37,17 @@ def build_agent(
     noisy: bool = False,
     sigma0: float = 0.5,
     bonus_fn: BonusFn | None = None,
-    backprop: str = "numpy",
+    backprop: str = "numba",
+    net_rng: np.random.Generator | None = None,
 ) -> Agent:
-    """The agent ``cfg.name`` on ``model`` (its networks drawn from torch's global RNG);
-    ``noisy``: NoisyNet layers with ``sigma0``; ``bonus_fn``: intrinsic reward in TD targets;
-    ``backprop`` (``train.backprop``): learning steps in NumPy or with torch autograd."""
+    """The agent ``cfg.name`` on ``model``: ``rng`` draws its minibatches, ``net_rng`` its
+    initial weights and NoisyNet noise (default: a stream derived from ``rng``); ``noisy``:
+    NoisyNet layers with ``sigma0``; ``bonus_fn``: intrinsic reward in TD targets;
+    ``backprop`` (``train.backprop``): the learner's implementation, ``numba`` or ``torch``."""
     return AGENT_CLASSES[cfg.name](
-        cfg, model, n, rng, timers=timers, noisy=noisy, sigma0=sigma0, bonus_fn=bonus_fn, backprop=backprop
-    )
+        cfg, model, n, rng, timers=timers, noisy=noisy, sigma0=sigma0, bonus_fn=bonus_fn, backprop=backprop,
+        net_rng=net_rng,
+    )  # fmt: skip
 
 
 __all__ = ["AGENT_CLASSES", "Agent", "build_agent"]

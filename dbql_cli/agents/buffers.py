@@ -37,6 +37,18 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
+    def fields(self, names: tuple[str, ...]) -> list[np.ndarray]:
+        """The arrays of the named fields (the compiled loop writes slots into them)."""
+        return [self.data[name] for name in names]
+
+    def cursor(self) -> tuple[int, int]:
+        """(next slot, filled size)."""
+        return self.pos, self.size
+
+    def set_cursor(self, pos: int, size: int) -> None:
+        """After slots were written into :meth:`fields` from outside (the compiled loop)."""
+        self.pos, self.size = int(pos), int(size)
+
     def add_one(self, value: Any) -> None:
         """:meth:`add` of a one-field buffer (e.g. DBQL's visited states): the per-step
         hot path without a keyword dict."""

@@ -14,19 +14,26 @@ random draw, runs over all |A| actions; an unavailable action is a decision with
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from ..config import BY_HAND
-from . import compiled
-from .base import Agent, Regression
+from ..nn import kernels
+from .base import LOOP_RULES, Agent, CompiledActing, Regression
 from .buffers import ReplayBuffer
-from .networks import numpy_forward
 from .targets import dqn_targets
 
 
 class DQN(Agent):
     name = "dqn"
     kind = "q"
+    compiled_rules = LOOP_RULES
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.masked = bool(getattr(self.cfg, "mask", True))
+        # The checkpoint's network entry says how to act with it (dsmc/policy.py).
+        self.spec = {**self.spec, "masked": self.masked}
+        if self.kernel_features is not None:  # compile or load the kernels now
+            self.compute_greedy_action(0)
+            self.target_values(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
 
     def make_buffer(self) -> ReplayBuffer:
         fields = {
@@ -38,68 +45,52 @@ class DQN(Agent):
         }
         return ReplayBuffer(self.cfg.buffer_capacity, fields)
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.masked = bool(getattr(self.cfg, "mask", True))
-        # The checkpoint's network entry says how to act with it (agents/policy.py).
-        self.spec = {**self.spec, "masked": self.masked}
-        self.q_acting = self.online_forward  # Q_θ(s, ·), one state at a time
-        self._q_target = numpy_forward(self.target) if self.backprop in BY_HAND else None
-        # train.backprop=numba on a compiled model: the target as one kernel (compiled.q_targets)
-        self._compiled_target = None
-        if self._features is not None:
-            self._compiled_target = compiled.plain_mlp(self.target, outputs=None)
-        if self._compiled_target is not None:  # compile or load it now
-            self._compiled_q_targets(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
-        # ... and the acting rule as one kernel (compiled.q_greedy_action)
-        acting = compiled.plain_mlp(self.online, outputs=None) if self._features is not None else None
-        self._compiled_acting = None if acting is None else (lambda: acting)  # as ValueAgent's
-        if self._compiled_acting is not None:
-            self.compute_greedy_action(0)
-
     def action_mask(self, state: int) -> np.ndarray:
         if self.masked:
             return super().action_mask(state)
         return np.ones(self.model.num_actions, dtype=bool)
 
+    def q_values(self, states: np.ndarray, which: str = "online") -> np.ndarray:
+        """Q(s, ·) of a batch of states (float64)."""
+        return self.learner.outputs(self.features_of(states), which).astype(np.float64)
+
     def compute_greedy_action(self, state: int) -> int:
-        if self._compiled_acting is not None:
-            return compiled.q_greedy_action(
-                state, self._features, self.model.action_mask, self.masked, *self._compiled_acting()
+        if self.kernel_features is not None:
+            weights = self.learner.kernel_weights("online")
+            return kernels.q_greedy_action(
+                state, self.kernel_features, self.model.action_mask, self.masked, *weights
             )
-        s = np.asarray([state])
-        q = self.q_acting(np.ascontiguousarray(self.model.observe(s), dtype=np.float32))[0]
+        q = self.q_values(np.asarray([state]))[0]
         if not self.masked:
             return int(np.argmax(q))
-        return int(np.argmax(np.where(self.model.masks(s)[0], q, -np.inf)))
+        return int(np.argmax(np.where(self.action_mask(state), q, -np.inf)))
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
         self.buffer.add(state=state, action=action, reward=reward, next_state=next_state, done=terminated)
 
-    def compiled_acting(self):
-        if self._compiled_acting is None or not self._acting_rules_are(_ACTING):
+    def implementations(self) -> dict[str, str]:
+        kernel = "numba" if self.kernel_features is not None else "reference"
+        return {**super().implementations(), "acting": kernel, "target": kernel}
+
+    def compiled_acting(self) -> CompiledActing | None:
+        if self.kernel_features is None or not self._loop_rules_declared():
             return None
-        return False, self.masked, self._compiled_acting
+        weights = lambda: self.learner.kernel_weights("online")  # noqa: E731
+        return CompiledActing(False, self.masked, weights, self.kernel_features, self.gamma)
 
     def compiled_buffer_fields(self) -> tuple[str, ...] | None:
-        if type(self).remember is not _REMEMBER:
-            return None
         return ("state", "action", "reward", "next_state", "done")
 
-    def _target_q(self, states: np.ndarray) -> np.ndarray:
-        if self._q_target is not None:
-            x = np.ascontiguousarray(self.model.observe(np.asarray(states)), dtype=np.float32)
-            return self._q_target(x).astype(np.float64)
-        with torch.no_grad():
-            return self.target(self.observe(states)).double().numpy()
-
-    def _compiled_q_targets(
-        self, rewards: np.ndarray, next_states: np.ndarray, done: np.ndarray
-    ) -> np.ndarray:
-        return compiled.q_targets(
-            rewards, next_states, done, self._features, self.model.action_mask, self.masked,
-            *self._compiled_target, self.gamma,
-        )  # fmt: skip
+    def target_values(self, rewards: np.ndarray, next_states: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """y = r + γ·max_{a'} Q_θ'(s', a') (over the available a' when masked; y = r after
+        termination)."""
+        if self.kernel_features is not None:
+            return kernels.q_targets(
+                rewards, next_states, done, self.kernel_features, self.model.action_mask, self.masked,
+                *self.learner.kernel_weights("target"), self.gamma,
+            )  # fmt: skip
+        q_target = lambda s: self.q_values(s, "target")  # noqa: E731
+        return dqn_targets(rewards, next_states, done, q_target, self.model, self.gamma, masked=self.masked)
 
     def regressions(self) -> list[Regression]:
         batch = self.buffer.sample(self.cfg.batch_size, self.rng)
@@ -107,21 +98,5 @@ class DQN(Agent):
             rewards = batch["reward"].astype(np.float64)
             if self.bonus_fn is not None:
                 rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
-            if self._compiled_target is not None:
-                td_target = self._compiled_q_targets(rewards, batch["next_state"], batch["done"])
-            else:
-                td_target = dqn_targets(
-                    rewards,
-                    batch["next_state"],
-                    batch["done"],
-                    self._target_q,
-                    self.model,
-                    self.gamma,
-                    masked=self.masked,
-                )
+            td_target = self.target_values(rewards, batch["next_state"], batch["done"])
         return [Regression(batch["state"], td_target, batch["action"])]
-
-
-#: the acting rule compiled_acting stands for, as imported (a later patch keeps the Python loop)
-_ACTING = (Agent.greedy_action, DQN.compute_greedy_action)
-_REMEMBER = DQN.remember  # the one-slot transition the compiled loop writes

@@ -77,7 +77,7 @@ class DBQLMatrix(ValueAgent):
                 self.unbuilt.clear()
         with self.timers.section("target"):
             bonus = path_bonus(paths, self.bonus_fn) if self.bonus_fn is not None else None
-            td_target = matrix_targets(paths, self.v_target, bonus=bonus)
+            td_target = matrix_targets(paths, self.values("target"), bonus=bonus)
         return [Regression(states, td_target)]
 
     def state_dict(self) -> dict[str, Any]:

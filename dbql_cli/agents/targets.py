@@ -1,9 +1,11 @@
 """TD targets as pure functions of (states, value function, model) (spec §3).
 
 Every function works on a whole batch at once through ``model.successors(states)`` (a
-CSR gather) and NumPy reductions; there is no Python loop over states. Values of states
-come from a ``value_fn: int array of states -> float array`` (a target network V_θ'
-wrapped by :func:`value_function`), evaluated once per batch on the unique states only.
+CSR gather) and NumPy reductions (``envs/bellman.py``); there is no Python loop over
+states. Values of states come from a ``value_fn: int array of states -> float array``
+(the target network V_θ' through its learner), evaluated once per batch on the unique
+states only. These are the reference targets; ``nn/kernels.py`` has compiled forms of
+some of them.
 
 Conventions (spec §3): a terminal successor contributes its reward only (V(terminal) = 0);
 reaching the step limit T is not termination.
@@ -16,92 +18,12 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-import torch
 
-from ..envs.model import CompiledModel, Successors
-from .networks import numpy_forward
+from ..envs.bellman import ValueFn, expected_pair_values, max_per_group
+from ..envs.model import Successors
 
-ValueFn = Callable[[np.ndarray], np.ndarray]
 #: Optional intrinsic reward of transitions (s, a, s') (ICM/RND, spec §4); arrays in, array out.
 BonusFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-
-
-def value_function(net: torch.nn.Module, model) -> ValueFn:
-    """V(s) of a value network on state indices (features are a row lookup; no grad)."""
-
-    dtype = next(net.parameters()).dtype  # float32; float64 in exactness tests
-
-    def value(states: np.ndarray) -> np.ndarray:
-        if states.size == 0:
-            return np.zeros(0, dtype=np.float64)
-        with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(model.observe(states), dtype=np.float32)).to(dtype)
-            return net(x).squeeze(-1).double().numpy()
-
-    return value
-
-
-def numpy_value_function(net: torch.nn.Module, model, forward: Callable | None = None) -> ValueFn:
-    """Like :func:`value_function`, through :func:`~.networks.numpy_forward` (or the given
-    ``forward`` of ``net``, e.g. the agent's acting forward)."""
-    forward = numpy_forward(net) if forward is None else forward
-
-    def value(states: np.ndarray) -> np.ndarray:
-        return forward(np.ascontiguousarray(model.observe(states), dtype=np.float32))[:, 0].astype(np.float64)
-
-    # For :func:`greedy_action`, which keeps the network inputs of a state's successors
-    # with its other CSR slices and then needs only the forward pass.
-    value.forward, value.model = forward, model
-    return value
-
-
-# -- reductions over the CSR groups of Successors --------------------------------------
-
-
-def _group_starts(group: np.ndarray, num_groups: int) -> tuple[np.ndarray, np.ndarray]:
-    """(non-empty groups, start of each of them) of a sorted group index array."""
-    counts = np.bincount(group, minlength=num_groups)
-    has = counts > 0
-    return has, np.concatenate([[0], np.cumsum(counts)[:-1]])[has]
-
-
-def max_per_group(values: np.ndarray, group: np.ndarray, num_groups: int, empty: float = 0.0) -> np.ndarray:
-    """max of ``values`` within each group; ``group`` must be sorted (as ``pair_state`` is)."""
-    result = np.full(num_groups, empty, dtype=np.float64)
-    if values.size:
-        has, starts = _group_starts(group, num_groups)
-        result[has] = np.maximum.reduceat(values, starts)
-    return result
-
-
-def argmax_per_group(values: np.ndarray, group: np.ndarray, num_groups: int) -> np.ndarray:
-    """Position of the first maximum of each group (-1 for empty groups)."""
-    best = max_per_group(values, group, num_groups, empty=-np.inf)
-    positions = np.arange(values.size)
-    # NaN-safe first-index-of-max: positions that are not the max become +inf.
-    candidates = np.where(values >= best[group], positions, values.size)
-    choice = np.full(num_groups, -1, dtype=np.int64)
-    if values.size:
-        has, starts = _group_starts(group, num_groups)
-        choice[has] = np.minimum.reduceat(candidates, starts)
-    return choice
-
-
-def expected_pair_values(
-    succ: Successors,
-    next_values: np.ndarray,
-    gamma: float,
-    bonus: np.ndarray | None = None,
-) -> np.ndarray:
-    """Q(s, a) = Σ_{s'} p·[r + γ·V(s')] for every pair of ``succ``; ``next_values`` is V
-    per outcome (ignored for terminal outcomes), ``bonus`` an intrinsic reward per outcome."""
-    r = succ.out_reward.astype(np.float64)
-    if bonus is not None:
-        r = r + bonus
-    cont = np.where(succ.out_terminal, 0.0, next_values)
-    return np.bincount(
-        succ.out_pair, weights=succ.out_prob * (r + gamma * cont), minlength=succ.pair_state.size
-    )
 
 
 def _outcome_bonus(bonus_fn: BonusFn | None, states: np.ndarray, succ: Successors) -> np.ndarray | None:
@@ -109,91 +31,6 @@ def _outcome_bonus(bonus_fn: BonusFn | None, states: np.ndarray, succ: Successor
         return None
     s = states[succ.pair_state[succ.out_pair]]
     return np.asarray(bonus_fn(s, succ.pair_action[succ.out_pair], succ.out_next), dtype=np.float64)
-
-
-# -- greedy action through the transition function (thesis Eq. 2.4) ----------------------
-
-
-def greedy_actions(states: np.ndarray, value_fn: ValueFn, model, gamma: float) -> np.ndarray:
-    """argmax_a Σ p·[r + γ·V(s')] over the available actions of each state (first among
-    ties); -1 for states without actions (terminal)."""
-    states = np.asarray(states, dtype=np.int64)
-    succ = model.successors(states)
-    uniq, inv = np.unique(succ.out_next, return_inverse=True)
-    q = expected_pair_values(succ, value_fn(uniq)[inv], gamma)
-    best = argmax_per_group(q, succ.pair_state, states.size)
-    return np.where(best >= 0, succ.pair_action[np.maximum(best, 0)], -1)
-
-
-#: States whose slices :func:`greedy_action` keeps per cache (0.6–1 kB each on the QVBS models).
-ACTING_CACHE_STATES = 200_000
-_MISSING = object()
-
-
-class _ActingSlices(NamedTuple):
-    """What :func:`greedy_action` needs of a state, gathered once per state."""
-
-    next_states: np.ndarray  # successors, outcome by outcome
-    inputs: np.ndarray  # their network inputs (float32 feature rows, contiguous)
-    terminal: np.ndarray | None  # terminal successors (None: there are none)
-    prob: np.ndarray
-    reward: np.ndarray
-    offsets: np.ndarray | None  # first outcome of each pair (None: one outcome per pair, p = 1)
-    actions: list[int]
-
-
-def _acting_slices(state: int, model: CompiledModel) -> _ActingSlices | None:
-    p0, p1 = model.state_ptr[state], model.state_ptr[state + 1]
-    if p0 == p1:
-        return None
-    o0, o1 = model.pair_ptr[p0], model.pair_ptr[p1]
-    nxt = model.out_next[o0:o1]
-    terminal = model.terminal[nxt]
-    prob = model.out_prob[o0:o1]
-    offsets = model.pair_ptr[p0:p1] - o0
-    single = bool(np.all(np.diff(model.pair_ptr[p0 : p1 + 1]) == 1) and np.all(prob == 1.0))
-    return _ActingSlices(
-        nxt,
-        np.ascontiguousarray(model.observe(nxt), dtype=np.float32),
-        terminal if terminal.any() else None,
-        prob,
-        model.out_reward[o0:o1],
-        None if single else offsets,
-        model.pair_action[p0:p1].tolist(),
-    )
-
-
-def greedy_action(state: int, value_fn: ValueFn, model, gamma: float, cache: dict | None = None) -> int:
-    """:func:`greedy_actions` of one state; on a compiled model straight from its CSR
-    arrays (a state's outcomes are one contiguous slice), for the per-step acting path.
-    ``cache`` (a dict owned by the caller) keeps each state's slices for the next visit.
-
-    The same floating-point operations as :func:`greedy_actions`, minus those that are
-    exact no-ops for the state: no ``where`` without terminal successors, and for states
-    whose actions each have one outcome (p = 1) no ``p·`` and no per-pair sum. With a
-    :func:`numpy_value_function` of this model, V is the forward pass on the cached
-    feature rows (the lookup it would repeat)."""
-    if not isinstance(model, CompiledModel):
-        return int(greedy_actions(np.asarray([state]), value_fn, model, gamma)[0])
-    slices = _MISSING if cache is None else cache.get(state, _MISSING)
-    if slices is _MISSING:
-        slices = _acting_slices(state, model)
-        if cache is not None and len(cache) < ACTING_CACHE_STATES:
-            cache[state] = slices
-    if slices is None:
-        return -1
-    nxt, inputs, terminal, prob, reward, offsets, actions = slices
-    forward = getattr(value_fn, "forward", None)
-    if forward is not None and value_fn.model is model:
-        v = forward(inputs)[:, 0].astype(np.float64)
-    else:
-        v = value_fn(nxt)
-    if terminal is not None:
-        v = np.where(terminal, 0.0, v)
-    q = reward + gamma * v
-    if offsets is not None:
-        q = np.add.reduceat(prob * q, offsets)
-    return actions[int(q.argmax())]
 
 
 # -- targets -----------------------------------------------------------------------------

@@ -321,7 +321,8 @@ class TaskResult:
 def _policy_api() -> tuple[Callable[[Path], dict], Callable[[dict, Any], Callable[[np.ndarray], np.ndarray]]]:
     """``(load_checkpoint, greedy_policy)`` of the agents package (docs/run-directory.md)."""
     try:
-        from ..agents.policy import greedy_policy, load_checkpoint
+        from ..nn.checkpoint import load_checkpoint
+        from .policy import greedy_policy
     except ImportError as exc:
         raise DbqlError(f"the agents package cannot load checkpoints ({exc})") from None
     return load_checkpoint, greedy_policy

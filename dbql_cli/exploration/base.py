@@ -10,7 +10,6 @@ replay and ``select_action`` follows it until derailment.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -30,14 +29,28 @@ class CompiledPlan(NamedTuple):
     log: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
+#: the methods whose behaviour a :meth:`Exploration.compiled_plan` reproduces in the kernel
+LOOP_RULES = ("select_action", "observe", "random_action")
+
+
 class Exploration:
-    """Base class: greedy actions, no intrinsic reward, no state."""
+    """Base class: greedy actions, no intrinsic reward, no state.
+
+    ``compiled_rules`` names the :data:`LOOP_RULES` that the class's :meth:`compiled_plan`
+    reproduces as the class defines them; a subclass that overrides one of them without
+    declaring ``compiled_rules`` again keeps the Python loop (``__init_subclass__``)."""
 
     name = "greedy"
+    compiled_rules: tuple[str, ...] = ()
     #: agents build NoisyNet layers instead of plain linear ones
     noisy = False
     #: σ0 of those layers (``exploration.sigma0`` of noisynet)
     sigma0 = 0.5
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "compiled_rules" not in cls.__dict__ and any(rule in cls.__dict__ for rule in LOOP_RULES):
+            cls.compiled_rules = ()  # an undeclared override: the kernel would bypass it
 
     def __init__(
         self,
@@ -45,7 +58,7 @@ class Exploration:
         model: Any,
         rng: np.random.Generator,
         timers: Timers | None = None,
-        backprop: str = "numpy",
+        backprop: str = "numba",
     ) -> None:
         self.cfg, self.model, self.rng = cfg, model, rng
         self.backprop = backprop  # train.backprop: how trained modules (ICM/RND) take their steps
@@ -80,12 +93,11 @@ class Exploration:
         they need :meth:`select_action` and :meth:`observe` in Python."""
         return None
 
-    def _rules_are(self, rules: tuple[Callable, Callable]) -> bool:
-        """Are this technique's :meth:`select_action` and :meth:`observe` the functions
-        ``rules`` (captured at import: the rules a :meth:`compiled_plan` reproduces), not a
-        subclass's or a patched one?"""
-        kind = type(self)
-        return kind.select_action is rules[0] and kind.observe is rules[1]
+    def _loop_rules_declared(self) -> bool:
+        """Does the kernel reproduce every loop rule of this object (its class declares them
+        and no instance attribute replaces one)?"""
+        own = vars(self)
+        return set(LOOP_RULES) <= set(self.compiled_rules) and not any(rule in own for rule in LOOP_RULES)
 
     def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
         """After compiled decisions: the pending batch now holds ``pending`` steps (and is

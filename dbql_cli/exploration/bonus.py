@@ -21,9 +21,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import torch
 
-from .base import CompiledPlan
+from .base import LOOP_RULES, CompiledPlan
 from .curiosity import CuriosityModule, build_curiosity
 from .egreedy import EGreedy
 
@@ -34,10 +33,12 @@ _PENDING = ("states", "actions", "next_states")
 class CuriosityBonus(EGreedy):
     """Base of ``icm``/``rnd``; subclasses set ``name`` (= the curiosity kind)."""
 
+    compiled_rules = LOOP_RULES
+
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        # The module's weights come from the exploration stream, not torch's global RNG.
-        generator = torch.Generator().manual_seed(int(self.rng.integers(2**63)))
+        # The module's weights come from a generator seeded by the exploration stream.
+        generator = np.random.default_rng(int(self.rng.integers(2**63)))
         self.module: CuriosityModule = build_curiosity(
             self.name, self.cfg, self.model, generator, self.backprop
         )
@@ -52,7 +53,7 @@ class CuriosityBonus(EGreedy):
         # the step) and at the episode's end, with the module every one of those steps saw:
         # the same values as one call per step up to float32 rounding (batched products),
         # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at
-        # learning time). Off with train.backprop=torch (earlier versions' bits).
+        # learning time). Off with train.backprop=torch (one reward per step, the reference).
         self.defer = self.backprop != "torch"
         # Called with the rewards of the steps just scored (in order, each step once) at
         # both points: Go-Explore hands them to its archive (goexplore.py).
@@ -86,7 +87,7 @@ class CuriosityBonus(EGreedy):
         self._count = self._scored = 0
 
     def compiled_plan(self) -> CompiledPlan | None:
-        if not self.defer or not self._rules_are(_RULES):
+        if not self.defer or not self._loop_rules_declared():
             return None  # a reward per step from Python, or another rule
         return CompiledPlan(self._epsilon, True, (self._count, self._columns))
 
@@ -137,7 +138,3 @@ class CuriosityBonus(EGreedy):
             column[: self._count] = pending[k]
         # Snapshots are taken between episodes, after end_episode logged every pending step.
         self._scored, self._episode_intrinsic = self._count, 0.0
-
-
-#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
-_RULES = (EGreedy.select_action, CuriosityBonus.observe)

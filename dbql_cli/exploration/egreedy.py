@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import CompiledPlan, Exploration
+from .base import LOOP_RULES, CompiledPlan, Exploration
 
 
 class EGreedy(Exploration):
     name = "egreedy"
+    compiled_rules = LOOP_RULES
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -24,7 +25,7 @@ class EGreedy(Exploration):
         return agent.greedy_action(state)
 
     def compiled_plan(self) -> CompiledPlan | None:
-        if not self._rules_are(_RULES):
+        if not self._loop_rules_declared():
             return None
         return CompiledPlan(self._epsilon, True)
 
@@ -36,7 +37,3 @@ class EGreedy(Exploration):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._epsilon = float(state["epsilon"])
-
-
-#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
-_RULES = (EGreedy.select_action, Exploration.observe)

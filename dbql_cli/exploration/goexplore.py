@@ -29,7 +29,7 @@ import numpy as np
 from ..config import ExplorationConfig
 from ..timers import Timers
 from .archive import ADD, FOLLOW, REFRESH, Archive
-from .base import CompiledPlan, Exploration
+from .base import LOOP_RULES, CompiledPlan, Exploration
 
 __all__ = ["Archive", "GoExplore"]
 
@@ -38,6 +38,7 @@ class GoExplore(Exploration):
     """``goexplore_icm`` / ``goexplore_rnd``: the ``icm``/``rnd`` technique + the archive."""
 
     name = "goexplore"
+    compiled_rules = LOOP_RULES  # the exploring phase's steps (a return keeps Python)
     #: the wrapped technique (``goexplore_<kind>``) → its class, filled in by the package
     inner_classes: dict[str, type[Exploration]] = {}
 
@@ -47,7 +48,7 @@ class GoExplore(Exploration):
         model: Any,
         rng: np.random.Generator,
         timers: Timers | None = None,
-        backprop: str = "numpy",
+        backprop: str = "numba",
     ) -> None:
         super().__init__(cfg, model, rng, timers, backprop)
         self.name = str(cfg.name)
@@ -145,7 +146,7 @@ class GoExplore(Exploration):
 
     def compiled_plan(self) -> CompiledPlan | None:
         inner = self.inner.compiled_plan()
-        own = self._rules_are(_RULES)
+        own = self._loop_rules_declared()
         if self.plan is not None or inner is None or inner.pending is None or not own:
             return None  # returning (Python) or a technique without a pending batch
         size = inner.pending[1][0].size  # a segment logs at most the pending batch's size
@@ -197,7 +198,3 @@ class GoExplore(Exploration):
         self.inner.load_state_dict(state["inner"])
         self.archive.load_state_dict(state["archive"])
         self.counts = {k: int(v) for k, v in state["counts"].items()}
-
-
-#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
-_RULES = (GoExplore.select_action, GoExplore.observe)

@@ -23,12 +23,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import CompiledPlan, Exploration
+from .base import LOOP_RULES, CompiledPlan, Exploration
 
 
 class NoisyNet(Exploration):
     name = "noisynet"
     noisy = True
+    compiled_rules = LOOP_RULES
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -41,10 +42,6 @@ class NoisyNet(Exploration):
         return agent.greedy_action(state)
 
     def compiled_plan(self) -> CompiledPlan | None:
-        if self.per_decision or not self._rules_are(_RULES):
+        if self.per_decision or not self._loop_rules_declared():
             return None
         return CompiledPlan(0.0, False)  # the held sample's greedy action, no draw
-
-
-#: the rules compiled_plan reproduces, as imported (a later patch keeps the Python loop)
-_RULES = (NoisyNet.select_action, Exploration.observe)

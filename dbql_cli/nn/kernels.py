@@ -1,74 +1,29 @@
-"""Compiled kernels of the learning step (``train.backprop=numba``, the default).
+"""The numba kernels of the ``numba`` implementation (``train.backprop=numba``, the default).
 
-With ``train.backprop=numpy`` a DBQL learning step is ~100 NumPy calls on arrays of a few
-dozen rows (a 25-state minibatch, 2 × 64 MLPs): ~230 µs, almost all of it per-call
-overhead. These numba kernels do the same arithmetic in three calls:
+The networks are tiny (2 × 64 MLPs, minibatches of 25), so a learning step in NumPy or
+torch is almost all per-call overhead. Each kernel here does one piece of arithmetic in
+one call, on NumPy arrays (the Learner's parameters, the compiled model's CSR arrays):
 
-* :func:`expected_values` — the 1-step expected target (``dp_targets`` with n = 1) of a
-  batch of distinct states straight from the model's CSR arrays: V_θ' of each distinct
-  non-terminal successor once (a marker array instead of ``np.unique``), then
-  max_a Σ p·[r (+ bonus) + γ·V] in the order of ``expected_pair_values``;
-* :func:`value_gradients` — forward and backward of Σ mean((V_θ(s) − y)²) for the value
-  MLP (Linear, ReLU, Linear, ReLU, Linear), into the flat gradient buffer;
-* :func:`adam_update` — :class:`~.backprop.NumpyAdam`'s float32 arithmetic in one loop:
-  the same operations in the same order, so the same bits as the NumPy form (tested);
-* :func:`greedy_action` — the acting rule argmax_a Σ p·[r + γ·V_θ(s')] of one state
-  (``targets.greedy_action``) from the CSR arrays, for the decisions the greedy-action
-  cache does not serve;
+* :func:`mlp_forward`, :func:`regression_gradients`, :func:`noisy_gradients`,
+  :func:`adam_update`, :func:`soft_update`, :func:`build_noisy_layer` — the
+  :class:`~dbql_cli.nn.learner.NumbaLearner`'s forward, backward, Adam and soft update;
+* :func:`expected_values` — the 1-step expected target of a batch of distinct states
+  (``targets.dp_targets`` with n = 1) from the model's CSR arrays;
+* :func:`greedy_action`, :func:`q_greedy_action`, :func:`q_targets` — DBQL's and DQN's
+  acting rule and DQN's target;
 * :func:`icm_gradients`, :func:`icm_raw_intrinsic`, :func:`rnd_gradients`,
-  :func:`rnd_raw_intrinsic` — the curiosity modules' update and rewards
-  (exploration/curiosity.py), each one call.
+  :func:`rnd_raw_intrinsic` — the curiosity modules' update and rewards.
 
-The matrix products go through BLAS (``np.dot`` in numba), as NumPy's do, but through
-SciPy's BLAS build and with sums in a plain loop, so targets and gradients equal the NumPy
-mode's up to float32 rounding, not bit for bit: a run's numbers differ from
-``train.backprop=numpy`` (which keeps the previous results) by rounding, as that mode's
-differ from ``torch``'s. tests/test_agents_compiled.py checks each kernel against the
-NumPy and torch forms. ``error_model="numpy"``: a division is IEEE (no Python-style
-zero check, which kept the loops from vectorizing: Adam on ICM's 44,740 weights took 101 µs
-per step, 28 µs vectorized, same bits). Kernels are compiled once per machine (numba's on-disk cache
-next to this file; ~8 s the first time) and loaded in well under a second afterwards.
+Each equals its reference (the ``torch`` implementation, ``agents/targets.py``) up to
+float32 rounding (tests/test_nn_kernels.py). ``error_model="numpy"``: a division is IEEE
+(no Python-style zero check, which keeps the loops vectorizable). Kernels compile once
+per machine into numba's on-disk cache and load in well under a second afterwards.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 from numba import njit
-from torch import nn
-
-
-class PlainMLP(NamedTuple):
-    """NumPy views of a Linear–ReLU–Linear–ReLU–Linear network's parameters (they follow
-    every in-place update: Adam steps, soft updates, ``load_state_dict``)."""
-
-    w1: np.ndarray
-    b1: np.ndarray
-    w2: np.ndarray
-    b2: np.ndarray
-    w3: np.ndarray
-    b3: np.ndarray
-
-
-def plain_mlp(
-    net: nn.Module, arrays: list[np.ndarray] | None = None, outputs: int | None = 1
-) -> PlainMLP | None:
-    """The views of ``net`` (or ``arrays`` in ``net.parameters()`` order, e.g. gradient
-    views) if it is the agents' plain network — Linear, ReLU, Linear, ReLU, Linear with
-    ``outputs`` outputs (one: V; None: any, e.g. Q) — else None (other shapes keep the
-    NumPy path)."""
-    layers = list(net.children()) if isinstance(net, nn.Sequential) else []
-    kinds = [type(m) for m in layers]
-    if kinds != [nn.Linear, nn.ReLU, nn.Linear, nn.ReLU, nn.Linear]:
-        return None
-    if outputs is not None and layers[-1].out_features != outputs:
-        return None
-    if arrays is None:
-        arrays = [p.detach().numpy() for p in net.parameters()]
-    if any(a.dtype != np.float32 for a in arrays):
-        return None
-    return PlainMLP(*arrays)
 
 
 @njit(cache=True, error_model="numpy")
@@ -153,25 +108,40 @@ def _column_sums(d, out):
 
 
 @njit(cache=True, error_model="numpy")
-def value_gradients(x, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
-    """dL/dθ of L = mean((V_θ(x) − y)²) into the gradient views (overwritten)."""
+def mlp_forward(x, w1, b1, w2, b2, w3, b3):
+    """The output of a Linear–ReLU–Linear–ReLU–Linear network on a float32 batch."""
+    return _three_layer(x, w1, b1, w2, b2, w3, b3)[2]
+
+
+@njit(cache=True, error_model="numpy")
+def regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
+    """dL/dθ of L = Σ_i scale_i·(out[i, columns_i] − y_i)² into the gradient views
+    (overwritten): the learning step's loss Σ_terms mean((ŷ − y)²) has scale_i = 1/|term|."""
     n = x.shape[0]
     h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
-    scale = np.float32(2.0 / n)
-    d = np.empty_like(out)
+    d = np.zeros_like(out)
     for i in range(n):
-        d[i, 0] = scale * (out[i, 0] - np.float32(y[i]))
+        c = columns[i]
+        d[i, c] = np.float32(2.0 * scale[i]) * (out[i, c] - np.float32(y[i]))
     _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
 
 
 @njit(cache=True, error_model="numpy")
-def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_root, step_size):
-    """θ ← θ − step_size · m / (√v + eps_root) after the moment updates, element by
-    element with NumpyAdam's float32 operations in its order (all scalars float32)."""
+def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_root, step_size, flush):
+    """θ ← θ − step_size · m / (√v + eps_root) after the moment updates m ← m + (1−β1)(g − m),
+    v ← β2·v + (1−β2)·g², element by element in float32 (all scalars float32). ``flush``:
+    moments below float32's normal range become 0 — a moment whose gradient is mostly 0
+    decays through the subnormals, where each operation is ~20× slower (FTZ for Adam)."""
+    tiny = np.float32(1.1754944e-38)
     for i in range(theta.size):
         g = grad[i]
         mi = m[i] + (g - m[i]) * one_minus_beta1
         vi = v[i] * beta2 + (g * g) * one_minus_beta2
+        if flush:
+            if abs(mi) < tiny:
+                mi = np.float32(0.0)
+            if vi < tiny:
+                vi = np.float32(0.0)
         m[i] = mi
         v[i] = vi
         theta[i] -= (mi / (np.sqrt(vi) + eps_root)) * step_size
@@ -460,18 +430,6 @@ def q_greedy_action(state, features, action_mask, masked, w1, b1, w2, b2, w3, b3
     return action
 
 
-@njit(cache=True, error_model="numpy")
-def q_gradients(x, actions, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
-    """dL/dθ of L = mean((Q_θ(x)[a] − y)²) into the gradient views (overwritten)."""
-    n = x.shape[0]
-    h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
-    scale = np.float32(2.0 / n)
-    d = np.zeros_like(out)
-    for i in range(n):
-        d[i, actions[i]] = scale * (out[i, actions[i]] - np.float32(y[i]))
-    _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
-
-
 # -- NoisyNet ---------------------------------------------------------------------------------
 
 
@@ -498,16 +456,16 @@ def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b
 
 
 @njit(cache=True, error_model="numpy")
-def noisy_value_gradients(
-    x, y, w1, b1, w2, b2, w3, b3, e_in1, e_out1, e_in2, e_out2, e_in3, e_out3,
+def noisy_gradients(
+    x, columns, y, scale, w1, b1, w2, b2, w3, b3, e_in1, e_out1, e_in2, e_out2, e_in3, e_out3,
     d_mu1, d_mu_b1, d_sigma1, d_sigma_b1, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2,
     d_mu3, d_mu_b3, d_sigma3, d_sigma_b3,
 ):  # fmt: skip
-    """:func:`value_gradients` of a value network of three noisy layers, through their
-    built weights (``networks.ActingForward.weights``) for the current noise sample."""
+    """:func:`regression_gradients` of a network of three noisy layers, through their
+    built weights (:func:`build_noisy_layer`) for the current noise sample."""
     dw1, dw2, dw3 = np.empty_like(w1), np.empty_like(w2), np.empty_like(w3)
     db1, db2, db3 = np.empty_like(b1), np.empty_like(b2), np.empty_like(b3)
-    value_gradients(x, y, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3)  # of the built weights
+    regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3)
     _noisy_layer_gradients(dw1, db1, e_in1, e_out1, d_mu1, d_mu_b1, d_sigma1, d_sigma_b1)
     _noisy_layer_gradients(dw2, db2, e_in2, e_out2, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2)
     _noisy_layer_gradients(dw3, db3, e_in3, e_out3, d_mu3, d_mu_b3, d_sigma3, d_sigma_b3)

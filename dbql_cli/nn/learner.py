@@ -1,0 +1,402 @@
+"""The learning core: one interface, two implementations (``train.backprop``).
+
+A :class:`Learner` owns an agent's online network θ, its target copy θ' and Adam. Agents
+(and, through :class:`Trainable`, the curiosity modules) describe *what* to learn — a
+list of :class:`Regression` terms, Σ mean((ŷ − y)²) — and the learner does the rest:
+
+    learner.outputs(x, "online" | "target")   network outputs on a float32 batch (no grad)
+    learner.fit(terms)                        one Adam step on the terms' loss
+    learner.soft_update(tau)                  θ' ← θ' + τ·(θ − θ')  (spec §3 **fix**)
+    learner.resample_noise(which)             NoisyNet: a new noise sample
+    learner.state_dict() / load_state_dict()  resume snapshots (NumPy arrays, one format)
+
+* :class:`TorchLearner` (``torch``): autograd and ``torch.optim.Adam``, any network
+  shape. The reference, and the path a new agent gets for free.
+* :class:`NumbaLearner` (``numba``, the default where it applies): the same arithmetic
+  as numba kernels (:mod:`.kernels`) on flat float32 arrays, for the agents' network
+  (two hidden layers, plain or noisy). It needs no torch.
+
+Both keep the parameters as NumPy arrays named as torch's ``state_dict`` (the torch
+modules alias them), so a checkpoint or a resume snapshot is the same whichever
+implementation trained it, and either can continue the other's run.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import kernels
+from .networks import NOISE_BUFFERS, init_parameters, layer_names, parameter_names, resample_noise
+
+log = logging.getLogger("dbql.nn")
+
+IMPLEMENTATIONS = ("numba", "torch")
+BETAS, EPS = (0.9, 0.999), 1e-8  # torch.optim.Adam's defaults
+
+
+class Regression(NamedTuple):
+    """One term mean((ŷ − y)²) of a learning step's loss: the online network's outputs on
+    ``states`` (for Q networks the column of each row's ``actions``) regressed on the TD
+    targets ``targets`` (computed without gradient). The loss is the sum of the terms."""
+
+    states: np.ndarray
+    targets: np.ndarray
+    actions: np.ndarray | None = None
+
+
+def flat_views(
+    arrays: dict[str, np.ndarray], names: Sequence[str]
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """One flat float32 array holding ``arrays[names]`` and a dict whose entries for
+    ``names`` are views of it (the others unchanged): elementwise updates (Adam, the soft
+    update) then take one pass."""
+    flat = np.concatenate([arrays[n].ravel() for n in names]).astype(np.float32)
+    out, start = {k: v.copy() for k, v in arrays.items()}, 0
+    for n in names:
+        size = arrays[n].size
+        out[n] = flat[start : start + size].reshape(arrays[n].shape)
+        start += size
+    return flat, out
+
+
+class Trainable:
+    """Parameters trained by Adam: a flat float32 array θ with named views, and the
+    moments of Adam in the same layout. The base of both learners, and what the curiosity
+    modules train their networks with."""
+
+    implementation = ""
+
+    def __init__(self, params: dict[str, np.ndarray], trained: Sequence[str], lr: float) -> None:
+        self.lr = float(lr)
+        self.trained = list(trained)
+        self.theta, self.params = flat_views(params, self.trained)
+        self.steps = 0
+        self.version = 0  # counts every change of weights or noise (caches key on it)
+
+    def changed(self) -> None:
+        self.version += 1
+
+    def adam_state(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def load_adam_state(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"params": {k: v.copy() for k, v in self.params.items()}, "adam": self.adam_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for k, v in state["params"].items():
+            self.params[k][...] = v
+        self.load_adam_state(state["adam"])
+        self.changed()
+
+
+class NumbaAdam(Trainable):
+    """Adam (torch's formula, float32) as one kernel pass over θ; gradients are written
+    into :attr:`grads` (views of one flat array, in ``trained`` order) by a kernel."""
+
+    implementation = "numba"
+
+    def __init__(self, params: dict[str, np.ndarray], trained: Sequence[str], lr: float) -> None:
+        super().__init__(params, trained, lr)
+        self.grad = np.zeros_like(self.theta)
+        self.m, self.v = np.zeros_like(self.theta), np.zeros_like(self.theta)
+        self.flush = True  # train.flush_denormals (see kernels.adam_update)
+        self.grads, start = [], 0
+        for n in self.trained:
+            size = params[n].size
+            self.grads.append(self.grad[start : start + size].reshape(params[n].shape))
+            start += size
+
+    def apply_gradients(self) -> None:
+        """One Adam step with the gradients in :attr:`grads`."""
+        self.steps += 1
+        (beta1, beta2), t = BETAS, self.steps
+        root = (1.0 - beta2**t) ** 0.5
+        f32 = np.float32
+        kernels.adam_update(
+            self.theta, self.grad, self.m, self.v,
+            f32(1.0 - beta1), f32(beta2), f32(1.0 - beta2), f32(EPS * root), f32(self.lr * root / (1.0 - beta1**t)), self.flush,
+        )  # fmt: skip
+        self.changed()
+
+    def adam_state(self) -> dict[str, Any]:
+        return {"step": self.steps, "exp_avg": self.m.copy(), "exp_avg_sq": self.v.copy()}
+
+    def load_adam_state(self, state: dict[str, Any]) -> None:
+        self.steps = int(state["step"])
+        self.m[:], self.v[:] = state["exp_avg"], state["exp_avg_sq"]
+
+
+class TorchAdam(Trainable):
+    """``torch.optim.Adam`` over torch parameters that alias θ's views (:attr:`modules`:
+    name → ``nn.Module`` built by the caller with :func:`~.modules.aliasing_network`)."""
+
+    implementation = "torch"
+
+    def __init__(self, params: dict[str, np.ndarray], trained: Sequence[str], lr: float) -> None:
+        import torch
+
+        super().__init__(params, trained, lr)
+        self.tensors = {n: torch.nn.Parameter(torch.from_numpy(self.params[n])) for n in self.trained}
+        self.optimizer = torch.optim.Adam(list(self.tensors.values()), lr=self.lr)
+
+    def minimize(self, loss: Any) -> None:
+        """One Adam step on the torch scalar ``loss`` (built from :attr:`tensors`)."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.steps += 1
+        self.changed()
+
+    def adam_state(self) -> dict[str, Any]:
+        state = [self.optimizer.state.get(p, {}) for p in self.tensors.values()]
+        if not state or "exp_avg" not in state[0]:
+            zeros = np.zeros_like(self.theta)
+            return {"step": 0, "exp_avg": zeros, "exp_avg_sq": zeros.copy()}
+        flat = {
+            k: np.concatenate([s[k].detach().numpy().ravel() for s in state])
+            for k in ("exp_avg", "exp_avg_sq")
+        }
+        return {"step": int(state[0]["step"]), **flat}
+
+    def load_adam_state(self, state: dict[str, Any]) -> None:
+        import torch
+
+        self.steps = int(state["step"])
+        start = 0
+        for p in self.tensors.values():
+            size = p.numel()
+            piece = {
+                k: torch.from_numpy(np.array(state[k][start : start + size])).view_as(p)
+                for k in ("exp_avg", "exp_avg_sq")
+            }
+            self.optimizer.state[p] = {"step": torch.tensor(float(self.steps)), **piece}
+            start += size
+        if self.steps == 0:
+            self.optimizer.state.clear()
+
+
+class Learner:
+    """An online network θ (trained) and its target θ' (soft-updated); see the module
+    docstring. Built by :func:`make_learner`."""
+
+    implementation = ""
+
+    def __init__(
+        self,
+        spec: dict[str, Any],
+        observe: Callable[[np.ndarray], np.ndarray],
+        *,
+        lr: float,
+        rng: np.random.Generator,
+    ) -> None:
+        self.spec, self.observe, self.rng = spec, observe, rng
+        self.noisy = bool(spec.get("noisy"))
+        init = init_parameters(spec, rng)
+        self.adam = self._trainable(init, parameter_names(spec), lr)
+        self.online = self.adam.params
+        self.target_flat, self.target = flat_views(init, parameter_names(spec))
+        self._networks = {"online": self.online, "target": self.target}
+        if self.noisy:  # online first, then target: independent samples
+            self.resample_noise("online", "target")
+
+    def _trainable(self, params: dict[str, np.ndarray], names: list[str], lr: float) -> Trainable:
+        raise NotImplementedError
+
+    @property
+    def version(self) -> int:
+        """Changes whenever the online weights or noise change (greedy-action caches)."""
+        return self.adam.version
+
+    def parameters(self, which: str = "online") -> dict[str, np.ndarray]:
+        """The network's parameters and noise buffers (a checkpoint's ``state_dict``)."""
+        return self._networks[which]
+
+    # -- the interface ---------------------------------------------------------------------
+
+    def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
+        raise NotImplementedError
+
+    def fit(self, terms: Sequence[Regression]) -> None:
+        raise NotImplementedError
+
+    def soft_update(self, tau: float) -> None:
+        raise NotImplementedError
+
+    def resample_noise(self, *which: str) -> None:
+        for name in which:
+            resample_noise(self._networks[name], self.rng)
+        self.adam.changed()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "online": {k: v.copy() for k, v in self.online.items()},
+            "target": {k: v.copy() for k, v in self.target.items()},
+            "adam": self.adam.adam_state(),
+            "noise": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for which in ("online", "target"):
+            for k, v in state[which].items():
+                self._networks[which][k][...] = np.asarray(v)
+        self.adam.load_adam_state(state["adam"])
+        self.rng.bit_generator.state = state["noise"]
+        self.adam.changed()
+
+    # -- shared by both -----------------------------------------------------------------
+
+    def _batch(self, terms: Sequence[Regression]) -> tuple[np.ndarray, ...]:
+        """(x, column, y, scale) of all terms, one row per sample: scale = 1/|term|."""
+        states = np.concatenate([t.states for t in terms]) if len(terms) > 1 else terms[0].states
+        x = np.ascontiguousarray(self.observe(states), dtype=np.float32)
+        columns = np.concatenate(
+            [
+                np.zeros(t.states.size, np.int64) if t.actions is None else np.asarray(t.actions, np.int64)
+                for t in terms
+            ]
+        )
+        y = np.concatenate([np.asarray(t.targets, dtype=np.float64) for t in terms])
+        scale = np.concatenate([np.full(t.states.size, 1.0 / t.states.size) for t in terms])
+        return x, columns, y, scale
+
+
+class NumbaLearner(Learner):
+    """The ``numba`` implementation: the agents' network (two hidden layers; plain, or
+    noisy with factorized noise) through :mod:`.kernels`."""
+
+    implementation = "numba"
+
+    def _trainable(self, params: dict[str, np.ndarray], names: list[str], lr: float) -> Trainable:
+        return NumbaAdam(params, names, lr)
+
+    @staticmethod
+    def supports(spec: dict[str, Any]) -> str | None:
+        """None if the kernels cover ``spec``, else why not (one phrase)."""
+        if len(spec["hidden"]) != 2:
+            return f"agent.hidden={spec['hidden']} (the kernels cover two hidden layers)"
+        return None
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._built: dict[str, tuple[int, list[np.ndarray]]] = {}
+        if self.noisy:
+            self._eps = [
+                self.online[f"{layer}.{b}"] for layer in layer_names(self.spec) for b in NOISE_BUFFERS
+            ]
+        x = np.zeros((1, self.spec["in_features"]), np.float32)  # compile or load the kernels now
+        kernels.mlp_forward(x, *self.kernel_weights("online"))
+        kernels.soft_update(self.target_flat[:0], self.adam.theta[:0], np.float32(0.0))
+
+    def kernel_weights(self, which: str = "online") -> list[np.ndarray]:
+        """(w1, b1, w2, b2, w3, b3) as the network's next forward pass uses them: views of a
+        plain network's parameters, a noisy one's weights built for its current sample."""
+        params = self._networks[which]
+        if not self.noisy:
+            return [params[f"{layer}.{p}"] for layer in layer_names(self.spec) for p in ("weight", "bias")]
+        stamp, built = self._built.get(which, (-1, None))
+        if stamp != self.version or built is None:
+            built = built or [
+                np.empty_like(params[f"{layer}.{p}"])
+                for layer in layer_names(self.spec)
+                for p in ("weight_mu", "bias_mu")
+            ]
+            for i, layer in enumerate(layer_names(self.spec)):
+                p = {
+                    k: params[f"{layer}.{k}"]
+                    for k in ("weight_mu", "weight_sigma", "bias_mu", "bias_sigma", *NOISE_BUFFERS)
+                }
+                kernels.build_noisy_layer(
+                    p["eps_out"], p["eps_in"], p["weight_sigma"], p["weight_mu"], built[2 * i],
+                    p["bias_sigma"], p["bias_mu"], built[2 * i + 1],
+                )  # fmt: skip
+            self._built[which] = (self.version, built)
+        return built
+
+    def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
+        return kernels.mlp_forward(np.ascontiguousarray(x, dtype=np.float32), *self.kernel_weights(which))
+
+    def fit(self, terms: Sequence[Regression]) -> None:
+        x, columns, y, scale = self._batch(terms)
+        if self.noisy:
+            kernels.noisy_gradients(
+                x, columns, y, scale, *self.kernel_weights("online"), *self._eps, *self.adam.grads
+            )
+        else:
+            kernels.regression_gradients(
+                x, columns, y, scale, *self.kernel_weights("online"), *self.adam.grads
+            )
+        self.adam.apply_gradients()
+
+    def soft_update(self, tau: float) -> None:
+        kernels.soft_update(self.target_flat, self.adam.theta, np.float32(tau))
+        self._built.pop("target", None)
+
+
+class TorchLearner(Learner):
+    """The ``torch`` implementation: ``nn.Module``s aliasing the parameters, autograd and
+    ``torch.optim.Adam``; any network shape."""
+
+    implementation = "torch"
+
+    def _trainable(self, params: dict[str, np.ndarray], names: list[str], lr: float) -> Trainable:
+        return TorchAdam(params, names, lr)
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        import torch
+
+        from .modules import aliasing_network
+
+        super().__init__(*args, **kwargs)
+        self.torch = torch
+        self.modules = {
+            "online": aliasing_network(self.spec, self.online, self.adam.tensors),
+            "target": aliasing_network(self.spec, self.target).requires_grad_(False),
+        }
+        self._target_params = list(self.modules["target"].parameters())
+
+    def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
+        with self.torch.no_grad():
+            return self.modules[which](
+                self.torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+            ).numpy()
+
+    def fit(self, terms: Sequence[Regression]) -> None:
+        torch = self.torch
+        x, columns, y, scale = self._batch(terms)
+        out = self.modules["online"](torch.from_numpy(x))
+        prediction = out.gather(1, torch.from_numpy(columns).unsqueeze(1)).squeeze(1)
+        error = prediction - torch.from_numpy(y.astype(np.float32))
+        loss = (torch.from_numpy(scale.astype(np.float32)) * error * error).sum()
+        self.adam.minimize(loss)
+
+    def soft_update(self, tau: float) -> None:
+        with self.torch.no_grad():
+            for target, online in zip(self._target_params, self.adam.tensors.values(), strict=True):
+                target.lerp_(online, tau)
+
+
+def make_learner(
+    spec: dict[str, Any],
+    observe: Callable[[np.ndarray], np.ndarray],
+    *,
+    lr: float,
+    rng: np.random.Generator,
+    implementation: str = "numba",
+) -> Learner:
+    """The learner of ``implementation``; ``numba`` where the kernels cover ``spec``, else
+    ``torch`` (said once in the log: the run's summary.json records which ran)."""
+    if implementation not in IMPLEMENTATIONS:
+        raise ValueError(f"learner implementation {implementation!r}; allowed: {', '.join(IMPLEMENTATIONS)}")
+    if implementation == "numba":
+        reason = NumbaLearner.supports(spec)
+        if reason is None:
+            return NumbaLearner(spec, observe, lr=lr, rng=rng)
+        log.warning("train.backprop=numba does not cover %s: the learning step runs on torch", reason)
+    return TorchLearner(spec, observe, lr=lr, rng=rng)

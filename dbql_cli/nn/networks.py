@@ -1,0 +1,116 @@
+"""The networks of dbql (spec §3): MLPs described by a small JSON-able *spec*, their
+parameters NumPy float32 arrays named as in torch's ``state_dict`` of
+:func:`~dbql_cli.nn.modules.build_network` (so a checkpoint is a torch state dict whichever
+implementation trained it, and this module needs no torch).
+
+The agents' network is Linear → ReLU → Linear → ReLU → Linear (2 × 64 hidden units); with
+``spec["noisy"]`` (exploration ``noisynet``) every linear layer is a factorized Gaussian
+noisy layer (Fortunato et al. 2018, §3.2):
+
+    y = (μ_w + σ_w ⊙ ε_w) x + μ_b + σ_b ⊙ ε_b,   ε_w = f(ε_out) ⊗ f(ε_in),  ε_b = f(ε_out),
+
+f(x) = sgn(x)·√|x|. Init (torch's ``nn.Linear`` default): μ, w, b ~ U(−1/√p, 1/√p) for
+p = fan-in, σ = σ0/√p, drawn from a NumPy generator (the run's seed decides them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+#: names of a noisy layer's trained parameters (torch's order) and of its noise buffers
+NOISY_PARAMETERS = ("weight_mu", "bias_mu", "weight_sigma", "bias_sigma")
+NOISE_BUFFERS = ("eps_in", "eps_out")
+
+
+def network_spec(
+    kind: str,
+    in_features: int,
+    out_features: int,
+    hidden: Sequence[int] = (64, 64),
+    noisy: bool = False,
+    sigma0: float = 0.5,
+) -> dict[str, Any]:
+    """The checkpoint's ``network`` entry: ``kind`` is ``"value"`` (V(s)), ``"q"`` (Q(s, ·))
+    or ``"mlp"`` (any other output, e.g. a curiosity module's); noisy networks also record
+    their ``sigma0``."""
+    if kind not in ("value", "q", "mlp"):
+        raise ValueError(f"network kind {kind!r}; allowed: value, q, mlp")
+    spec = {
+        "kind": kind,
+        "in_features": int(in_features),
+        "out_features": int(out_features),
+        "hidden": [int(h) for h in hidden],
+        "noisy": bool(noisy),
+    }
+    if noisy:
+        spec["sigma0"] = float(sigma0)
+    return spec
+
+
+def layer_sizes(spec: dict[str, Any]) -> list[int]:
+    return [spec["in_features"], *spec["hidden"], spec["out_features"]]
+
+
+def layer_names(spec: dict[str, Any]) -> list[str]:
+    """The ``nn.Sequential`` index of every linear layer (ReLUs sit in between)."""
+    return [str(2 * i) for i in range(len(layer_sizes(spec)) - 1)]
+
+
+def parameter_names(spec: dict[str, Any]) -> list[str]:
+    """The trained parameters, in torch's ``parameters()`` order."""
+    own = NOISY_PARAMETERS if spec.get("noisy") else ("weight", "bias")
+    return [f"{layer}.{name}" for layer in layer_names(spec) for name in own]
+
+
+def init_parameters(spec: dict[str, Any], rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Fresh parameters (and zero noise buffers) of ``spec``, in ``state_dict`` order."""
+    sizes, noisy = layer_sizes(spec), bool(spec.get("noisy"))
+    params: dict[str, np.ndarray] = {}
+    for layer, fan_in, fan_out in zip(layer_names(spec), sizes[:-1], sizes[1:]):
+        bound = 1.0 / np.sqrt(fan_in)
+        weight = rng.uniform(-bound, bound, (fan_out, fan_in)).astype(np.float32)
+        bias = rng.uniform(-bound, bound, fan_out).astype(np.float32)
+        if not noisy:
+            params[f"{layer}.weight"], params[f"{layer}.bias"] = weight, bias
+            continue
+        sigma = np.float32(spec.get("sigma0", 0.5) * bound)
+        params[f"{layer}.weight_mu"], params[f"{layer}.bias_mu"] = weight, bias
+        params[f"{layer}.weight_sigma"] = np.full((fan_out, fan_in), sigma, np.float32)
+        params[f"{layer}.bias_sigma"] = np.full(fan_out, sigma, np.float32)
+        params[f"{layer}.eps_in"] = np.zeros(fan_in, np.float32)
+        params[f"{layer}.eps_out"] = np.zeros(fan_out, np.float32)
+    return params
+
+
+def resample_noise(params: dict[str, np.ndarray], rng: np.random.Generator) -> None:
+    """A new factorized noise sample for every noisy layer of ``params``, in place: one
+    draw of Σ(p + q) standard normals, f(x) = sgn(x)·√|x|, layer by layer ε_in then ε_out."""
+    buffers = [a for name, a in params.items() if name.rsplit(".", 1)[-1] in NOISE_BUFFERS]
+    if not buffers:
+        return
+    x = rng.standard_normal(sum(b.size for b in buffers), dtype=np.float32)
+    x = np.sign(x) * np.sqrt(np.abs(x))
+    start = 0
+    for buffer in buffers:
+        buffer[:] = x[start : start + buffer.size]
+        start += buffer.size
+
+
+def mean_parameters(spec: dict[str, Any], params: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The plain MLP's parameters of a noisy network's mean weights μ (``params`` if plain);
+    checkpoints are evaluated that way."""
+    if not spec.get("noisy"):
+        return params
+    out = {}
+    for layer in layer_names(spec):
+        out[f"{layer}.weight"] = params[f"{layer}.weight_mu"]
+        out[f"{layer}.bias"] = params[f"{layer}.bias_mu"]
+    return out
+
+
+def plain_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    """``spec`` without noise (the network :func:`mean_parameters` describes)."""
+    return {k: v for k, v in {**spec, "noisy": False}.items() if k != "sigma0"}
