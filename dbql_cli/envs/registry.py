@@ -180,12 +180,11 @@ def semantics(cfg: EnvConfig) -> Semantics:
     )
 
 
-def momba_semantics(cfg: EnvConfig) -> MombaSemantics:
-    """The env's model through the momba engine (the basis of both backends)."""
-    return _momba_semantics(cfg, *model_text(cfg))
-
-
-def _momba_semantics(cfg: EnvConfig, text: str, source: str) -> MombaSemantics:
+def momba_semantics(cfg: EnvConfig, text: str | None = None, source: str = "") -> MombaSemantics:
+    """The env's model (``text``, default: :func:`model_text`) through the momba engine
+    (the basis of both backends)."""
+    if text is None:
+        text, source = model_text(cfg)
     network = jani.load_text(text, source)
     prop = cfg.property
     if prop is None:
@@ -214,40 +213,26 @@ def build(cfg: EnvConfig) -> BuiltModel:
         "parameters": dict(cfg.parameters),
         **semantics(cfg).key(),
     }
-    key = cache.cache_key(text, options)
-    if cfg.backend == "onthefly":
-        sem = _momba_semantics(cfg, text, source)
-        return BuiltModel(cfg, LazyModel(sem), source, False, time.perf_counter() - started)
-    cached = cache.load(key)
-    if cached is not None:
-        return BuiltModel(cfg, cached, source, True, time.perf_counter() - started)
-    # Many jobs of a sweep may start on this model at once: one compiles, the others wait
-    # for its cache entry and load it.
-    with cache.build_lock(key):
-        cached = cache.load(key)
-        if cached is not None:
-            return BuiltModel(cfg, cached, source, True, time.perf_counter() - started)
-        sem = _momba_semantics(cfg, text, source)
-        try:
-            model = compile_model(sem, state_limit=cfg.state_limit)
-        except StateLimitExceeded:
-            if cfg.backend == "compiled":
-                raise
-            log.warning(
-                "env %s: more than %d decision states; using the on-the-fly backend",
-                cfg.name,
-                cfg.state_limit,
-            )
-            return BuiltModel(
-                cfg,
-                LazyModel(_momba_semantics(cfg, text, source)),
-                source,
-                False,
-                time.perf_counter() - started,
-            )
+
+    def built(model: CompiledModel | LazyModel, from_cache: bool) -> BuiltModel:
+        return BuiltModel(cfg, model, source, from_cache, time.perf_counter() - started)
+
+    def compile_() -> CompiledModel:
+        model = compile_model(momba_semantics(cfg, text, source), state_limit=cfg.state_limit)
         model.meta.update({"env": cfg.name, "source": source, **options})
-        cache.save(model, key)
-    return BuiltModel(cfg, model, source, False, time.perf_counter() - started)
+        return model
+
+    if cfg.backend == "onthefly":
+        return built(LazyModel(momba_semantics(cfg, text, source)), False)
+    try:  # concurrent jobs of a sweep: one compiles, the others wait for its cache entry
+        return built(*cache.load_or_build(cache.cache_key(text, options), compile_))
+    except StateLimitExceeded:
+        if cfg.backend == "compiled":
+            raise
+        log.warning(
+            "env %s: more than %d decision states; using the on-the-fly backend", cfg.name, cfg.state_limit
+        )
+        return built(LazyModel(momba_semantics(cfg, text, source)), False)
 
 
 def load_model(name_or_file: str, **overrides: Any) -> CompiledModel | LazyModel:
