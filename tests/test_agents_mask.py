@@ -10,19 +10,20 @@ import pytest
 from omegaconf import OmegaConf
 
 from dbql_cli.agents import DQN
-from dbql_cli.agents.policy import greedy_policy, load_checkpoint
-from dbql_cli.agents.targets import greedy_actions
 from dbql_cli.compose import compose_config
 from dbql_cli.config import AGENTS, EGreedyConfig
 from dbql_cli.dsmc.exact import exact
+from dbql_cli.dsmc.policy import greedy_policy
 from dbql_cli.dsmc.runner import evaluate_checkpoint
 from dbql_cli.dsmc.selfloops import invalid_choices, with_self_loops
 from dbql_cli.dsmc.smc import smc
 from dbql_cli.envs import DbqlEnv
+from dbql_cli.envs.bellman import greedy_actions
 from dbql_cli.envs.optimal import optimal_values
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.egreedy import EGreedy
 from dbql_cli.jobs import train_in_process
+from dbql_cli.nn.checkpoint import load_checkpoint
 from dbql_cli.train import Stepper, Trainer
 
 
@@ -46,9 +47,11 @@ def test_stepper_invalid_action_keeps_the_state_and_draws_nothing(model):
 
 def test_loop_and_replay_with_invalid_actions(tmp_path, monkeypatch, model):
     """A greedy policy that always picks an unavailable action: every episode lasts T
-    decisions, each with the configured reward, and the buffer holds self-loops."""
+    decisions, each with the configured reward, and the buffer holds self-loops (the Python
+    loop: the compiled one does not see the patched rule)."""
     monkeypatch.setattr(DQN, "greedy_action", lambda self, s: unavailable(self.model, s))
     overrides = [
+        "train.compiled_loop=false",
         "env=cdrive2",
         "env.max_steps=5",
         "env.invalid_action_reward=-7",
