@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from dbql_cli.agents.networks import build_network, network_spec
-from dbql_cli.agents.policy import greedy_policy, load_checkpoint, make_checkpoint, save_checkpoint
+from dbql_cli.dsmc.policy import greedy_policy
 from dbql_cli.envs.registry import load_model
 from dbql_cli.errors import DbqlError
+from dbql_cli.nn.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
+from dbql_cli.nn.modules import build_network
+from dbql_cli.nn.networks import init_parameters, network_spec
 
 
 @pytest.fixture(scope="module")
@@ -17,11 +19,12 @@ def cdrive2():
     return load_model("cdrive2")
 
 
-def _checkpoint(model, kind: str, seed: int = 0) -> dict:
-    torch.manual_seed(seed)
+def _checkpoint(model, kind: str, seed: int = 0) -> tuple[dict, torch.nn.Module]:
     out = 1 if kind == "value" else model.num_actions
     spec = network_spec(kind, model.num_features, out)
+    params = init_parameters(spec, np.random.default_rng(seed))
     net = build_network(spec)
+    net.load_state_dict({k: torch.from_numpy(v) for k, v in params.items()})
     return make_checkpoint(
         episode=5,
         global_step=123,
@@ -29,14 +32,19 @@ def _checkpoint(model, kind: str, seed: int = 0) -> dict:
         agent="dbql" if kind == "value" else "dqn",
         network=spec,
         gamma=0.99,
-        net=net,
+        state=params,
         feature_names=model.feature_names,
         env={"name": "cdrive2"},
     ), net
 
 
 def test_roundtrip_weights_only(tmp_path, cdrive2):
-    ckpt, _ = _checkpoint(cdrive2, "value")
+    ckpt, net = _checkpoint(cdrive2, "value")
+    # the state may be NumPy arrays (the learners' parameters) or tensors (a torch module's)
+    fields = ("episode", "global_step", "wall_time", "agent", "network", "gamma", "feature_names", "env")
+    from_tensors = make_checkpoint(**{k: ckpt[k] for k in fields}, state=net.state_dict())["state_dict"]
+    assert from_tensors.keys() == ckpt["state_dict"].keys()
+    assert all(torch.equal(from_tensors[k], v) for k, v in ckpt["state_dict"].items())
     path = tmp_path / "checkpoints" / "ckpt_0000005.pt"
     save_checkpoint(path, ckpt)
     raw = torch.load(path, weights_only=True)
