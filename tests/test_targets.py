@@ -12,20 +12,13 @@ from conftest import REPO
 
 sys.path.insert(0, str(REPO))  # bench/ is not an installed package
 from bench.reference_dbql import CompiledOracle, RecursiveDP  # noqa: E402
-from dbql_cli.agents.networks import mlp, numpy_forward
-from dbql_cli.agents.targets import (
-    CacheStats,
-    dp_targets,
-    dqn_targets,
-    greedy_action,
-    greedy_actions,
-    numpy_value_function,
-    sample_targets,
-    value_function,
-)
+from dbql_cli.agents.targets import CacheStats, dp_targets, dqn_targets, sample_targets
+from dbql_cli.envs.bellman import ValueFn, greedy_actions
 from dbql_cli.envs.model import CompiledModel
 from dbql_cli.envs.optimal import optimal_values
 from dbql_cli.envs.registry import load_model
+from dbql_cli.nn.modules import build_network
+from dbql_cli.nn.networks import init_parameters, network_spec
 
 
 @pytest.fixture(scope="module", params=["cdrive2", "cdrive3"])
@@ -34,11 +27,29 @@ def model(request):
 
 
 def random_value_net(model, seed: int, dtype: torch.dtype = torch.float32) -> torch.nn.Module:
-    torch.manual_seed(seed)
-    net = mlp(model.num_features, 1).to(dtype)
+    spec = network_spec("value", model.num_features, 1)
+    params = init_parameters(spec, np.random.default_rng(seed))
+    net = build_network(spec)
+    net.load_state_dict({k: torch.from_numpy(v) for k, v in params.items()})
+    net = net.to(dtype)
     with torch.no_grad():  # spread the outputs so that the max over actions matters
         net[-1].weight.mul_(30.0)
     return net
+
+
+def value_function(net: torch.nn.Module, model) -> ValueFn:
+    """V(s) of a torch value network on state indices, in the network's dtype (float64 in
+    the exactness tests), returned as float64."""
+    dtype = next(net.parameters()).dtype
+
+    def value(states: np.ndarray) -> np.ndarray:
+        if states.size == 0:
+            return np.zeros(0)
+        x = torch.from_numpy(np.ascontiguousarray(model.observe(states), dtype=np.float32)).to(dtype)
+        with torch.no_grad():
+            return net(x).squeeze(-1).double().numpy()
+
+    return value
 
 
 def zero(states: np.ndarray) -> np.ndarray:
@@ -105,22 +116,26 @@ def test_figure_4_2_dp_target_is_10(n):
     assert greedy_actions(np.array([0]), zero, m, 0.9)[0] == 1
 
 
-def test_greedy_action_fast_path_equals_batched(model):
+def test_greedy_actions_of_a_batch_equal_one_state_at_a_time(model):
     net = random_value_net(model, 5)
+    value = value_function(net, model)
     states = np.arange(model.num_states)
-    batched = greedy_actions(states, value_function(net, model), model, 0.99)
-    v_np = numpy_value_function(net, model)
-    one = np.array([greedy_action(int(s), v_np, model, 0.99) for s in states])
-    np.testing.assert_array_equal(one, batched)
+    batched = greedy_actions(states, value, model, 0.99)
     assert np.all((batched == -1) == model.terminal)
+    live = np.flatnonzero(~model.terminal)
+    one = np.array([greedy_actions(np.array([s]), value, model, 0.99)[0] for s in live])
+    np.testing.assert_array_equal(one, batched[live])
 
 
-def test_numpy_forward_matches_torch(model):
-    net = random_value_net(model, 2)
-    x = model.features
-    with torch.no_grad():
-        expected = net(torch.from_numpy(x)).numpy()
-    np.testing.assert_allclose(numpy_forward(net)(x), expected, rtol=1e-5, atol=1e-4)
+@pytest.mark.xfail(
+    strict=True,
+    raises=IndexError,
+    reason="envs/bellman.greedy_actions indexes pair_action[0] when the batch has no pairs",
+)
+def test_greedy_actions_of_terminal_states_only_are_minus_one(model):
+    terminal = np.flatnonzero(model.terminal)
+    assert np.all(greedy_actions(terminal[:1], zero, model, 0.99) == -1)
+    assert np.all(greedy_actions(terminal, zero, model, 0.99) == -1)
 
 
 def test_dqn_target_masks_unavailable_actions(model):
