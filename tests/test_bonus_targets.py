@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_targets import figure_4_2_model, random_value_net
+from test_targets import figure_4_2_model, random_value_net, value_function
 
 from dbql_cli.agents import build_agent
 from dbql_cli.agents.buffers import NStepBuffer, NStepWindow
-from dbql_cli.agents.targets import dp_targets, value_function
+from dbql_cli.agents.targets import dp_targets
 from dbql_cli.config import DBQLSConfig, DQNConfig
 from dbql_cli.envs.registry import load_model
 
@@ -121,21 +121,33 @@ def fill(agent, rewards_offset: float) -> None:
         agent.end_episode(s, bool(model.terminal[s]))
 
 
+def loss(agent) -> float:
+    """Σ mean((ŷ − y)²) of a fresh minibatch's terms under the online network."""
+    total = 0.0
+    for term in agent.regressions():
+        out = agent.learner.outputs(agent.features_of(term.states))
+        rows = np.arange(term.states.size)
+        prediction = out[:, 0] if term.actions is None else out[rows, term.actions]
+        total += float(np.mean((prediction - term.targets) ** 2))
+    return total
+
+
+@pytest.mark.parametrize("backprop", ["numba", "torch"])  # kernel and NumPy targets of dqn
 @pytest.mark.parametrize(
     ("cfg_cls", "n"),
     [(DQNConfig, 1), (DBQLSConfig, 1), (DBQLSConfig, 3)],
     ids=["dqn", "dbql_s-n1", "dbql_s-n3"],
 )
-def test_sampled_and_n_step_targets_see_the_current_bonus(cfg_cls, n):
+def test_sampled_and_n_step_targets_see_the_current_bonus(cfg_cls, n, backprop):
     """A constant bonus c set *after* the transitions were stored must give the same loss
     as storing r + c: it then entered the 1-step target and every step of every n-step
     window. (A buffer that froze R^n at insertion, when c was 0, fails this.)"""
     model = load_model("cdrive2")
     c = 1.5
 
-    def agent(bonus_fn):
-        torch.manual_seed(0)
-        return build_agent(cfg_cls(batch_size=64), model, n, np.random.default_rng(0), bonus_fn=bonus_fn)
+    def agent(bonus_fn):  # the same initial weights and minibatches (one seed)
+        cfg = cfg_cls(batch_size=64)
+        return build_agent(cfg, model, n, np.random.default_rng(0), bonus_fn=bonus_fn, backprop=backprop)
 
     scale = {"c": 0.0}
     with_bonus = agent(lambda s, a, s2: np.full(np.size(s), scale["c"]))
@@ -143,6 +155,6 @@ def test_sampled_and_n_step_targets_see_the_current_bonus(cfg_cls, n):
     scale["c"] = c
     baked = agent(None)
     fill(baked, c)
-    assert with_bonus.loss().item() == pytest.approx(baked.loss().item(), rel=1e-6)
+    assert loss(with_bonus) == pytest.approx(loss(baked), rel=1e-6)
     scale["c"] = 0.0
-    assert with_bonus.loss().item() != pytest.approx(baked.loss().item(), rel=1e-3)
+    assert loss(with_bonus) != pytest.approx(loss(baked), rel=1e-3)
