@@ -1,7 +1,8 @@
 """The compiled decision loop (dbql_cli/compiled_steps.py) equals the Python loop bit for
 bit: the same episodes.csv rows (all but the wall clock), the same weights, replay buffer,
 Go-Explore archive and random streams, for every agent and technique it runs — and the
-loop falls back to Python where it must."""
+loop falls back to Python where it must: configurations without a kernel, classes that
+override a rule without declaring it, instances whose rule is replaced."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import time
 
 import numpy as np
 import pytest
-import torch
 from omegaconf import OmegaConf
 
 from dbql_cli.agents import DQN
+from dbql_cli.agents.base import LOOP_RULES
 from dbql_cli.compiled_steps import _sample_outcome
 from dbql_cli.compose import compose_config
 from dbql_cli.envs.registry import load_model
@@ -34,18 +35,16 @@ CELLS = {
     ),
     "dbql-goexplore_rnd-random-start": (
         ["env=racetrack", "env.track=tiny", "env.start=any_road", "agent=dbql", "exploration=goexplore_rnd"],
-        40,
+        100,
     ),
 }
 
 
 def trainer(overrides: list[str], tmp_path, compiled: bool) -> Trainer:
     decay = [] if "exploration=noisynet" in overrides else ["exploration.decay=0.95"]  # ε soon low
-    obj, cfg = compose_config([*overrides, *decay, "seed=3", "train.progress=none"])
-    t = Trainer(obj, tmp_path, env_dict=OmegaConf.to_container(cfg.env, resolve=True))
-    if not compiled:
-        t.compiled_steps = None
-    return t
+    loop = [] if compiled else ["train.compiled_loop=false"]
+    obj, cfg = compose_config([*overrides, *decay, *loop, "seed=3", "train.progress=none"])
+    return Trainer(obj, tmp_path, env_dict=OmegaConf.to_container(cfg.env, resolve=True))
 
 
 def train(t: Trainer, episodes: int) -> list[tuple]:
@@ -63,13 +62,17 @@ def streams(t: Trainer) -> list:
 def test_compiled_loop_equals_the_python_loop(cell, tmp_path):
     overrides, episodes = CELLS[cell]
     fast, slow = trainer(overrides, tmp_path / "fast", True), trainer(overrides, tmp_path / "slow", False)
-    assert fast.compiled_steps is not None
+    assert fast.compiled_steps is not None and slow.compiled_steps is None
+    assert (
+        fast.implementation["decision_loop"] == "numba" and slow.implementation["decision_loop"] == "python"
+    )
     rows_fast, rows_slow = train(fast, episodes), train(slow, episodes)
     assert rows_fast == rows_slow
     assert fast.global_step > 10 * fast.agent.cfg.learn_every  # the runs learned
     assert streams(fast) == streams(slow)
-    for a, b in zip(fast.agent.online.state_dict().values(), slow.agent.online.state_dict().values()):
-        assert torch.equal(a, b)
+    for which in ("online", "target"):
+        pf, ps = fast.agent.learner.parameters(which), slow.agent.learner.parameters(which)
+        assert all(np.array_equal(pf[k], ps[k]) for k in pf), which
     bf, bs = fast.agent.buffer, slow.agent.buffer
     assert (bf.pos, bf.size) == (bs.pos, bs.size)
     for name in bf.data:
@@ -98,28 +101,72 @@ def test_an_episode_that_learns_and_updates_between_decisions_keeps_its_order(tm
     [
         ["agent=dbql_s", "n=2"],  # n-step windows
         ["agent=dbql_m", "n=2"],  # path matrices
-        ["agent=dbql", "train.backprop=numpy"],
         ["agent=dbql", "train.backprop=torch"],
+        ["agent=dbql", "train.compiled_loop=false"],
     ],
 )
 def test_agents_the_kernel_does_not_run_keep_the_python_loop(overrides, tmp_path):
     assert trainer(["env=gridworld", *overrides], tmp_path, True).compiled_steps is None
 
 
-def test_per_decision_noise_and_patched_rules_keep_the_python_loop(tmp_path, monkeypatch):
+def test_per_decision_noise_and_undeclared_rules_keep_the_python_loop(tmp_path):
     noisy = trainer(
         ["env=gridworld", "exploration=noisynet", "exploration.resample=decision"], tmp_path / "a", True
     )
     assert noisy.exploration.compiled_plan() is None
-    monkeypatch.setattr(DQN, "greedy_action", lambda self, s: 0)
-    assert trainer(["env=cdrive2", "agent=dqn"], tmp_path / "b", True).compiled_steps is None
-    monkeypatch.undo()
-    monkeypatch.setattr(DQN, "remember", lambda self, *transition: None)
-    assert trainer(["env=cdrive2", "agent=dqn"], tmp_path / "d", True).compiled_steps is None
-    patched = trainer(["env=gridworld", "exploration=icm"], tmp_path / "c", True)
-    assert patched.exploration.compiled_plan() is not None
-    monkeypatch.setattr(EGreedy, "select_action", lambda self, agent, s: 0)
-    assert patched.exploration.compiled_plan() is None  # a rule the kernel would bypass
+    t = trainer(["env=cdrive2", "agent=dqn"], tmp_path / "b", True)
+    agent, technique = t.agent, t.exploration
+    assert agent.compiled_acting() is not None and technique.compiled_plan() is not None
+
+    class Greedier(DQN):  # overrides a loop rule without declaring it
+        def greedy_action(self, state: int) -> int:
+            return 0
+
+    class Declared(DQN):  # overrides one and declares that the kernel reproduces it
+        compiled_rules = LOOP_RULES
+
+        def can_learn(self, global_step: int) -> bool:
+            return super().can_learn(global_step)
+
+    class Forgetful(DQN):
+        def remember(self, *transition) -> None:
+            pass
+
+    assert (
+        Greedier.compiled_rules == ()
+        and Forgetful.compiled_rules == ()
+        and Declared.compiled_rules == LOOP_RULES
+    )
+    for kind in (Greedier, Forgetful):
+        agent.__class__ = kind
+        assert agent.compiled_acting() is None, kind
+    agent.__class__ = Declared
+    assert agent.compiled_acting() is not None
+    agent.__class__ = DQN
+    agent.action_mask = lambda state: np.ones(agent.model.num_actions, dtype=bool)  # an instance's own rule
+    assert agent.compiled_acting() is None
+    technique.select_action = lambda agent, state: 0
+    assert technique.compiled_plan() is None
+
+    class Lazy(EGreedy):
+        def random_action(self, state, agent=None):
+            return 0
+
+    assert Lazy.compiled_rules == ()
+    # a Trainer whose agent cannot be reproduced runs the Python loop
+    agent.__dict__.pop("action_mask")
+    agent.__class__ = Greedier
+    assert t.implementations()["decision_loop"] == "numba"  # built before the change ...
+    rebuilt = trainer(["env=cdrive2", "agent=dqn"], tmp_path / "c", True)
+    rebuilt.agent.__class__ = Greedier
+    from dbql_cli.compiled_steps import CompiledSteps
+
+    assert (
+        CompiledSteps.build(
+            rebuilt.model, rebuilt.streams.env, rebuilt.streams.explore, rebuilt.agent, -100.0, 100
+        )
+        is None
+    )
 
 
 def test_outcome_sampling_equals_bisect_on_the_model():

@@ -11,15 +11,15 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 import torch
 import yaml
+from omegaconf import OmegaConf
 
-from dbql_cli.agents.policy import load_checkpoint
 from dbql_cli.cli import main
-from dbql_cli.train import COLUMNS, is_run_dir
+from dbql_cli.nn.checkpoint import load_checkpoint
+from dbql_cli.train import COLUMNS, Trainer, is_run_dir
 
 DBQL = [sys.executable, "-m", "dbql_cli.cli"]
 FAST = ["env=cdrive2", "train.progress=none"]
@@ -261,22 +261,27 @@ def test_budgets_and_time_based_checkpoints(tmp_path):
 
 def test_a_run_flushes_subnormals_unless_told_not_to(tmp_path):
     """Adam's moments of rarely-nonzero gradients decay through the float32 subnormal range,
-    where arithmetic is ~20× slower (an elevators Adam step: 96 µs instead of 19). A run
-    sets FTZ/DAZ for its thread, in NumPy as in torch; train.flush_denormals=false keeps
-    subnormals (earlier versions' bits)."""
-    from dbql_cli.jobs import train_in_process
+    where arithmetic is ~20× slower. train.flush_denormals (default true) flushes them: in
+    the numba Adam kernel (the agent's and the curiosity module's), and as the thread's
+    FTZ/DAZ flags with train.backprop=torch; false keeps subnormals."""
+    from dbql_cli.compose import compose_config
 
-    torch.set_flush_denormal(False)  # an earlier run in this process may have set it
-    subnormal = np.array([1e-39], dtype=np.float32)
-    assert subnormal[0] != 0 and subnormal[0] < np.finfo(np.float32).tiny
-    try:
-        train_in_process(["env=gridworld", "train.episodes=2"], tmp_path / "on")
-        assert (subnormal * np.float32(1.0))[0] == 0.0  # flushed
-        assert (np.array([1e-37], dtype=np.float32) * np.float32(1.0))[0] != 0.0  # normals stay
-        train_in_process(
-            ["env=gridworld", "train.episodes=2", "train.flush_denormals=false"], tmp_path / "off"
+    def trainer(*overrides: str) -> Trainer:
+        obj, cfg = compose_config(["env=gridworld", "exploration=icm", "train.progress=none", *overrides])
+        return Trainer(
+            obj, tmp_path / str(len(list(tmp_path.iterdir()))), env_dict=OmegaConf.to_container(cfg.env)
         )
-        assert (subnormal * np.float32(1.0))[0] == subnormal[0]
+
+    on, off = trainer(), trainer("train.flush_denormals=false")
+    assert on.agent.learner.adam.flush and on.exploration.module.adam.flush
+    assert not off.agent.learner.adam.flush and not off.exploration.module.adam.flush
+    subnormal = torch.tensor([1e-39], dtype=torch.float32)
+    try:
+        trainer("train.backprop=torch")
+        assert (subnormal * 1.0).item() == 0.0  # flushed
+        assert (torch.tensor([1e-37]) * 1.0).item() != 0.0  # normals stay
+        trainer("train.backprop=torch", "train.flush_denormals=false")
+        assert (subnormal * 1.0).item() == subnormal.item()
     finally:
         torch.set_flush_denormal(False)
 
