@@ -6,16 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_targets import figure_4_2_model, random_value_net
+from test_targets import figure_4_2_model, random_value_net, value_function
 
 from dbql_cli.agents.buffers import PathCache
-from dbql_cli.agents.targets import (
-    dp_targets,
-    enumerate_paths,
-    matrix_targets,
-    path_bonus,
-    value_function,
-)
+from dbql_cli.agents.targets import dp_targets, enumerate_paths, matrix_targets, path_bonus
 from dbql_cli.envs.model import CompiledModel
 from dbql_cli.envs.registry import load_model
 
@@ -210,16 +204,18 @@ def test_agent_with_a_zero_bonus_learns_exactly_as_without(model):
     from dbql_cli.agents import build_agent
     from dbql_cli.config import AGENTS
 
-    losses = []
+    terms = []
     for bonus_fn in (None, lambda s, a, s2: np.zeros(np.size(s))):
-        torch.manual_seed(0)
         agent = build_agent(
             AGENTS["dbql_m"](batch_size=16), model, 2, np.random.default_rng(0), bonus_fn=bonus_fn
         )
         for s in np.flatnonzero(~model.terminal)[:40]:
             agent.remember(int(s), 0, 0.0, int(s), False)
-        losses.append([agent.loss().item() for _ in range(3)])
-    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-6)
+        terms.append([term for _ in range(3) for term in agent.regressions()])
+    assert len(terms[0]) == len(terms[1]) == 3
+    for plain, zero_bonus in zip(*terms):
+        np.testing.assert_array_equal(plain.states, zero_bonus.states)
+        np.testing.assert_allclose(plain.targets, zero_bonus.targets, rtol=1e-6)
 
 
 def test_dsmc_evaluates_a_dbql_m_checkpoint(tmp_path):
