@@ -126,7 +126,17 @@ class Stepper:
     with ``agent.mask=false``) is handled as in the Gymnasium env and momba.gym: the state
     stays, the reward is ``invalid_action_reward``, no random draw is made, and the loop
     counts the decision toward T.
+
+    The compiled decision loop reproduces :meth:`step` and :meth:`is_terminal`; a subclass
+    that overrides either runs the Python loop (``compiled``).
     """
+
+    compiled = True
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "compiled" not in cls.__dict__ and ("step" in cls.__dict__ or "is_terminal" in cls.__dict__):
+            cls.compiled = False
 
     def __init__(self, model: Any, rng: np.random.Generator, invalid_action_reward: float = -100.0) -> None:
         self.model, self.rng = model, rng
@@ -293,7 +303,7 @@ class Trainer:
         # The decisions between learning steps as one kernel where agent and technique allow
         # (compiled_steps.py: the same draws, the same numbers)
         self.compiled_steps: CompiledSteps | None = None
-        if cfg.train.backprop == "numba" and cfg.train.compiled_loop and self.env.fast:
+        if cfg.train.backprop == "numba" and cfg.train.compiled_loop and self.env.fast and self.env.compiled:
             self.compiled_steps = CompiledSteps.build(
                 self.model, self.streams.env, self.streams.explore, self.agent,
                 cfg.env.invalid_action_reward, cfg.train.max_episode_steps,

@@ -18,7 +18,7 @@ from dbql_cli.compiled_steps import _sample_outcome
 from dbql_cli.compose import compose_config
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.egreedy import EGreedy
-from dbql_cli.train import Trainer
+from dbql_cli.train import Stepper, Trainer
 
 #: (overrides, episodes): each agent and technique the kernel runs, on small models
 CELLS = {
@@ -153,6 +153,12 @@ def test_per_decision_noise_and_undeclared_rules_keep_the_python_loop(tmp_path):
             return 0
 
     assert Lazy.compiled_rules == ()
+
+    class Slippery(Stepper):  # another environment step: the kernel would bypass it
+        def step(self, state: int, action: int) -> tuple[int, float]:
+            return super().step(state, action)
+
+    assert Stepper.compiled and not Slippery.compiled
     # a Trainer whose agent cannot be reproduced runs the Python loop
     agent.__dict__.pop("action_mask")
     agent.__class__ = Greedier
