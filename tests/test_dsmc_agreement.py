@@ -7,9 +7,9 @@ import pytest
 from scipy.stats import binom
 from test_dsmc_fixtures import env_and_model, random_checkpoint, torch_threads, training_checkpoints
 
-from dbql_cli.agents.policy import greedy_policy
 from dbql_cli.dsmc.bounds import Precision
 from dbql_cli.dsmc.exact import exact, policy_actions
+from dbql_cli.dsmc.policy import greedy_policy
 from dbql_cli.dsmc.reference import optimal_policy, optimal_reference
 from dbql_cli.dsmc.smc import smc
 from dbql_cli.envs.optimal import optimal_value

@@ -3,8 +3,9 @@
 Checkpoints are written with the agents' own ``make_checkpoint``/``save_checkpoint``, so
 the dsmc tests exercise the contract of docs/run-directory.md end to end. "Training-like"
 checkpoints come from fitting the value network to discounted optimal values for a few
-hundred Adam steps: early snapshots are poor policies, late ones good, which gives the
-agreement tests GRPs across [0, 1] instead of the 0 of nearly every random network.
+hundred Adam steps of the agents' learner: early snapshots are poor policies, late ones
+good, which gives the agreement tests GRPs across [0, 1] instead of the 0 of nearly every
+random network.
 """
 
 from __future__ import annotations
@@ -15,15 +16,15 @@ import functools
 from pathlib import Path
 
 import numpy as np
-import torch
 import yaml
 
-from dbql_cli.agents.networks import build_network, network_spec
-from dbql_cli.agents.policy import make_checkpoint, save_checkpoint
-from dbql_cli.dsmc.runner import torch_threads
+from dbql_cli.dsmc.runner import torch_threads  # noqa: F401  (the dsmc tests import it from here)
 from dbql_cli.envs.model import CompiledModel
 from dbql_cli.envs.optimal import entry_values, pair_values
 from dbql_cli.envs.registry import build, env_config
+from dbql_cli.nn.checkpoint import make_checkpoint, save_checkpoint
+from dbql_cli.nn.learner import Regression, make_learner
+from dbql_cli.nn.networks import init_parameters, network_spec
 
 
 @functools.cache
@@ -48,13 +49,12 @@ def discounted_optimal(model: CompiledModel, gamma: float = 0.9, iterations: int
 def random_checkpoint(name: str, kind: str = "value", seed: int = 0, episode: int = 0, **overrides) -> dict:
     """An untrained network (random weights) as a checkpoint dict."""
     cfg, model = env_and_model(name, **overrides)
-    torch.manual_seed(seed)
     spec = network_spec(kind, model.num_features, 1 if kind == "value" else model.num_actions)
-    net = build_network(spec)
-    return _checkpoint(cfg, model, spec, net, episode, kind)
+    params = init_parameters(spec, np.random.default_rng(seed))
+    return _checkpoint(cfg, model, spec, params, episode, kind)
 
 
-def _checkpoint(cfg, model, spec, net, episode: int, kind: str) -> dict:
+def _checkpoint(cfg, model, spec, params, episode: int, kind: str) -> dict:
     return make_checkpoint(
         episode=episode,
         global_step=10 * episode,
@@ -62,7 +62,7 @@ def _checkpoint(cfg, model, spec, net, episode: int, kind: str) -> dict:
         agent="dbql" if kind == "value" else "dqn",
         network=spec,
         gamma=0.9,
-        net=net,
+        state=params,
         feature_names=model.feature_names,
         env=dataclasses.asdict(cfg),
     )
@@ -74,21 +74,14 @@ def training_checkpoints(
 ) -> tuple[dict, ...]:
     """Snapshots of a value network being fitted to :func:`discounted_optimal`."""
     cfg, model = env_and_model(name)
-    with torch_threads(1):
-        torch.manual_seed(seed)
-        spec = network_spec("value", model.num_features, 1)
-        net = build_network(spec)
-        x = torch.from_numpy(np.ascontiguousarray(model.features, dtype=np.float32))
-        y = torch.from_numpy(discounted_optimal(model)).float()[:, None]
-        opt = torch.optim.Adam(net.parameters(), lr=0.01)
-        out = []
-        for step in range(1, max(steps) + 1):
-            opt.zero_grad()
-            loss = ((net(x) - y) ** 2).mean()
-            loss.backward()
-            opt.step()
-            if step in steps:
-                out.append(_checkpoint(cfg, model, spec, net, step, "value"))
+    spec = network_spec("value", model.num_features, 1)
+    learner = make_learner(spec, model.observe, lr=0.01, rng=np.random.default_rng(seed))
+    every_state = [Regression(np.arange(model.num_states), discounted_optimal(model))]
+    out = []
+    for step in range(1, max(steps) + 1):
+        learner.fit(every_state)
+        if step in steps:
+            out.append(_checkpoint(cfg, model, spec, learner.parameters("online"), step, "value"))
     return tuple(out)
 
 
@@ -141,8 +134,8 @@ def coin_model(p: float) -> CompiledModel:
 
 
 def test_fixtures_make_a_valid_run(tmp_path):
-    from dbql_cli.agents.policy import load_checkpoint
     from dbql_cli.dsmc.runner import checkpoints, discover_runs
+    from dbql_cli.nn.checkpoint import load_checkpoint
 
     run = make_run(tmp_path / "r", "cdrive2", [random_checkpoint("cdrive2", episode=3)])
     assert discover_runs([tmp_path]) == [run.resolve()]

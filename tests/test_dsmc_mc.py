@@ -15,11 +15,11 @@ import pytest
 import torch
 from test_dsmc_fixtures import env_and_model, random_checkpoint, torch_threads, training_checkpoints
 
-from dbql_cli.agents.networks import build_network
-from dbql_cli.agents.policy import greedy_policy
 from dbql_cli.dsmc.bounds import clopper_pearson, hoeffding_halfwidth
 from dbql_cli.dsmc.exact import exact, policy_actions
+from dbql_cli.dsmc.policy import greedy_policy
 from dbql_cli.envs import make_env
+from dbql_cli.nn.modules import build_network
 
 EPISODES = 2_000
 DELTA = 1e-3  # per comparison; the test fails only on a real disagreement

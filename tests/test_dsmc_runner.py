@@ -86,7 +86,7 @@ def test_bad_checkpoints_are_reported_skipped_and_the_others_evaluated(tmp_path,
     (run / "checkpoints" / "ckpt_0000020.pt").write_bytes(b"not a checkpoint")
     foreign = random_checkpoint("cdrive2", "q", seed=2, episode=40)
     foreign["env"] = {**foreign["env"], "name": "gone", "file": "/nonexistent/gone.jani", "url": None}
-    from dbql_cli.agents.policy import save_checkpoint
+    from dbql_cli.nn.checkpoint import save_checkpoint
 
     save_checkpoint(run / "checkpoints" / "ckpt_0000040.pt", foreign)
     code = main(["dsmc", str(run), "--method", "exact", "--no-progress", "-j", "1"])
