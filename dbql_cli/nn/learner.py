@@ -254,6 +254,17 @@ class Learner:
 
     def _batch(self, terms: Sequence[Regression]) -> tuple[np.ndarray, ...]:
         """(x, column, y, scale) of all terms, one row per sample: scale = 1/|term|."""
+        if len(terms) == 1:
+            (states, targets, actions) = terms[0]
+            size = states.size
+            columns = np.zeros(size, np.int64) if actions is None else np.asarray(actions, np.int64)
+            y = np.asarray(targets, dtype=np.float64)
+            return (
+                np.ascontiguousarray(self.observe(states), dtype=np.float32),
+                columns,
+                y,
+                np.full(size, 1.0 / size),
+            )
         states = np.concatenate([t.states for t in terms]) if len(terms) > 1 else terms[0].states
         x = np.ascontiguousarray(self.observe(states), dtype=np.float32)
         columns = np.concatenate(
@@ -285,11 +296,26 @@ class NumbaLearner(Learner):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._built: dict[str, tuple[int, list[np.ndarray]]] = {}
-        if self.noisy:
-            self._eps = [
-                self.online[f"{layer}.{b}"] for layer in layer_names(self.spec) for b in NOISE_BUFFERS
+        layers = layer_names(self.spec)
+        own = ("weight_mu", "bias_mu") if self.noisy else ("weight", "bias")
+        # (w1, b1, …) per network: views of the parameters (stable: updates are in place),
+        # or for a noisy network the arrays its weights are built into per noise sample
+        self._weights = {
+            which: [
+                net[f"{layer}.{p}"] if not self.noisy else np.empty_like(net[f"{layer}.{p}"])
+                for layer in layers
+                for p in own
             ]
+            for which, net in self._networks.items()
+        }
+        self._built = {"online": -1, "target": -1}  # the version each network's weights were built for
+        if self.noisy:
+            self._eps = [self.online[f"{layer}.{b}"] for layer in layers for b in NOISE_BUFFERS]
+            names = ("eps_out", "eps_in", "weight_sigma", "weight_mu", "bias_sigma", "bias_mu")
+            self._noisy_layers = {
+                which: [[net[f"{layer}.{k}"] for k in names] for layer in layers]
+                for which, net in self._networks.items()
+            }
         x = np.zeros((1, self.spec["in_features"]), np.float32)  # compile or load the kernels now
         kernels.mlp_forward(x, *self.kernel_weights("online"))
         kernels.soft_update(self.target_flat[:0], self.adam.theta[:0], np.float32(0.0))
@@ -297,27 +323,14 @@ class NumbaLearner(Learner):
     def kernel_weights(self, which: str = "online") -> list[np.ndarray]:
         """(w1, b1, w2, b2, w3, b3) as the network's next forward pass uses them: views of a
         plain network's parameters, a noisy one's weights built for its current sample."""
-        params = self._networks[which]
-        if not self.noisy:
-            return [params[f"{layer}.{p}"] for layer in layer_names(self.spec) for p in ("weight", "bias")]
-        stamp, built = self._built.get(which, (-1, None))
-        if stamp != self.version or built is None:
-            built = built or [
-                np.empty_like(params[f"{layer}.{p}"])
-                for layer in layer_names(self.spec)
-                for p in ("weight_mu", "bias_mu")
-            ]
-            for i, layer in enumerate(layer_names(self.spec)):
-                p = {
-                    k: params[f"{layer}.{k}"]
-                    for k in ("weight_mu", "weight_sigma", "bias_mu", "bias_sigma", *NOISE_BUFFERS)
-                }
+        weights = self._weights[which]
+        if self.noisy and self._built[which] != self.version:
+            for i, (e_out, e_in, sigma_w, mu_w, sigma_b, mu_b) in enumerate(self._noisy_layers[which]):
                 kernels.build_noisy_layer(
-                    p["eps_out"], p["eps_in"], p["weight_sigma"], p["weight_mu"], built[2 * i],
-                    p["bias_sigma"], p["bias_mu"], built[2 * i + 1],
-                )  # fmt: skip
-            self._built[which] = (self.version, built)
-        return built
+                    e_out, e_in, sigma_w, mu_w, weights[2 * i], sigma_b, mu_b, weights[2 * i + 1]
+                )
+            self._built[which] = self.version
+        return weights
 
     def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
         return kernels.mlp_forward(np.ascontiguousarray(x, dtype=np.float32), *self.kernel_weights(which))
@@ -336,7 +349,7 @@ class NumbaLearner(Learner):
 
     def soft_update(self, tau: float) -> None:
         kernels.soft_update(self.target_flat, self.adam.theta, np.float32(tau))
-        self._built.pop("target", None)
+        self._built["target"] = -1
 
 
 class TorchLearner(Learner):
