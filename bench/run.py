@@ -4,9 +4,11 @@
     python -m bench.run envs dsmc       # only these; the other sections of the file are kept
     python -m bench.run --quick         # fast smoke version of the same measurements
     python -m bench.run --list          # the modules there are
+    python -m bench.run startup --baseline ../old   # modules that compare against an older
+                                        # tree (bench_startup) measure that one too
 
 Each module ``bench/bench_<name>.py`` exposes ``run(quick: bool = False) -> str`` returning a
-Markdown section. In the file, a module's section sits between ``<!-- bench:<name> -->``
+Markdown section (a module whose ``run`` also takes ``baseline`` gets ``--baseline``). In the file, a module's section sits between ``<!-- bench:<name> -->``
 and ``<!-- /bench:<name> -->``, stamped with when, how and on what it was measured; a run
 rewrites the header and the sections of the modules it ran and keeps every other section
 as it was, so partial runs lose nothing. A module that fails keeps its previous section
@@ -19,6 +21,7 @@ import argparse
 import datetime as dt
 import importlib
 import importlib.metadata
+import inspect
 import os
 import platform
 import re
@@ -31,7 +34,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 PROJECT_ROOT = BENCH_DIR.parent
 DEFAULT_OUTPUT = PROJECT_ROOT / "docs" / "benchmarks.md"
 # Sections appear in this order; modules not listed follow alphabetically.
-ORDER = ("envs", "train", "agents", "exploration", "grid", "dsmc", "report")
+ORDER = ("envs", "train", "agents", "exploration", "grid", "startup", "dsmc", "report")
 
 _SECTION = re.compile(r"<!-- bench:([\w-]+) -->\n(.*?)\n?<!-- /bench:\1 -->", re.DOTALL)
 
@@ -147,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
         "--output", type=Path, default=DEFAULT_OUTPUT, help="file to write (default: docs/benchmarks.md)"
     )
     parser.add_argument("--list", action="store_true", help="list the benchmark modules and exit")
+    parser.add_argument(
+        "--baseline",
+        metavar="DIR",
+        help="an older source tree to measure against, for the modules that take one (startup; "
+        "default: theirs, e.g. the tag v0.1.0)",
+    )
     args = parser.parse_args(argv)
     if args.list:
         print("\n".join(available))
@@ -169,7 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
         try:
             module = importlib.import_module(f"bench.bench_{name}")
-            body = module.run(quick=args.quick)
+            extra = (
+                {"baseline": args.baseline} if "baseline" in inspect.signature(module.run).parameters else {}
+            )
+            body = module.run(quick=args.quick, **extra)
             if not isinstance(body, str):
                 raise TypeError(f"bench_{name}.run() returned {type(body).__name__}, not str")
         except Exception:

@@ -8,9 +8,11 @@ errors, which list them all.
 from __future__ import annotations
 
 import argparse
+import atexit
 import logging
 import os
 import sys
+import threading
 
 from . import __version__
 from .errors import DbqlError
@@ -59,7 +61,35 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
+    """``dbql COMMAND ...``; returns the exit code. Without ``argv`` (the ``dbql`` script,
+    ``python -m dbql_cli.cli``) it is the process's entry point, and once the command is
+    done it ends the process at once (:func:`exit_now`)."""
+    code = _run(sys.argv[1:] if argv is None else argv)
+    if argv is None:
+        exit_now(code)
+    return code
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code`` after the exit handlers, without the interpreter's
+    teardown: freeing the modules of torch, numba and the rest one by one takes 1–4 s
+    (measured by bench/bench_startup.py) and does nothing a finished command needs.
+    ``atexit`` handlers still run (logging's flush of dbql.log, multiprocessing's joins),
+    and the standard streams are flushed. While another non-daemon thread runs, the
+    process exits normally (it waits for the thread)."""
+    main_thread = threading.main_thread()
+    if any(t is not main_thread and t.is_alive() and not t.daemon for t in threading.enumerate()):
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed, or a broken pipe
+            pass
+    os._exit(code)
+
+
+def _run(argv: list[str]) -> int:
     logging.basicConfig(level=logging.WARNING, format="dbql: %(message)s")
     try:
         if argv[:1] == ["run"]:
