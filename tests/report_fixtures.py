@@ -178,6 +178,7 @@ def write_run(
     status: str | None = "complete",
     extra_config: dict[str, Any] | None = None,
     episodes_csv: bool = True,
+    implementation: dict[str, str] | None = None,
 ) -> Path:
     """One run directory with the given training returns (episode i has ``returns[i-1]``)."""
     run_dir = Path(run_dir)
@@ -215,6 +216,8 @@ def write_run(
             "sma100_return": float(np.mean(r[-100:])) if k else math.nan,
             "final_epsilon": 0.1,
         }
+        if implementation is not None:
+            summary["implementation"] = implementation
         (run_dir / "summary.json").write_text(json.dumps(summary))
     if dsmc is not None:
         pd.DataFrame(list(dsmc), columns=DSMC_COLUMNS).to_csv(run_dir / "dsmc.csv", index=False)

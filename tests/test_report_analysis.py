@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from report_fixtures import dsmc_rows, write_run
 
-from dbql_cli.report import analysis, load
+from dbql_cli.report import analysis, load, tables
 from dbql_cli.report.analysis import compare, first_reach, is_learned, learned_from
 
 
@@ -322,17 +322,28 @@ def test_timers_table(tmp_path):
         "counts": {},
         "cache": {"hits": 1, "misses": 1, "hit_rate": 0.5},
     }
-    write_run(tmp_path / "a", step(100, 10), seed=1, timers=t)
+    ran = {"acting": "numba", "target": "reference", "learning_step": "numba", "decision_loop": "numba"}
+    write_run(tmp_path / "a", step(100, 10), seed=1, timers=t, implementation=ran)
     t2 = {
         **t,
         "means": {"episode": 0.006, "acting": 0.001},
         "cache": {"hits": 7, "misses": 3, "hit_rate": 0.7},
     }
-    write_run(tmp_path / "b", step(100, 10), seed=2, timers=t2)
-    tt = analysis.analyse(load.load([tmp_path])).timers
-    assert tt["episode_ms"][0] == pytest.approx(5.0)
-    assert tt["cache_hit_rate"][0] == pytest.approx(0.6)
-    assert math.isnan(tt["matrix_build_ms"][0])
+    write_run(tmp_path / "b", step(100, 10), seed=2, timers=t2, implementation=ran)
+    write_run(tmp_path / "c", step(100, 10), agent="dqn", timers=t)  # an old run: not recorded
+    a = analysis.analyse(load.load([tmp_path]))
+    tt = a.timers.set_index("agent")
+    assert tt.loc["dbql", "episode_ms"] == pytest.approx(5.0)
+    assert tt.loc["dbql", "cache_hit_rate"] == pytest.approx(0.6)
+    assert math.isnan(tt.loc["dbql", "matrix_build_ms"])
+    # the seeds' implementation once (they agree), shown in the report's timers table
+    assert (
+        tt.loc["dbql", "implementation"]
+        == "acting=numba target=reference learning_step=numba decision_loop=numba"
+    )
+    assert tt.loc["dqn", "implementation"] == "—"
+    shown = tables.timers_table(a).display
+    assert list(shown["implementation"]) == list(a.timers["implementation"])
 
 
 # ---------------------------------------------------------------------------- issue 11: verdicts from the data

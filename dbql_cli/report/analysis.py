@@ -763,12 +763,14 @@ def _timers_table(a: Analysis) -> pd.DataFrame:
         row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
         f = t[t["group"] == c["group"]] if not t.empty else t
         if f.empty and runs.loc[runs["group"] == c["group"], "cache_hit_rate"].isna().all():
-            continue
+            continue  # nothing timed
         for section in TIMER_SECTIONS:
             s = f[f["section"] == section]["mean"] if not f.empty else pd.Series(dtype=float)
             row[f"{section}_ms"] = float(s.mean() * 1e3) if len(s) else math.nan
         hr = runs.loc[runs["group"] == c["group"], "cache_hit_rate"].dropna()
         row["cache_hit_rate"] = float(hr.mean()) if len(hr) else math.nan
+        ran = runs.loc[runs["group"] == c["group"]].get("implementation", pd.Series(dtype=str))
+        row["implementation"] = "; ".join(sorted({str(v) for v in ran.dropna() if v})) or "—"
         rows.append(row)
     return pd.DataFrame(rows)
 

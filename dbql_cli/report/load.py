@@ -317,12 +317,16 @@ def load(
             excluded += 1
             continue
 
-        status = "unknown"
+        status, implementation = "unknown", ""
         summary_path = run / "summary.json"
         if summary_path.is_file():
             try:
                 with open(summary_path, encoding="utf-8") as f:
-                    status = str(json.load(f).get("status", "unknown"))
+                    summary = json.load(f)
+                status = str(summary.get("status", "unknown"))
+                # which implementation ran each part (older runs: not recorded)
+                parts = summary.get("implementation") or {}
+                implementation = " ".join(f"{part}={impl}" for part, impl in parts.items())
             except (OSError, ValueError, AttributeError) as exc:
                 skipped.append(Skipped(str(run), f"unreadable summary.json ({_first_line(exc)})"))
                 continue
@@ -366,6 +370,7 @@ def load(
             horizon_cfg=flat.get("dsmc.horizon"),
             dsmc_checkpoints=0,
             cache_hit_rate=np.nan,
+            implementation=implementation,
             config=flat,
         )
         ep = episodes.assign(**keys)

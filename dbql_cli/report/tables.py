@@ -334,10 +334,13 @@ def timers_table(a: Analysis) -> Table:
         for s in present:
             row[f"{s} [ms]"] = _num(r[f"{s}_ms"], 3)
         row["cache hit rate"] = _num(r["cache_hit_rate"], 3)
+        row["implementation"] = r.get("implementation", "—")
         rows.append(row)
     note = (
         "Means over seeds of each run's mean time per call (timers.json), in milliseconds; cache hit "
-        "rate: the share of value-cache look-ups that hit (— : the agent has no cache)."
+        "rate: the share of value-cache look-ups that hit (— : the agent has no cache); implementation: "
+        "what ran each part (summary.json; several entries: the seeds differ; compare only cells that "
+        "ran on the same implementation)."
     )
     return Table("timers", "Timers", _clean(a.timers), pd.DataFrame(rows), note)
 
