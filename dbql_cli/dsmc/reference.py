@@ -29,11 +29,10 @@ from ..envs.optimal import (
     ObjectiveName,
     chain_values,
     entry_values,
-    greedy_pairs,
     initial_value,
+    optimal_pairs,
     optimal_values,
     pair_values,
-    policy_values,
 )
 from ..paths import cache_dir
 from .smc import horizon_label
@@ -128,26 +127,7 @@ def random_reference(
 
 def optimal_policy(model: CompiledModel, objective: ObjectiveName = "goal") -> np.ndarray:
     """An optimal stationary policy (one action per state, -1 terminal) for the unbounded
-    objective: greedy w.r.t. the optimal values, then policy iteration.
-
-    Greedy alone is not enough: among value-maximizing actions it may pick one that loops
-    forever (value 0) instead of progressing. Improving while a strictly better action
-    exists removes such loops; for GRP the result is optimal because the policy's values
-    are then a Bellman fixpoint no larger than the optimum, which is the least fixpoint.
-    For returns (mixed signs) the tests check the result against the optimal value.
-    """
-    r = entry_values(model, objective)
-    v = optimal_values(model, objective, None)
-    pairs = greedy_pairs(model, pair_values(model, r, v))
-    for _ in range(1000):
-        actions = np.where(pairs >= 0, model.pair_action[np.maximum(pairs, 0)], -1)
-        v_pol = policy_values(model, actions, objective, None)
-        q = pair_values(model, r, v_pol)
-        current = np.where(pairs >= 0, q[np.maximum(pairs, 0)], 0.0)
-        best = greedy_pairs(model, q)
-        gain = np.where(best >= 0, q[np.maximum(best, 0)], 0.0) - current
-        improve = gain > 1e-12 * np.maximum(1.0, np.abs(current))
-        if not improve.any():
-            return actions
-        pairs = np.where(improve, best, pairs)
-    return actions
+    objective (:func:`~dbql_cli.envs.optimal.optimal_pairs`). For returns (mixed signs)
+    the tests check the result against the optimal value."""
+    pairs, _ = optimal_pairs(model, entry_values(model, objective))
+    return np.where(pairs >= 0, model.pair_action[np.maximum(pairs, 0)], -1)

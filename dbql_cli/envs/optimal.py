@@ -14,6 +14,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.sparse.linalg import spsolve
 
+from .bellman import max_per_group
 from .model import CompiledModel, concat_ranges
 
 ObjectiveName = Literal["goal", "return"]
@@ -36,11 +37,7 @@ def pair_values(model: CompiledModel, r: np.ndarray, v: np.ndarray) -> np.ndarra
 
 
 def _max_per_state(model: CompiledModel, q: np.ndarray) -> np.ndarray:
-    v = np.zeros(model.num_states)
-    has = model.state_ptr[:-1] < model.state_ptr[1:]
-    if q.size:
-        v[has] = np.maximum.reduceat(q, model.state_ptr[:-1][has])
-    return v
+    return max_per_group(q, model.pair_state, model.num_states)
 
 
 def greedy_pairs(model: CompiledModel, q: np.ndarray) -> np.ndarray:
@@ -71,25 +68,36 @@ def optimal_values(
         for _ in range(horizon):
             v = _max_per_state(model, pair_values(model, r, v))
         return v
+    return optimal_pairs(model, r, tol=tol, max_iterations=max_iterations)[1]
+
+
+def optimal_pairs(
+    model: CompiledModel, r: np.ndarray, *, tol: float = 1e-12, max_iterations: int = 1_000_000
+) -> tuple[np.ndarray, np.ndarray]:
+    """(pair of every state, its exact values) of an optimal stationary policy for the
+    unbounded objective with entry rewards ``r``: value iteration, then policy iteration
+    from the greedy policy. Greedy alone is not enough: among value-maximizing actions it
+    may pick one that loops forever (value 0) instead of progressing; switching while a
+    strictly better action exists removes such loops, and the policy's values are then a
+    Bellman fixpoint (for GRP no larger than the optimum, the least fixpoint: optimal)."""
+    v = np.zeros(model.num_states)
     for _ in range(max_iterations):
         new = _max_per_state(model, pair_values(model, r, v))
         delta = np.max(np.abs(new - v)) if new.size else 0.0
         v = new
         if delta < 1e-9:
             break
-    # Policy iteration polish: the value of an actual policy is exact and achievable.
     pairs = greedy_pairs(model, pair_values(model, r, v))
-    for _ in range(100):
-        v_pol = _policy_values_of_pairs(model, pairs, r, None)
-        q = pair_values(model, r, v_pol)
+    for _ in range(1000):
+        v = _policy_values_of_pairs(model, pairs, r, None)
+        q = pair_values(model, r, v)
         best = _max_per_state(model, q)
         current = np.where(pairs >= 0, q[np.maximum(pairs, 0)], 0.0)
         improve = best > current + tol * np.maximum(1.0, np.abs(best))
         if not improve.any():
-            return v_pol
-        new_pairs = greedy_pairs(model, q)
-        pairs = np.where(improve, new_pairs, pairs)
-    return v_pol
+            break
+        pairs = np.where(improve, greedy_pairs(model, q), pairs)
+    return pairs, v
 
 
 def policy_pairs(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
