@@ -305,6 +305,8 @@ def test_generator_example(monkeypatch, tmp_path):
             assert optimal_value(model, "goal", horizon) == pytest.approx(p, abs=1e-12)
         assert optimal_value(model, "goal", None) == pytest.approx(1.0)
     assert dataclasses.asdict(obj.env)["actions"] == "label"
+    obj, _ = compose_config(["env=walk", "env.actions=edge", searchpath(conf)])
+    assert registry.build(obj.env).model.num_actions == 3  # "by edge: 3"
     with pytest.raises(DbqlError, match=r"allowed: a number in \(0, 1\)"):
         generate({"noise": 1.5})
     with pytest.raises(DbqlError, match=r"unknown walk option\(s\) track; allowed: noise"):
