@@ -184,11 +184,6 @@ def test_batched_log_scores_each_step_with_the_module_it_saw(grid, kind):
     assert first + second != pytest.approx(technique.module.intrinsic(s[:5], a[:5], s2[:5]).sum(), rel=1e-4)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="exploration.build_exploration still defaults to backprop='numpy', which build_curiosity rejects",
-)
 @pytest.mark.parametrize("kind", ["icm", "rnd"])
 def test_build_exploration_defaults_to_the_default_backprop(grid, kind):
     technique = build_exploration(CONFIGS[kind](), grid, np.random.default_rng(0))

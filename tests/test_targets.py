@@ -127,11 +127,6 @@ def test_greedy_actions_of_a_batch_equal_one_state_at_a_time(model):
     np.testing.assert_array_equal(one, batched[live])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=IndexError,
-    reason="envs/bellman.greedy_actions indexes pair_action[0] when the batch has no pairs",
-)
 def test_greedy_actions_of_terminal_states_only_are_minus_one(model):
     terminal = np.flatnonzero(model.terminal)
     assert np.all(greedy_actions(terminal[:1], zero, model, 0.99) == -1)

@@ -66,6 +66,8 @@ def greedy_actions(states: np.ndarray, value_fn: ValueFn, model, gamma: float) -
     ties); -1 for states without actions (terminal)."""
     states = np.asarray(states, dtype=np.int64)
     succ = model.successors(states)
+    if succ.pair_action.size == 0:  # terminal states only
+        return np.full(states.size, -1, dtype=np.int64)
     uniq, inv = np.unique(succ.out_next, return_inverse=True)
     q = expected_pair_values(succ, value_fn(uniq)[inv], gamma)
     best = argmax_per_group(q, succ.pair_state, states.size)

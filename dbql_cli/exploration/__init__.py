@@ -32,7 +32,7 @@ def build_exploration(
     model: Any,
     rng: np.random.Generator,
     timers: Timers | None = None,
-    backprop: str = "numpy",
+    backprop: str = "numba",
 ) -> Exploration:
     """The technique ``cfg.name``; ``backprop`` (``train.backprop``) is how its trained
     modules (ICM/RND) compute gradients and Adam steps."""
