@@ -67,6 +67,20 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import DbqlError
+from .common import (
+    add,
+    all_of,
+    any_of,
+    bounded,
+    edge,
+    ite,
+    merged_options,
+    noise_option,
+    noisy,
+    not_,
+    op,
+    reach_avoid_mdp,
+)
 
 TRACK_DIR = Path(__file__).resolve().parents[3] / "models" / "tracks"
 DEFAULT_TRACK = "barto-small"
@@ -212,40 +226,6 @@ def cell_features(track: Track, x: int, y: int) -> dict[str, int]:
 # -- JANI expression helpers --------------------------------------------------------------
 
 
-def _op(op: str, left: Any, right: Any) -> dict[str, Any]:
-    return {"op": op, "left": left, "right": right}
-
-
-def _add(a: Any, b: Any) -> dict[str, Any]:
-    return _op("+", a, b)
-
-
-def _and(*parts: Any) -> Any:
-    out = parts[0]
-    for p in parts[1:]:
-        out = _op("∧", out, p)
-    return out
-
-
-def _or(*parts: Any) -> Any:
-    out = parts[0]
-    for p in parts[1:]:
-        out = _op("∨", out, p)
-    return out
-
-
-def _not(e: Any) -> dict[str, Any]:
-    return {"op": "¬", "exp": e}
-
-
-def _ite(c: Any, t: Any, e: Any) -> dict[str, Any]:
-    return {"op": "ite", "if": c, "then": t, "else": e}
-
-
-def _bounded(low: int, high: int) -> dict[str, Any]:
-    return {"kind": "bounded", "base": "int", "lower-bound": low, "upper-bound": high}
-
-
 Grid = list[list[Any]]  # grid[y][x]: a value, or None where it does not matter
 
 
@@ -262,7 +242,7 @@ class _Expr:
         self.track = track
 
     def off_map(self, x: Any, y: Any) -> Any:
-        return _or(_op("<", x, 0), _op("≥", x, "WIDTH"), _op("<", y, 0), _op("≥", y, "HEIGHT"))
+        return any_of(op("<", x, 0), op("≥", x, "WIDTH"), op("<", y, 0), op("≥", y, "HEIGHT"))
 
     def lookup(self, grid: Grid, x: Any, y: Any, default: Any = 0) -> Any:
         """The value of ``grid`` at (x, y), for (x, y) on the map."""
@@ -275,7 +255,7 @@ class _Expr:
             if len(found) <= 1:
                 return found.pop() if found else default
             mid = (x0 + x1) // 2
-            return _ite(_op("<", x, mid), columns(row, x0, mid), columns(row, mid, x1))
+            return ite(op("<", x, mid), columns(row, x0, mid), columns(row, mid, x1))
 
         def rows(y0: int, y1: int) -> Any:
             found = values(y0, y1, 0, self.track.width)
@@ -284,14 +264,14 @@ class _Expr:
             if y1 - y0 == 1:
                 return columns(y0, 0, self.track.width)
             mid = (y0 + y1) // 2
-            return _ite(_op("<", y, mid), rows(y0, mid), rows(mid, y1))
+            return ite(op("<", y, mid), rows(y0, mid), rows(mid, y1))
 
         return rows(0, self.track.height)
 
     def cells_in(self, chars: str, x: Any, y: Any, *, off_map: bool) -> Any:
         """Whether (x, y) is a cell with one of ``chars`` (``off_map`` off the map)."""
         grid = [[c in chars for c in row] for row in self.track.rows]
-        return _ite(self.off_map(x, y), off_map, self.lookup(grid, x, y))
+        return ite(self.off_map(x, y), off_map, self.lookup(grid, x, y))
 
     def stops(self, x: Any, y: Any) -> Any:
         """Entering (x, y) ends the episode: off the map, a wall or a goal cell."""
@@ -308,16 +288,8 @@ class _Expr:
 
 
 def _options(options: Mapping[str, Any]) -> dict[str, Any]:
-    unknown = sorted(set(options) - set(DEFAULTS))
-    if unknown:
-        raise DbqlError(f"unknown racetrack option(s) {', '.join(unknown)}; allowed: {', '.join(DEFAULTS)}")
-    opts = {**DEFAULTS, **{k: v for k, v in options.items() if v is not None}}
-    try:
-        noise = float(opts["noise"])
-    except (TypeError, ValueError):
-        raise DbqlError(f"racetrack noise must be a number, got {opts['noise']!r}") from None
-    if not 0.0 <= noise <= 1.0:
-        raise DbqlError(f"racetrack noise must be a probability in [0, 1], got {noise}")
+    opts = merged_options("racetrack", options, DEFAULTS)
+    noise = noise_option("racetrack", opts["noise"])
     max_speed = opts["max_speed"]
     if isinstance(max_speed, bool) or not isinstance(max_speed, int) or max_speed < 1:
         raise DbqlError(f"racetrack max_speed must be a positive integer, got {max_speed!r}")
@@ -344,21 +316,21 @@ def build_model(
 
     x0, y0 = starts[0]
     variables: list[dict[str, Any]] = [
-        {"name": "car_dx", "type": _bounded(-vmax, vmax), "initial-value": 0},
-        {"name": "car_dy", "type": _bounded(-vmax, vmax), "initial-value": 0},
+        {"name": "car_dx", "type": bounded(-vmax, vmax), "initial-value": 0},
+        {"name": "car_dy", "type": bounded(-vmax, vmax), "initial-value": 0},
         # Initially on a free cell, so that the state before the start draw is not "bad".
-        {"name": "car_x", "type": _bounded(-1, W), "initial-value": x0},
-        {"name": "car_y", "type": _bounded(-1, H), "initial-value": y0},
+        {"name": "car_x", "type": bounded(-1, W), "initial-value": x0},
+        {"name": "car_y", "type": bounded(-1, H), "initial-value": y0},
     ]
     bounds = {"goal_dist": (0, W + H + 2), "goal_dist_x": (-W - 1, W + 1), "goal_dist_y": (-H - 1, H + 1)}
     for name in feature_names:
         low, high = bounds.get(name, (0, dist_max))
-        variables.append({"name": name, "type": _bounded(low, high), "initial-value": 0})
+        variables.append({"name": name, "type": bounded(low, high), "initial-value": 0})
 
     def clamp(v: str, a: int) -> Any:
         return {
             "op": "max",
-            "left": {"op": "min", "left": _add(v, a), "right": max_speed},
+            "left": {"op": "min", "left": add(v, a), "right": max_speed},
             "right": -max_speed,
         }
 
@@ -367,15 +339,9 @@ def build_model(
             {"ref": "car_dx", "value": clamp("car_dx", ax)},
             {"ref": "car_dy", "value": clamp("car_dy", ay)},
         ]
-        destinations = [
-            {"location": "drive", "probability": {"exp": 1.0 - noise}, "assignments": applied},
-            {"location": "drive", "probability": {"exp": noise}, "assignments": []},
-        ]
-        if (ax, ay) == (0, 0) or noise == 0.0:  # one outcome (no zero-probability ones)
-            destinations = [{"location": "drive", "assignments": applied}]
-        elif noise == 1.0:
-            destinations = [{"location": "drive", "assignments": []}]
-        return {"location": "drive", "action": "accelerate", "destinations": destinations}
+        # (0, 0) changes nothing whether it fails or not: one outcome
+        destinations = noisy("drive", 0.0 if (ax, ay) == (0, 0) else noise, applied)
+        return edge("drive", destinations, action="accelerate")
 
     car = {
         "name": "car",
@@ -386,18 +352,18 @@ def build_model(
 
     # One tick of the move: tick k = counter + 1 of n = max(|dx|, |dy|).
     n = {"op": "max", "left": {"op": "abs", "exp": "car_dx"}, "right": {"op": "abs", "exp": "car_dy"}}
-    tick = _add("counter", 1)
+    tick = add("counter", 1)
 
     # momba evaluates every operand of a guard (no short-circuit): divide by max(n, 1),
     # which equals n whenever a tick happens, so that a stopped car gives no 0/0.
     safe_n = {"op": "max", "left": n, "right": 1}
 
     def along(origin: str, v: str) -> Any:
-        return _add(origin, {"op": "floor", "exp": _add(_op("*", tick, _op("/", v, safe_n)), 0.5)})
+        return add(origin, {"op": "floor", "exp": add(op("*", tick, op("/", v, safe_n)), 0.5)})
 
     nx, ny = along("start_x", "car_dx"), along("start_y", "car_dy")
     # The last tick ends exactly at start + velocity.
-    fx, fy = _add("start_x", "car_dx"), _add("start_y", "car_dy")
+    fx, fy = add("start_x", "car_dx"), add("start_y", "car_dy")
     move_assignments = [
         {"ref": "counter", "value": tick},
         {"ref": "car_x", "value": nx},
@@ -414,23 +380,19 @@ def build_model(
         assigns += [{"ref": k, "value": v} for k, v in features[(x, y)].items()]
         return {
             "location": "wait_for_car",
-            "probability": {"exp": _op("/", 1, len(starts))},
+            "probability": {"exp": op("/", 1, len(starts))},
             "assignments": assigns,
         }
 
-    def edge(location: str, guard: Any, target: str, assignments: list[Any]) -> dict[str, Any]:
-        return {
-            "location": location,
-            "guard": {"exp": guard},
-            "destinations": [{"location": target, "assignments": assignments}],
-        }
+    def tick_edge(guard: Any, target: str, assignments: list[Any]) -> dict[str, Any]:
+        return edge("move", [{"location": target, "assignments": assignments}], guard=guard)
 
     environment = {
         "name": "environment",
         "variables": [
-            {"name": "start_x", "type": _bounded(-1, W), "initial-value": 0},
-            {"name": "start_y", "type": _bounded(-1, H), "initial-value": 0},
-            {"name": "counter", "type": _bounded(0, vmax), "initial-value": 0},
+            {"name": "start_x", "type": bounded(-1, W), "initial-value": 0},
+            {"name": "start_y", "type": bounded(-1, H), "initial-value": 0},
+            {"name": "counter", "type": bounded(0, vmax), "initial-value": 0},
         ],
         "locations": [{"name": n} for n in ("initial", "wait_for_car", "move", "stopped")],
         "initial-locations": ["initial"],
@@ -452,62 +414,42 @@ def build_model(
                 ],
             },
             # Velocity 0: the car stays, nothing to recompute.
-            edge("move", _op("=", n, 0), "wait_for_car", []),
+            tick_edge(op("=", n, 0), "wait_for_car", []),
             # A tick into a wall, off the map or onto a goal: the episode ends there.
-            edge("move", _and(_op("<", "counter", n), ex.stops(nx, ny)), "stopped", move_assignments),
+            tick_edge(all_of(op("<", "counter", n), ex.stops(nx, ny)), "stopped", move_assignments),
             # An intermediate tick on free road.
-            edge(
-                "move",
-                _and(_op("<", tick, n), _not(ex.stops(nx, ny))),
+            tick_edge(
+                all_of(op("<", tick, n), not_(ex.stops(nx, ny))),
                 "move",
                 move_assignments,
             ),
             # The last tick on free road: a new decision state with fresh features.
-            edge(
-                "move",
-                _and(_op("=", tick, n), _not(ex.stops(fx, fy))),
+            tick_edge(
+                all_of(op("=", tick, n), not_(ex.stops(fx, fy))),
                 "wait_for_car",
                 arrive_assignments,
             ),
         ],
     }
 
-    goal = ex.at_goal("car_x", "car_y")
-    safe = _not(ex.crashed("car_x", "car_y"))
-    return {
-        "jani-version": 1,
-        "name": f"racetrack {track.name}",
-        "type": "mdp",
-        "features": ["derived-operators"],
-        "metadata": {
-            "description": (
-                f"Racetrack on {track.name} ({H}x{W}), noise={noise}, max_speed={max_speed}, "
-                f"start={start}; generated by dbql"
-            )
-        },
-        "actions": [{"name": "accelerate"}],
-        "constants": [
+    return reach_avoid_mdp(
+        f"racetrack {track.name}",
+        f"Racetrack on {track.name} ({H}x{W}), noise={noise}, max_speed={max_speed}, start={start}; generated by dbql",
+        features=["derived-operators"],
+        actions=["accelerate"],
+        constants=[
             {"name": "WIDTH", "type": "int", "value": W},
             {"name": "HEIGHT", "type": "int", "value": H},
         ],
-        "variables": variables,
-        "properties": [
-            {
-                "name": "goal",
-                "expression": {
-                    "op": "filter",
-                    "fun": "max",
-                    "values": {"op": "Pmax", "exp": {"op": "U", "left": safe, "right": goal}},
-                    "states": {"op": "initial"},
-                },
-            }
-        ],
-        "automata": [car, environment],
-        "system": {
+        variables=variables,
+        safe=not_(ex.crashed("car_x", "car_y")),
+        goal=ex.at_goal("car_x", "car_y"),
+        automata=[car, environment],
+        system={
             "elements": [{"automaton": "car"}, {"automaton": "environment"}],
             "syncs": [{"synchronise": ["accelerate", "accelerate"], "result": "accelerate"}],
         },
-    }
+    )
 
 
 def generate(options: Mapping[str, Any] | None = None) -> str:
