@@ -1,4 +1,4 @@
-"""numba's on-disk cache of the compiled kernels (agents/compiled.py) when several jobs
+"""numba's on-disk cache of the compiled kernels (nn/kernels.py) when several jobs
 start at once on a fresh machine: each compiles, none fails, and the next one loads."""
 
 from __future__ import annotations
@@ -9,15 +9,16 @@ import subprocess
 import sys
 
 _JOB = """
-import json, numpy as np, torch
-from dbql_cli.agents import build_agent, compiled
+import json, numpy as np
+from dbql_cli.agents import build_agent
+from dbql_cli.nn import kernels as compiled
 from dbql_cli.config import AgentConfig
 from dbql_cli.envs.registry import load_model
 agent = build_agent(AgentConfig(name="dbql"), load_model("gridworld"), 1, np.random.default_rng(0), backprop="numba")
 for s in range(30):
     agent.remember(s % 20, 0, 0.0, 0, False)
 agent.learn()
-kernels = (compiled.expected_values, compiled.value_gradients, compiled.adam_update)
+kernels = (compiled.expected_values, compiled.regression_gradients, compiled.adam_update)
 print(json.dumps([[sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values())] for k in kernels]))
 """
 
