@@ -303,6 +303,7 @@ class Trainer:
         # The decisions between learning steps as one kernel where agent and technique allow
         # (compiled_steps.py: the same draws, the same numbers)
         self.compiled_steps: CompiledSteps | None = None
+        self.decisions = [0, 0]  # made by the compiled loop, by the Python loop
         if cfg.train.backprop == "numba" and cfg.train.compiled_loop and self.env.fast and self.env.compiled:
             self.compiled_steps = CompiledSteps.build(
                 self.model, self.streams.env, self.streams.explore, self.agent,
@@ -345,7 +346,13 @@ class Trainer:
         module = getattr(self.exploration, "module", None)
         if module is not None:
             parts["curiosity"] = module.adam.implementation
-        parts["decision_loop"] = "numba" if self.compiled_steps is not None else "python"
+        # the decisions actually made by the kernel and by Python (a technique may keep every
+        # decision in Python, e.g. Go-Explore's returns or noisynet with resample=decision)
+        kernel, python = self.decisions
+        if kernel + python == 0:
+            parts["decision_loop"] = "numba" if self.compiled_steps is not None else "python"
+        else:
+            parts["decision_loop"] = "numba" if python == 0 else "python" if kernel == 0 else "numba+python"
         return parts
 
     # -- files ------------------------------------------------------------------------------
@@ -403,7 +410,7 @@ class Trainer:
             "final_epsilon": self.exploration.epsilon,
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
-            "implementation": self.implementation,
+            "implementation": self.implementations(),
             **self.exploration.stats(),
             # Off the clock (not in wall_time): file writes, and DSMC during training.
             "io_seconds": self.timers.totals.get("io", 0.0),
@@ -448,6 +455,7 @@ class Trainer:
                 "exploration": self.exploration.state_dict(),
                 "streams": self.streams.state_dict(),
                 "timers": self.timers.state_dict(),
+                "decisions": list(self.decisions),
                 "rows": AppendOnly(self.rows),
                 "checkpoints": self.checkpoints,
             }
@@ -472,6 +480,7 @@ class Trainer:
         self.exploration.load_state_dict(snap["exploration"])
         self.streams.load_state_dict(snap["streams"])
         self.timers.load_state_dict(snap["timers"])
+        self.decisions = [int(v) for v in snap.get("decisions", (0, 0))]
         # Rows of snapshots from before the Go-Explore columns get their zeros.
         self.rows = [tuple(r) + (False, 0, False)[: len(COLUMNS) - len(r)] for r in snap["rows"]]
         self.lines = [format_row(r) for r in self.rows]
@@ -517,7 +526,9 @@ class Trainer:
             plan = exploration.compiled_plan() if fast is not None else None
             if plan is not None:  # the decisions up to the next event in one kernel call
                 s, ret, flags = fast.run(s, ret, length, self.global_step, plan)
+                before = length
                 length, self.global_step, _, _, pending, logged = fast.counters.tolist()
+                self.decisions[0] += length - before
                 exploration.compiled_steps_done(pending, logged, bool(flags & UPDATE))
                 terminated = env.is_terminal(s)
                 acting += time.perf_counter() - t0
@@ -527,6 +538,7 @@ class Trainer:
                     continue
                 t0 = time.perf_counter()  # a state without choices: the Python step below
             a = exploration.select_action(agent, s)
+            self.decisions[1] += 1
             s2, r = env.step(s, a)
             terminated = env.is_terminal(s2)
             agent.remember(s, a, r, s2, terminated)

@@ -69,6 +69,11 @@ def test_compiled_loop_equals_the_python_loop(cell, tmp_path):
     rows_fast, rows_slow = train(fast, episodes), train(slow, episodes)
     assert rows_fast == rows_slow
     assert fast.global_step > 10 * fast.agent.cfg.learn_every  # the runs learned
+    # what actually decided (Go-Explore's returns stay in Python)
+    kernel, python = fast.decisions
+    assert kernel > 0 and (python == 0 or "goexplore" in cell)
+    assert fast.implementations()["decision_loop"] == ("numba+python" if python else "numba")
+    assert slow.implementations()["decision_loop"] == "python"
     assert streams(fast) == streams(slow)
     for which in ("online", "target"):
         pf, ps = fast.agent.learner.parameters(which), slow.agent.learner.parameters(which)

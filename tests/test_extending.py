@@ -243,11 +243,6 @@ def test_boltzmann_example_decides_in_python():
     assert technique(config(), None, np.random.default_rng(0)).compiled_plan() is None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Trainer.implementations() records decision_loop=numba whenever CompiledSteps.build "
-    "succeeds for the agent, although a technique without a compiled_plan() decides every step in Python",
-)
 def test_boltzmann_summary_names_the_python_loop(boltzmann, tmp_path):
     overrides = ["env=cdrive2", "agent=dqn", "exploration=boltzmann", "train.episodes=2", boltzmann]
     summary = train_in_process(overrides, tmp_path / "run")
