@@ -10,12 +10,15 @@ objective for sweepers. Hydra's multi-line errors become one-line :class:`DbqlEr
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import logging
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import hydra
 import numpy as np
@@ -159,6 +162,26 @@ def resume_multirun(sweep_dir: Path, extra: list[str]) -> list[str]:
     return sweeps.resume_overrides(sweep_dir, saved, extra)
 
 
+@contextlib.contextmanager
+def hydra_mode_known(mode: Any) -> Iterator[None]:
+    """Hydra's app composes the whole config once just to read ``hydra.mode``
+    (``Hydra.get_mode``) and then again to run it; the plan has composed it already
+    (~0.3 s a composition), so within this block Hydra gets the plan's ``hydra.mode``
+    instead. ``tests/test_sweeps_compose.py`` checks that it is what Hydra computes."""
+    from hydra._internal.hydra import Hydra
+
+    original = Hydra.get_mode
+
+    def get_mode(self: Any, config_name: str | None, overrides: list[str]) -> Any:
+        return mode
+
+    Hydra.get_mode = get_mode  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        Hydra.get_mode = original  # type: ignore[method-assign]
+
+
 def main(argv: list[str]) -> int:
     """``dbql run [--resume RUN_DIR|MULTIRUN_DIR] [--dry-run] [Hydra overrides and flags]``."""
     args = list(argv)
@@ -187,6 +210,7 @@ def main(argv: list[str]) -> int:
                 )
     args = agent_file_overrides(args)
     flags = {a for a in args if a.startswith("-")}
+    known_mode: contextlib.AbstractContextManager = contextlib.nullcontext()
     if flags <= {"-m", "--multirun"}:
         # Reject bad input before Hydra makes a run dir; for a multirun, compose every job
         # first, so that a missing agent or technique fails before the first job starts.
@@ -194,6 +218,7 @@ def main(argv: list[str]) -> int:
         if dry_run:
             print(sweeps.describe(plan))
             return 0
+        known_mode = hydra_mode_known(plan.hydra_mode)
     elif dry_run:
         raise DbqlError("--dry-run cannot be combined with Hydra's flags (" + ", ".join(sorted(flags)) + ")")
     # Hydra re-raises instead of printing multi-line reports; we turn them into one line.
@@ -202,7 +227,8 @@ def main(argv: list[str]) -> int:
     sys.argv = ["dbql run", *args]
     _single_run_error.clear()
     try:
-        task()
+        with known_mode:
+            task()
         if _single_run_error:
             raise _single_run_error[0]
     except DbqlError:

@@ -52,6 +52,7 @@ class Plan:
     job_overrides: list[list[str]]  # each job's full task overrides, in launch order
     jobs: list[Job]  # composed (basic sweeper: every job; other sweepers: the base config)
     n_trials: int | None = None  # other sweepers (Optuna): how many trials they will run
+    hydra_mode: Any = None  # the composed hydra.mode (a RunMode, None if the config sets none)
 
     @property
     def is_grid(self) -> bool:
@@ -142,7 +143,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     jobs: list[Job] = []
     n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)
     if not compose:
-        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials)
+        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, hcfg.hydra.mode)
     # The base's composition (made above for Hydra's settings) serves the jobs that share
     # its group choices: a single run composes once here instead of twice.
     base_job = [o for o in base if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))]
@@ -154,7 +155,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
         except DbqlError as exc:
             where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
             raise DbqlError(f"{label}{exc}{where}") from None
-    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials)
+    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, hcfg.hydra.mode)
 
 
 def describe(p: Plan) -> str:

@@ -83,3 +83,36 @@ def test_planning_and_bad_input_import_no_training_code():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "heavy: []" in out.stdout, out.stdout + out.stderr
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["env=gridworld"],
+        ["env=gridworld", "seed=1,2"],
+        ["+experiment=thesis_nstep_episodes", "experiment.scale=0.01"],
+        ["+experiment=thesis_tuning", "experiment.scale=0.01"],
+        ["env=gridworld", "hydra.mode=MULTIRUN", "seed=1,2"],
+    ],
+    ids=lambda a: " ".join(a),
+)
+def test_the_planned_hydra_mode_is_what_hydra_computes(args):
+    """run_app.hydra_mode_known hands Hydra the plan's hydra.mode instead of letting it
+    compose the config once more to read it (Hydra.get_mode): the same value."""
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.global_hydra import GlobalHydra
+
+    from dbql_cli.paths import CONF_DIR
+    from dbql_cli.run_app import hydra_mode_known
+
+    planned = sweeps.plan(args, compose=False).hydra_mode
+    GlobalHydra.instance().clear()
+    try:
+        hydra = Hydra.create_main_hydra2("dbql run", create_config_search_path(str(CONF_DIR)))
+        assert hydra.get_mode(config_name="config", overrides=list(args)) == planned
+        with hydra_mode_known(planned):
+            assert hydra.get_mode(config_name="config", overrides=["agent=no_such_agent"]) == planned
+        assert hydra.get_mode(config_name="config", overrides=["agent=no_such_agent"]) is None
+    finally:
+        GlobalHydra.instance().clear()
