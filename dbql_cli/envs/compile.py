@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -65,21 +64,13 @@ class ModelBuilder:
         return np.where(goal, r.goal, np.where(terminal, r.bad, r.step)).astype(np.float32)
 
 
-def compile_model(
-    sem: MombaSemantics,
-    *,
-    state_limit: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> CompiledModel:
+def compile_model(sem: MombaSemantics, *, state_limit: int | None = None) -> CompiledModel:
     """Breadth-first enumeration of all reachable decision states."""
-    return compile_with_index(sem, state_limit=state_limit, progress=progress)[0]
+    return compile_with_index(sem, state_limit=state_limit)[0]
 
 
 def compile_with_index(
-    sem: MombaSemantics,
-    *,
-    state_limit: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    sem: MombaSemantics, *, state_limit: int | None = None
 ) -> tuple[CompiledModel, dict[StateKey, int]]:
     """:func:`compile_model` plus the map from engine state keys to state indices."""
     started = time.perf_counter()
@@ -104,8 +95,6 @@ def compile_with_index(
                 f"the model has more than {state_limit:,} decision states "
                 "(raise env.state_limit or use env.backend=onthefly)"
             )
-        if progress is not None and s % 10000 == 0:
-            progress(s, len(b.raw))
     model = CompiledModel(
         features=np.asarray(b.features, dtype=np.float32).reshape(len(b.raw), sem.num_features),
         terminal=np.asarray(b.terminal, dtype=bool),

@@ -257,11 +257,8 @@ class ScalarTables:
 
     @functools.cached_property
     def outcomes(self) -> list[tuple[int, float, float, bool]]:
-        """T(s) entries (next state, probability, reward, terminal), one per outcome.
-
-        Built on the first T(s) query (firewire: 0.3 s, ~50 MB); T(s) is then a few
-        list slices (2-4x faster than zipping slices of per-field lists per query).
-        """
+        """T(s) entries (next state, probability, reward, terminal), one per outcome, built on
+        the first T(s) query: T(s) is then a few list slices."""
         m = self._m
         return list(zip(self.out_next, m.out_prob.tolist(), self.out_reward, m.terminal[m.out_next].tolist()))
 

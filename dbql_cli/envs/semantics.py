@@ -64,13 +64,6 @@ class Semantics:
         }
 
 
-@dataclasses.dataclass
-class Outcome:
-    key: StateKey
-    probability: float
-    raw: Any  # the momba engine state (to expand later)
-
-
 def _flatten(value: Any, out: list[float]) -> None:
     if isinstance(value, (list, tuple)):
         for v in value:

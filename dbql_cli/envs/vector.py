@@ -31,14 +31,6 @@ class BatchEnv:
         self.done = self.model.terminal[self.states].copy()
         return self.states
 
-    @property
-    def observations(self) -> np.ndarray:
-        return self.model.features[self.states]
-
-    @property
-    def action_masks(self) -> np.ndarray:
-        return self.model.action_mask[self.states]
-
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(states, rewards, terminated, truncated) after one decision of every live copy."""
         live = np.flatnonzero(~self.done)

@@ -316,10 +316,6 @@ class Archive:
         gets the new intrinsic value, a new one is allocated (evicting if full)."""
         return self.apply([ADD], [action], [state], [reward], [float(intrinsic)], start, parent)
 
-    def refresh(self, node: int, intrinsic: float) -> None:
-        """A new intrinsic value of the entry's last step (re-visited or completed return)."""
-        self.apply([REFRESH], [node], [0], [0.0], [float(intrinsic)], int(self.start[node]), node)
-
     def find(self, parent: int, start: int, action: int, state: int) -> int:
         """The node of (parent's trajectory + (·, action, state)), −1 if not stored."""
         node, _ = _lookup(
