@@ -204,9 +204,7 @@ def options_for(run_dir: Path, overrides: Mapping[str, Any] | None = None) -> Ds
     section = {k: v for k, v in run_options(run_dir).items() if k not in CALL_OPTIONS}
     try:
         return DsmcOptions.from_mapping({**section, **(overrides or {})})
-    except DbqlError as exc:
-        raise DbqlError(f"{run_dir}/config.yaml dsmc section: {exc}") from None
-    except TypeError as exc:
+    except (DbqlError, TypeError) as exc:
         raise DbqlError(f"{run_dir}/config.yaml dsmc section: {exc}") from None
 
 
@@ -365,17 +363,20 @@ def _smc_seed(options: DsmcOptions, checkpoint: str, horizon: Horizon) -> list[i
     return [int(options.seed), zlib.crc32(checkpoint.encode()), 0 if horizon is None else int(horizon)]
 
 
+def _exact_row(base: dict[str, Any], method: str, h: Horizon, grp: float, ret: float, seconds: float) -> dict:
+    """A row of exact values: no interval, no runs."""
+    return base | {"method": method, "horizon": horizon_label(h), "grp": grp, "grp_low": grp, "grp_high": grp,
+                   "return": ret, "return_low": ret, "return_high": ret, "n_runs": 0, "cut_off": 0,
+                   "seconds": seconds, "eps": "", "delta": "", "eps_return": ""}  # fmt: skip
+
+
 def _reference_rows(task: Task) -> list[dict[str, Any]]:
     model = _model(_env_from(task.env, str(task.run_dir)))
+    base = {"checkpoint": "", "episode": "", "global_step": "", "wall_time": ""}
     rows = []
     for method, h in task.items:
         ref = random_reference(model, h) if method == "random" else optimal_reference(model, h)
-        rows.append(
-            {"checkpoint": "", "episode": "", "global_step": "", "wall_time": "", "method": method,
-             "horizon": horizon_label(h), "grp": ref["grp"], "grp_low": ref["grp"], "grp_high": ref["grp"],
-             "return": ref["return"], "return_low": ref["return"], "return_high": ref["return"],
-             "n_runs": 0, "cut_off": 0, "seconds": ref["seconds"], "eps": "", "delta": "", "eps_return": ""}
-        )  # fmt: skip
+        rows.append(_exact_row(base, method, h, ref["grp"], ref["return"], ref["seconds"]))
     return rows
 
 
@@ -451,12 +452,7 @@ def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
     for method, h in task.items:
         if method == "exact":
             r = exact(model, actions, h)
-            rows.append(
-                base | {"method": "exact", "horizon": horizon_label(h), "grp": r.grp, "grp_low": r.grp,
-                        "grp_high": r.grp, "return": r.ret, "return_low": r.ret, "return_high": r.ret,
-                        "n_runs": 0, "cut_off": 0, "seconds": policy_seconds + r.seconds,
-                        "eps": "", "delta": "", "eps_return": ""}
-            )  # fmt: skip
+            rows.append(_exact_row(base, "exact", h, r.grp, r.ret, policy_seconds + r.seconds))
         else:
             s = smc(
                 model,
