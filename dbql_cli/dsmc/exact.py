@@ -42,6 +42,14 @@ def policy_actions(
     return actions
 
 
+def check_inputs(model: CompiledModel, horizon: int | None, method: str) -> None:
+    """``method`` (exact evaluation, SMC) needs a compiled model and a horizon ≥ 1 (or None)."""
+    if getattr(model, "backend", "compiled") != "compiled":
+        raise DbqlError(f"{method} needs a compiled model (the env uses the on-the-fly backend)")
+    if horizon is not None and horizon < 1:
+        raise DbqlError(f"horizon must be >= 1, got {horizon}")
+
+
 @dataclasses.dataclass(frozen=True)
 class ExactResult:
     grp: float
@@ -53,10 +61,7 @@ class ExactResult:
 def exact(model: CompiledModel, actions: np.ndarray, horizon: int | None) -> ExactResult:
     """GRP and expected return of the policy ``actions`` within ``horizon`` (None: unbounded)."""
     started = time.perf_counter()
-    if getattr(model, "backend", "compiled") != "compiled":
-        raise DbqlError("exact evaluation needs a compiled model (the env uses the on-the-fly backend)")
-    if horizon is not None and horizon < 1:
-        raise DbqlError(f"horizon must be >= 1, got {horizon}")
+    check_inputs(model, horizon, "exact evaluation")
     try:
         grp = initial_value(model, policy_values(model, actions, "goal", horizon))
         ret = initial_value(model, policy_values(model, actions, "return", horizon))

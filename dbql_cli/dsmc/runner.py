@@ -398,12 +398,8 @@ def torch_threads(n: int) -> Iterator[None]:
 def checkpoint_actions(
     ckpt: Mapping[str, Any], model: Any, greedy_policy: Callable | None = None
 ) -> np.ndarray:
-    """The greedy action of every decision state: one batched pass of the checkpoint's network.
-
-    Runs torch on one thread: the network is a small MLP, and extra intra-op threads
-    mostly wait on each other (measured on firewire's 290,017 states on a busy 2-core
-    machine: 0.13–0.25 s on one thread, 0.36–0.65 s on two).
-    """
+    """The greedy action of every decision state: one batched pass of the checkpoint's network,
+    on one torch thread (the network is a small MLP: extra intra-op threads mostly wait)."""
     if greedy_policy is None:
         greedy_policy = _policy_api()[1]
     with torch_threads(1):

@@ -21,7 +21,7 @@ from ..envs.model import CompiledModel, concat_ranges
 from ..envs.vector import BatchEnv
 from ..errors import DbqlError
 from .bounds import Estimate, Precision, SequentialSchedule, estimate, narrow_enough
-from .exact import policy_actions
+from .exact import check_inputs, policy_actions
 
 Policy = np.ndarray | Callable[[np.ndarray], np.ndarray]
 
@@ -186,10 +186,7 @@ def smc(
     outcome.
     """
     started = time.perf_counter()
-    if getattr(model, "backend", "compiled") != "compiled":
-        raise DbqlError("SMC needs a compiled model (the env uses the on-the-fly backend)")
-    if horizon is not None and horizon < 1:
-        raise DbqlError(f"horizon must be >= 1, got {horizon}")
+    check_inputs(model, horizon, "SMC")
     actions = policy_actions(model, policy)
     check_available(model, actions)
     lo, hi = return_bounds(model, horizon)
