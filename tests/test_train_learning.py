@@ -1,6 +1,6 @@
 """Learning: DBQL and 2-step DBQL_DP learn gridworld and cdrive2 (fixed seed); the matrix
 agent DBQL_M^2 learns both and DBQL_S with n = 1 and n = 3 learns gridworld, each for 3
-seeds; DQN runs.
+seeds; Double DQN learns cdrive2 for 3 seeds under both implementations; DQN runs.
 
 Thresholds sit between the uniformly random policy and the optimum (expected return of
 the initial state within 100 decisions, +100 goal / −20 bad): gridworld random 27.9,
@@ -32,6 +32,12 @@ THREE_SEEDS = {
 }
 
 
+#: Double DQN (agent=ddqn) learns cdrive2 under both implementations, 3 seeds each (measured:
+#: SMA-100 76.6–85.4 at 800 episodes; the elevators claim, exact GRP 1.0 within 10,000
+#: episodes, is measured at full scale in the issue's closing note)
+DDQN = (["agent=ddqn"], "cdrive2", 800, 65.0)
+
+
 def train(tmp_path, env: str, agent: list[str], episodes: int, seed: int = 1) -> dict:
     overrides = [f"env={env}", *agent, f"seed={seed}", f"train.episodes={episodes}", "exploration.decay=0.99"]
     return train_in_process(overrides, tmp_path / "run")
@@ -42,6 +48,15 @@ def train(tmp_path, env: str, agent: list[str], episodes: int, seed: int = 1) ->
 def test_learns_for_three_seeds(tmp_path, case, seed):
     agent, env, episodes, threshold = THREE_SEEDS[case]
     summary = train(tmp_path, env, agent, episodes, seed)
+    assert summary["sma100_return"] > threshold, summary
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("backprop", ["numba", "torch"])
+def test_ddqn_learns_for_three_seeds_under_both_implementations(tmp_path, backprop, seed):
+    agent, env, episodes, threshold = DDQN
+    summary = train(tmp_path, env, [*agent, f"train.backprop={backprop}"], episodes, seed)
+    assert summary["implementation"]["learning_step"] == backprop
     assert summary["sma100_return"] > threshold, summary
 
 

@@ -1,7 +1,7 @@
 """``noisynet``: exploration by factorized Gaussian noisy layers (Fortunato et al. 2018).
 
 The agent builds its online and target networks from
-:class:`~dbql_cli.agents.networks.NoisyLinear` layers (``noisy = True``, σ0 from
+factorized noisy layers (:mod:`dbql_cli.nn.networks`) (``noisy = True``, σ0 from
 ``exploration.sigma0``); there is no ε (the logged ε is 0). A decision takes the greedy
 action of the online network with its current noise sample: all successors a DBQL agent
 scores in the decision (or all Q-values of DQN) share the sample. Every learning step draws

@@ -27,8 +27,6 @@ REQUIRED_KEYS = (
     "feature_names",
     "env",
 )
-#: Agents whose network is a state-value network acting through the transition function.
-VALUE_AGENTS = ("dbql_s", "dbql", "dbql_dp", "dbql_m")
 
 
 def checkpoint_name(episode: int) -> str:

@@ -215,8 +215,14 @@ class Learner:
         return self.adam.version
 
     def parameters(self, which: str = "online") -> dict[str, np.ndarray]:
-        """The network's parameters and noise buffers (a checkpoint's ``state_dict``)."""
+        """The network's parameters and noise buffers (a checkpoint's ``state_dict``); who
+        writes into them in place calls :meth:`changed` afterwards."""
         return self._networks[which]
+
+    def changed(self) -> None:
+        """The weights or the noise changed outside the interface: caches keyed on
+        :attr:`version` (greedy actions, built noisy weights) are stale."""
+        self.adam.changed()
 
     # -- the interface ---------------------------------------------------------------------
 
@@ -254,6 +260,8 @@ class Learner:
 
     def _batch(self, terms: Sequence[Regression]) -> tuple[np.ndarray, ...]:
         """(x, column, y, scale) of all terms, one row per sample: scale = 1/|term|."""
+        if any(np.ndim(t.states) != 1 for t in terms):
+            raise ValueError("Regression.states must be a 1-D array of state indices")
         if len(terms) == 1:
             (states, targets, actions) = terms[0]
             size = states.size
