@@ -20,7 +20,7 @@ def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], n
     V(terminal) = 0; DQN by the masked argmax of Q. Ties go to the first available action.
     A DQN trained with ``agent.mask=false`` (network entry ``"masked": false``) acts by the
     argmax over all actions, which may be unavailable: dsmc evaluates such an action as
-    momba.gym steps it, a self-loop (dsmc/stuck.py).
+    momba.gym steps it, a self-loop (dsmc/selfloops.py).
     """
     import torch
 
