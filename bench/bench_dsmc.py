@@ -82,28 +82,27 @@ class Result:
 
 
 def _network(model: Any):
-    import torch
+    import numpy as np
 
-    from dbql_cli.agents.networks import build_network, network_spec
+    from dbql_cli.nn.networks import init_parameters, network_spec
 
-    torch.manual_seed(SEED)
     spec = network_spec("q", model.num_features, model.num_actions)
-    return spec, build_network(spec).eval()
+    return spec, init_parameters(spec, np.random.default_rng(SEED))
 
 
 def _dbql_side(name: str, quick: bool, r: Result) -> Any:
-    from dbql_cli.agents.policy import make_checkpoint
     from dbql_cli.dsmc.bounds import Precision
     from dbql_cli.dsmc.exact import exact
     from dbql_cli.dsmc.runner import checkpoint_actions
     from dbql_cli.dsmc.smc import smc
     from dbql_cli.envs import registry
+    from dbql_cli.nn.checkpoint import make_checkpoint
 
     cfg = registry.env_config(name)
     model = registry.build(cfg).model
     spec, net = _network(model)
     ckpt = make_checkpoint(
-        episode=0, global_step=0, wall_time=0.0, agent="dqn", network=spec, gamma=0.99, net=net,
+        episode=0, global_step=0, wall_time=0.0, agent="dqn", network=spec, gamma=0.99, state=net,
         feature_names=model.feature_names, env=dataclasses.asdict(cfg),
     )  # fmt: skip
     r.states = model.num_states
@@ -127,7 +126,9 @@ def _dbql_side(name: str, quick: bool, r: Result) -> Any:
     r.n, r.grp_smc, r.grp_exact, r.grp_exact_inf = res.estimate.n, res.estimate.grp, e_h.grp, e_inf.grp
     r.mean_length = _mean_length(model, actions, r.n)
     assert full.estimate.n == r.n
-    return cfg, net
+    from dbql_cli.nn.modules import network_from_state, state_dict_tensors
+
+    return cfg, network_from_state(spec, state_dict_tensors(net))  # the baseline acts with torch
 
 
 def _mean_length(model: Any, actions: np.ndarray, n: int) -> float:

@@ -41,10 +41,11 @@ THRESHOLD = 0.9
 
 def final_grp(run_dir: Path) -> float:
     """Exact GRP (horizon T) of the run's last checkpoint's greedy policy."""
-    from dbql_cli.agents.policy import greedy_policy, load_checkpoint
     from dbql_cli.dsmc.exact import exact, policy_actions
+    from dbql_cli.dsmc.policy import greedy_policy
     from dbql_cli.dsmc.runner import run_env
     from dbql_cli.envs import registry
+    from dbql_cli.nn.checkpoint import load_checkpoint
 
     cfg = run_env(run_dir)
     model = registry.build(cfg).model

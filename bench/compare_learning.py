@@ -46,7 +46,10 @@ def run_tree(tree: Path, out: Path, cells: list[str]) -> None:
                 overrides = [*CELLS[cell], f"seed={seed}", "train.progress=none", f"hydra.run.dir={run_dir}"]
                 if not (run_dir / "summary.json").is_file():
                     subprocess.run(
-                        [sys.executable, "-m", "dbql_cli.cli", "run", *overrides], env=env, cwd=tree, check=True
+                        [sys.executable, "-m", "dbql_cli.cli", "run", *overrides],
+                        env=env,
+                        cwd=tree,
+                        check=True,
                     )
                 subprocess.run(
                     [sys.executable, "-m", "dbql_cli.cli", "dsmc", str(run_dir), "--method", "exact",
