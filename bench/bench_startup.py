@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -130,39 +131,45 @@ def baseline_tree(baseline: str | None, tmp: Path) -> tuple[Path | None, str]:
     return out, f"{BASELINE_REF} (`git archive`)"
 
 
-def plain_run(tree: Path, steps: int, work: Path, name: str) -> tuple[float, dict]:
-    """Wall seconds of one ``dbql run`` process, and its summary.json."""
+def _child_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def plain_run(tree: Path, steps: int, work: Path, name: str) -> tuple[float, float, dict]:
+    """Wall and CPU seconds of one ``dbql run`` process, and its summary.json."""
     run_dir = work / name
     cmd = [sys.executable, "-m", "dbql_cli.cli", *command(steps, run_dir)]
-    started = time.perf_counter()
+    cpu0, started = _child_cpu(), time.perf_counter()
     proc = subprocess.run(cmd, cwd=work, env=_env(tree), capture_output=True, text=True, timeout=TIMEOUT)
-    wall = time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, _child_cpu() - cpu0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
-    return wall, json.loads((run_dir / "summary.json").read_text())
+    return wall, cpu, json.loads((run_dir / "summary.json").read_text())
 
 
-def probed_run(tree: Path, steps: int, work: Path, name: str) -> dict[str, float]:
-    """One run under the stack sampler: seconds per row, plus training and the total."""
+def probed_run(tree: Path, steps: int, work: Path, name: str) -> dict[str, dict[str, float]]:
+    """One run under the stack sampler: wall and CPU seconds per row (``phases``)."""
     run_dir, out = work / name, work / f"{name}.json"
     cmd = [sys.executable, str(PROBE), str(out), *command(steps, run_dir)]
     env = _env(tree)
+    cpu0 = _child_cpu()
     env["DBQL_PROBE_SPAWN"] = repr(time.time())
     proc = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=TIMEOUT)
-    ended = time.time()
+    ended, cpu = time.time(), _child_cpu() - cpu0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
-    return phases(json.loads(out.read_text()), ended)
+    return phases(json.loads(out.read_text()), ended, cpu)
 
 
-def phases(record: dict, ended: float) -> dict[str, float]:
-    """The table's rows from a probe record (``startup_probe.py``)."""
-    rows = dict.fromkeys((*ROWS, TRAINING), 0.0)
+def phases(record: dict, ended: float, total_cpu: float) -> dict[str, dict[str, float]]:
+    """The table's rows from a probe record (``startup_probe.py``): ``{"wall": …, "cpu": …}``."""
+    wall = dict.fromkeys((*ROWS, TRAINING), 0.0)
+    cpu = dict.fromkeys((*ROWS, TRAINING), 0.0)
     segments = record["segments"]
     training = [s for s in segments if s[0] == TRAINING]
     last_episode = training[-1][2] if training else float("inf")
-    for phase, start, end in segments:
-        seconds = end - start
+    for phase, start, end, cpu_start, cpu_end in segments:
         if phase.startswith("import "):
             package = phase.removeprefix("import ")
             row = (
@@ -174,26 +181,33 @@ def phases(record: dict, ended: float) -> dict[str, float]:
                 if start >= last_episode
                 else "file writes during training"
             )
-        elif phase in rows:
+        elif phase in wall:
             row = phase
         else:
             row = "other"
-        rows[row] += seconds
-    rows["interpreter start-up"] = record["first_line"] - record["spawn"] + record["sampled_from"]
-    rows["interpreter exit"] = ended - record["main_returned"]
-    rows["total"] = ended - record["spawn"]
-    rows["everything but training"] = rows["total"] - rows[TRAINING]
-    rows["before the first episode"] = (
+        wall[row] += end - start
+        cpu[row] += cpu_end - cpu_start
+    wall["interpreter start-up"] = record["first_line"] - record["spawn"] + record["sampled_from"]
+    cpu["interpreter start-up"] = record["first_cpu"]
+    wall["interpreter exit"] = ended - record["main_returned"]
+    cpu["interpreter exit"] = max(0.0, total_cpu - record["returned_cpu"])
+    wall["total"], cpu["total"] = ended - record["spawn"], total_cpu
+    for rows in (wall, cpu):
+        rows["everything but training"] = rows["total"] - rows[TRAINING]
+    wall["before the first episode"] = (
         record["first_line"]
         - record["spawn"]
         + (training[0][1] if training else record["main_returned"] - record["first_line"])
     )
-    return rows
+    cpu["before the first episode"] = training[0][3] if training else record["returned_cpu"]
+    return {"wall": wall, "cpu": cpu}
 
 
 def measure(trees: dict[str, Path], quick: bool) -> dict[str, dict]:
     steps, repeats = STEPS[quick], REPEATS[quick]
-    results: dict[str, dict] = {label: {"plain": [], "summary": [], "probe": []} for label in trees}
+    results: dict[str, dict] = {
+        label: {"plain": [], "plain_cpu": [], "summary": [], "probe": []} for label in trees
+    }
     with tempfile.TemporaryDirectory(prefix="dbql-bench-startup-") as tmp:
         work = Path(tmp)
         for label, tree in trees.items():
@@ -202,14 +216,17 @@ def measure(trees: dict[str, Path], quick: bool) -> dict[str, dict]:
             print(f"  startup {label}: warm-up {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
         for r in range(repeats):
             for label, tree in trees.items():
-                wall, summary = plain_run(tree, steps, work, f"plain-{label}-{r}")
+                wall, cpu, summary = plain_run(tree, steps, work, f"plain-{label}-{r}")
                 probe = probed_run(tree, steps, work, f"probe-{label}-{r}")
                 results[label]["plain"].append(wall)
+                results[label]["plain_cpu"].append(cpu)
                 results[label]["summary"].append(summary)
                 results[label]["probe"].append(probe)
                 print(
-                    f"  startup {label} round {r + 1}: {wall:.1f} s plain, {probe['total']:.1f} s probed, "
-                    f"{probe['everything but training']:.1f} s not training",
+                    f"  startup {label} round {r + 1}: {wall:.1f} s plain ({cpu:.1f} s CPU), "
+                    f"{probe['wall']['total']:.1f} s probed, "
+                    f"{probe['wall']['everything but training']:.1f} s not training "
+                    f"({probe['cpu']['everything but training']:.1f} s CPU)",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -228,54 +245,85 @@ def _ratio(new: float, old: float) -> str:
 
 def render(results: dict[str, dict], labels: dict[str, str], quick: bool, load: tuple[float, float]) -> str:
     order = list(results)
-    med = {
-        k: {row: _median([p[row] for p in v["probe"]]) for row in v["probe"][0]} for k, v in results.items()
-    }
-    plain = {k: _median(v["plain"]) for k, v in results.items()}
-    wall = {k: _median([s["wall_time"] for s in v["summary"]]) for k, v in results.items()}
-    io = {k: _median([s.get("io_seconds", 0.0) for s in v["summary"]]) for k, v in results.items()}
-    head = "| phase | " + " | ".join(f"{labels[k]} (s)" for k in order)
-    head += " | ratio |" if len(order) == 2 else " |"
-    lines = [head, "|---|" + "--:|" * len(order) + (":-:|" if len(order) == 2 else "")]
+    pair = len(order) == 2
 
-    def row(name: str, values: dict[str, float], bold: bool = False) -> None:
-        cells = [f"**{values[k]:.2f}**" if bold else f"{values[k]:.2f}" for k in order]
-        ratio = [_ratio(values[order[1]], values[order[0]])] if len(order) == 2 else []
-        lines.append("| " + " | ".join([name, *cells, *ratio]) + " |")
+    def medians(kind: str) -> dict[str, dict[str, float]]:
+        return {
+            k: {row: _median([p[kind][row] for p in v["probe"]]) for row in v["probe"][0][kind]}
+            for k, v in results.items()
+        }
+
+    wall, cpu = medians("wall"), medians("cpu")
+    plain = {k: _median(v["plain"]) for k, v in results.items()}
+    plain_cpu = {k: _median(v["plain_cpu"]) for k, v in results.items()}
+    trained = {k: _median([s["wall_time"] for s in v["summary"]]) for k, v in results.items()}
+    io = {k: _median([s.get("io_seconds", 0.0) for s in v["summary"]]) for k, v in results.items()}
+    names = [labels[k] for k in order]
+    head = "| phase | " + " | ".join(f"wall s: {n}" for n in names)
+    head += " | wall ratio | " if pair else " | "
+    head += " | ".join(f"CPU s: {n}" for n in names) + (" | CPU ratio |" if pair else " |")
+    cols = len(order) * 2 + (2 if pair else 0)
+    lines = [head, "|---|" + "--:|" * cols]
+
+    def row(name: str, w: dict[str, float], c: dict[str, float] | None, bold: bool = False) -> None:
+        def cells(values: dict[str, float] | None) -> list[str]:
+            if values is None:
+                return [""] * (len(order) + (1 if pair else 0))
+            out = [f"**{values[k]:.2f}**" if bold else f"{values[k]:.2f}" for k in order]
+            return out + ([_ratio(values[order[1]], values[order[0]])] if pair else [])
+
+        lines.append("| " + " | ".join([name, *cells(w), *cells(c)]) + " |")
 
     for name in ROWS:
-        if any(med[k][name] >= 0.005 for k in order):
-            row(name, {k: med[k][name] for k in order})
-    row(TRAINING, {k: med[k][TRAINING] for k in order})
-    row("whole process (under the sampler)", {k: med[k]["total"] for k in order})
-    row("everything but training", {k: med[k]["everything but training"] for k in order}, bold=True)
-    row("of which before the first episode", {k: med[k]["before the first episode"] for k in order})
-    row("whole process, plain run (no sampler)", plain, bold=True)
-    row("training wall_time (summary.json)", wall)
-    row("io_seconds (summary.json: checkpoints, logs)", io)
+        if any(wall[k][name] >= 0.005 or cpu[k][name] >= 0.005 for k in order):
+            row(name, {k: wall[k][name] for k in order}, {k: cpu[k][name] for k in order})
+    row(TRAINING, {k: wall[k][TRAINING] for k in order}, {k: cpu[k][TRAINING] for k in order})
+    row(
+        "whole process (under the sampler)",
+        {k: wall[k]["total"] for k in order},
+        {k: cpu[k]["total"] for k in order},
+    )
+    every = "everything but training"
+    row(every, {k: wall[k][every] for k in order}, {k: cpu[k][every] for k in order}, bold=True)
+    before = "before the first episode"
+    row(f"of which {before}", {k: wall[k][before] for k in order}, {k: cpu[k][before] for k in order})
+    row("whole process, plain run (no sampler)", plain, plain_cpu, bold=True)
+    row("training wall_time (summary.json)", trained, None)
+    row("io_seconds (summary.json: checkpoints, logs)", io, None)
 
-    new = order[-1]
-    verdict = "meets" if med[new]["everything but training"] <= TARGET_SECONDS else "MISSES"
-    steps = STEPS[quick]
+    new, old = order[-1], order[0]
+    verdict = {
+        k: "meets" if v <= TARGET_SECONDS else "misses"
+        for k, v in (("wall", wall[new][every]), ("cpu", cpu[new][every]))
+    }
+    baseline_note = (
+        f" (baseline: {wall[old][every]:.1f} s wall, {cpu[old][every]:.1f} s CPU; whole process "
+        f"{plain[old]:.1f} s)"
+        if pair
+        else ""
+    )
     rounds = len(results[new]["plain"])
+    largest = sorted(((cpu[new][r], r) for r in ROWS), reverse=True)[:4]
+    largest_text = ", ".join(f"{name} {seconds:.2f} s" for seconds, name in largest)
     return f"""## Start-up of `dbql run` (issue 19)
 
-`dbql run env=elevators agent=dqn train.steps={steps:,}`, a fresh process per run with \
+`dbql run env=elevators agent=dqn train.steps={STEPS[quick]:,}`, a fresh process per run with \
 `PYTHONPATH` set to the tree measured (same venv, same machine, trees interleaved), after one \
 warm-up run per tree (numba's cache and the model's compile cache filled). Median of \
 {rounds} round(s). Phases from a stack sampler (`bench/startup_probe.py`, every 2 ms; imports by \
 the first package outside `dbql_cli` being loaded, wherever they happen, e.g. torch's at the \
-first checkpoint); the plain run's wall time is the same command without the sampler. \
-*Everything but training* = the whole process minus its episode loop: the issue's start-up.
+first checkpoint); the plain run is the same command without the sampler. *Everything but \
+training* = the whole process minus its episode loop: the issue's start-up. Wall seconds \
+grow with the machine's load; the process's CPU seconds much less (on an idle machine the \
+wall time of this single-threaded start-up is about its CPU time).
 
 {chr(10).join(lines)}
 
-Everything but training on this tree: **{med[new]["everything but training"]:.1f} s** \
-({verdict} the ≤ {TARGET_SECONDS:.0f} s target); whole process {plain[new]:.1f} s \
-(baseline {plain[order[0]]:.1f} s). Load average (1 min) before / after: {load[0]:.1f} / {load[1]:.1f} \
-on {os.cpu_count()} CPUs: the seconds scale with the load, the ratios compare runs interleaved \
-under the same load.
-""" + ("" if len(order) == 2 else "\n_No baseline measured (see the stderr of the run)._\n")
+Everything but training on this tree: **{wall[new][every]:.1f} s wall, {cpu[new][every]:.1f} s CPU** \
+(the ≤ {TARGET_SECONDS:.0f} s target: wall {verdict["wall"]}, CPU {verdict["cpu"]}){baseline_note}. \
+Its largest parts (CPU): {largest_text}. Load average (1 min) before / after: \
+{load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} CPUs.
+""" + ("" if pair else "\n_No baseline measured (see the stderr of the run)._\n")
 
 
 def run(quick: bool = False, baseline: str | None = None, tree: str | None = None) -> str:

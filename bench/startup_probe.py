@@ -21,8 +21,9 @@ the time since its previous look with the phase the stack is in (:func:`label`):
 ``main()`` is called as the ``dbql`` script calls it (arguments in ``sys.argv``); if it
 ends the process itself (``os._exit``), the record is written just before.
 
-It writes the phases as a timeline of ``segments`` ``[phase, start, end]`` (seconds since
-its first line), bracketed by stamps: ``spawn`` (set by the parent in
+It writes the phases as a timeline of ``segments`` ``[phase, start, end, cpu_start,
+cpu_end]`` (wall seconds since its first line; the process's CPU seconds, which a loaded
+machine inflates much less than wall time), bracketed by stamps: ``spawn`` (set by the parent in
 ``DBQL_PROBE_SPAWN``, epoch seconds), ``first_line`` (this file's first statement: the
 interpreter's start-up comes before it) and ``main_returned``; the parent adds the exit.
 """
@@ -31,6 +32,7 @@ import time
 
 FIRST_LINE = time.time()
 FIRST_PERF = time.perf_counter()
+FIRST_CPU = time.process_time()  # the interpreter's start-up, in CPU seconds
 
 import json  # noqa: E402
 import os  # noqa: E402
@@ -129,21 +131,21 @@ def label(frame) -> str:
 
 def main() -> int:
     out, argv = sys.argv[1], sys.argv[2:]
-    segments: list[list] = []  # [phase, start, end], seconds since the first line
+    segments: list[list] = []  # [phase, start, end, cpu start, cpu end] (seconds since the first line)
     main_id = threading.get_ident()
     stop = threading.Event()
 
     def sample() -> None:
-        last = time.perf_counter() - FIRST_PERF
+        last, last_cpu = time.perf_counter() - FIRST_PERF, time.process_time()
         while not stop.wait(INTERVAL):
             frame = sys._current_frames().get(main_id)
-            now = time.perf_counter() - FIRST_PERF
+            now, cpu = time.perf_counter() - FIRST_PERF, time.process_time()
             phase = label(frame) if frame is not None else "other"
             if segments and segments[-1][0] == phase:
-                segments[-1][2] = now
+                segments[-1][2], segments[-1][4] = now, cpu
             else:
-                segments.append([phase, last, now])
-            last = now
+                segments.append([phase, last, now, last_cpu, cpu])
+            last, last_cpu = now, cpu
 
     sampler = threading.Thread(target=sample, daemon=True)
     before_sampler = time.perf_counter()
@@ -154,13 +156,15 @@ def main() -> int:
         if written:
             return
         written.append(True)
-        returned = time.time()
+        returned, returned_cpu = time.time(), time.process_time()
         stop.set()
         sampler.join()
         data = {
             "spawn": float(os.environ.get("DBQL_PROBE_SPAWN", "nan")),
             "first_line": FIRST_LINE,
+            "first_cpu": FIRST_CPU,
             "main_returned": returned,
+            "returned_cpu": returned_cpu,
             "sampled_from": before_sampler - FIRST_PERF,
             "segments": segments,
             "interval": INTERVAL,
