@@ -476,6 +476,11 @@ class Trainer:
         if not self.snapshots.exists():
             return False
         snap = self.snapshots.load()
+        if "learner" not in snap.get("agent", {}):  # 0.1.0 kept torch modules and optimizers
+            raise DbqlError(
+                f"{self.run_dir}'s resume snapshot was written by dbql 0.1.0 (torch networks); "
+                "resume it with that version (git tag v0.1.0) or start a new run"
+            )
         self.agent.load_state_dict(snap["agent"])
         self.exploration.load_state_dict(snap["exploration"])
         self.streams.load_state_dict(snap["streams"])

@@ -187,6 +187,27 @@ def test_a_run_directory_is_not_overwritten(tmp_path, capsys):
     assert len(episodes(tmp_path / "r")) == 5
 
 
+def test_a_snapshot_of_0_1_0_is_refused_in_one_line_and_the_run_kept(tmp_path, capsys):
+    from dbql_cli.snapshot import SnapshotStore
+    from dbql_cli.train import SNAPSHOT
+
+    run(*FAST, "train.episodes=5", "hydra.run.dir=r")
+    store = SnapshotStore(tmp_path / "r" / SNAPSHOT.parent, SNAPSHOT.name)
+    snap = store.load()
+    snap["agent"] = {
+        "online": {},
+        "target": {},
+        "optimizer": {},
+        "buffer": snap["agent"]["buffer"],
+    }  # 0.1.0's keys
+    store.save(snap)
+    before = (tmp_path / "r" / "episodes.csv").read_text()
+    assert main(["run", "--resume", str(tmp_path / "r"), "train.episodes=10"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert any("written by dbql 0.1.0" in line for line in err), err
+    assert (tmp_path / "r" / "episodes.csv").read_text() == before
+
+
 def test_sigkill_leaves_valid_files_and_resume_recovers(tmp_path):
     args = [
         *FAST,
