@@ -28,11 +28,11 @@ from __future__ import annotations
 import hashlib
 import io
 import pickle
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from .atomic import atomic_write_bytes
 from .errors import DbqlError
@@ -78,6 +78,8 @@ class SnapshotStore:
         referenced: set[str] = set()
         lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
         tree = self._encode(state, (), present, referenced, lists)
+        import torch  # here, not at import: the training path needs no torch before this
+
         buffer = io.BytesIO()
         torch.save({"format": FORMAT, "state": tree}, buffer)
         atomic_write_bytes(self.manifest, buffer.getvalue())
@@ -102,7 +104,13 @@ class SnapshotStore:
             return items if isinstance(obj, list) else tuple(items)
         if isinstance(obj, AppendOnly):
             return self._encode_list(obj.items, path, present, referenced, lists)
-        if isinstance(obj, torch.Tensor) and obj.device.type == "cpu" and _nbytes(obj) >= MIN_CHUNKED_BYTES:
+        torch = sys.modules.get("torch")  # a tensor exists only if torch was imported
+        if (
+            torch is not None
+            and isinstance(obj, torch.Tensor)
+            and obj.device.type == "cpu"
+            and _nbytes(obj) >= MIN_CHUNKED_BYTES
+        ):
             return self._encode_array(obj.detach().numpy(), present, referenced, tensor=True)
         if isinstance(obj, np.ndarray) and obj.dtype != object and obj.nbytes >= MIN_CHUNKED_BYTES:
             return self._encode_array(obj, present, referenced, tensor=False)
@@ -142,6 +150,8 @@ class SnapshotStore:
     def load(self) -> dict[str, Any]:
         """The saved state (arrays as NumPy arrays / tensors, append-only lists as lists);
         a missing, corrupt or foreign snapshot is a one-line DbqlError."""
+        import torch
+
         try:
             snap = torch.load(self.manifest, map_location="cpu", weights_only=False)  # our own file
         except Exception as exc:
@@ -168,7 +178,11 @@ class SnapshotStore:
         if isinstance(obj, dict) and obj.get(_REF) == "array":
             data = b"".join(self._read_chunk(name) for name in obj["blocks"])
             array = np.frombuffer(data, dtype=np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
-            return torch.from_numpy(array) if obj["tensor"] else array
+            if obj["tensor"]:
+                import torch
+
+                return torch.from_numpy(array)
+            return array
         if isinstance(obj, dict) and obj.get(_REF) == "list":
             items: list = []
             for name, _ in obj["chunks"]:
@@ -183,5 +197,5 @@ class SnapshotStore:
         return obj
 
 
-def _nbytes(tensor: torch.Tensor) -> int:
+def _nbytes(tensor: Any) -> int:
     return tensor.numel() * tensor.element_size()

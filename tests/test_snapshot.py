@@ -231,4 +231,7 @@ def test_seconds_budget_and_time_based_checkpoints_exclude_file_writes(tmp_path,
         "train.checkpoint_every_seconds=0.001",
     )  # fmt: skip
     assert often["checkpoints"] > 5
-    assert abs(often["episodes"] - rare["episodes"]) <= 1 and rare["episodes"] > 5
+    # A write charged to the clock would cost 100 fake seconds (no episode after the first
+    # checkpoint). What stays on the clock is the bookkeeping around each checkpoint, ~3
+    # clock reads (fake µs) of ~20 checkpoints: 1-2 of the ~40-tick episodes here.
+    assert abs(often["episodes"] - rare["episodes"]) <= 2 and rare["episodes"] > 5
