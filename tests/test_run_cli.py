@@ -24,7 +24,7 @@ def error_of(capsys, *args: str) -> str:
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        (["agent=dbql_dpp"], "unknown agent 'dbql_dpp'; allowed: dbql, dbql_dp, dbql_m, dbql_s, dqn"),
+        (["agent=dbql_dpp"], "unknown agent 'dbql_dpp'; allowed: dbql, dbql_dp, dbql_m, dbql_s, ddqn, dqn"),
         (["exploration=foo"], "unknown exploration 'foo'; allowed: egreedy"),
         (["env=nope"], "unknown env 'nope'; allowed: blocksworld, cdrive, cdrive2"),
         (["hydra/launcher=nope"], "unknown hydra/launcher 'nope'; allowed: basic, joblib"),
