@@ -14,7 +14,6 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.sparse.linalg import spsolve
 
-from .bellman import max_per_group
 from .model import CompiledModel, concat_ranges
 
 ObjectiveName = Literal["goal", "return"]
@@ -37,7 +36,12 @@ def pair_values(model: CompiledModel, r: np.ndarray, v: np.ndarray) -> np.ndarra
 
 
 def _max_per_state(model: CompiledModel, q: np.ndarray) -> np.ndarray:
-    return max_per_group(q, model.pair_state, model.num_states)
+    """bellman.max_per_group of the model's pairs, with its own state pointers (no bincount)."""
+    v = np.zeros(model.num_states)
+    has = model.state_ptr[:-1] < model.state_ptr[1:]
+    if q.size:
+        v[has] = np.maximum.reduceat(q, model.state_ptr[:-1][has])
+    return v
 
 
 def greedy_pairs(model: CompiledModel, q: np.ndarray) -> np.ndarray:
