@@ -75,8 +75,11 @@ def exit_now(code: int) -> None:
     teardown: freeing the modules of torch, numba and the rest one by one takes 1–4 s
     (measured by bench/bench_startup.py) and does nothing a finished command needs.
     ``atexit`` handlers still run (logging's flush of dbql.log, multiprocessing's joins),
-    and the standard streams are flushed. While another non-daemon thread runs, the
-    process exits normally (it waits for the thread)."""
+    and the standard streams are flushed. While another non-daemon thread runs, or a
+    profiler or tracer (cProfile, coverage) is active and still has to write its results,
+    the process exits normally."""
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        return
     main_thread = threading.main_thread()
     if any(t is not main_thread and t.is_alive() and not t.daemon for t in threading.enumerate()):
         return
