@@ -24,8 +24,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from . import config as schema
+from .config import EnvConfig
 from .envs import registry
-from .envs.config import EnvConfig
 from .errors import DbqlError
 from .paths import CONF_DIR
 

@@ -36,8 +36,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from ..atomic import atomic_write_text
+from ..config import EnvConfig
 from ..envs import registry
-from ..envs.config import EnvConfig
 from ..errors import DbqlError
 from .bounds import Precision
 from .exact import exact, policy_actions

@@ -19,11 +19,11 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from ..atomic import atomic_write_bytes
+from ..config import ACTION_MODES, BACKENDS, OBSERVATION_MODES, EnvConfig
 from ..errors import DbqlError
 from ..paths import CONF_DIR, cache_dir, model_search_path
 from . import cache, jani
 from .compile import StateLimitExceeded, compile_model
-from .config import ACTION_MODES, BACKENDS, OBSERVATION_MODES, EnvConfig
 from .lazy import LazyModel
 from .model import CompiledModel
 from .semantics import ActionMode, MombaSemantics, ObservationMode, Rewards, Semantics
