@@ -59,34 +59,44 @@ def run_tree(tree: Path, out: Path, cells: list[str]) -> None:
             print(cell, seed, final_grp(run_dir), flush=True)
 
 
-def final_grp(run_dir: Path) -> float:
+def grp_curve(run_dir: Path) -> pd.Series:
+    """Exact GRP (H = 100) per checkpoint episode."""
     frame = pd.read_csv(run_dir / "dsmc.csv")
     rows = frame[(frame["method"] == "exact") & (frame["horizon"].astype(str) == "100")]
-    return float(rows.loc[rows["episode"].idxmax(), "grp"])
+    return rows.set_index("episode")["grp"].sort_index()
+
+
+def final_grp(run_dir: Path) -> float:
+    return float(grp_curve(run_dir).iloc[-1])
+
+
+def late_grp(run_dir: Path) -> float:
+    """Mean exact GRP over the second half of the checkpoints (less noisy than the last)."""
+    curve = grp_curve(run_dir)
+    return float(curve.iloc[len(curve) // 2 :].mean())
 
 
 def table(old: Path, new: Path) -> str:
     lines = [
-        "| cell | old: final exact GRP (seeds 1, 2, 3) | new | new within old range |",
-        "|---|---|---|---|",
+        "| cell | final GRP, old (seeds 1, 2, 3) | final, new | new in old range "
+        "| late mean GRP, old | late mean, new | new in old range |",
+        "|---|---|---|---|---|---|---|",
     ]
+    fmt = lambda vs: ", ".join(f"{v:.2f}" for v in vs)  # noqa: E731
     for cell in CELLS:
         key = cell.replace(" ", "_").replace("=", "")
-        values = []
-        for root in (old, new):
-            values.append(
-                [
-                    final_grp(root / key / f"seed{s}")
-                    for s in SEEDS
-                    if (root / key / f"seed{s}" / "dsmc.csv").is_file()
-                ]
-            )
-        o, n = values
-        if not o or not n:
+        runs = [
+            [root / key / f"seed{s}" for s in SEEDS if (root / key / f"seed{s}" / "dsmc.csv").is_file()]
+            for root in (old, new)
+        ]
+        if not all(runs):
             continue
-        inside = sum(min(o) - 1e-9 <= v <= max(o) + 1e-9 for v in n)
-        fmt = lambda vs: ", ".join(f"{v:.3f}" for v in vs)  # noqa: E731
-        lines.append(f"| {cell} | {fmt(o)} | {fmt(n)} | {inside}/{len(n)} |")
+        row = [cell]
+        for measure in (final_grp, late_grp):
+            o, n = ([measure(r) for r in side] for side in runs)
+            inside = sum(min(o) - 1e-9 <= v <= max(o) + 1e-9 for v in n)
+            row += [fmt(o), fmt(n), f"{inside}/{len(n)}"]
+        lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
 
