@@ -1,12 +1,19 @@
-"""Test defaults: benchmark models from ../shared/models, a per-session compile cache."""
+"""Test defaults: benchmark models from ../shared/models, a compile cache for tests, and
+what a session shares (session_cache.py): a whole-suite run first warms numba's kernel
+cache (when these sources have not been warmed yet) and compiles the shared models in the
+background, so that the workers do not each compile the same kernels and models."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
+import session_cache
+from threadpoolctl import threadpool_limits
 
 from dbql_cli.paths import cache_dir
 
@@ -21,6 +28,62 @@ os.environ["DBQL_MODEL_PATH"] = os.pathsep.join(
 )
 # A compile cache shared by the xdist workers of one session (writes are atomic), kept out of ~.
 os.environ.setdefault("DBQL_CACHE_DIR", str(Path(tempfile.gettempdir()) / "dbql-test-cache"))
+# One BLAS thread per process (the workers are the parallelism), as training runs
+# (train.torch_threads): on 2 busy cores OpenBLAS's second thread made a 909 × 20 by 20 × 64
+# product 25× slower (test_dsmc_agreement 43 → 12 s). The variable reaches the workers and
+# every process the tests start; the call covers the libraries this process loaded already.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+threadpool_limits(limits=int(os.environ["OPENBLAS_NUM_THREADS"]), user_api="blas")
+
+
+TESTS = Path(__file__).resolve().parent
+_OWN_DIR = pytest.StashKey[bool]()  # the controller made the session directory (and removes it)
+_WARMING = pytest.StashKey[dict]()  # warm-up processes by name
+
+
+def _whole_suite(config: pytest.Config) -> bool:
+    """Whether this run is the suite (``pytest [-n 2] tests``), not a few files or tests;
+    DBQL_TEST_WARMUP=1 / 0 forces the warm-up on or off."""
+    forced = os.environ.get("DBQL_TEST_WARMUP")
+    if forced in ("0", "1"):
+        return forced == "1"
+    paths = [Path(config.invocation_params.dir, arg.split("::")[0]).resolve() for arg in config.args]
+    return any(p in (TESTS, REPO) for p in paths)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if hasattr(config, "workerinput"):
+        return  # an xdist worker: its controller set the session up (the environment says where)
+    config.stash[_OWN_DIR] = not os.environ.get(session_cache.SESSION_ENV)
+    session_cache.session_dir()
+    config.stash[_WARMING] = {}
+    if _whole_suite(config):
+        config.stash[_WARMING]["models"] = session_cache.start("models")
+        if not session_cache.kernel_stamp().exists():
+            config.stash[_WARMING]["kernels"] = session_cache.start("kernels")
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Before the workers start (xdist starts them after this hook): the kernels warmed."""
+    kernels = session.config.stash.get(_WARMING, {}).get("kernels")
+    if kernels is not None:
+        started = time.perf_counter()
+        code = kernels.wait()
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line(
+                f"numba kernels compiled for this session in {time.perf_counter() - started:.0f} s"
+                + ("" if code == 0 else f" (warm-up exit code {code}; see the tests' own errors)")
+            )
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    for proc in config.stash.get(_WARMING, {}).values():
+        if proc.poll() is None:  # a run that ended before needing every model
+            proc.terminate()
+            proc.wait()
+    if config.stash.get(_OWN_DIR, False):
+        shutil.rmtree(session_cache.session_dir(), ignore_errors=True)
 
 
 def model_file(name: str) -> Path:

@@ -8,10 +8,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from session_cache import compiled_with_index
 
 import dbql_cli.envs  # noqa: F401  (registers dbql/... ids)
 from dbql_cli.envs import registry
-from dbql_cli.envs.compile import compile_with_index
 from dbql_cli.envs.lazy import LazyModel
 from dbql_cli.envs.vector import BatchEnv
 from dbql_cli.errors import DbqlError
@@ -138,7 +138,7 @@ def test_batch_env_matches_single_env_statistics():
 @pytest.mark.parametrize("name", ["cdrive3", "gridworld"])
 def test_onthefly_backend_equals_compiled(name):
     cfg = registry.env_config(name)
-    compiled, index = compile_with_index(registry.momba_semantics(cfg))
+    compiled, index = compiled_with_index(name)
     lazy = LazyModel(registry.momba_semantics(cfg))
     to_compiled = {}
     rng = np.random.default_rng(0)

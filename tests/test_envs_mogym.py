@@ -19,9 +19,9 @@ import pytest
 from momba import jani
 from momba.gym import create_generic_env, generic
 from scipy import stats
+from session_cache import compiled_with_index
 
 from dbql_cli.envs import registry
-from dbql_cli.envs.compile import compile_with_index
 from dbql_cli.envs.gym_env import DbqlEnv
 from dbql_cli.envs.semantics import StateKeyer
 from dbql_cli.errors import DbqlError
@@ -55,7 +55,7 @@ def _ours_and_mogym(name: str):
     cfg = registry.env_config(name)
     _available(name)
     sem = registry.momba_semantics(cfg)
-    model, index = registry_cached_compile(cfg, sem)
+    model, index = compiled_with_index(name)  # compiled this session (once, shared with the other tests)
     text, _ = registry.model_text(cfg)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -75,15 +75,6 @@ def _ours_and_mogym(name: str):
         ),
     )
     return sem, model, index, mogym
-
-
-_COMPILED: dict[str, tuple] = {}
-
-
-def registry_cached_compile(cfg, sem):
-    if cfg.name not in _COMPILED:
-        _COMPILED[cfg.name] = compile_with_index(sem)
-    return _COMPILED[cfg.name]
 
 
 def _ours_by_observation(model, state: int) -> dict[int, dict[tuple, tuple[float, float]]]:

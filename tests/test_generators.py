@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from session_cache import compiled_with_index
 
 from dbql_cli.envs import jani, optimal, registry
 from dbql_cli.envs.compile import compile_model
@@ -105,10 +106,13 @@ def barto_any_road(workdir: Path) -> CompiledModel:
 
 
 @pytest.fixture(scope="module")
-def barto_default(workdir: Path) -> CompiledModel:
-    d = workdir / "default"
-    d.mkdir()
-    return compile_text(GENERATORS["racetrack"]({}), d, prop="goal", automaton="car")
+def barto_default() -> CompiledModel:
+    """The generator's default model: env racetrack is exactly its text (checked), so the
+    model compiled once for the session's tests serves here too."""
+    cfg = registry.env_config("racetrack")
+    assert registry.model_text(cfg)[0] == GENERATORS["racetrack"]({})
+    assert (cfg.property, cfg.automaton, cfg.actions) == ("goal", "car", ActionMode.EDGE.value)
+    return compiled_with_index("racetrack")[0]
 
 
 def tiny(tmp_path: Path, **options: object) -> CompiledModel:

@@ -1,0 +1,181 @@
+"""What one test session shares between its xdist workers (see conftest.py).
+
+- :func:`compiled_with_index`: an env's compiled model and the map from momba engine
+  state keys to its state indices (the oracle tests of tests/test_envs_mogym.py and
+  tests/test_envs_gym.py need it). It is compiled once per session, afresh, whoever asks
+  first (a worker, or the warm-up below); the model goes into the compile cache under the
+  registry's own key, so every other test's ``registry.build`` loads it instead of
+  compiling again, and the index into the session's directory. An entry that an earlier
+  session left in the compile cache is compared with the fresh compile (a stale entry
+  fails here, with a message, instead of being used silently).
+- ``python tests/session_cache.py kernels|models``: the warm-up that conftest.py starts
+  in two processes before the workers of a whole-suite run: numba's kernels for every
+  agent and exploration technique (a fresh clone has no numba cache, and two workers and
+  their subprocesses would each compile the same kernels at once), and the models the
+  tests share, the slowest to compile first.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+from unittest import mock
+
+import numpy as np
+from filelock import FileLock
+
+SESSION_ENV = "DBQL_TEST_SESSION_DIR"
+REPO = Path(__file__).resolve().parents[1]
+
+#: The models of tests/test_envs_mogym.py (their index), slowest to compile first.
+INDEXED_MODELS = [
+    "racetrack_mogym",
+    "firewire",
+    "racetrack",
+    "cdrive",
+    "blocksworld",
+    "elevators",
+    "cdrive3",
+    "cdrive2",
+    "gridworld",
+]
+
+#: Runs whose kernels the warm-up compiles: every technique with a value agent and DQN,
+#: the n-step agents, Double DQN, and the torch implementation.
+KERNEL_RUNS = [
+    *(["agent=dbql", f"exploration={e}"] for e in ("egreedy", "noisynet", "icm", "rnd")),
+    *(["agent=dqn", f"exploration={e}"] for e in ("egreedy", "noisynet", "icm", "rnd")),
+    *(
+        [agent, f"exploration={e}", "exploration.min_size=5"]
+        for agent in ("agent=dbql", "agent=dqn")
+        for e in ("goexplore_icm", "goexplore_rnd")
+    ),
+    ["agent=dqn", "agent.mask=false"],
+    ["agent=ddqn"],
+    ["agent=dbql_s"],
+    ["agent=dbql_s", "n=3"],
+    ["agent=dbql_dp", "n=2"],
+    ["agent=dbql_m", "n=2"],
+    ["agent=dbql", "agent.hidden=[64,64,64]"],
+    ["agent=dbql", "train.backprop=torch"],
+    ["agent=dqn", "train.backprop=torch"],
+]
+
+
+def session_dir() -> Path:
+    """The session's shared directory (conftest.py creates it; a lone process makes its own)."""
+    if not os.environ.get(SESSION_ENV):
+        os.environ[SESSION_ENV] = tempfile.mkdtemp(prefix="dbql-test-session-")
+    return Path(os.environ[SESSION_ENV])
+
+
+def _same_model(a: Any, b: Any) -> bool:
+    from dbql_cli.envs.model import ARRAY_FIELDS
+
+    return (
+        a.num_actions == b.num_actions
+        and list(a.feature_names) == list(b.feature_names)
+        and list(a.action_names) == list(b.action_names)
+        and all(
+            getattr(a, f).dtype == getattr(b, f).dtype and np.array_equal(getattr(a, f), getattr(b, f))
+            for f in ARRAY_FIELDS
+        )
+    )
+
+
+@functools.cache
+def compiled_with_index(name: str) -> tuple[Any, dict]:
+    """(compiled model, engine state key → state index) of env ``name``, compiled this session."""
+    from dbql_cli.envs import registry
+    from dbql_cli.envs.compile import compile_with_index
+
+    cfg = registry.env_config(name)
+    path = session_dir() / f"index-{name}.pkl"
+    with FileLock(str(path.with_suffix(".lock"))):
+        if path.is_file():  # compiled this session by another process, which saved the model
+            built = registry.build(cfg)
+            assert built.from_cache, f"{name}: the model compiled this session is not in the compile cache"
+            with path.open("rb") as f:
+                return built.model, pickle.load(f)
+        fresh: dict[str, Any] = {}
+
+        def compile_and_index(sem: Any, *, state_limit: int | None = None) -> Any:
+            fresh["model"], fresh["index"] = compile_with_index(sem, state_limit=state_limit)
+            return fresh["model"]
+
+        with mock.patch.object(registry, "compile_model", compile_and_index):
+            built = registry.build(cfg)  # compiles with compile_and_index unless cached
+        if built.from_cache:  # left by an earlier session: this session compiles afresh
+            model, index = compile_with_index(registry.momba_semantics(cfg), state_limit=cfg.state_limit)
+            assert _same_model(model, built.model), (
+                f"{name}: the compile cache entry differs from a fresh compile "
+                "(bump envs.cache.COMPILER_VERSION, or clear DBQL_CACHE_DIR)"
+            )
+        else:
+            model, index = built.model, fresh["index"]
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        with tmp.open("wb") as f:
+            pickle.dump(index, f, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(path)
+    return model, index
+
+
+def warm_models() -> None:
+    from dbql_cli.envs import registry
+
+    for name in INDEXED_MODELS:
+        compiled_with_index(name)
+    for name in sorted(set(registry.env_names()) - set(INDEXED_MODELS)):
+        registry.build(registry.env_config(name))
+
+
+def kernel_stamp() -> Path:
+    """A file in numba's cache that says the warm-up ran on these kernel sources with this
+    numba (numba keeps its cache beside the modules, or in $NUMBA_CACHE_DIR; like numba's
+    own cache, the stamp follows the files that define kernels)."""
+    import numba
+
+    h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+    for source in sorted((REPO / "dbql_cli").rglob("*.py")):
+        text = source.read_bytes()
+        if b"njit" in text:
+            h.update(str(source.relative_to(REPO)).encode())
+            h.update(text)
+    root = Path(os.environ.get("NUMBA_CACHE_DIR") or REPO / "dbql_cli" / "__pycache__")
+    return root / f"dbql-tests-kernels-{h.hexdigest()[:16]}"
+
+
+def warm_kernels() -> None:
+    from dbql_cli.jobs import train_in_process
+
+    stamp = kernel_stamp()
+    with tempfile.TemporaryDirectory(prefix="dbql-warm-") as tmp:
+        for i, overrides in enumerate(KERNEL_RUNS):
+            train_in_process(
+                ["env=gridworld", "train.episodes=12", "train.checkpoint_every_episodes=12", *overrides],
+                Path(tmp) / str(i),
+            )
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    stamp.touch()
+
+
+def start(what: str) -> subprocess.Popen:
+    """``python tests/session_cache.py what`` in the background (output in the session dir)."""
+    log = (session_dir() / f"warm-{what}.log").open("w")
+    return subprocess.Popen(
+        [sys.executable, __file__, what], stdout=log, stderr=subprocess.STDOUT, cwd=session_dir()
+    )
+
+
+if __name__ == "__main__":
+    started = time.perf_counter()
+    {"kernels": warm_kernels, "models": warm_models}[sys.argv[1]]()
+    print(f"{sys.argv[1]}: {time.perf_counter() - started:.1f} s")
