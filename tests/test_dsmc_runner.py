@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -29,15 +30,16 @@ def _dbql(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 def multirun(tmp_path_factory) -> Path:
     """Six real `dbql run` jobs (2 agents × 3 seeds, 3 checkpoints each) of one sweep."""
     root = tmp_path_factory.mktemp("multirun")
-    out = _dbql(
-        "run", "-m", "env=cdrive2", "agent=dbql,dqn", "seed=1,2,3", "train.episodes=60",
-        "train.checkpoint_every_episodes=20", f"hydra.sweep.dir={root / 'sweep'}", cwd=root,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr[-2000:]
+    with contextlib.chdir(root):
+        assert main([
+            "run", "-m", "env=cdrive2", "agent=dbql,dqn", "seed=1,2,3", "train.episodes=60",
+            "train.checkpoint_every_episodes=20", "train.progress=none", f"hydra.sweep.dir={root / 'sweep'}",
+        ]) == 0  # fmt: skip
     return root / "sweep"
 
 
-def test_multirun_is_evaluated_completely_then_nothing_new(multirun):
+def test_multirun_is_evaluated_completely_then_nothing_new(multirun, capsys):
+    # A `dbql dsmc` process with two (forked) workers; then, in this process, nothing is new.
     out = _dbql("dsmc", str(multirun), *FAST, "--jobs", "2", cwd=multirun)
     assert out.returncode == 0, out.stderr
     runs = sorted(p.parent for p in multirun.glob("*/episodes.csv"))
@@ -60,9 +62,9 @@ def test_multirun_is_evaluated_completely_then_nothing_new(multirun):
                 assert abs(float(r["return"]) - float(e["return"])) <= 5
                 assert int(r["n_runs"]) == 1_063
     before = {run: (run / "dsmc.csv").read_bytes() for run in runs}
-    again = _dbql("dsmc", str(multirun), *FAST, cwd=multirun)
-    assert again.returncode == 0, again.stderr
-    assert "0 checkpoint(s) evaluated, 18 already done, 0 failed; 0 row(s)" in again.stdout
+    capsys.readouterr()
+    assert main(["dsmc", str(multirun), *FAST, "--no-progress"]) == 0
+    assert "0 checkpoint(s) evaluated, 18 already done, 0 failed; 0 row(s)" in capsys.readouterr().out
     assert {run: (run / "dsmc.csv").read_bytes() for run in runs} == before
 
 

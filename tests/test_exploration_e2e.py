@@ -3,41 +3,31 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 import pandas as pd
 import yaml
 
+from dbql_cli.cli import main
 from dbql_cli.paths import CONF_DIR
 
-REPO = Path(__file__).resolve().parents[1]
 TECHNIQUES = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
 
 
-def _dbql(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run(
-        [sys.executable, "-m", "dbql_cli.cli", *args], cwd=cwd, env=env, capture_output=True, text=True
-    )
-
-
-def test_every_technique_runs_through_run_dsmc_and_report(tmp_path):
+def test_every_technique_runs_through_run_dsmc_and_report(tmp_path, monkeypatch, capsys):
+    """The commands in this process (the `dbql` process is tested by test_cli_exit.py and
+    test_launchers.py); dsmc with -j 1, since in a process that has loaded torch its
+    workers would be spawned."""
     assert sorted(p.stem for p in (CONF_DIR / "exploration").glob("*.yaml")) == sorted(TECHNIQUES)
+    monkeypatch.chdir(tmp_path)
     sweep = tmp_path / "multirun"
-    run = _dbql(
+    assert main([
         "run", "-m", "env=gridworld", "agent=dbql", f"exploration={','.join(TECHNIQUES)}",
         "train.episodes=30", "train.checkpoint_every_episodes=15",
-        "train.progress=none", f"hydra.sweep.dir={sweep}", cwd=tmp_path,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr[-2000:]
-    dsmc = _dbql("dsmc", str(sweep), "--method", "exact", "--no-progress", cwd=tmp_path)
-    assert dsmc.returncode == 0, dsmc.stderr[-2000:]
-    rep = _dbql("report", str(sweep), cwd=tmp_path)
-    assert rep.returncode == 0, rep.stderr[-2000:]
-    assert f"{len(TECHNIQUES)} runs, 0 skipped" in rep.stdout
+        "train.progress=none", f"hydra.sweep.dir={sweep}",
+    ]) == 0  # fmt: skip
+    assert main(["dsmc", str(sweep), "--method", "exact", "--no-progress", "-j", "1"]) == 0
+    capsys.readouterr()
+    assert main(["report", str(sweep)]) == 0
+    assert f"{len(TECHNIQUES)} runs, 0 skipped" in capsys.readouterr().out
     jobs = sorted(p for p in sweep.iterdir() if (p / "episodes.csv").is_file())
     seen = set()
     for job in jobs:

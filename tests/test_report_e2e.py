@@ -8,10 +8,9 @@ every 25 episodes; exact and statistical DSMC. (Both commands exist: a missing o
 
 from __future__ import annotations
 
-import os
+import contextlib
+import io
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,35 +18,29 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _dbql(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run(
-        [sys.executable, "-m", "dbql_cli.cli", *args], cwd=cwd, env=env, capture_output=True, text=True
-    )
+from dbql_cli.cli import main
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory) -> Path:
-    """Two real 3-seed sweeps (dqn/dbql; dbql_dp n = 1, 2), `dbql dsmc`, `dbql report`."""
+    """Two real 3-seed sweeps (dqn/dbql; dbql_dp n = 1, 2), `dbql dsmc`, `dbql report`: the
+    commands in this process (the `dbql` process itself is tested by test_cli_exit.py,
+    test_launchers.py and the SIGKILL tests of test_experiments.py)."""
     root = tmp_path_factory.mktemp("e2e")
     sweep = root / "multirun" / "2026-12-14" / "10-00-00"
     nstep = root / "multirun" / "2026-12-14" / "11-00-00"
     common = ["env=gridworld", "seed=1,2,3", "train.episodes=100", "train.checkpoint_every_episodes=25",
               "train.progress=none"]  # fmt: skip
-    run = _dbql("run", "-m", "agent=dqn,dbql", *common, f"hydra.sweep.dir={sweep}", cwd=root)
-    assert run.returncode == 0, run.stderr[-2000:]
-    run = _dbql("run", "-m", "agent=dbql_dp", "n=1,2", *common, f"hydra.sweep.dir={nstep}", cwd=root)
-    assert run.returncode == 0, run.stderr[-2000:]
-    dsmc = _dbql(
-        "dsmc", str(root / "multirun"), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5", cwd=root
-    )
-    assert dsmc.returncode == 0, dsmc.stderr[-2000:]
-    rep = _dbql("report", str(root / "multirun"), cwd=root)
-    assert rep.returncode == 0, rep.stderr[-2000:]
-    assert "12 runs, 0 skipped" in rep.stdout
+    out = io.StringIO()
+    with contextlib.chdir(root):
+        assert main(["run", "-m", "agent=dqn,dbql", *common, f"hydra.sweep.dir={sweep}"]) == 0
+        assert main(["run", "-m", "agent=dbql_dp", "n=1,2", *common, f"hydra.sweep.dir={nstep}"]) == 0
+        # -j 1: in a process that has loaded torch, dsmc's workers would be spawned (seconds each)
+        dsmc = ["dsmc", str(root / "multirun"), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5"]
+        assert main([*dsmc, "-j", "1"]) == 0
+        with contextlib.redirect_stdout(out):
+            assert main(["report", str(root / "multirun")]) == 0
+    assert "12 runs, 0 skipped" in out.getvalue()
     return root
 
 
