@@ -4,6 +4,7 @@ report); resuming a whole multirun after a SIGKILL; the tuning study and its pre
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import os
@@ -43,6 +44,13 @@ def exists(group: str, name: str) -> bool:
     return (CONF_DIR / group / f"{name}.yaml").is_file()
 
 
+@functools.cache
+def composed(*overrides: str) -> sweeps.Plan:
+    """A preset's plan with every job composed, once per module (composing the 63 jobs of
+    thesis_exploration takes seconds; several tests read the same plans)."""
+    return sweeps.plan(list(overrides))
+
+
 def cells(plan: sweeps.Plan) -> list[tuple]:
     return [job.cell for job in plan.jobs]
 
@@ -67,7 +75,10 @@ def test_exploration_grid_is_the_thesis_cells_times_seeds():
     assert got == want
     # The cells that exist today, composed: DQN only with ε-greedy, 100,000 episodes, PET 1,000.
     present = [f"{a}_{e}" for a, e in EXPLORATION_CELLS if exists("exploration", e)]
-    plan = sweeps.plan(["+experiment=thesis_exploration", f"+experiment/cell={','.join(present)}"])
+    if len(present) == len(EXPLORATION_CELLS):  # all of them: the preset's own grid
+        plan = composed("+experiment=thesis_exploration")
+    else:
+        plan = composed("+experiment=thesis_exploration", f"+experiment/cell={','.join(present)}")
     want_cells = [
         (env, a, e, 1, seed)
         for env in EXPLORATION_ENVS
@@ -85,7 +96,10 @@ def test_nstep_grids_and_budgets():
         plan = sweeps.plan([f"+experiment={name}"], compose=False)
         assert len(plan.job_overrides) == 36
     agents = [a for a in ("dbql_dp", "dbql_m") if exists("agent", a)]
-    episodes = sweeps.plan(["+experiment=thesis_nstep_episodes", f"agent={','.join(agents)}"])
+    if len(agents) == 2:  # both: the preset's own grid
+        episodes = composed("+experiment=thesis_nstep_episodes")
+    else:
+        episodes = composed("+experiment=thesis_nstep_episodes", f"agent={','.join(agents)}")
     assert sorted(cells(episodes)) == sorted(
         (env, agent, "egreedy", n, seed) for env, agent, n, seed in NSTEP_CELLS if agent in agents
     )
@@ -139,7 +153,7 @@ def test_a_preset_naming_a_missing_agent_or_technique_fails_in_one_line_before_a
     for preset, group in (("thesis_nstep_episodes", "agent"), ("thesis_exploration", "exploration")):
         names = [name for g, name in missing if g == group]
         if not names:  # everything exists (merged): the whole grid composes
-            assert len(sweeps.plan([f"+experiment={preset}"]).jobs) in (36, 63)
+            assert len(composed(f"+experiment={preset}").jobs) in (36, 63)
             continue
         code = main(["run", "-m", f"+experiment={preset}", "experiment.scale=0.001"])
         err = capsys.readouterr().err.strip()
@@ -219,8 +233,7 @@ def test_presets_end_to_end_at_a_tiny_scale(tmp_path, capsys):
     for preset, (overrides, want) in sweeps_run.items():
         sweep = tmp_path / preset
         args = [f"+experiment={preset}", *overrides, *common, f"hydra.sweep.dir={sweep}"]
-        assert [job.cell for job in sweeps.plan(args).jobs] == want
-        assert main(["run", *args]) == 0
+        assert main(["run", *args]) == 0  # the cells that ran: their config.yaml, below
         runs = sorted(p for p in sweep.iterdir() if p.is_dir())
         assert [r.name for r in runs] == [str(i) for i in range(len(want))]
         for run, cell in zip(runs, want):
