@@ -273,13 +273,14 @@ class Trainer:
         # BLAS threads (OpenBLAS starts one per core): with several jobs per machine extra
         # threads only contend. Process-wide; torch's own pool where torch is used.
         threadpool_limits(limits=cfg.train.torch_threads, user_api="blas")
-        if cfg.train.backprop == "torch":
+        if cfg.train.backprop == "torch" or "torch" in sys.modules:
             import torch
 
             torch.set_num_threads(cfg.train.torch_threads)
             # Per thread (the CPU's FTZ/DAZ flags), set so that a run does not inherit an
-            # earlier run's setting in the same thread; see TrainConfig.flush_denormals.
-            torch.set_flush_denormal(cfg.train.flush_denormals)
+            # earlier run's setting in the same thread (a torch run before a numba one);
+            # see TrainConfig.flush_denormals (numba flushes Adam's moments itself).
+            torch.set_flush_denormal(cfg.train.flush_denormals and cfg.train.backprop == "torch")
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
         self.env = Stepper(self.model, self.streams.env, cfg.env.invalid_action_reward)

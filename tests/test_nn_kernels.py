@@ -186,6 +186,7 @@ def test_adam_flush_zeroes_subnormal_moments_and_nothing_else() -> None:
     v[decaying] = (tiny * rng.uniform(0.5, 3.0, decaying.sum())).astype(np.float32)
     scalars = [np.float32(a) for a in (0.1, 0.999, 0.001, 1e-8, 0.005)]
     runs = {}
+    torch.set_flush_denormal(False)  # the kernel's own flush, not the thread's FTZ/DAZ
     for flush in (False, True):
         t, mm, vv = theta.copy(), m.copy(), v.copy()
         kernels.adam_update(t, grad, mm, vv, *scalars, flush)
