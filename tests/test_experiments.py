@@ -255,7 +255,11 @@ def test_presets_end_to_end_at_a_tiny_scale(tmp_path, capsys):
     )
     assert main(["report", str(tmp_path), "-q", "--out", str(tmp_path / "report")]) == 0
     assert "6 runs" in capsys.readouterr().out
-    assert (tmp_path / "report" / "report.html").is_file()
+    # every figure drawn, the time-budget runs' too (checkpoints by seconds: other episodes per seed)
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert (
+        "could not be drawn" not in page and len(list((tmp_path / "report" / "figures").glob("*.png"))) > 10
+    )
 
 
 # -- resume a whole multirun ----------------------------------------------------------------------

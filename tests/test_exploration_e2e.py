@@ -15,7 +15,8 @@ TECHNIQUES = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_r
 def test_every_technique_runs_through_run_dsmc_and_report(tmp_path, monkeypatch, capsys):
     """The commands in this process (the `dbql` process is tested by test_cli_exit.py and
     test_launchers.py); dsmc with -j 1, since in a process that has loaded torch its
-    workers would be spawned."""
+    workers would be spawned. The report's tables and page, without figures: every
+    technique's curves, legend and colour are drawn by test_report_palette.py."""
     assert sorted(p.stem for p in (CONF_DIR / "exploration").glob("*.yaml")) == sorted(TECHNIQUES)
     monkeypatch.chdir(tmp_path)
     sweep = tmp_path / "multirun"
@@ -26,7 +27,7 @@ def test_every_technique_runs_through_run_dsmc_and_report(tmp_path, monkeypatch,
     ]) == 0  # fmt: skip
     assert main(["dsmc", str(sweep), "--method", "exact", "--no-progress", "-j", "1"]) == 0
     capsys.readouterr()
-    assert main(["report", str(sweep)]) == 0
+    assert main(["report", str(sweep), "--figures", "none"]) == 0
     assert f"{len(TECHNIQUES)} runs, 0 skipped" in capsys.readouterr().out
     jobs = sorted(p for p in sweep.iterdir() if (p / "episodes.csv").is_file())
     seen = set()
