@@ -160,7 +160,7 @@ def warm_kernels() -> None:
     with tempfile.TemporaryDirectory(prefix="dbql-warm-") as tmp:
         for i, overrides in enumerate(KERNEL_RUNS):
             train_in_process(
-                ["env=gridworld", "train.episodes=12", "train.checkpoint_every_episodes=12", *overrides],
+                ["env=gridworld", "train.episodes=4", "train.checkpoint_every_episodes=1000", *overrides],
                 Path(tmp) / str(i),
             )
     stamp.parent.mkdir(parents=True, exist_ok=True)

@@ -384,29 +384,24 @@ def test_goexplore_composes_with_every_agent_and_resumes_exactly(tmp_path, _in_t
     }
 
 
-def test_goexplore_columns_and_summary(tmp_path, _in_tmp):
-    _run("agent=dbql", "exploration=goexplore_rnd", "train.episodes=40", "hydra.run.dir=ge")
-    _run("agent=dbql", "exploration=egreedy", "train.episodes=5", "hydra.run.dir=eg")
-    ge = pd.read_csv(tmp_path / "ge" / "episodes.csv")
+def test_goexplore_columns_and_summary_and_the_report_reads_runs_without_them(tmp_path, _in_tmp):
+    _run("agent=dbql", "exploration=goexplore_rnd", "train.episodes=40", "hydra.run.dir=runs/ge")
+    _run("agent=dbql", "exploration=egreedy", "train.episodes=5", "seed=2", "hydra.run.dir=runs/eg")
+    ge = pd.read_csv(tmp_path / "runs" / "ge" / "episodes.csv")
     assert ge["returned"].sum() > 0 and ge["return_length"].max() > 0
     assert (ge.loc[ge["returned"] == 0, ["return_length", "derailed"]] == 0).all().all()
     assert (ge["derailed"] <= ge["returned"]).all()
-    archive = json.loads((tmp_path / "ge" / "summary.json").read_text())["archive"]
+    archive = json.loads((tmp_path / "runs" / "ge" / "summary.json").read_text())["archive"]
     assert archive["size"] > 50 and archive["returns"] == ge["returned"].sum()
     assert archive["derailments"] == ge["derailed"].sum() and archive["memory_bytes"] > 0
-    eg = pd.read_csv(tmp_path / "eg" / "episodes.csv")
+    old = tmp_path / "runs" / "eg" / "episodes.csv"
+    eg = pd.read_csv(old)
     assert (eg[["returned", "return_length", "derailed"]] == 0).all().all()
-    assert "archive" not in json.loads((tmp_path / "eg" / "summary.json").read_text())
-
-
-def test_report_reads_runs_with_and_without_the_goexplore_columns(tmp_path, _in_tmp):
-    _run("agent=dbql", "exploration=goexplore_rnd", "train.episodes=5", "hydra.run.dir=runs/new")
-    _run("agent=dbql", "train.episodes=5", "seed=2", "hydra.run.dir=runs/old")
-    old = tmp_path / "runs" / "old" / "episodes.csv"
-    df = pd.read_csv(old)
-    df.drop(columns=["returned", "return_length", "derailed"]).to_csv(old, index=False)  # a pre-issue-8 file
+    assert "archive" not in json.loads((tmp_path / "runs" / "eg" / "summary.json").read_text())
+    # The report reads both, with the egreedy run's file as before issue 8 (no Go-Explore columns).
+    eg.drop(columns=["returned", "return_length", "derailed"]).to_csv(old, index=False)
     loaded = load([tmp_path / "runs"])
-    assert len(loaded.runs) == 2 and len(loaded.episodes) == 10 and not loaded.skipped
+    assert len(loaded.runs) == 2 and len(loaded.episodes) == 45 and not loaded.skipped
 
 
 def test_invalid_goexplore_values_fail_with_one_line(tmp_path, _in_tmp, capsys):
