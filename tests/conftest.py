@@ -6,7 +6,6 @@ background, so that the workers do not each compile the same kernels and models.
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -37,7 +36,6 @@ threadpool_limits(limits=int(os.environ["OPENBLAS_NUM_THREADS"]), user_api="blas
 
 
 TESTS = Path(__file__).resolve().parent
-_OWN_DIR = pytest.StashKey[bool]()  # the controller made the session directory (and removes it)
 _WARMING = pytest.StashKey[dict]()  # warm-up processes by name
 
 
@@ -54,8 +52,7 @@ def _whole_suite(config: pytest.Config) -> bool:
 def pytest_configure(config: pytest.Config) -> None:
     if hasattr(config, "workerinput"):
         return  # an xdist worker: its controller set the session up (the environment says where)
-    config.stash[_OWN_DIR] = not os.environ.get(session_cache.SESSION_ENV)
-    session_cache.session_dir()
+    session_cache.session_dir()  # for the workers and every process they start
     config.stash[_WARMING] = {}
     if _whole_suite(config):
         config.stash[_WARMING]["models"] = session_cache.start("models")
@@ -82,8 +79,6 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         if proc.poll() is None:  # a run that ended before needing every model
             proc.terminate()
             proc.wait()
-    if config.stash.get(_OWN_DIR, False):
-        shutil.rmtree(session_cache.session_dir(), ignore_errors=True)
 
 
 def model_file(name: str) -> Path:

@@ -17,10 +17,12 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
 import hashlib
 import os
 import pickle
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -71,9 +73,12 @@ KERNEL_RUNS = [
 
 
 def session_dir() -> Path:
-    """The session's shared directory (conftest.py creates it; a lone process makes its own)."""
+    """The session's shared directory, made by the first process that asks (pytest's, or
+    xdist's controller: its workers and children find it in the environment), removed when
+    that process exits."""
     if not os.environ.get(SESSION_ENV):
         os.environ[SESSION_ENV] = tempfile.mkdtemp(prefix="dbql-test-session-")
+        atexit.register(shutil.rmtree, os.environ[SESSION_ENV], ignore_errors=True)
     return Path(os.environ[SESSION_ENV])
 
 
