@@ -6,7 +6,7 @@ checkpoint, it grows with the replay buffer (up to 10^6 entries) and with the ro
 per episode), so a long run would spend more and more of its time re-writing data that is
 already on disk. Here a snapshot is instead
 
-- ``resume/state.pt``: a small *manifest*, replaced atomically — the state tree with every
+- ``resume/state.pt``: a small *manifest* (a pickle), replaced atomically — the state tree with every
   large array swapped for a reference to its blocks and every append-only list for a
   reference to its chunks;
 - ``resume/chunks/<sha1>``: content-addressed blocks of ``BLOCK_BYTES`` bytes of the large
@@ -26,7 +26,6 @@ the previous manifest with all its chunks or the new one with all of its.
 from __future__ import annotations
 
 import hashlib
-import io
 import pickle
 import sys
 from pathlib import Path
@@ -39,6 +38,7 @@ from .errors import DbqlError
 
 FORMAT = "dbql-resume/2"
 LEGACY_FORMAT = "dbql-resume/1"  # one torch.save of the whole state (read, never written)
+_ZIP_MAGIC = b"PK\x03\x04"  # manifests before 0.2 were torch.save files (read, never written)
 BLOCK_BYTES = 1 << 20
 #: Arrays smaller than this stay inline in the manifest (network weights, RNG states, ...).
 MIN_CHUNKED_BYTES = 64 << 10
@@ -78,11 +78,8 @@ class SnapshotStore:
         referenced: set[str] = set()
         lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
         tree = self._encode(state, (), present, referenced, lists)
-        import torch  # here, not at import: the training path needs no torch before this
-
-        buffer = io.BytesIO()
-        torch.save({"format": FORMAT, "state": tree}, buffer)
-        atomic_write_bytes(self.manifest, buffer.getvalue())
+        # pickle, not torch.save: a numba run never imports torch (2 s of its start-up)
+        atomic_write_bytes(self.manifest, pickle.dumps({"format": FORMAT, "state": tree}, protocol=4))
         self._lists = lists
         for name in present - referenced:  # only now: the old manifest no longer needs them
             (self.chunks / name).unlink(missing_ok=True)
@@ -150,10 +147,15 @@ class SnapshotStore:
     def load(self) -> dict[str, Any]:
         """The saved state (arrays as NumPy arrays / tensors, append-only lists as lists);
         a missing, corrupt or foreign snapshot is a one-line DbqlError."""
-        import torch
-
         try:
-            snap = torch.load(self.manifest, map_location="cpu", weights_only=False)  # our own file
+            with open(self.manifest, "rb") as file:
+                if file.read(4) == _ZIP_MAGIC:
+                    import torch
+
+                    snap = torch.load(self.manifest, map_location="cpu", weights_only=False)  # our own
+                else:
+                    file.seek(0)
+                    snap = pickle.load(file)  # our own file, as torch.load(weights_only=False) was
         except Exception as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise DbqlError(f"cannot read resume snapshot {self.manifest}: {first}") from None

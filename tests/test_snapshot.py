@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import time
 from pathlib import Path
 
@@ -163,6 +164,17 @@ def test_legacy_whole_file_snapshots_are_still_read(tmp_path):
     store.dir.mkdir()
     torch.save({"format": snapshot.LEGACY_FORMAT, "episode": 7}, store.manifest)
     assert store.load()["episode"] == 7
+
+
+def test_manifests_written_by_torch_save_are_still_read(tmp_path):
+    # before 0.2 the manifest was a torch.save file; now it is a pickle (no torch needed)
+    store = SnapshotStore(tmp_path / "resume")
+    store.save({"eps": 0.5, "big": np.arange(20_000)})
+    assert store.manifest.read_bytes()[:4] != b"PK\x03\x04"
+    old = pickle.loads(store.manifest.read_bytes())
+    torch.save(old, store.manifest)
+    loaded = SnapshotStore(tmp_path / "resume").load()
+    assert loaded["eps"] == 0.5 and np.array_equal(loaded["big"], np.arange(20_000))
 
 
 # -- the honest wall clock ----------------------------------------------------------------

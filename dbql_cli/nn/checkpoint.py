@@ -1,10 +1,13 @@
-"""Checkpoints (docs/run-directory.md): the trained network's spec and ``state_dict`` as a
-``torch.save`` file that ``torch.load(weights_only=True)`` reads, whichever implementation
-trained it. torch is imported when a checkpoint is written or read, not before."""
+"""Checkpoints (docs/run-directory.md): the trained network's spec and ``state_dict`` in
+``torch.save``'s file format, which ``torch.load(weights_only=True)`` reads, whichever
+implementation trained it. Writing needs no torch (a numba run never imports it: 2 s of
+every job's start-up); reading imports it."""
 
 from __future__ import annotations
 
 import io
+import struct
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -47,9 +50,7 @@ def make_checkpoint(
     **extra: Any,
 ) -> dict[str, Any]:
     """The checkpoint dict of docs/run-directory.md; ``state`` maps parameter names to
-    arrays or tensors (copied; plain types and tensors only, for ``weights_only=True``)."""
-    import torch
-
+    arrays or tensors, copied as NumPy arrays (``torch.load`` gives them back as tensors)."""
     return {
         "format": FORMAT,
         "episode": int(episode),
@@ -58,10 +59,7 @@ def make_checkpoint(
         "agent": str(agent),
         "network": dict(network),
         "gamma": float(gamma),
-        "state_dict": {
-            k: v.detach().clone() if isinstance(v, torch.Tensor) else torch.from_numpy(np.array(v, copy=True))
-            for k, v in state.items()
-        },
+        "state_dict": {k: _numpy(v) for k, v in state.items()},
         "feature_names": list(feature_names),
         "env": env,
         **extra,
@@ -70,11 +68,115 @@ def make_checkpoint(
 
 def save_checkpoint(path: Path | str, checkpoint: dict[str, Any]) -> None:
     """Write atomically: a reader (or a kill) never sees a partial file."""
-    import torch
+    atomic_write_bytes(path, torch_file_bytes(checkpoint))
 
+
+def _numpy(value: Any) -> np.ndarray:
+    if hasattr(value, "detach"):  # a tensor: torch is loaded already
+        return value.detach().cpu().numpy().copy()
+    return np.array(value, copy=True)
+
+
+# -- torch.save's file format, written without torch ------------------------------------
+# A zip archive (entries stored, tensor data 64-byte aligned) with ``archive/data.pkl``, a
+# protocol-2 pickle in which each tensor is ``torch._utils._rebuild_tensor_v2`` of a
+# persistent storage id, ``archive/data/<key>`` with each storage's raw bytes, and
+# ``archive/version`` (https://pytorch.org/docs/stable/notes/serialization.html). The pickle
+# is written opcode by opcode: the stdlib pickler would import torch to name its globals.
+_STORAGE_TYPES = {
+    "float32": "FloatStorage",
+    "float64": "DoubleStorage",
+    "float16": "HalfStorage",
+    "int64": "LongStorage",
+    "int32": "IntStorage",
+    "int16": "ShortStorage",
+    "int8": "CharStorage",
+    "uint8": "ByteStorage",
+    "bool": "BoolStorage",
+}
+
+
+def torch_file_bytes(obj: Any) -> bytes:
+    """``obj`` (dicts, lists, tuples, str, int, float, bool, None, NumPy arrays as tensors)
+    as the bytes ``torch.save(obj, f)`` would give, up to zip layout."""
+    storages: list[np.ndarray] = []
+    pickled = b"\x80\x02" + _pickle(obj, storages) + b"."
     buffer = io.BytesIO()
-    torch.save(checkpoint, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as archive:
+        _add(archive, "archive/data.pkl", pickled)
+        _add(archive, "archive/byteorder", b"little")
+        for key, array in enumerate(storages):
+            _add(archive, f"archive/data/{key}", array.tobytes(), offset=buffer.tell())
+        _add(archive, "archive/version", b"3\n")
+    return buffer.getvalue()
+
+
+def _add(archive: zipfile.ZipFile, name: str, data: bytes, offset: int | None = None) -> None:
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    if offset is not None:  # tensor data starts 64-byte aligned (as torch's, for mmap)
+        pad = -(offset + 30 + len(name.encode()) + 4) % 64
+        info.extra = struct.pack("<HH", 0xD935, pad) + bytes(pad)
+    archive.writestr(info, data)
+
+
+def _text(value: str) -> bytes:
+    data = value.encode()
+    return b"X" + struct.pack("<I", len(data)) + data
+
+
+def _global(module: str, name: str) -> bytes:
+    return b"c" + module.encode() + b"\n" + name.encode() + b"\n"
+
+
+def _pickle(obj: Any, storages: list[np.ndarray]) -> bytes:
+    if obj is None:
+        return b"N"
+    if isinstance(obj, np.generic):  # a NumPy scalar is stored as the Python value
+        return _pickle(obj.item(), storages)
+    if isinstance(obj, bool):
+        return b"\x88" if obj else b"\x89"
+    if isinstance(obj, int):
+        if -(2**31) <= obj < 2**31:
+            return b"J" + struct.pack("<i", obj)
+        data = obj.to_bytes((obj.bit_length() + 8) // 8, "little", signed=True)
+        return b"\x8a" + bytes([len(data)]) + data
+    if isinstance(obj, float):
+        return b"G" + struct.pack(">d", obj)
+    if isinstance(obj, str):
+        return _text(obj)
+    if isinstance(obj, dict):
+        items = b"".join(_pickle(k, storages) + _pickle(v, storages) for k, v in obj.items())
+        return b"}(" + items + b"u"
+    if isinstance(obj, list):
+        return b"](" + b"".join(_pickle(v, storages) for v in obj) + b"e"
+    if isinstance(obj, tuple):
+        return b"(" + b"".join(_pickle(v, storages) for v in obj) + b"t"
+    if isinstance(obj, np.ndarray) and obj.dtype.name in _STORAGE_TYPES:
+        array = np.require(obj, obj.dtype.newbyteorder("<"), "C")
+        storages.append(array)
+        pid = (
+            b"("
+            + _text("storage")
+            + _global("torch", _STORAGE_TYPES[obj.dtype.name])
+            + _text(str(len(storages) - 1))
+            + _text("cpu")
+            + _pickle(array.size, storages)
+            + b"tQ"
+        )
+        strides = tuple(int(np.prod(array.shape[i + 1 :])) for i in range(array.ndim))
+        return (
+            _global("torch._utils", "_rebuild_tensor_v2")
+            + b"("
+            + pid
+            + _pickle(0, storages)
+            + _pickle(tuple(array.shape), storages)
+            + _pickle(strides, storages)
+            + b"\x89"
+            + _global("collections", "OrderedDict")
+            + b")R"
+            + b"tR"
+        )
+    raise TypeError(f"a checkpoint cannot hold {type(obj).__name__}")
 
 
 def load_checkpoint(path: Path | str) -> dict[str, Any]:

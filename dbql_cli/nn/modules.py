@@ -74,9 +74,10 @@ def state_dict_tensors(params: dict[str, np.ndarray]) -> dict[str, torch.Tensor]
 
 
 def network_from_state(spec: dict[str, Any], state: dict[str, Any]) -> nn.Sequential:
-    """The plain module of a checkpoint's network, in eval mode (a noisy one's μ)."""
+    """The plain module of a checkpoint's network (arrays or tensors), in eval mode (a noisy
+    one's μ)."""
     net = build_network(spec)
-    net.load_state_dict(state)
+    net.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
     if not spec.get("noisy"):
         return net.eval()
     arrays = {k: v.detach().numpy() for k, v in net.state_dict().items()}
