@@ -99,6 +99,7 @@ def _same_model(a: Any, b: Any) -> bool:
 @functools.cache
 def compiled_with_index(name: str) -> tuple[Any, dict]:
     """(compiled model, engine state key → state index) of env ``name``, compiled this session."""
+    from dbql_cli.envs import compile as compiling
     from dbql_cli.envs import registry
     from dbql_cli.envs.compile import compile_with_index
 
@@ -116,7 +117,7 @@ def compiled_with_index(name: str) -> tuple[Any, dict]:
             fresh["model"], fresh["index"] = compile_with_index(sem, state_limit=state_limit)
             return fresh["model"]
 
-        with mock.patch.object(registry, "compile_model", compile_and_index):
+        with mock.patch.object(compiling, "compile_model", compile_and_index):
             built = registry.build(cfg)  # compiles with compile_and_index unless cached
         if built.from_cache:  # left by an earlier session: this session compiles afresh
             model, index = compile_with_index(registry.momba_semantics(cfg), state_limit=cfg.state_limit)

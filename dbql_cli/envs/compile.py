@@ -7,13 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DbqlError
-from .model import CompiledModel
+from .model import CompiledModel, StateLimitExceeded
 from .semantics import MombaSemantics, StateKey
-
-
-class StateLimitExceeded(DbqlError):
-    """The model has more decision states than the configured limit."""
 
 
 class ModelBuilder:

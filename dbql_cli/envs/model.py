@@ -9,11 +9,14 @@ operations on these arrays.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 from bisect import bisect_right
 from typing import Any, NamedTuple
 
 import numpy as np
+
+from ..errors import DbqlError
 
 ARRAY_FIELDS = (
     "features",
@@ -30,6 +33,44 @@ ARRAY_FIELDS = (
     "feature_low",
     "feature_high",
 )
+
+
+class StateLimitExceeded(DbqlError):
+    """The model has more decision states than the configured limit."""
+
+
+class ActionMode(enum.StrEnum):
+    EDGE = "edge"  # one action per edge of the controlled automaton (MoGym default)
+    LABEL = "label"  # one action per action label of the controlled automaton
+
+
+class ObservationMode(enum.StrEnum):
+    GLOBAL = "global"  # non-transient global variables (MoGym GLOBAL_ONLY)
+    LOCAL = "local"  # + the controlled automaton's local variables
+    ALL = "all"  # + every automaton's local variables (MoGym OMNISCIENT)
+
+
+@dataclasses.dataclass(frozen=True)
+class Rewards:
+    goal: float = 100.0
+    bad: float = -20.0
+    step: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Semantics:
+    """Options that change the decision MDP (part of the compile-cache key)."""
+
+    actions: ActionMode = ActionMode.EDGE
+    observations: ObservationMode = ObservationMode.GLOBAL
+    rewards: Rewards = Rewards()
+
+    def key(self) -> dict[str, Any]:
+        return {
+            "actions": self.actions.value,
+            "observations": self.observations.value,
+            "rewards": dataclasses.asdict(self.rewards),
+        }
 
 
 class Successors(NamedTuple):

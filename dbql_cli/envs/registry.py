@@ -13,7 +13,7 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -22,11 +22,12 @@ from ..atomic import atomic_write_bytes
 from ..config import ACTION_MODES, BACKENDS, OBSERVATION_MODES, EnvConfig
 from ..errors import DbqlError
 from ..paths import CONF_DIR, cache_dir, model_search_path
-from . import cache, jani
-from .compile import StateLimitExceeded, compile_model
-from .lazy import LazyModel
-from .model import CompiledModel
-from .semantics import ActionMode, MombaSemantics, ObservationMode, Rewards, Semantics
+from . import cache
+from .model import ActionMode, CompiledModel, ObservationMode, Rewards, Semantics, StateLimitExceeded
+
+if TYPE_CHECKING:
+    from .lazy import LazyModel
+    from .semantics import MombaSemantics
 
 log = logging.getLogger(__name__)
 
@@ -183,6 +184,9 @@ def semantics(cfg: EnvConfig) -> Semantics:
 def momba_semantics(cfg: EnvConfig, text: str | None = None, source: str = "") -> MombaSemantics:
     """The env's model (``text``, default: :func:`model_text`) through the momba engine
     (the basis of both backends)."""
+    from . import jani  # momba: only to compile a model or step it on the fly, not from the cache
+    from .semantics import MombaSemantics
+
     if text is None:
         text, source = model_text(cfg)
     network = jani.load_text(text, source)
@@ -218,12 +222,19 @@ def build(cfg: EnvConfig) -> BuiltModel:
         return BuiltModel(cfg, model, source, from_cache, time.perf_counter() - started)
 
     def compile_() -> CompiledModel:
+        from .compile import compile_model
+
         model = compile_model(momba_semantics(cfg, text, source), state_limit=cfg.state_limit)
         model.meta.update({"env": cfg.name, "source": source, **options})
         return model
 
-    if cfg.backend == "onthefly":
+    def on_the_fly() -> BuiltModel:
+        from .lazy import LazyModel
+
         return built(LazyModel(momba_semantics(cfg, text, source)), False)
+
+    if cfg.backend == "onthefly":
+        return on_the_fly()
     try:  # concurrent jobs of a sweep: one compiles, the others wait for its cache entry
         return built(*cache.load_or_build(cache.cache_key(text, options), compile_))
     except StateLimitExceeded:
@@ -232,7 +243,7 @@ def build(cfg: EnvConfig) -> BuiltModel:
         log.warning(
             "env %s: more than %d decision states; using the on-the-fly backend", cfg.name, cfg.state_limit
         )
-        return built(LazyModel(momba_semantics(cfg, text, source)), False)
+        return on_the_fly()
 
 
 def load_model(name_or_file: str, **overrides: Any) -> CompiledModel | LazyModel:

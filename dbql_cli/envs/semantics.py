@@ -11,8 +11,6 @@ Both backends (compiled arrays and the lazy on-the-fly model) are built from thi
 
 from __future__ import annotations
 
-import dataclasses
-import enum
 import math
 import warnings
 from collections.abc import Hashable, Iterator, Mapping, Sequence
@@ -23,45 +21,12 @@ from momba.engine import explore
 
 from ..errors import DbqlError
 from . import jani
+from .model import ActionMode, ObservationMode, Rewards, Semantics  # noqa: F401 (public here too)
 
 # momba's exploration cache keeps every state ever visited (gigabytes on racetrack).
 explore.disable_exploration_cache()
 
 StateKey = tuple[Hashable, ...]
-
-
-class ActionMode(enum.StrEnum):
-    EDGE = "edge"  # one action per edge of the controlled automaton (MoGym default)
-    LABEL = "label"  # one action per action label of the controlled automaton
-
-
-class ObservationMode(enum.StrEnum):
-    GLOBAL = "global"  # non-transient global variables (MoGym GLOBAL_ONLY)
-    LOCAL = "local"  # + the controlled automaton's local variables
-    ALL = "all"  # + every automaton's local variables (MoGym OMNISCIENT)
-
-
-@dataclasses.dataclass(frozen=True)
-class Rewards:
-    goal: float = 100.0
-    bad: float = -20.0
-    step: float = 0.0
-
-
-@dataclasses.dataclass(frozen=True)
-class Semantics:
-    """Options that change the decision MDP (part of the compile-cache key)."""
-
-    actions: ActionMode = ActionMode.EDGE
-    observations: ObservationMode = ObservationMode.GLOBAL
-    rewards: Rewards = Rewards()
-
-    def key(self) -> dict[str, Any]:
-        return {
-            "actions": self.actions.value,
-            "observations": self.observations.value,
-            "rewards": dataclasses.asdict(self.rewards),
-        }
 
 
 def _flatten(value: Any, out: list[float]) -> None:
@@ -117,7 +82,7 @@ class MombaSemantics:
         property_name: str,
         automaton: str | None = None,
         parameters: Mapping[str, Any] | None = None,
-        semantics: Semantics = Semantics(),
+        semantics: Semantics = Semantics(),  # noqa: B008 (frozen)
     ) -> None:
         self.network = network
         self.semantics = semantics
