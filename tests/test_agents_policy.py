@@ -159,6 +159,7 @@ def test_a_numba_run_never_imports_torch(tmp_path):
         "from dbql_cli.jobs import train_in_process\n"
         f"train_in_process(['env=cdrive2', 'agent=dbql', 'train.episodes=20', 'train.checkpoint_every_episodes=10'], {str(tmp_path / 'run')!r})\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
+        "assert 'momba' not in sys.modules, 'momba was imported (the model is cached)'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
     assert len(list((tmp_path / "run" / "checkpoints").glob("ckpt_*.pt"))) == 2
