@@ -24,6 +24,7 @@ from dbql_cli.train import Stepper, Trainer
 CELLS = {
     "dbql-egreedy": (["env=gridworld", "agent=dbql"], 60),
     "dbql_dp2-egreedy": (["env=cdrive2", "agent=dbql_dp", "n=2"], 60),
+    "dbql_m2-egreedy": (["env=cdrive2", "agent=dbql_m", "n=2"], 60),
     "dqn-egreedy": (["env=cdrive2", "agent=dqn"], 80),
     "dqn-unmasked": (["env=cdrive2", "agent=dqn", "agent.mask=false", "env.invalid_action_reward=-3"], 60),
     "dbql-noisynet": (["env=gridworld", "agent=dbql", "exploration=noisynet"], 40),
@@ -105,7 +106,6 @@ def test_an_episode_that_learns_and_updates_between_decisions_keeps_its_order(tm
     "overrides",
     [
         ["agent=dbql_s", "n=2"],  # n-step windows
-        ["agent=dbql_m", "n=2"],  # path matrices
         ["agent=dbql", "train.backprop=torch"],
         ["agent=dbql", "train.compiled_loop=false"],
     ],

@@ -18,7 +18,7 @@ import torch
 
 from dbql_cli.agents import build_agent
 from dbql_cli.agents.targets import CacheStats, dp_targets, dqn_targets
-from dbql_cli.config import AgentConfig, DQNConfig, ICMConfig, RNDConfig
+from dbql_cli.config import AgentConfig, DBQLMConfig, DQNConfig, ICMConfig, RNDConfig
 from dbql_cli.envs.bellman import greedy_actions
 from dbql_cli.envs.registry import load_model
 from dbql_cli.exploration.curiosity import build_curiosity
@@ -231,14 +231,14 @@ def test_build_noisy_layer_equals_the_noisy_linear_formula() -> None:
 # -- DBQL's target and acting rule ---------------------------------------------------------------
 
 
-def twins(cfg, env: str, seed: int, **kwargs):
+def twins(cfg, env: str, seed: int, n: int = 1, **kwargs):
     """A numba agent (kernels on the compiled model) and a torch one (the NumPy rules on
     torch outputs) with the same weights."""
     agents = [
         build_agent(
             cfg,
             model(env),
-            1,
+            n,
             np.random.default_rng(seed),
             backprop=b,
             net_rng=np.random.default_rng(seed),
@@ -271,21 +271,26 @@ def perturb(agents, seed: int, last_scale: float = 100.0) -> None:
 
 
 @pytest.mark.parametrize(
-    ("env", "bonus", "noisy"),
-    [(env, bonus, False) for env in ("elevators", "cdrive2", "gridworld") for bonus in (False, True)]
-    + [("elevators", False, True)],
+    ("env", "n", "bonus", "noisy"),
+    [
+        (env, n, bonus, False)
+        for env in ("elevators", "cdrive2", "gridworld")
+        for n in (1, 3)
+        for bonus in (False, True)
+    ]
+    + [("racetrack", 2, False, False), ("elevators", 1, False, True), ("cdrive2", 2, True, True)],
 )
-def test_expected_values_equal_dp_targets(env: str, bonus: bool, noisy: bool) -> None:
-    """``expected_values`` (with ``unique_inverse`` and ``outcome_transitions`` around it)
-    = ``dp_targets`` with n = 1 on the torch learner's target network (noisy: its current
-    sample), and the same cache statistics. cdrive2 has several outcomes per action and
-    terminal successors; gridworld noise."""
+def test_dp_kernels_equal_dp_targets(env: str, n: int, bonus: bool, noisy: bool) -> None:
+    """``dp_tree`` + ``dp_values`` (with ``outcome_transitions`` for the bonus) =
+    ``dp_targets`` on the torch learner's target network (noisy: its current sample), and
+    the same cache statistics. cdrive2 has several outcomes per action and terminal
+    successors; gridworld noise; racetrack a random start."""
 
     def bonus_fn(s, a, s2):  # a different value for (nearly) every transition
         return ((np.asarray(s) * 31 + np.asarray(a) * 7 + np.asarray(s2)) % 97) / 9.7
 
     fn = bonus_fn if bonus else None
-    agent, reference = twins(AgentConfig(name="dbql"), env, 11, bonus_fn=fn, noisy=noisy)
+    agent, reference = twins(AgentConfig(name="dbql_dp"), env, 11, n, bonus_fn=fn, noisy=noisy)
     perturb([agent, reference], 12, last_scale=10.0)
     if noisy:  # a new sample of both networks, the same for both agents
         for a in (agent, reference):
@@ -293,18 +298,50 @@ def test_expected_values_equal_dp_targets(env: str, bonus: bool, noisy: bool) ->
     assert agent.kernel_target and agent.implementations()["target"] == "numba"
     m, rng = model(env), np.random.default_rng(13)
     decision = np.flatnonzero(~m.terminal)
-    for _ in range(4):
+    for _ in range(3):
         states = rng.choice(decision, size=25)  # with repeats
         before = (agent.cache.hits, agent.cache.misses)
         got = agent._kernel_targets(states)
         stats = CacheStats()
-        want = dp_targets(states, reference.values("target"), m, agent.gamma, 1, bonus_fn=fn, stats=stats)
+        want = dp_targets(states, reference.values("target"), m, agent.gamma, n, bonus_fn=fn, stats=stats)
         close(got, want)
         assert (agent.cache.hits - before[0], agent.cache.misses - before[1]) == (stats.hits, stats.misses)
     assert np.all(agent._mark == -1)  # the scratch array is left as it was found
     if bonus:  # the bonus moves the targets (a kernel that ignored it would fail above)
-        plain = dp_targets(states, reference.values("target"), m, agent.gamma, 1)
+        plain = dp_targets(states, reference.values("target"), m, agent.gamma, n)
         assert np.abs(plain - got).max() > 1e-3
+    if n > 1:  # the depth matters (a kernel that stopped at depth 1 would fail above)
+        one = dp_targets(states, reference.values("target"), m, agent.gamma, 1, bonus_fn=fn)
+        assert np.abs(one - got).max() > 1e-3
+
+
+@pytest.mark.parametrize(
+    ("env", "n", "weighted", "bonus"),
+    [("cdrive2", 3, True, False), ("racetrack", 2, True, False), ("cdrive2", 2, False, True)],
+)
+def test_path_values_equal_matrix_targets(env: str, n: int, weighted: bool, bonus: bool) -> None:
+    """``dbql_m``'s target kernel = ``matrix_targets`` on the torch learner's target network,
+    through the agent's learning step (its path cache, prefetch and bonus)."""
+
+    def bonus_fn(s, a, s2):
+        return ((np.asarray(s) * 31 + np.asarray(a) * 7 + np.asarray(s2)) % 97) / 9.7
+
+    cfg = DBQLMConfig(weighted=weighted)
+    agent, reference = twins(cfg, env, 5, n, bonus_fn=bonus_fn if bonus else None)
+    perturb([agent, reference], 6, last_scale=10.0)
+    assert (
+        agent.implementations()["target"] == "numba" and reference.implementations()["target"] == "reference"
+    )
+    m, rng = model(env), np.random.default_rng(7)
+    for state in rng.choice(np.flatnonzero(~m.terminal), size=200):
+        for a in (agent, reference):
+            a.remember(int(state), 0, 0.0, int(state), False)
+    for _ in range(3):
+        (got,), (want,) = agent.regressions(), reference.regressions()  # the same draws
+        np.testing.assert_array_equal(got.states, want.states)
+        close(got.targets, want.targets)
+    assert np.all(agent._mark == -1)
+    assert agent.paths.counters() == reference.paths.counters() and agent.paths.builds >= 1
 
 
 @pytest.mark.parametrize(
@@ -401,18 +438,6 @@ def test_q_targets_equal_dqn_targets(masked: bool) -> None:
 
 
 # -- small kernels ------------------------------------------------------------------------------
-
-
-def test_unique_inverse_equals_numpys() -> None:
-    rng = np.random.default_rng(22)
-    mark = np.full(300, -1, dtype=np.int64)
-    for size in (0, 1, 25, 200):
-        values = rng.integers(0, 300, size=size)
-        uniq, inverse = kernels.unique_inverse(values, mark)
-        want_uniq, want_inverse = np.unique(values, return_inverse=True)
-        np.testing.assert_array_equal(uniq, want_uniq)
-        np.testing.assert_array_equal(inverse, want_inverse)
-        assert (mark == -1).all()  # the scratch array is left as found
 
 
 @pytest.mark.parametrize("env", ["cdrive2", "blocksworld"])

@@ -185,16 +185,16 @@ def test_path_cache_respects_its_memory_bound(model):
     assert unbounded.as_dict()["hit_rate"] > 0 and unbounded.as_dict()["uncached"] == 0
     # With every state prefetched at the first build, later batches are all hits.
     eager = PathCache(1 << 40, build)
-    eager.get(states[:3], prefetch=set(states.tolist()))
+    eager.get(states[:3], prefetch=states.tolist)
     eager.get(rng.choice(states, size=25))
     assert len(eager) == states.size and eager.builds == 1 and eager.hits == 25
     # Prefetching more states with a build stays within the bound too.
     prefetching = PathCache(limit, build)
     for _ in range(5):
-        prefetching.get(rng.choice(states, size=25), prefetch=set(states.tolist()))
+        prefetching.get(rng.choice(states, size=25), prefetch=states.tolist)
         assert prefetching.bytes <= limit
     nothing = PathCache(0, build)
-    nothing.get(states[:5], prefetch=set(states.tolist()))  # full: no prefetch
+    nothing.get(states[:5], prefetch=states.tolist)  # full: no prefetch
     assert len(nothing) == 0 and nothing.bytes == 0 and nothing.uncached == 5
 
 

@@ -7,7 +7,7 @@ in ``model.features``), so a 10^6-entry buffer costs a few MB.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -122,10 +122,10 @@ class PathCache:
     def __len__(self) -> int:
         return len(self.entries)
 
-    def get(self, states: np.ndarray, prefetch: set[int] | None = None) -> Paths:
+    def get(self, states: np.ndarray, prefetch: Callable[[], Iterable[int]] | None = None) -> Paths:
         """The paths of every state of the batch (duplicates included), in batch order.
 
-        When some are missing, the uncached states of ``prefetch`` (e.g. those stored in
+        When some are missing, the uncached states ``prefetch()`` names (e.g. those stored in
         the replay buffer since the last build) are built in the same call while the cache
         has room: one batched enumeration instead of one per learning step, and later
         samples of them are hits. Returns the paths; ``builds`` counts the calls to
@@ -141,7 +141,7 @@ class PathCache:
         fresh: dict[int, tuple[np.ndarray, ...]] = {}
         if missing:
             if prefetch and self.bytes < self.limit_bytes:
-                missing |= {s for s in prefetch if s not in entries}
+                missing |= {s for s in prefetch() if s not in entries}
             missing = sorted(missing)
             self.builds += 1
             built = self.build(np.asarray(missing, dtype=np.int64))

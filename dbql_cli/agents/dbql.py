@@ -62,17 +62,16 @@ class DBQLExpected(ValueAgent):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        # n = 1 on the numba path: the target as one kernel (kernels.expected_values)
-        self.kernel_target = self.kernel_features is not None and self.n == 1
+        # on the numba path the target is kernels (kernels.dp_tree, dp_values), for any n
+        self.kernel_target = self.kernel_features is not None
         if self.kernel_target:
-            m = self.model
+            m, none = self.model, np.zeros(0, dtype=np.int64)
             self._mark = np.full(m.num_states, -1, dtype=np.int64)
-            self._uniq = np.empty(m.num_states, dtype=np.int64)
-            self._no_bonus = np.zeros(0, dtype=np.float64)
-            none = np.zeros(0, dtype=np.int64)  # compile or load the kernels now
-            self._kernel_values(none, self._no_bonus)
+            self._scratch = np.zeros(m.num_states)
+            self._no_bonus = np.zeros(0)
+            nodes, ptr, _, _ = self._tree(none)  # compile or load the kernels now
+            self._values(nodes, ptr, self._no_bonus)
             kernels.outcome_transitions(none, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
-            kernels.unique_inverse(none, self._mark)
 
     def make_buffer(self) -> ReplayBuffer:
         return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
@@ -104,24 +103,28 @@ class DBQLExpected(ValueAgent):
         return [Regression(states, td_target)]
 
     def _kernel_targets(self, states: np.ndarray) -> np.ndarray:
-        """:func:`dp_targets` with n = 1 (same bonus call, same cache statistics) through
-        :func:`kernels.expected_values`."""
+        """:func:`dp_targets` (same bonus, same cache statistics) as kernels: the tree of
+        distinct states per depth, the bonus of its transitions, the backup."""
         m = self.model
-        roots, root_inv = kernels.unique_inverse(states, self._mark)
+        nodes, ptr, root_inv, lookups = self._tree(states)
         bonus = self._no_bonus
-        if self.bonus_fn is not None:  # targets._outcome_bonus, the transitions from a kernel
-            s, a, s2 = kernels.outcome_transitions(roots, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
+        if self.bonus_fn is not None:
+            inner = nodes[: ptr[self.n]]
+            s, a, s2 = kernels.outcome_transitions(inner, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
             bonus = np.asarray(self.bonus_fn(s, a, s2), dtype=np.float64)
-        values, live, distinct = self._kernel_values(roots, bonus)
-        self.cache.hits += states.size + live - roots.size - distinct
-        self.cache.misses += roots.size + distinct
-        return values[root_inv]
+        self.cache.hits += lookups - nodes.size
+        self.cache.misses += nodes.size
+        return self._values(nodes, ptr, bonus)[root_inv]
 
-    def _kernel_values(self, roots: np.ndarray, bonus: np.ndarray) -> tuple[np.ndarray, int, int]:
+    def _tree(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         m = self.model
-        return kernels.expected_values(
-            roots, m.state_ptr, m.pair_ptr, m.out_next, m.out_prob, m.out_reward, m.terminal,
-            self.kernel_features, *self.learner.kernel_weights("target"), self.gamma, bonus, self._mark, self._uniq,
+        return kernels.dp_tree(states, self.n, m.state_ptr, m.pair_ptr, m.out_next, m.terminal, self._mark)
+
+    def _values(self, nodes: np.ndarray, ptr: np.ndarray, bonus: np.ndarray) -> np.ndarray:
+        m = self.model
+        return kernels.dp_values(
+            nodes, ptr, m.state_ptr, m.pair_ptr, m.out_next, m.out_prob, m.out_reward, m.terminal,
+            self.kernel_features, *self.learner.kernel_weights("target"), self.gamma, bonus, self._scratch,
         )  # fmt: skip
 
 

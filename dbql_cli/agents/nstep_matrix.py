@@ -27,15 +27,17 @@ from typing import Any
 
 import numpy as np
 
+from ..nn import kernels
 from .base import Regression
-from .buffers import PathCache, ReplayBuffer
-from .dbql import ValueAgent
+from .buffers import PathCache
+from .dbql import DBQLExpected
 from .targets import Paths, enumerate_paths, matrix_targets, path_bonus
 
 
-class DBQLMatrix(ValueAgent):
-    """``dbql_m``: the replay buffer holds visited states; their path matrices live in the
-    path cache (Alg. 4 stores them with the state)."""
+class DBQLMatrix(DBQLExpected):
+    """``dbql_m``: the replay buffer holds visited states (as ``dbql_dp``'s, so the compiled
+    decision loop fills it); their path matrices live in the path cache (Alg. 4 stores them
+    with the state)."""
 
     name = "dbql_m"
 
@@ -45,15 +47,18 @@ class DBQLMatrix(ValueAgent):
         limit = int(float(getattr(self.cfg, "cache_mb", 512.0)) * 2**20)
         self.paths = PathCache(limit, self.build_matrices)
         self.cache = self.paths  # timers.json "cache": the path cache's usage
-        self.unbuilt: set[int] = set()  # states stored since the last build (prefetched then)
+        self._built_at = 0  # the buffer slot of the first state stored since the last build
+        if self.kernel_target:
+            self._uniq = np.empty(self.model.num_states, dtype=np.int64)
 
-    def make_buffer(self) -> ReplayBuffer:
-        return ReplayBuffer(self.cfg.buffer_capacity, {"state": np.int64})
-
-    def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:
-        self.buffer.add(state=state)
-        if state not in self.paths.entries:
-            self.unbuilt.add(state)
+    def stored_since_build(self) -> list[int]:
+        """The states stored since the last build: prefetched by the next one."""
+        pos, size = self.buffer.cursor()
+        (stored,) = self.buffer.fields(("state",))
+        start = self._built_at
+        return (
+            stored[start:pos] if start <= pos else np.concatenate([stored[start:size], stored[:pos]])
+        ).tolist()
 
     def build_matrices(self, states: np.ndarray) -> Paths:
         """R̂, C, S (Alg. 4 line 14 ``update_matrices``) of a batch of states."""
@@ -69,15 +74,22 @@ class DBQLMatrix(ValueAgent):
         )
 
     def regressions(self) -> list[Regression]:
-        states = self.buffer.sample(self.cfg.batch_size, self.rng)["state"]
+        states = self.buffer.sample_one(self.cfg.batch_size, self.rng)
         with self.timers.section("matrix_build"):
             builds = self.paths.builds
-            paths = self.paths.get(states, prefetch=self.unbuilt)
+            paths = self.paths.get(states, prefetch=self.stored_since_build)
             if self.paths.builds != builds:
-                self.unbuilt.clear()
+                self._built_at = self.buffer.cursor()[0]
         with self.timers.section("target"):
             bonus = path_bonus(paths, self.bonus_fn) if self.bonus_fn is not None else None
-            td_target = matrix_targets(paths, self.values("target"), bonus=bonus)
+            if self.kernel_target:
+                ret = paths.ret if bonus is None else paths.ret + bonus
+                td_target = kernels.path_values(
+                    paths.ptr, ret, paths.coef, paths.leaf, self.kernel_features,
+                    *self.learner.kernel_weights("target"), self._mark, self._uniq,
+                )  # fmt: skip
+            else:
+                td_target = matrix_targets(paths, self.values("target"), bonus=bonus)
         return [Regression(states, td_target)]
 
     def state_dict(self) -> dict[str, Any]:

@@ -7,8 +7,9 @@ one call, on NumPy arrays (the Learner's parameters, the compiled model's CSR ar
 * :func:`mlp_forward`, :func:`regression_gradients`, :func:`noisy_gradients`,
   :func:`adam_update`, :func:`soft_update`, :func:`build_noisy_layer` — the
   :class:`~dbql_cli.nn.learner.NumbaLearner`'s forward, backward, Adam and soft update;
-* :func:`expected_values` — the 1-step expected target of a batch of distinct states
-  (``targets.dp_targets`` with n = 1) from the model's CSR arrays;
+* :func:`dp_tree`, :func:`dp_values` — the n-step expected target of a batch of states
+  (``targets.dp_targets``), :func:`path_values` — the matrix agent's (``matrix_targets``),
+  from the model's CSR arrays;
 * :func:`greedy_action`, :func:`q_greedy_action`, :func:`q_targets` — DBQL's and DQN's
   acting rule and DQN's target;
 * :func:`icm_gradients`, :func:`icm_raw_intrinsic`, :func:`rnd_gradients`,
@@ -39,55 +40,111 @@ def _three_layer(x, w1, b1, w2, b2, w3, b3):
     return h1, h2, out
 
 
-@njit(cache=True, error_model="numpy")
-def expected_values(
-    roots, state_ptr, pair_ptr, out_next, out_prob, out_reward, terminal, features,
-    w1, b1, w2, b2, w3, b3, gamma, bonus, mark, uniq,
-):  # fmt: skip
-    """(max_a Σ_{s'} p·[r + bonus + γ·V(s')] per root, outcomes looked up, distinct
-    successors evaluated). ``bonus`` is one value per outcome of the roots in CSR order
-    (``model.successors(roots)``), or empty; ``mark`` (−1 everywhere) and ``uniq`` are
-    scratch arrays of the model's size, left as they were found."""
+@njit(cache=True)
+def dp_tree(roots, n, state_ptr, pair_ptr, out_next, terminal, mark):
+    """The n-step DP tree of ``roots`` as its distinct states per depth: ``nodes[ptr[k] :
+    ptr[k + 1]]`` are depth k (0: the distinct roots; k + 1: the distinct non-terminal
+    outcomes of depth k), with each root's position in depth 0 and the number of (state,
+    depth) lookups of a memoizing recursion. ``mark`` (−1 everywhere, the model's size) is
+    scratch, left as found."""
+    nodes = np.empty(max(16, 2 * roots.size), np.int64)
+    ptr = np.zeros(n + 2, np.int64)
+    root_inv = np.empty(roots.size, np.int64)
+    lookups = roots.size
     k = 0
-    live = 0
     for i in range(roots.size):
         s = roots[i]
-        for p in range(state_ptr[s], state_ptr[s + 1]):
-            for o in range(pair_ptr[p], pair_ptr[p + 1]):
+        if mark[s] < 0:
+            mark[s] = k
+            nodes[k] = s
+            k += 1
+        root_inv[i] = mark[s]
+    for depth in range(n + 1):
+        ptr[depth + 1] = k
+        for j in range(ptr[depth], k):
+            mark[nodes[j]] = -1
+        if depth == n:
+            break
+        for j in range(ptr[depth], ptr[depth + 1]):
+            s = nodes[j]
+            for o in range(pair_ptr[state_ptr[s]], pair_ptr[state_ptr[s + 1]]):
                 t = out_next[o]
                 if not terminal[t]:
-                    live += 1
+                    lookups += 1
                     if mark[t] < 0:
+                        if k == nodes.size:
+                            nodes = np.concatenate((nodes, np.empty(nodes.size, np.int64)))
                         mark[t] = k
-                        uniq[k] = t
+                        nodes[k] = t
                         k += 1
-    x = np.empty((k, features.shape[1]), np.float32)
-    for j in range(k):
-        x[j] = features[uniq[j]]
+    return nodes[:k], ptr, root_inv, lookups
+
+
+@njit(cache=True, error_model="numpy")
+def dp_values(
+    nodes, ptr, state_ptr, pair_ptr, out_next, out_prob, out_reward, terminal, features,
+    w1, b1, w2, b2, w3, b3, gamma, bonus, dense,
+):  # fmt: skip
+    """``targets.dp_targets`` on a :func:`dp_tree`: V at the deepest level in one forward
+    pass, then DP(s, k) = max_a Σ_{s'} p·[r + bonus + γ·DP(s', k − 1)] up to depth 0, a
+    terminal s' contributing r. ``bonus`` holds one value per outcome of ``nodes[:ptr[n]]``
+    in :func:`outcome_transitions`'s order, or is empty; ``dense`` (float64, the model's
+    size) is scratch. Returns the values of depth 0."""
+    n = ptr.size - 2
+    x = np.empty((ptr[n + 1] - ptr[n], features.shape[1]), np.float32)
+    for j in range(x.shape[0]):
+        x[j] = features[nodes[ptr[n] + j]]
     _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
-    values = np.zeros(roots.size)
-    o_index = 0
+    for j in range(x.shape[0]):
+        dense[nodes[ptr[n] + j]] = v[j, 0]
+    starts = np.zeros(n + 1, np.int64)  # the bonus of depth k starts at starts[k]
+    for depth in range(n):
+        starts[depth + 1] = starts[depth]
+        for j in range(ptr[depth], ptr[depth + 1]):
+            s = nodes[j]
+            starts[depth + 1] += pair_ptr[state_ptr[s + 1]] - pair_ptr[state_ptr[s]]
     with_bonus = bonus.size > 0
-    for i in range(roots.size):
-        s = roots[i]
-        best = -np.inf
-        for p in range(state_ptr[s], state_ptr[s + 1]):
-            q = 0.0
-            for o in range(pair_ptr[p], pair_ptr[p + 1]):
-                r = np.float64(out_reward[o])
-                if with_bonus:
-                    r = r + bonus[o_index]
-                o_index += 1
-                t = out_next[o]
-                cont = 0.0 if terminal[t] else np.float64(v[mark[t], 0])
-                q += out_prob[o] * (r + gamma * cont)
-            if q > best:
-                best = q
-        if best > -np.inf:
-            values[i] = best
-    for j in range(k):
-        mark[uniq[j]] = -1
-    return values, live, k
+    values = np.zeros(0)
+    for depth in range(n - 1, -1, -1):
+        values = np.zeros(ptr[depth + 1] - ptr[depth])
+        o_index = starts[depth]
+        for j in range(values.size):
+            s = nodes[ptr[depth] + j]
+            best = -np.inf
+            for p in range(state_ptr[s], state_ptr[s + 1]):
+                q = 0.0
+                for o in range(pair_ptr[p], pair_ptr[p + 1]):
+                    r = np.float64(out_reward[o])
+                    if with_bonus:
+                        r += bonus[o_index]
+                    o_index += 1
+                    t = out_next[o]
+                    q += out_prob[o] * (r + (0.0 if terminal[t] else gamma * dense[t]))
+                if q > best:
+                    best = q
+            if best > -np.inf:
+                values[j] = best
+        for j in range(values.size):  # depth k + 1 is read completely: depth k replaces it
+            dense[nodes[ptr[depth] + j]] = values[j]
+    return values
+
+
+@njit(cache=True, error_model="numpy")
+def path_values(ptr, ret, coef, leaf, features, w1, b1, w2, b2, w3, b3, mark, uniq):
+    """``targets.matrix_targets``: max_i (R̂_i + C_i·V(S_i)) over each root's paths (0 for
+    a root without paths), V on the distinct live leaves in one forward pass. ``mark`` (−1
+    everywhere) and ``uniq`` are scratch arrays of the model's size, left as found."""
+    live = np.flatnonzero(coef > 0)
+    x, slot = _distinct_rows(leaf[live], features, mark, uniq)
+    _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
+    value = ret.copy()
+    for j in range(live.size):
+        value[live[j]] += coef[live[j]] * np.float64(v[slot[j], 0])
+    out = np.zeros(ptr.size - 1)
+    for b in range(out.size):
+        if ptr[b + 1] > ptr[b]:
+            out[b] = value[ptr[b] : ptr[b + 1]].max()
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -154,21 +211,6 @@ def soft_update(target, online, tau):
     same way, which gives ``lerp_``'s bits (tested against it)."""
     for i in range(target.size):
         target[i] = target[i] + tau * (online[i] - target[i])
-
-
-@njit(cache=True)
-def unique_inverse(values, mark):
-    """``np.unique(values, return_inverse=True)`` of state indices; ``mark`` (−1 everywhere,
-    the model's size) is scratch, left as found."""
-    uniq = np.unique(values)
-    for j in range(uniq.size):
-        mark[uniq[j]] = j
-    inverse = np.empty(values.size, np.int64)
-    for i in range(values.size):
-        inverse[i] = mark[values[i]]
-    for j in range(uniq.size):
-        mark[uniq[j]] = -1
-    return uniq, inverse
 
 
 @njit(cache=True, error_model="numpy")
@@ -474,7 +516,8 @@ def noisy_gradients(
 @njit(cache=True, error_model="numpy")
 def outcome_transitions(roots, state_ptr, pair_ptr, pair_action, out_next):
     """(s, a, s') of every outcome of every available action of ``roots``, in CSR order
-    (``model.successors(roots)``'s): what an intrinsic bonus of the targets is asked for."""
+    (``model.successors(roots)``'s): what an intrinsic bonus of the targets is asked for
+    (of a :func:`dp_tree`'s ``nodes[:ptr[n]]``)."""
     total = 0
     for s in roots:
         total += pair_ptr[state_ptr[s + 1]] - pair_ptr[state_ptr[s]]
