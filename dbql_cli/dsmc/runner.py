@@ -1,14 +1,9 @@
 """``dbql dsmc``: evaluate every checkpoint of every run, incrementally and in parallel.
 
-A run is a directory with ``config.yaml`` and ``episodes.csv`` (docs/run-directory.md);
-its checkpoints are ``checkpoints/ckpt_*.pt``. For each checkpoint and each requested
-(method, horizon) without a row in the run's ``dsmc.csv`` yet (all of them with
-``force``), one task loads the checkpoint, rebuilds its env, computes the greedy action of
-every decision state in one batched call and evaluates exactly and/or by SMC. Tasks run
-in a process pool; the parent process is the only writer of ``dsmc.csv`` and merges each
-finished task's rows into it at once (under a lock, written atomically), so an
-interrupted or partly failing evaluation keeps everything finished before, and rows of
-earlier calls are never dropped.
+One task per checkpoint with (method, horizon) pairs not yet in the run's ``dsmc.csv`` (all
+with ``force``); tasks run in a process pool and the parent, the only writer, merges each
+finished task's rows at once (locked, atomic), so an interrupted evaluation keeps what it
+finished and rows of earlier calls are never dropped (docs/run-directory.md).
 """
 
 from __future__ import annotations
@@ -17,7 +12,6 @@ import concurrent.futures as cf
 import contextlib
 import csv
 import dataclasses
-import fcntl
 import io
 import json
 import math
@@ -32,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from filelock import FileLock
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
@@ -54,7 +49,10 @@ COLUMNS = [
 ]  # fmt: skip
 METHODS = ("exact", "smc", "both")
 CSV_NAME = "dsmc.csv"
-CKPT_GLOB = "ckpt_*.pt"
+#: Rows of the env, not of a checkpoint: the optimal value (ceiling) and the uniform random one (floor).
+REFERENCE_METHODS = ("optimal", "random")
+#: Options of a ``dbql dsmc`` call, never read from a run's config.
+CALL_OPTIONS = ("force", "jobs")
 
 Horizon = int | None  # None: unbounded
 
@@ -77,32 +75,30 @@ class DsmcOptions:
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any] | DictConfig | None) -> DsmcOptions:
         """From a config section; unknown keys (e.g. ``every_checkpoint``) are ignored."""
-        if m is None:
-            return cls()
         if isinstance(m, DictConfig):
             m = OmegaConf.to_container(m, resolve=True)
         known = {f.name for f in dataclasses.fields(cls)}
-        kwargs = {k: v for k, v in dict(m).items() if k in known}
+        kwargs = {k: v for k, v in dict(m or {}).items() if k in known}
         if kwargs.get("horizons") is not None:
             kwargs["horizons"] = [parse_horizon(h) for h in kwargs["horizons"]]
         return cls(**kwargs).validated()
 
     def validated(self) -> DsmcOptions:
-        if self.method not in METHODS:
-            raise DbqlError(f"invalid dsmc method {self.method!r}; allowed: {', '.join(METHODS)}")
-        if not self.eps_grp > 0:
-            raise DbqlError(f"--eps-grp must be > 0, got {self.eps_grp}")
-        if self.eps_return is not None and not self.eps_return > 0:
-            raise DbqlError(f"--eps-return must be > 0 (or 'none'), got {self.eps_return}")
-        if not 0 < self.delta < 1:
-            raise DbqlError(f"--delta must be in (0, 1), got {self.delta}")
-        if self.jobs is not None and self.jobs < 1:
-            raise DbqlError(f"--jobs must be >= 1, got {self.jobs}")
-        if self.max_run_length < 1:
-            raise DbqlError(f"max_run_length must be >= 1, got {self.max_run_length}")
-        for h in self.horizons or []:
-            if h is not None and h < 1:
-                raise DbqlError(f"horizon must be >= 1 or inf, got {h}")
+        checks = [
+            (self.method in METHODS, f"invalid dsmc method {self.method!r}; allowed: {', '.join(METHODS)}"),
+            (self.eps_grp > 0, f"--eps-grp must be > 0, got {self.eps_grp}"),
+            (
+                self.eps_return is None or self.eps_return > 0,
+                f"--eps-return must be > 0 (or 'none'), got {self.eps_return}",
+            ),
+            (0 < self.delta < 1, f"--delta must be in (0, 1), got {self.delta}"),
+            (self.jobs is None or self.jobs >= 1, f"--jobs must be >= 1, got {self.jobs}"),
+            (self.max_run_length >= 1, f"max_run_length must be >= 1, got {self.max_run_length}"),
+            *((h is None or h >= 1, f"horizon must be >= 1 or inf, got {h}") for h in self.horizons or []),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise DbqlError(msg)
         return self
 
     @property
@@ -129,7 +125,7 @@ def parse_horizon(value: Any) -> Horizon:
     return h
 
 
-# -- run discovery ------------------------------------------------------------------------
+# -- runs ---------------------------------------------------------------------------------
 
 
 def is_run(path: Path) -> bool:
@@ -138,31 +134,22 @@ def is_run(path: Path) -> bool:
 
 def discover_runs(paths: Sequence[str | Path]) -> list[Path]:
     """Run directories at or below ``paths`` (sorted, no duplicates)."""
-    found: dict[Path, None] = {}
+    found: set[Path] = set()
     for raw in paths:
         path = Path(raw)
         if not path.exists():
             raise DbqlError(f"{path} does not exist")
         if not path.is_dir():
             raise DbqlError(f"{path} is not a directory (give run directories or a multirun directory)")
-        if is_run(path):
-            found[path.resolve()] = None
-            continue
-        runs = sorted(p.parent for p in path.rglob("config.yaml") if is_run(p.parent))
+        runs = [path] if is_run(path) else [p.parent for p in path.rglob("config.yaml") if is_run(p.parent)]
         if not runs:
             raise DbqlError(f"no runs under {path} (a run directory contains config.yaml and episodes.csv)")
-        for r in runs:
-            found[r.resolve()] = None
+        found.update(r.resolve() for r in runs)
     return sorted(found)
 
 
 def checkpoints(run_dir: Path) -> list[Path]:
-    return sorted((run_dir / "checkpoints").glob(CKPT_GLOB))
-
-
-def _episode_from_name(name: str) -> str:
-    m = re.search(r"ckpt_(\d+)", name)
-    return str(int(m.group(1))) if m else ""
+    return sorted((run_dir / "checkpoints").glob("ckpt_*.pt"))
 
 
 def run_env(run_dir: Path) -> EnvConfig:
@@ -178,7 +165,7 @@ def run_env(run_dir: Path) -> EnvConfig:
 
 def _env_from(raw: Any, where: str) -> EnvConfig:
     try:
-        return registry.validate(OmegaConf.create(raw) if not isinstance(raw, DictConfig) else raw)
+        return registry.validate(raw if isinstance(raw, DictConfig) else OmegaConf.create(raw))
     except DbqlError as exc:
         raise DbqlError(f"{where}: {exc}") from None
     except (OmegaConfBaseException, ValueError, TypeError) as exc:
@@ -188,19 +175,14 @@ def _env_from(raw: Any, where: str) -> EnvConfig:
 def run_options(run_dir: Path) -> dict[str, Any]:
     """The ``dsmc`` section of the run's config (empty if absent)."""
     with contextlib.suppress(Exception):  # unreadable: run_env() reports it
-        cfg = OmegaConf.load(run_dir / "config.yaml")
-        if isinstance(cfg, DictConfig) and isinstance(cfg.get("dsmc"), DictConfig):
-            return dict(OmegaConf.to_container(cfg.dsmc, resolve=True))
+        section = OmegaConf.load(run_dir / "config.yaml").get("dsmc")
+        if isinstance(section, DictConfig):
+            return dict(OmegaConf.to_container(section, resolve=True))
     return {}
 
 
-#: Options of a ``dbql dsmc`` call, not of a run (never read from a run's config).
-CALL_OPTIONS = ("force", "jobs")
-
-
 def options_for(run_dir: Path, overrides: Mapping[str, Any] | None = None) -> DsmcOptions:
-    """The run's own ``dsmc`` config section (config.yaml) with ``overrides`` (the
-    command line's explicit flags) on top; the built-in defaults for keys neither sets."""
+    """The run's ``dsmc`` section with ``overrides`` (explicit flags) on top, else the defaults."""
     section = {k: v for k, v in run_options(run_dir).items() if k not in CALL_OPTIONS}
     try:
         return DsmcOptions.from_mapping({**section, **(overrides or {})})
@@ -228,40 +210,30 @@ def read_rows(path: Path) -> list[dict[str, str]]:
     return rows
 
 
-#: Rows that belong to the env, not to a checkpoint (empty checkpoint/episode/wall_time):
-#: the optimal value (ceiling) and the uniform random policy's value (floor).
-REFERENCE_METHODS = ("optimal", "random")
-
-
 def row_key(row: Mapping[str, Any]) -> tuple[str, str, str]:
     return str(row.get("checkpoint", "")), str(row.get("method", "")), str(row.get("horizon", ""))
 
 
 def _sort_key(row: Mapping[str, Any]) -> tuple:
-    h = str(row.get("horizon", ""))
+    """References first, then by episode, checkpoint, horizon (inf last) and method."""
+    h, method = str(row.get("horizon", "")), str(row.get("method"))
     try:
         episode = float(row.get("episode") or -1)
     except ValueError:
         episode = -1.0
-    order = {"optimal": 0, "random": 1, "exact": 2, "smc": 3}.get(str(row.get("method")), 4)
     return (
-        str(row.get("method")) not in REFERENCE_METHODS,
+        method not in REFERENCE_METHODS,
         episode,
         str(row.get("checkpoint", "")),
-        math.inf if h == "inf" else float(h) if h.replace(".", "", 1).isdigit() else math.inf,
-        order,
+        float(h) if h.replace(".", "", 1).isdigit() else math.inf,
+        {"optimal": 0, "random": 1, "exact": 2, "smc": 3}.get(method, 4),
     )
 
 
-@contextlib.contextmanager
-def _locked(run_dir: Path) -> Iterator[None]:
-    """Serialize read-merge-write of dsmc.csv between processes (e.g. training + CLI)."""
-    with open(run_dir / ".dsmc.csv.lock", "a+") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    return repr(float(v)) if isinstance(v, float | np.floating) else str(v)  # repr: inf, -inf, nan
 
 
 def merge_rows(run_dir: Path, new_rows: Sequence[Mapping[str, Any]]) -> None:
@@ -270,10 +242,12 @@ def merge_rows(run_dir: Path, new_rows: Sequence[Mapping[str, Any]]) -> None:
     if not new_rows:
         return
     path = run_dir / CSV_NAME
-    with _locked(run_dir):
+    # Serializes read-merge-write between processes (e.g. training and `dbql dsmc`).
+    with FileLock(str(run_dir / ".dsmc.csv.lock")):
         old = read_rows(path)
         replaced = {row_key(r) for r in new_rows}
-        rows = [r for r in old if row_key(r) not in replaced] + [_stringify(r) for r in new_rows]
+        rows = [r for r in old if row_key(r) not in replaced]
+        rows += [{k: _cell(v) for k, v in r.items()} for r in new_rows]
         rows.sort(key=_sort_key)
         fields = COLUMNS + sorted({k for r in old for k in r} - set(COLUMNS) - {None})
         buf = io.StringIO()
@@ -283,23 +257,12 @@ def merge_rows(run_dir: Path, new_rows: Sequence[Mapping[str, Any]]) -> None:
         atomic_write_text(path, buf.getvalue())
 
 
-def _stringify(row: Mapping[str, Any]) -> dict[str, str]:
-    def fmt(v: Any) -> str:
-        if v is None:
-            return ""
-        if isinstance(v, float | np.floating):
-            return repr(float(v)) if math.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else "nan")
-        return str(v)
-
-    return {k: fmt(v) for k, v in row.items()}
-
-
 # -- tasks --------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
 class Task:
-    """One checkpoint (or, with ``checkpoint=None``, the optimal reference of an env)."""
+    """One checkpoint (or, with ``checkpoint=None``, the references of an env)."""
 
     run_dir: Path
     checkpoint: Path | None
@@ -317,7 +280,7 @@ class TaskResult:
 
 
 def _policy_api() -> tuple[Callable[[Path], dict], Callable[[dict, Any], Callable[[np.ndarray], np.ndarray]]]:
-    """``(load_checkpoint, greedy_policy)`` of the agents package (docs/run-directory.md)."""
+    """``(load_checkpoint, greedy_policy)``, imported when a checkpoint is evaluated."""
     try:
         from ..nn.checkpoint import load_checkpoint
         from .policy import greedy_policy
@@ -334,7 +297,7 @@ def _model_key(env: EnvConfig) -> str:
 
 
 def _model(env: EnvConfig) -> Any:
-    """The env's compiled model, built once per process (models are cached on disk too)."""
+    """The env's compiled model, built once per process (and cached on disk)."""
     key = _model_key(env)
     if key not in _MODELS:
         try:
@@ -358,16 +321,14 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def _smc_seed(options: DsmcOptions, checkpoint: str, horizon: Horizon) -> list[int]:
-    # Reproducible and distinct per checkpoint and horizon (crc32 is stable across runs).
-    return [int(options.seed), zlib.crc32(checkpoint.encode()), 0 if horizon is None else int(horizon)]
+def _row(base: dict[str, Any], *values: Any) -> dict[str, Any]:
+    """``base`` (checkpoint, episode, global_step, wall_time) and the other COLUMNS' values."""
+    return base | dict(zip(COLUMNS[4:], values, strict=True))
 
 
 def _exact_row(base: dict[str, Any], method: str, h: Horizon, grp: float, ret: float, seconds: float) -> dict:
-    """A row of exact values: no interval, no runs."""
-    return base | {"method": method, "horizon": horizon_label(h), "grp": grp, "grp_low": grp, "grp_high": grp,
-                   "return": ret, "return_low": ret, "return_high": ret, "n_runs": 0, "cut_off": 0,
-                   "seconds": seconds, "eps": "", "delta": "", "eps_return": ""}  # fmt: skip
+    """Exact values: no interval, no runs, no precision."""
+    return _row(base, method, horizon_label(h), grp, grp, grp, ret, ret, ret, 0, 0, seconds, "", "", "")
 
 
 def _reference_rows(task: Task) -> list[dict[str, Any]]:
@@ -398,10 +359,9 @@ def torch_threads(n: int) -> Iterator[None]:
 def checkpoint_actions(
     ckpt: Mapping[str, Any], model: Any, greedy_policy: Callable | None = None
 ) -> np.ndarray:
-    """The greedy action of every decision state: one batched pass of the checkpoint's network,
-    on one torch thread (the network is a small MLP: extra intra-op threads mostly wait)."""
-    if greedy_policy is None:
-        greedy_policy = _policy_api()[1]
+    """The greedy action of every decision state in one batched pass, on one torch thread
+    (a small MLP: extra intra-op threads mostly wait)."""
+    greedy_policy = greedy_policy or _policy_api()[1]
     with torch_threads(1):
         return policy_actions(model, greedy_policy(dict(ckpt), model))
 
@@ -437,10 +397,11 @@ def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
     # A DQN trained with agent.mask=false may pick unavailable actions: self-loops (momba.gym).
     model = with_self_loops(model, actions)
     policy_seconds = time.perf_counter() - started
-    o = task.options
+    o, run_length = task.options, task.options.max_run_length
+    episode = re.search(r"ckpt_(\d+)", name)
     base = {
         "checkpoint": name,
-        "episode": ckpt.get("episode", _episode_from_name(name)),
+        "episode": ckpt.get("episode", str(int(episode.group(1))) if episode else ""),
         "global_step": ckpt.get("global_step", ""),
         "wall_time": ckpt.get("wall_time", ""),
     }
@@ -449,32 +410,23 @@ def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
         if method == "exact":
             r = exact(model, actions, h)
             rows.append(_exact_row(base, "exact", h, r.grp, r.ret, policy_seconds + r.seconds))
-        else:
-            s = smc(
-                model,
-                actions,
-                h,
-                o.precision(),
-                sequential=o.sequential,
-                seed=_smc_seed(o, name, h),
-                max_run_length=o.max_run_length,
-            )
-            e = s.estimate
-            rows.append(
-                base | {"method": "smc", "horizon": horizon_label(h), "grp": e.grp, "grp_low": e.grp_low,
-                        "grp_high": e.grp_high, "return": e.ret, "return_low": e.ret_low,
-                        "return_high": e.ret_high, "n_runs": e.n, "cut_off": e.cut_off,
-                        "seconds": policy_seconds + s.seconds, "eps": o.eps_grp, "delta": o.delta,
-                        "eps_return": "" if o.eps_return is None else o.eps_return}
-            )  # fmt: skip
+            continue
+        # Seeded reproducibly and distinctly per checkpoint and horizon (crc32 is stable).
+        seed = [int(o.seed), zlib.crc32(name.encode()), 0 if h is None else int(h)]
+        s = smc(
+            model, actions, h, o.precision(), sequential=o.sequential, seed=seed, max_run_length=run_length
+        )
+        e, seconds = s.estimate, policy_seconds + s.seconds
+        intervals = (e.grp, e.grp_low, e.grp_high, e.ret, e.ret_low, e.ret_high)
+        precision = (o.eps_grp, o.delta, "" if o.eps_return is None else o.eps_return)
+        rows.append(_row(base, "smc", horizon_label(h), *intervals, e.n, e.cut_off, seconds, *precision))
     return rows
 
 
 def evaluate_task(task: Task) -> TaskResult:
     """Run one task; failures come back as a one-line message, never as an exception."""
     try:
-        rows = _reference_rows(task) if task.checkpoint is None else _checkpoint_rows(task)
-        return TaskResult(task, rows)
+        return TaskResult(task, _reference_rows(task) if task.checkpoint is None else _checkpoint_rows(task))
     except DbqlError as exc:
         return TaskResult(task, [], str(exc))
     except Exception as exc:  # a bug or an unexpected file: report it, keep going
@@ -505,25 +457,24 @@ class Summary:
         return not self.failures
 
 
-def _todo(name: str, horizons: Sequence[Horizon], methods: Sequence[str], done: set) -> tuple:
-    return tuple((m, h) for h in horizons for m in methods if (name, m, horizon_label(h)) not in done)
-
-
 def plan(run_dir: Path, options: DsmcOptions, only: Path | None = None) -> tuple[list[Task], int]:
-    """The tasks still to do for one run (for checkpoint ``only``, if given: that one and
-    the reference), and how many checkpoints are already done."""
+    """The tasks still to do for one run (only checkpoint ``only`` and the references, if
+    given), and how many checkpoints are done already."""
     env = run_env(run_dir)
-    horizons = options.horizons if options.horizons is not None else [env.max_steps, None]
-    horizons = list(dict.fromkeys(horizons))
+    horizons = list(
+        dict.fromkeys(options.horizons if options.horizons is not None else [env.max_steps, None])
+    )
     done = set() if options.force else {row_key(r) for r in read_rows(run_dir / CSV_NAME)}
+
+    def todo(name: str, methods: Sequence[str]) -> tuple[tuple[str, Horizon], ...]:
+        return tuple((m, h) for h in horizons for m in methods if (name, m, horizon_label(h)) not in done)
+
     env_dict = dataclasses.asdict(env)
     tasks, skipped = [], 0
-    ref_items = _todo("", horizons, list(REFERENCE_METHODS), done)
-    if ref_items:
+    if ref_items := todo("", REFERENCE_METHODS):
         tasks.append(Task(run_dir, None, env_dict, ref_items, options))
     for ckpt in [only] if only is not None else checkpoints(run_dir):
-        items = _todo(ckpt.name, horizons, options.methods, done)
-        if items:
+        if items := todo(ckpt.name, options.methods):
             tasks.append(Task(run_dir, ckpt, env_dict, items, options))
         else:
             skipped += 1
@@ -556,36 +507,35 @@ def run_dsmc(
     progress: bool = True,
     report: Callable[[str], None] | None = None,
 ) -> Summary:
-    """Evaluate every checkpoint under ``paths``; see the module docstring.
-
-    ``options``: the same options for every run. Without them, each run uses its own
-    config's ``dsmc`` section with ``overrides`` on top (:func:`options_for`), as
-    ``dbql dsmc`` does.
-    """
+    """Evaluate every checkpoint under ``paths`` with ``options`` for every run, or else with
+    each run's own ``dsmc`` section and ``overrides`` on top (:func:`options_for`)."""
     fixed = options.validated() if options is not None else None
     call = fixed or DsmcOptions(**{k: v for k, v in (overrides or {}).items() if k in CALL_OPTIONS})
-    report = report or (lambda msg: None)
     runs = discover_runs(paths)
     summary = Summary(runs=len(runs))
+
+    def fail(msg: str) -> None:
+        summary.failures.append(msg)
+        if report is not None:
+            report(msg)
+
     tasks: list[Task] = []
     for run_dir in runs:
         try:
             run_tasks, skipped = plan(run_dir, fixed or options_for(run_dir, overrides))
         except DbqlError as exc:
-            summary.failures.append(f"{run_dir}: {exc}")
-            report(f"{run_dir}: {exc}")
+            fail(f"{run_dir}: {exc}")
             continue
         tasks += run_tasks
         summary.skipped += skipped
-    tasks = _share_references(tasks)
-    # Reference tasks first (they feed the plots' ceilings); checkpoints grouped by run so
-    # that a worker's model cache is reused.
-    tasks.sort(key=lambda t: (t.checkpoint is not None, str(t.run_dir), str(t.checkpoint)))
+    # References first (the plots' ceilings); checkpoints by run, so a worker reuses its model.
+    tasks = sorted(
+        _share_references(tasks), key=lambda t: (t.checkpoint is not None, str(t.run_dir), str(t.checkpoint))
+    )
     jobs = min(call.jobs or os.cpu_count() or 1, max(1, len(tasks)))
-    # fork is cheap (workers inherit the imports) and safe while this process has not
-    # loaded torch (the CLI never does here); otherwise spawn, since a forked copy of an
-    # initialized torch/OpenMP thread pool can deadlock. Spawned workers re-import torch
-    # (seconds each), which only pays off for a longer list of tasks.
+    # fork is cheap, and safe while this process has not loaded torch (the CLI does not);
+    # a forked torch/OpenMP thread pool can deadlock, so then spawn, which re-imports torch
+    # in each worker (seconds) and only pays off for a longer list of tasks.
     start_method = "fork" if "torch" not in sys.modules else "spawn"
     if start_method == "spawn" and call.jobs is None and len(tasks) < 8:
         jobs = 1
@@ -594,16 +544,12 @@ def run_dsmc(
         t = result.task
         label = f"{t.run_dir}/{t.checkpoint.name}" if t.checkpoint else f"{t.run_dir} (optimal reference)"
         if result.error is not None:
-            summary.failures.append(f"{label}: {result.error}")
-            report(f"{label}: {result.error}")
-            return
+            return fail(f"{label}: {result.error}")
         for run_dir in (t.run_dir, *t.also):
             try:
                 merge_rows(run_dir, result.rows)
             except (DbqlError, OSError) as exc:
-                summary.failures.append(f"{run_dir}: cannot write {CSV_NAME}: {exc}")
-                report(f"{run_dir}: cannot write {CSV_NAME}: {exc}")
-                return
+                return fail(f"{run_dir}: cannot write {CSV_NAME}: {exc}")
         summary.rows += len(result.rows) * (1 + len(t.also))
         summary.evaluated += t.checkpoint is not None
 
@@ -615,8 +561,7 @@ def run_dsmc(
         else:
             ctx = mp.get_context(start_method)
             with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init) as pool:
-                futures = [pool.submit(evaluate_task, t) for t in tasks]
-                for fut in cf.as_completed(futures):
+                for fut in cf.as_completed([pool.submit(evaluate_task, t) for t in tasks]):
                     handle(fut.result())
                     advance()
     return summary
@@ -631,10 +576,8 @@ def _progress(enabled: bool, total: int) -> Iterator[Callable[[], None]]:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     console = Console(stderr=True)
-    with Progress(
-        TextColumn("dsmc"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=console, disable=not console.is_terminal,
-    ) as bar:  # fmt: skip
+    columns = (TextColumn("dsmc"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
         task_id = bar.add_task("dsmc", total=total)
         yield lambda: bar.advance(task_id)
 
@@ -646,22 +589,18 @@ def evaluate_checkpoint(
     *,
     model: Any | None = None,
 ) -> list[dict[str, Any]]:
-    """Evaluate one checkpoint in this process and merge the rows into ``dsmc.csv``.
+    """Evaluate one checkpoint in this process and merge its rows (and missing reference rows)
+    into ``dsmc.csv``: the training loop's ``dsmc.every_checkpoint`` hook.
 
-    For the training loop's ``dsmc.every_checkpoint`` hook. ``options=None`` reads the
-    run's ``dsmc`` config section. ``model``: the run's compiled model, if the caller has
-    it in memory (else it is loaded from the compile cache once per process). Already
-    evaluated (method, horizon) pairs are skipped unless ``force``; the optimal reference
-    rows are added if missing. Returns the new rows (checkpoint rows only); raises
-    :class:`DbqlError` with a one-line message.
+    ``options=None``: the run's ``dsmc`` section; ``model``: the run's compiled model if the
+    caller has it. Pairs already evaluated are skipped unless ``force``. Returns the new
+    checkpoint rows; raises :class:`DbqlError` with a one-line message.
     """
     run_dir, ckpt_path = Path(run_dir), Path(ckpt_path)
     if model is not None and is_run(run_dir):
         _MODELS[_model_key(run_env(run_dir))] = model
-    if options is None:
-        options = DsmcOptions.from_mapping(run_options(run_dir))
-    elif not isinstance(options, DsmcOptions):
-        options = DsmcOptions.from_mapping(options)
+    if not isinstance(options, DsmcOptions):
+        options = DsmcOptions.from_mapping(run_options(run_dir) if options is None else options)
     if not is_run(run_dir):
         raise DbqlError(f"{run_dir} is not a run directory (no config.yaml and episodes.csv)")
     if not ckpt_path.is_file():
