@@ -305,8 +305,11 @@ class GoExploreFields:
     min_size: int = field(50, at_least(1))  # P: explore directly while the archive holds fewer
     # Probability of returning at an episode's start; null: the ε-greedy ε (thesis Alg. 5).
     return_epsilon: float | None = field(None, UNIT)
-    return_weight: float = field(0.01, at_least(0, "a number"))  # priority += w·max(return, 0)
+    return_weight: float = field(0.01, at_least(0, "a number"))  # priority += w·max(B, 0)
     replay_penalty: float = field(0.0, at_least(0, "a number"))  # priority −= penalty·replays
+    # The thesis literally: entries ending in a terminal state are return targets, and the
+    # return term is the entry's own return (false: the best return reached through it).
+    return_to_terminal: bool = False
 
 
 @dataclasses.dataclass
@@ -409,11 +412,13 @@ class ExperimentConfig:
     ``scale`` multiplies the preset's budgets and checkpoint cadences (episodes, steps,
     seconds), so ``experiment.scale=0.05`` is a 5 % reproduction with the same number of
     checkpoints. The presets apply it with the ``${scaled:VALUE,${experiment.scale}}``
-    resolver (:func:`scaled`).
+    resolver (:func:`scaled`). A preset compares its cells, so it refuses to start when
+    they would run a part on different implementations, unless ``allow_mixed``.
     """
 
     name: str | None = None
     scale: float = field(1.0, POSITIVE)
+    allow_mixed: bool = False
 
     def __post_init__(self) -> None:
         check(self, "experiment")

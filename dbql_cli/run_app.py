@@ -218,6 +218,7 @@ def main(argv: list[str]) -> int:
         if dry_run:
             print(sweeps.describe(plan))
             return 0
+        sweeps.check_implementations(plan)
         known_mode = hydra_mode_known(plan.hydra_mode)
     elif dry_run:
         raise DbqlError("--dry-run cannot be combined with Hydra's flags (" + ", ".join(sorted(flags)) + ")")

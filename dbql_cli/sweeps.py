@@ -27,6 +27,7 @@ from .errors import DbqlError
 log = logging.getLogger("dbql.run")
 
 BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+CELL_KEYS = ("env", "+experiment/timeout", "agent", "exploration", "n")  # named by Job.cell
 
 
 @dataclasses.dataclass
@@ -156,6 +157,39 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
             where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
             raise DbqlError(f"{label}{exc}{where}") from None
     return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, hcfg.hydra.mode)
+
+
+def check_implementations(p: Plan) -> None:
+    """A preset's grid compares its cells: refuse (one line naming them) when some would run
+    a part on another implementation than the rest, unless ``experiment.allow_mixed``."""
+    jobs = [j for j in p.jobs if j.config.experiment.name and not j.config.experiment.allow_mixed]
+    if not (p.multirun and p.is_grid and jobs):
+        return
+    from .train import planned_implementation
+
+    cells: dict[str, dict[str, str]] = {}
+    for job in jobs:  # seeds run the same implementation
+        env, agent, exploration, n, _ = job.cell
+        extra = [o for o in job.overrides if not o.startswith("seed=") and o.split("=")[0] not in CELL_KEYS]
+        name = " ".join([f"{env}/{agent}/{exploration}/n={n}", *extra])
+        if name not in cells:
+            cells[name] = planned_implementation(job.config)
+    common = {}  # per part, the implementation most cells run
+    for part in dict.fromkeys(part for parts in cells.values() for part in parts):
+        impls = [parts[part] for parts in cells.values() if part in parts]
+        common[part] = max(dict.fromkeys(impls), key=impls.count)
+    odd: dict[str, list[str]] = {}  # "acting on reference, ..." -> the cells that do so
+    for name, parts in cells.items():
+        differs = ", ".join(f"{part} on {impl}" for part, impl in parts.items() if impl != common[part])
+        if differs:
+            odd.setdefault(differs, []).append(name)
+    if odd:
+        what = "; ".join(f"{', '.join(names)} run {differs}" for differs, names in odd.items())
+        usual = ", ".join(f"{part} on {impl}" for part, impl in common.items())
+        raise DbqlError(
+            f"+experiment={jobs[0].config.experiment.name}: {what}, the other cells {usual} (a comparison"
+            " of different implementations); set experiment.allow_mixed=true to run it anyway"
+        )
 
 
 def describe(p: Plan) -> str:

@@ -30,6 +30,7 @@ import math
 import random
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -255,6 +256,13 @@ def graceful_stop() -> Iterator[dict[str, int]]:
 
 
 # -- the run --------------------------------------------------------------------------------------
+
+
+def planned_implementation(cfg: Config) -> dict[str, str]:
+    """Which implementation a run of ``cfg`` would run each part on (its trainer's, before
+    the first decision; Go-Explore's returns later add Python decisions to the loop)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return Trainer(cfg, Path(tmp), env_dict={}).implementation
 
 
 class Trainer:
