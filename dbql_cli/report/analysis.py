@@ -1,86 +1,36 @@
 """Curves, classifications and the numbers of the report's tables (spec §7, thesis §6).
 
-Every definition here is fixed before any data is seen and is stated in the report.
+Every definition is fixed before any data is seen and stated in the report. Verdicts come
+from the data, never from a smoothed line (issue 11): training verdicts from the seed-mean
+SMA, DSMC ones from the seed means of the checkpoints (linear in between where a common
+grid is needed); the LOESS line is for the eye only. DSMC numbers use one horizon per env
+(``--horizon``, else the one most rows have) and the exact evaluation when a run has one.
 
-**Curves.** Per run: the training return SMA (``smoothing.sma``, k = 100) by episode and
-by wall time; per DSMC measure (expected return, GRP) the policy's estimate per
-checkpoint. Per configuration (env · agent · exploration · n [· --group-by keys]): the
-mean over seeds (``smoothing``), and for DSMC the LOESS line through the seed means,
-clipped to the range the measure can take (GRP [0, 1], return [bad, goal reward]), as
-a local linear fit overshoots at the ends.
-
-**Verdicts come from the data, never from a smoothed line** (issue 11): every
-"learned?", threshold, first-reached episode/second, best value and n-step comparison
-of DSMC numbers is read from the *seed means of the checkpoints* (linear between
-checkpoints where a comparison needs a common grid); training verdicts from the seed-mean
-SMA. The LOESS line is drawn for the eye only.
-DSMC numbers use one horizon per env (``--horizon``, else the one most rows have) and,
-per run, the exact evaluation when there is one, else the statistical one.
-
-**Learned?** (thesis §6.2: "a constant average training score above zero from some time
-onward"; for DSMC "an expected return and a GRP higher than zero from some time point
-onward"). A curve has *learned from x₀* if it stays strictly above
-``LEARNED_THRESHOLD = 0`` from x₀ to its end. It counts as *learned* if that final
-stretch covers at least ``LEARNED_MIN_TAIL = 10 %`` of the curve's x-range (so one
-lucky last point is not "learning"; a curve with a single point counts if that point
-is above 0). Applied to the seed-mean training SMA, to the seed means of the DSMC
-return and GRP, and per seed (the "seeds learned" count).
-
-**Better than random** (issue 11; the thesis's "learned?" is kept for faithfulness, but
-a random policy already scores above 0 on e.g. elevators). The same test with the
-threshold set to the value of the uniform random policy over the available actions
-(``method=random`` rows of dsmc.csv: exact, within the same horizon) plus the tie
-tolerance: the curve stays above random + tie on the last ``LEARNED_MIN_TAIL`` of its
-range. For DSMC at the report's horizon; for the training SMA at the horizon T of
-training (the step limit), if dsmc.csv has random rows for it.
-
-**Stability** (issue 11, 2b). One final checkpoint is a fragile summary, so beside final
-and best the tables give, per seed, the share of its last ``STABLE_LAST_K = 5``
-checkpoints whose GRP is at or above the GRP threshold (mean over seeds, and the lowest
-seed).
-
-**Threshold ("episodes/seconds to reach").** Training: the first episode (and wall
-time) at which the seed-mean SMA reaches ``REACH_FRACTION = 90 %`` of the highest
-seed-mean SMA any configuration of the same env reached (if that is above 0). DSMC GRP:
-90 % of the optimal GRP within the same horizon (the ``optimal`` rows of dsmc.csv), else
-of the best seed-mean GRP on the env; reported twice: the first checkpoint at which the
-seed mean reaches it, and the first at which every seed does.
-
-**Improvement between n-steps** (thesis §6.3). For each configuration with n > 1 and
-its n = 1 counterpart (same env, agent, exploration, --group-by keys), per measure
-(training return: the seed-mean SMA; DSMC return and GRP: the seed means of the
-checkpoints, linear in between — curves that keep every phase; the ``curve`` column
-names it) and timescale (episodes, wall time): both seed-mean curves are compared on a common grid of
-``COMPARE_POINTS`` points over the x-range both cover. The n-step curve is *better* at
-a point if it is higher by more than the tie tolerance (``TIE_RETURN = 1`` return unit,
-``TIE_GRP = 0.01``: the DSMC precision ε the thesis uses), *worse* if lower by more,
-*equal* otherwise; training returns are noisy (an SMA of 100 returns in [−20, 100] has a
-standard error of up to 6), so there a difference must also exceed ``NOISE_Z = 2``
-standard errors of the difference of the two seed-mean SMAs (from the variance of the
-returns in each window), else a single noisy wiggle would decide. For the same reason a
-stretch of at most ``MIN_RUN = 1 %`` of the range (for 10,000 episodes: 100, the SMA
-window) does not change the state: a short better/worse blip counts as equal, a short
-equal gap between two stretches of the same sign takes their sign. *Until convergence* (the thesis's words) means: a final stretch on
-which the curves are equal to the end of the range is ignored (both converged to the
-same level); so is a leading stretch of equality (before either curve learned anything).
-
-- **strict**: better at every grid point in between (and that stretch is at least
-  ``MIN_SECTION = 5 %`` of the range): "improved for each extracted policy found until
-  convergence" / "constantly higher during training until convergence";
-- **partial**: not strict, but better on at least one contiguous section of at least
-  5 % of the range ("improves on a training section, e.g. the first 30,000 episodes");
-- **none**: otherwise.
-
-The table also states the comparison at the end of the range (``at_end``:
-better/equal/worse — the thesis's "in total", which partial improvement need not
-have) and the share of the range on which the n-step curve was better and worse.
+- **Learned?** (thesis §6.2): the curve stays above ``LEARNED_THRESHOLD`` from some x₀ to
+  its end, and that stretch covers at least ``LEARNED_MIN_TAIL`` of its x-range (one lucky
+  last point is not learning). **Better than random**: the same with the uniform random
+  policy's value (``method=random`` rows, same horizon; training: the step limit T) plus
+  the tie tolerance as the bar, since a random policy already scores above 0 on some envs.
+- **Stability**: per seed, the share of its last ``STABLE_LAST_K`` checkpoints whose GRP is
+  at or above the GRP threshold (mean over seeds, and the lowest seed).
+- **Thresholds**: training, ``REACH_FRACTION`` of the best seed-mean SMA of the env; GRP,
+  of the optimal GRP (else of the best seed-mean GRP); first reached by the seed mean and
+  by every seed.
+- **n-step improvement** (thesis §6.3): each n > 1 against its n = 1 counterpart, per
+  measure and timescale, on ``COMPARE_POINTS`` points of the common x-range. Better/worse
+  = a difference beyond the tie (``TIE_RETURN``, ``TIE_GRP``: the thesis's DSMC ε) and, for
+  training returns, beyond ``NOISE_Z`` standard errors; runs of at most ``MIN_RUN`` of the
+  range do not change the state; a final stretch of equality (converged) and a leading
+  one are ignored. **strict**: better everywhere in between (at least ``MIN_SECTION`` of
+  the range); **partial**: better on a contiguous section of ``MIN_SECTION``; else
+  **none**. ``at_end`` states the comparison at the end of the range.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -103,6 +53,7 @@ STABLE_LAST_K = 5
 
 MEASURES = ("return", "grp")
 AXES = ("episodes", "time")
+AXIS_COLUMN = {"episodes": "episode", "time": "wall_time"}
 #: dsmc.csv rows of the env rather than of a checkpoint.
 REFERENCE_METHODS = ("optimal", "random")
 CURVE_TRAIN = "seed-mean SMA (k = {k})"
@@ -128,8 +79,8 @@ class Params:
     bootstrap_seed: int = 0
     budgets: tuple[float, ...] = (0.25, 0.5)
 
-
-# ---------------------------------------------------------------------------- primitives
+    def tie(self, measure: str) -> float:
+        return self.tie_grp if measure == "grp" else self.tie_return
 
 
 def learned_from(x: np.ndarray, y: np.ndarray, threshold: float = LEARNED_THRESHOLD) -> float | None:
@@ -138,8 +89,7 @@ def learned_from(x: np.ndarray, y: np.ndarray, threshold: float = LEARNED_THRESH
     if y.size == 0 or not y[-1] > threshold:
         return None
     below = np.flatnonzero(~(y > threshold))
-    start = 0 if below.size == 0 else below[-1] + 1
-    return float(np.asarray(x, dtype=float)[start])
+    return float(np.asarray(x, dtype=float)[0 if below.size == 0 else below[-1] + 1])
 
 
 def is_learned(
@@ -158,9 +108,8 @@ def is_learned(
 
 
 def settled(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """The part of an SMA curve whose window is full (episode >= k), if it has one: the
-    first points average only a few returns (one return of 100 is an SMA of 100), so
-    best values and threshold crossings are read from the rest."""
+    """The part of an SMA curve whose window is full (episode >= k), if any: one early return
+    of 100 is an SMA of 100, so best values and threshold crossings are read from the rest."""
     full = np.asarray(x) >= window
     return (x[full], y[full]) if full.any() else (x, y)
 
@@ -196,11 +145,8 @@ def compare(
     se_a: np.ndarray | None = None,
     se_b: np.ndarray | None = None,
 ) -> Comparison:
-    """Strict / partial / no improvement of curve ``a`` over ``b`` (module docstring).
-
-    ``a`` and ``b`` are (x, y) with x increasing. With standard errors ``se_a``/``se_b``
-    (at the curves' x), a difference must also exceed ``NOISE_Z`` standard errors.
-    """
+    """Strict / partial / no improvement of curve ``a`` over ``b`` (x increasing; module
+    docstring); with standard errors at the curves' x, also beyond ``NOISE_Z`` of them."""
     (xa, ya), (xb, yb) = a, b
     if len(xa) == 0 or len(xb) == 0:
         return NO_COMPARISON
@@ -234,22 +180,21 @@ def compare(
     return Comparison(verdict, better, worse, at_end, float(lo), float(hi), converged_at)
 
 
-def _drop_blips(state: np.ndarray, longest: int) -> np.ndarray:
-    """Runs of at most ``longest`` grid points do not change the state.
+def _runs(state: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(state)) + 1
+    return list(zip(np.r_[0, edges], np.r_[edges, len(state)], strict=True))
 
-    A short better/worse run becomes equal; a short equal run between two runs of the same
-    sign takes that sign (a brief dip inside a long improvement is noise, not a change).
-    """
+
+def _drop_blips(state: np.ndarray, longest: int) -> np.ndarray:
+    """Runs of at most ``longest`` points do not change the state: a short better/worse run
+    becomes equal; a short equal run between two runs of the same sign takes that sign."""
     if longest < 1 or len(state) == 0:
         return state
     out = state.copy()
-    edges = np.flatnonzero(np.diff(state)) + 1
-    runs = list(zip(np.r_[0, edges], np.r_[edges, len(state)], strict=True))
-    for start, stop in runs:
+    for start, stop in _runs(state):
         if out[start] != 0 and stop - start <= longest:
             out[start:stop] = 0
-    edges = np.flatnonzero(np.diff(out)) + 1
-    runs = list(zip(np.r_[0, edges], np.r_[edges, len(out)], strict=True))
+    runs = _runs(out)
     for i in range(1, len(runs) - 1):
         start, stop = runs[i]
         before, after = out[runs[i - 1][0]], out[runs[i + 1][0]]
@@ -259,14 +204,7 @@ def _drop_blips(state: np.ndarray, longest: int) -> np.ndarray:
 
 
 def _longest_run(mask: np.ndarray) -> int:
-    best = cur = 0
-    for v in mask:
-        cur = cur + 1 if v else 0
-        best = max(best, cur)
-    return best
-
-
-# ---------------------------------------------------------------------------- curves
+    return max((stop - start for start, stop in _runs(mask) if mask[start]), default=0)
 
 
 @dataclasses.dataclass
@@ -293,7 +231,6 @@ class DsmcCurves:
     seeds: dict[int, pd.DataFrame]  # episode, wall_time, value, low, high, method
     mean: dict[str, tuple[np.ndarray, np.ndarray]]  # axis -> (x, seed mean)
     smooth: dict[str, tuple[np.ndarray, np.ndarray]]  # axis -> (x, LOESS of the seed mean)
-    seed_smooth: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]]
     methods: list[str]
 
 
@@ -322,11 +259,10 @@ class Analysis:
 
 def _train_curves(rs: RunSet, p: Params) -> dict[str, TrainCurves]:
     out: dict[str, TrainCurves] = {}
-    ep = rs.episodes
-    if ep.empty:
+    if rs.episodes.empty:
         return out
-    has_time = "wall_time" in ep.columns
-    for group, frame in ep.groupby("group", sort=False):
+    has_time = "wall_time" in rs.episodes.columns
+    for group, frame in rs.episodes.groupby("group", sort=False):
         seeds: dict[int, SeedTrain] = {}
         for seed, f in frame.groupby("seed", sort=True):
             wt = f["wall_time"].to_numpy(float) if has_time else None
@@ -342,20 +278,24 @@ def _train_curves(rs: RunSet, p: Params) -> dict[str, TrainCurves]:
                 smoothing.sma_se(r, p.sma_window),
             )
         ss = list(seeds.values())
-        # SE of a mean of independent seeds: sqrt(mean of the seeds' SE^2 / seeds).
-        mean = {"episodes": smoothing.seed_mean_by_episode([(s.episode, s.sma) for s in ss])}
-        se = {
-            "episodes": np.sqrt(
-                smoothing.seed_mean_by_episode([(s.episode, s.se**2) for s in ss])[1] / len(ss)
-            )
-        }
+        mean_of = {"episodes": smoothing.seed_mean_by_episode}
         if has_time and all(s.wall_time is not None for s in ss):
-            mean["time"] = smoothing.seed_mean_by_time([(s.wall_time, s.sma) for s in ss])
-            se["time"] = np.sqrt(
-                smoothing.seed_mean_by_time([(s.wall_time, s.se**2) for s in ss])[1] / len(ss)
-            )
+            mean_of["time"] = smoothing.seed_mean_by_time
+        mean, se = {}, {}
+        for axis, seed_mean in mean_of.items():
+            xs = [s.episode if axis == "episodes" else s.wall_time for s in ss]
+            mean[axis] = seed_mean([(x, s.sma) for x, s in zip(xs, ss, strict=True)])
+            # SE of a mean of independent seeds: sqrt(mean of the seeds' SE^2 / seeds).
+            se[axis] = np.sqrt(seed_mean([(x, s.se**2) for x, s in zip(xs, ss, strict=True)])[1] / len(ss))
         out[str(group)] = TrainCurves(seeds, mean, se)
     return out
+
+
+def _horizon_sort(h: str) -> float:
+    try:
+        return float(h)
+    except ValueError:
+        return math.inf
 
 
 def _choose_horizons(rs: RunSet, p: Params) -> tuple[dict[str, str], dict[str, list[str]]]:
@@ -367,30 +307,19 @@ def _choose_horizons(rs: RunSet, p: Params) -> tuple[dict[str, str], dict[str, l
     for env, f in policy.groupby("env"):
         counts = f["horizon"].value_counts()
         present[str(env)] = sorted(counts.index, key=_horizon_sort)
-        if p.horizon is not None:
-            if p.horizon in counts.index:
-                chosen[str(env)] = p.horizon
-            continue
-        # The horizon most rows have; ties go to the smaller horizon (the training T).
-        best = max(counts.index, key=lambda h: (counts[h], -_horizon_sort(h)))
-        chosen[str(env)] = best
+        if p.horizon is None:
+            # The horizon most rows have; ties go to the smaller horizon (the training T).
+            chosen[str(env)] = max(counts.index, key=lambda h: (counts[h], -_horizon_sort(h)))
+        elif p.horizon in counts.index:
+            chosen[str(env)] = p.horizon
     return chosen, present
-
-
-def _horizon_sort(h: str) -> float:
-    try:
-        return float(h)
-    except ValueError:
-        return math.inf
 
 
 def _policy_rows(f: pd.DataFrame) -> tuple[pd.DataFrame, str | None]:
     """The rows of the preferred evaluation method of one run at one horizon."""
     methods = [m for m in METHOD_ORDER if (f["method"] == m).any()]
-    others = sorted(set(f["method"]) - set(METHOD_ORDER) - set(REFERENCE_METHODS))
-    for m in methods + others:
-        return f[f["method"] == m], m
-    return f.iloc[0:0], None
+    methods += sorted(set(f["method"]) - set(METHOD_ORDER) - set(REFERENCE_METHODS))
+    return (f[f["method"] == methods[0]], methods[0]) if methods else (f.iloc[0:0], None)
 
 
 def value_range(rs: RunSet, env: str, measure: str) -> tuple[float, float]:
@@ -399,10 +328,10 @@ def value_range(rs: RunSet, env: str, measure: str) -> tuple[float, float]:
         return 0.0, 1.0
     cfg = rs.runs.loc[rs.runs["env"] == env, "config"]
     flat = cfg.iloc[0] if len(cfg) else {}
-    goal = flat.get("env.goal_reward", 100.0)
-    bad = flat.get("env.bad_reward", -20.0)
     try:
-        return min(float(bad), 0.0), max(float(goal), 0.0)
+        return min(float(flat.get("env.bad_reward", -20.0)), 0.0), max(
+            float(flat.get("env.goal_reward", 100.0)), 0.0
+        )
     except (TypeError, ValueError):
         return -20.0, 100.0
 
@@ -411,22 +340,16 @@ def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, di
     out: dict[str, dict[str, DsmcCurves]] = {}
     if rs.dsmc.empty:
         return out
-    ds = rs.dsmc[~rs.dsmc["method"].isin(REFERENCE_METHODS)]
-    for group, frame in ds.groupby("group", sort=False):
+    for group, frame in rs.dsmc[~rs.dsmc["method"].isin(REFERENCE_METHODS)].groupby("group", sort=False):
         env = str(frame["env"].iloc[0])
         frame = frame[frame["horizon"] == horizon.get(env)]
-        if frame.empty:
-            continue
         per_measure: dict[str, DsmcCurves] = {}
         for measure in MEASURES:
-            lo, hi = value_range(rs, env, measure)
             seeds: dict[int, pd.DataFrame] = {}
-            methods: set[str] = set()
             for seed, f in frame.groupby("seed", sort=True):
                 rows, method = _policy_rows(f)
                 if method is None or rows.empty:
                     continue
-                methods.add(method)
                 rows = rows.drop_duplicates("episode", keep="last").sort_values("episode")
                 seeds[int(seed)] = pd.DataFrame(
                     {
@@ -440,65 +363,48 @@ def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, di
                 )
             if not seeds:
                 continue
-            mean, smooth, seed_smooth = {}, {}, {}
-            for axis in AXES:
-                col = "episode" if axis == "episodes" else "wall_time"
+            lo, hi = value_range(rs, env, measure)
+            mean, smooth = {}, {}
+            for axis, col in AXIS_COLUMN.items():
                 if axis == "time" and any(s[col].isna().any() for s in seeds.values()):
                     continue
                 x, y, _ = smoothing.match_checkpoints(list(seeds.values()), col, "value")
                 mean[axis] = (x, y)
                 # A local linear fit overshoots at the ends; a GRP below 0 is not a result.
                 smooth[axis] = (x, np.clip(smoothing.loess(x, y, p.loess_frac, p.loess_it), lo, hi))
-                for seed, s in seeds.items():
-                    sx = s[col].to_numpy(float)
-                    order = np.argsort(sx, kind="stable")
-                    sx = sx[order]
-                    sv = s["value"].to_numpy(float)[order]
-                    sy = np.clip(smoothing.loess(sx, sv, p.loess_frac, p.loess_it), lo, hi)
-                    seed_smooth.setdefault(seed, {})[axis] = (sx, sy)
-            per_measure[measure] = DsmcCurves(seeds, mean, smooth, seed_smooth, sorted(methods))
+            methods = sorted({s["method"].iloc[0] for s in seeds.values()})
+            per_measure[measure] = DsmcCurves(seeds, mean, smooth, methods)
         if per_measure:
             out[str(group)] = per_measure
     return out
 
 
-def _reference(rs: RunSet, horizon: dict[str, str], method: str = "optimal") -> dict[str, dict[str, float]]:
+def _reference(rs: RunSet, horizon: dict[str, str], method: str) -> dict[str, dict[str, float]]:
     """Per env, the ``method`` reference row's values (``optimal`` or ``random``) at the horizon."""
     out: dict[str, dict[str, float]] = {}
     if rs.dsmc.empty:
         return out
-    opt = rs.dsmc[rs.dsmc["method"] == method]
-    for env, f in opt.groupby("env"):
+    for env, f in rs.dsmc[rs.dsmc["method"] == method].groupby("env"):
         f = f[f["horizon"] == horizon.get(str(env))]
         if not f.empty:
-            # Every checkpoint row of every run repeats the same reference; the median
-            # is robust to a stray row from a different model version.
+            # Every run repeats the reference; the median is robust to a stray row from
+            # a different model version.
             out[str(env)] = {m: float(f[m].median()) for m in MEASURES}
     return out
-
-
-def _optimal(rs: RunSet, horizon: dict[str, str]) -> dict[str, dict[str, float]]:
-    return _reference(rs, horizon, "optimal")
 
 
 def _random_train(rs: RunSet) -> dict[str, float | None]:
     """Per env, the random policy's expected return within the training step limit T."""
     out: dict[str, float | None] = {}
-    if rs.runs.empty:
-        return out
     for env, f in rs.runs.groupby("env"):
         flat = f["config"].iloc[0]
-        t = flat.get("train.max_episode_steps", flat.get("env.max_steps"))
         try:
-            label = str(int(t))
+            label = str(int(flat.get("train.max_episode_steps", flat.get("env.max_steps"))))
         except (TypeError, ValueError):
             out[str(env)] = None
             continue
         out[str(env)] = _reference(rs, {str(env): label}, "random").get(str(env), {}).get("return")
     return out
-
-
-# ---------------------------------------------------------------------------- tables
 
 
 def _time_of_episode(tc: TrainCurves, episode: float) -> float:
@@ -519,106 +425,85 @@ def _above_from(x: np.ndarray, y: np.ndarray, floor: float | None, p: Params) ->
 
 
 def first_all_seeds(seeds: Sequence[pd.DataFrame], axis: str, threshold: float) -> float | None:
-    """The first checkpoint (matched across seeds) at which *every* seed is at or above
-    ``threshold``; on the time axis, the latest seed's wall time of that checkpoint."""
-    col = "episode" if axis == "episodes" else "wall_time"
-    x, lowest = _seed_extreme(seeds, col, np.min)
-    return first_reach(x, lowest, threshold) if len(x) else None
-
-
-def _seed_extreme(seeds: Sequence[pd.DataFrame], col: str, fn) -> tuple[np.ndarray, np.ndarray]:
-    """Per matched checkpoint: the x of ``col`` (latest seed) and ``fn`` over the seeds' values.
-
-    Checkpoints are matched as in ``smoothing.match_checkpoints``: by episode when the
-    seeds share at least half of them, else by rank.
-    """
-    per = [f.drop_duplicates("episode", keep="last").sort_values("episode") for f in seeds if len(f)]
-    if not per:
-        return np.empty(0), np.empty(0)
-    common = per[0]["episode"].to_numpy(float)
-    for f in per[1:]:
-        common = np.intersect1d(common, f["episode"].to_numpy(float))
-    if len(common) and len(common) >= 0.5 * min(len(f) for f in per):
-        per = [f.set_index("episode").loc[common].reset_index() for f in per]
-    else:
-        m = min(len(f) for f in per)
-        per = [f.iloc[:m] for f in per]
-    values = np.vstack([f["value"].to_numpy(float) for f in per])
-    xs = np.vstack([f[col].to_numpy(float) for f in per])
+    """The first matched checkpoint at which *every* seed is at or above ``threshold``; by
+    time, the latest seed's wall time of that checkpoint."""
+    xs, values = smoothing.matched_checkpoints(seeds, AXIS_COLUMN[axis], "value")
+    if not len(xs):
+        return None
     x = np.max(xs, axis=0)
     order = np.argsort(x, kind="stable")
-    return x[order], fn(values, axis=0)[order]
+    return first_reach(x[order], np.min(values, axis=0)[order], threshold)
 
 
 def stability(seeds: Sequence[pd.DataFrame], threshold: float | None, k: int) -> tuple[float, float]:
-    """(mean over seeds, lowest seed) of the share of a seed's last ``k`` checkpoints whose
-    value is at or above ``threshold``; NaN without a threshold."""
+    """(mean over seeds, lowest seed) of the share of a seed's last ``k`` checkpoints at or
+    above ``threshold``; NaN without a threshold."""
     if threshold is None or not seeds:
         return math.nan, math.nan
     shares = [float(np.mean(s["value"].to_numpy(float)[-k:] >= threshold)) for s in seeds if len(s)]
     return (float(np.mean(shares)), float(np.min(shares))) if shares else (math.nan, math.nan)
 
 
+_CONFIG_COLS = ["env", "agent", "exploration", "n", "variant", "group", "seeds", "episodes", "wall_time"]
+
+
+def _train_row(a: Analysis, tc: TrainCurves, env: str) -> dict[str, Any]:
+    p = a.params
+    x, y = tc.mean["episodes"]
+    floor = a.random_train.get(env)
+    sx, sy = settled(x, y, p.sma_window)
+    thr = a.train_threshold.get(env)
+    row: dict[str, Any] = {
+        "learned": is_learned(x, y, p.learned_threshold, p.learned_min_tail) if len(x) else False,
+        "learned_from_episode": learned_from(x, y, p.learned_threshold) if len(x) else None,
+        "seeds_learned": sum(
+            is_learned(s.episode, s.sma, p.learned_threshold, p.learned_min_tail) for s in tc.seeds.values()
+        ),
+        "train_random_return": floor,
+    }
+    row["better_than_random"], row["better_than_random_from_episode"] = _above_from(
+        x, y, None if floor is None else floor + p.tie_return, p
+    )
+    row["final_sma"] = float(y[-1]) if len(y) else math.nan
+    row["best_sma"] = float(np.max(sy)) if len(sy) else math.nan
+    row["episodes_to_threshold"] = first_reach(sx, sy, thr) if thr is not None and len(sx) else None
+    row["seconds_to_threshold"] = None
+    if "time" in tc.mean and thr is not None and len(sx):
+        # The wall-time curve from the time the episode curve settles.
+        tx, ty = tc.mean["time"]
+        keep = tx >= _time_of_episode(tc, float(sx[0]))
+        row["seconds_to_threshold"] = first_reach(tx[keep], ty[keep], thr) if keep.any() else None
+    return row
+
+
 def _learning_table(a: Analysis) -> pd.DataFrame:
     p = a.params
     rows = []
     for _, c in a.configs.iterrows():
-        g = c["group"]
-        env = c["env"]
-        tc = a.train.get(g)
+        env, dc = c["env"], a.dsmc.get(c["group"], {})
         row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
-        if tc is not None:
-            x, y = tc.mean["episodes"]
-            row["learned"] = is_learned(x, y, p.learned_threshold, p.learned_min_tail) if len(x) else False
-            row["learned_from_episode"] = learned_from(x, y, p.learned_threshold) if len(x) else None
-            row["seeds_learned"] = sum(
-                is_learned(s.episode, s.sma, p.learned_threshold, p.learned_min_tail)
-                for s in tc.seeds.values()
-            )
-            floor = a.random_train.get(env)
-            floor = None if floor is None else floor + p.tie_return
-            row["train_random_return"] = a.random_train.get(env)
-            row["better_than_random"], row["better_than_random_from_episode"] = _above_from(x, y, floor, p)
-            row["final_sma"] = float(y[-1]) if len(y) else math.nan
-            sx, sy = settled(x, y, p.sma_window)
-            row["best_sma"] = float(np.max(sy)) if len(sy) else math.nan
-            thr = a.train_threshold.get(env)
-            row["episodes_to_threshold"] = first_reach(sx, sy, thr) if thr is not None and len(sx) else None
-            if "time" in tc.mean and thr is not None and len(sx):
-                # The wall-time curve from the time the episode curve settles.
-                tx, ty = tc.mean["time"]
-                t0 = _time_of_episode(tc, float(sx[0]))
-                keep = tx >= t0
-                row["seconds_to_threshold"] = first_reach(tx[keep], ty[keep], thr) if keep.any() else None
-            else:
-                row["seconds_to_threshold"] = None
-        dc = a.dsmc.get(g, {})
+        if c["group"] in a.train:
+            row.update(_train_row(a, a.train[c["group"]], env))
         for measure in MEASURES:
-            cur = dc.get(measure)
-            if cur is None or "episodes" not in cur.mean:
-                row[f"dsmc_{measure}_learned"] = None
-                row[f"dsmc_{measure}_better_than_random"] = None
-                row[f"dsmc_{measure}_better_than_random_from_episode"] = None
-                continue
-            x, y = cur.mean["episodes"]  # the data: seed means of the checkpoints
-            row[f"dsmc_{measure}_learned"] = is_learned(x, y, p.learned_threshold, p.learned_min_tail)
-            rnd = a.random.get(env, {}).get(measure)
-            tie = p.tie_grp if measure == "grp" else p.tie_return
-            ok, start = _above_from(x, y, None if rnd is None else rnd + tie, p)
-            row[f"dsmc_{measure}_better_than_random"] = ok
+            cur, learned, above, start = dc.get(measure), None, None, None
+            if cur is not None and "episodes" in cur.mean:
+                x, y = cur.mean["episodes"]
+                learned = is_learned(x, y, p.learned_threshold, p.learned_min_tail)
+                rnd = a.random.get(env, {}).get(measure)
+                above, start = _above_from(x, y, None if rnd is None else rnd + p.tie(measure), p)
+            row[f"dsmc_{measure}_learned"] = learned
+            row[f"dsmc_{measure}_better_than_random"] = above
             row[f"dsmc_{measure}_better_than_random_from_episode"] = start
-        cur = dc.get("grp")
-        thr = a.grp_threshold.get(env)
-        for axis, col in (
-            ("episodes", "dsmc_grp_episodes_to_threshold"),
-            ("time", "dsmc_grp_seconds_to_threshold"),
-        ):
-            if cur is not None and thr is not None and axis in cur.mean:
-                row[col] = first_reach(*cur.mean[axis], thr[0])
-                row[col + "_all_seeds"] = first_all_seeds(list(cur.seeds.values()), axis, thr[0])
-            else:
-                row[col] = None
-                row[col + "_all_seeds"] = None
+        cur, thr = dc.get("grp"), a.grp_threshold.get(env)
+        for axis, what in (("episodes", "episodes"), ("time", "seconds")):
+            col, found = (
+                f"dsmc_grp_{what}_to_threshold",
+                cur is not None and thr is not None and axis in cur.mean,
+            )
+            row[col] = first_reach(*cur.mean[axis], thr[0]) if found else None
+            row[f"{col}_all_seeds"] = (
+                first_all_seeds(list(cur.seeds.values()), axis, thr[0]) if found else None
+            )
         share, lowest = stability(
             list(cur.seeds.values()) if cur is not None else [], thr[0] if thr else None, p.stable_last_k
         )
@@ -628,11 +513,7 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-_CONFIG_COLS = ["env", "agent", "exploration", "n", "variant", "group", "seeds", "episodes", "wall_time"]
-
-
 def _dsmc_table(a: Analysis) -> pd.DataFrame:
-    p = a.params
     rows = []
     for _, c in a.configs.iterrows():
         dc = a.dsmc.get(c["group"])
@@ -645,10 +526,8 @@ def _dsmc_table(a: Analysis) -> pd.DataFrame:
         row["checkpoints"] = max(len(s) for cur in dc.values() for s in cur.seeds.values())
         for measure, cur in dc.items():
             final, best = _final_and_best(cur)
-            for k, v in final.items():
-                row[f"final_{measure}{k}"] = v
-            for k, v in best.items():
-                row[f"best_{measure}{k}"] = v
+            row.update({f"final_{measure}{k}": v for k, v in final.items()})
+            row.update({f"best_{measure}{k}": v for k, v in best.items()})
             opt = a.optimal.get(env, {}).get(measure)
             rnd = a.random.get(env, {}).get(measure)
             row[f"optimal_{measure}"] = opt
@@ -660,65 +539,54 @@ def _dsmc_table(a: Analysis) -> pd.DataFrame:
             span = None if opt is None or rnd is None else opt - rnd
             good = span is not None and span > 1e-12
             row[f"final_{measure}_normalised"] = (row[f"final_{measure}"] - rnd) / span if good else None
-            tie = p.tie_grp if measure == "grp" else p.tie_return
             row[f"final_{measure}_better_than_random"] = (
-                None if rnd is None else bool(row[f"final_{measure}"] > rnd + tie)
+                None if rnd is None else bool(row[f"final_{measure}"] > rnd + a.params.tie(measure))
             )
         rows.append(row)
     return pd.DataFrame(rows)
 
 
 def _final_and_best(cur: DsmcCurves) -> tuple[dict[str, float], dict[str, float]]:
-    """Seed means of the last and of the best checkpoint, with mean interval bounds.
-
-    The mean of the seeds' interval bounds contains the mean of the seeds' true values
-    whenever every seed's interval holds (confidence >= 1 - seeds * delta, union bound).
-    """
+    """Seed means of the last and of the best checkpoint, with mean interval bounds (which
+    contain the mean of the true values when every seed's interval holds: union bound)."""
     seeds = list(cur.seeds.values())
-    final_v = np.mean([s["value"].iloc[-1] for s in seeds])
-    final_lo = np.mean([s["low"].iloc[-1] for s in seeds])
-    final_hi = np.mean([s["high"].iloc[-1] for s in seeds])
+    last = {col: [float(s[col].iloc[-1]) for s in seeds] for col in ("value", "low", "high", "episode")}
     final = {
-        "": float(final_v),
-        "_low": float(final_lo),
-        "_high": float(final_hi),
-        "_seed_min": float(min(s["value"].iloc[-1] for s in seeds)),
-        "_seed_max": float(max(s["value"].iloc[-1] for s in seeds)),
-        "_episode": float(np.mean([s["episode"].iloc[-1] for s in seeds])),
+        "": float(np.mean(last["value"])),
+        "_low": float(np.mean(last["low"])),
+        "_high": float(np.mean(last["high"])),
+        "_seed_min": min(last["value"]),
+        "_seed_max": max(last["value"]),
+        "_episode": float(np.mean(last["episode"])),
     }
     # Best: the checkpoint (matched across seeds) with the highest seed mean.
     x, v, _ = smoothing.match_checkpoints(seeds, "episode", "value")
-    _, lo, _ = smoothing.match_checkpoints(seeds, "episode", "low")
-    _, hi, _ = smoothing.match_checkpoints(seeds, "episode", "high")
     best = {"": math.nan, "_low": math.nan, "_high": math.nan, "_episode": math.nan}
     if len(v):
         i = int(np.argmax(v))
-        best = {"": float(v[i]), "_low": float(lo[i]), "_high": float(hi[i]), "_episode": float(x[i])}
+        lo = smoothing.match_checkpoints(seeds, "episode", "low")[1][i]
+        hi = smoothing.match_checkpoints(seeds, "episode", "high")[1][i]
+        best = {"": float(v[i]), "_low": float(lo), "_high": float(hi), "_episode": float(x[i])}
     return final, best
 
 
 def _improvement_table(a: Analysis) -> pd.DataFrame:
-    p = a.params
     rows = []
-    cfg = a.configs
     family = ["env", "agent", "exploration"] + [f"by:{k}" for k in a.rs.group_by]
-    for _, fam in cfg.groupby(family, sort=False, dropna=False):
+    for _, fam in a.configs.groupby(family, sort=False, dropna=False):
         base = fam[fam["n"] == 1]
         if base.empty:
             continue
         b = base.iloc[0]
         for _, c in fam[fam["n"] > 1].iterrows():
-            for measure, axis, (ca, cb), tie, ses, curve in _comparable(a, c["group"], b["group"], p):
+            for measure, axis, (ca, cb), tie, ses, curve in _comparable(a, c["group"], b["group"]):
                 if ca is None or cb is None:
                     comp = NO_COMPARISON
                 else:
-                    comp = compare(ca, cb, tie, p.min_section, se_a=ses[0], se_b=ses[1])
+                    comp = compare(ca, cb, tie, a.params.min_section, se_a=ses[0], se_b=ses[1])
                 rows.append(
                     {
-                        "env": c["env"],
-                        "agent": c["agent"],
-                        "exploration": c["exploration"],
-                        "n": c["n"],
+                        **{k: c[k] for k in ("env", "agent", "exploration", "n")},
                         "baseline": b["variant"],
                         "variant": c["variant"],
                         "measure": measure,
@@ -737,53 +605,48 @@ def _improvement_table(a: Analysis) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _comparable(a: Analysis, ga: str, gb: str, p: Params):
-    """(measure, axis, (curve n>1, curve n=1), tie, (SE n>1, SE n=1), curve name) per comparison.
-
-    The curves are the data: the seed-mean SMA and the seed means of the checkpoints,
-    never the LOESS line (which may drop a phase)."""
+def _comparable(a: Analysis, ga: str, gb: str) -> Iterator[tuple]:
+    """(measure, axis, (curve n>1, curve n=1), tie, (SE n>1, SE n=1), curve name) per
+    comparison, on the data (seed-mean SMA, seed means of the checkpoints), never LOESS."""
+    p = a.params
+    ta, tb = a.train.get(ga), a.train.get(gb)
     for axis in AXES:
-        ta, tb = a.train.get(ga), a.train.get(gb)
         pair = (ta.mean.get(axis) if ta else None, tb.mean.get(axis) if tb else None)
         ses = (ta.se.get(axis) if ta else None, tb.se.get(axis) if tb else None)
         yield "train_return", axis, pair, p.tie_return, ses, CURVE_TRAIN.format(k=p.sma_window)
     for measure in MEASURES:
-        tie = p.tie_return if measure == "return" else p.tie_grp
+        da, db = a.dsmc.get(ga, {}).get(measure), a.dsmc.get(gb, {}).get(measure)
         for axis in AXES:
-            da, db = a.dsmc.get(ga, {}).get(measure), a.dsmc.get(gb, {}).get(measure)
             pair = (da.mean.get(axis) if da else None, db.mean.get(axis) if db else None)
-            yield f"dsmc_{measure}", axis, pair, tie, (None, None), CURVE_DSMC
+            yield f"dsmc_{measure}", axis, pair, p.tie(measure), (None, None), CURVE_DSMC
 
 
 def _timers_table(a: Analysis) -> pd.DataFrame:
-    t = a.rs.timers
-    runs = a.rs.runs
+    t, runs = a.rs.timers, a.rs.runs
     rows = []
     for _, c in a.configs.iterrows():
-        row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
+        mine = runs.loc[runs["group"] == c["group"]]
         f = t[t["group"] == c["group"]] if not t.empty else t
-        if f.empty and runs.loc[runs["group"] == c["group"], "cache_hit_rate"].isna().all():
+        if f.empty and mine["cache_hit_rate"].isna().all():
             continue  # nothing timed
+        row: dict[str, Any] = {k: c[k] for k in _CONFIG_COLS}
         for section in TIMER_SECTIONS:
             s = f[f["section"] == section]["mean"] if not f.empty else pd.Series(dtype=float)
             row[f"{section}_ms"] = float(s.mean() * 1e3) if len(s) else math.nan
-        hr = runs.loc[runs["group"] == c["group"], "cache_hit_rate"].dropna()
+        hr = mine["cache_hit_rate"].dropna()
         row["cache_hit_rate"] = float(hr.mean()) if len(hr) else math.nan
-        ran = runs.loc[runs["group"] == c["group"]].get("implementation", pd.Series(dtype=str))
+        ran = mine.get("implementation", pd.Series(dtype=str))
         row["implementation"] = "; ".join(sorted({str(v) for v in ran.dropna() if v})) or "—"
         rows.append(row)
     return pd.DataFrame(rows)
 
 
 def _configs(rs: RunSet) -> pd.DataFrame:
-    r = rs.runs
     rows = []
-    for group, f in r.groupby("group", sort=False):
+    for group, f in rs.runs.groupby("group", sort=False):
         first = f.iloc[0]
         row = {
-            "env": first["env"],
-            "agent": first["agent"],
-            "exploration": first["exploration"],
+            **{k: first[k] for k in ("env", "agent", "exploration")},
             "n": int(first["n"]),
             "variant": first["variant"],
             "group": group,
@@ -793,60 +656,61 @@ def _configs(rs: RunSet) -> pd.DataFrame:
             "wall_time": float(f["wall_time"].mean()),
             "timeout": bool(f["timeout"].any()),
         }
-        for k in rs.group_by:
-            row[f"by:{k}"] = str(first["config"].get(k))
+        row.update({f"by:{k}": str(first["config"].get(k)) for k in rs.group_by})
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _thresholds(a: Analysis) -> None:
+    p = a.params
+    for env, f in a.configs.groupby("env"):
+        env = str(env)
+        best = max(
+            (
+                float(np.max(settled(*a.train[g].mean["episodes"], p.sma_window)[1]))
+                for g in f["group"]
+                if len(a.train[g].mean["episodes"][1])
+            ),
+            default=math.nan,
+        )
+        a.train_threshold[env] = p.reach_fraction * best if best > 0 else None
+        opt = a.optimal.get(env, {}).get("grp")
+        if opt is not None and opt > 0:
+            a.grp_threshold[env] = (
+                p.reach_fraction * opt,
+                f"{p.reach_fraction:.0%} of the optimal GRP {opt:.4g}",
+            )
+            continue
+        seen = [
+            float(np.max(a.dsmc[g]["grp"].mean["episodes"][1]))
+            for g in f["group"]
+            if "grp" in a.dsmc.get(g, {}) and len(a.dsmc[g]["grp"].mean.get("episodes", ((), ()))[1])
+        ]
+        top = max(seen, default=math.nan)
+        what = f"{p.reach_fraction:.0%} of the best seed-mean GRP {top:.4g} (no optimal rows)"
+        a.grp_threshold[env] = (p.reach_fraction * top, what) if top > 0 else None
 
 
 def analyse(rs: RunSet, params: Params | None = None) -> Analysis:
     """Curves, classifications and table frames for a loaded run set."""
     p = params or Params()
-    train = _train_curves(rs, p)
     horizon, present = _choose_horizons(rs, p)
-    dsmc = _dsmc_curves(rs, p, horizon)
-    optimal = _optimal(rs, horizon)
-    rand = _reference(rs, horizon, "random")
-    configs = _configs(rs)
-
-    train_thr: dict[str, float | None] = {}
-    grp_thr: dict[str, tuple[float, str] | None] = {}
-    for env, f in configs.groupby("env"):
-        best = max(
-            (
-                float(np.max(settled(*train[g].mean["episodes"], p.sma_window)[1]))
-                for g in f["group"]
-                if len(train[g].mean["episodes"][1])
-            ),
-            default=math.nan,
-        )
-        train_thr[str(env)] = p.reach_fraction * best if best > 0 else None
-        opt = optimal.get(str(env), {}).get("grp")
-        if opt is not None and opt > 0:
-            grp_thr[str(env)] = (
-                p.reach_fraction * opt,
-                f"{p.reach_fraction:.0%} of the optimal GRP {opt:.4g}",
-            )
-        else:
-            seen = [
-                float(np.max(dsmc[g]["grp"].mean["episodes"][1]))
-                for g in f["group"]
-                if "grp" in dsmc.get(g, {}) and len(dsmc[g]["grp"].mean.get("episodes", ((), ()))[1])
-            ]
-            top = max(seen, default=math.nan)
-            grp_thr[str(env)] = (
-                (
-                    p.reach_fraction * top,
-                    f"{p.reach_fraction:.0%} of the best seed-mean GRP {top:.4g} (no optimal rows)",
-                )
-                if top > 0
-                else None
-            )
-
     a = Analysis(
-        rs, p, configs, train, dsmc, horizon, present, optimal, rand, _random_train(rs), train_thr, grp_thr
+        rs,
+        p,
+        _configs(rs),
+        _train_curves(rs, p),
+        _dsmc_curves(rs, p, horizon),
+        horizon,
+        present,
+        _reference(rs, horizon, "optimal"),
+        _reference(rs, horizon, "random"),
+        _random_train(rs),
+        train_threshold={},
+        grp_threshold={},
     )
-    if not configs.empty:
+    _thresholds(a)
+    if not a.configs.empty:
         a.learning = _learning_table(a)
         a.dsmc_table = _dsmc_table(a)
         a.improvement = _improvement_table(a)

@@ -1,35 +1,17 @@
-"""The report's fixed orders: configurations in legends and tables, timer sections, DSMC
-methods. A leaf module (it imports nothing of the report, nor pandas), so that
-``analysis``, ``seedstats``, ``figures`` and ``tables`` all sort the same way without
-importing each other."""
+"""The report's fixed orders (legends and tables, timer sections, DSMC methods): a leaf
+module, so that every other module of the report sorts the same way."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 AGENT_ORDER = ("dqn", "dbql_s", "dbql", "dbql_dp", "dbql_m")
 EXPLORATION_ORDER = ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
 #: The exploration grid of the thesis, in its order: DQN+ε-greedy and DBQL × every technique.
-THESIS_GRID = (
-    ("dqn", "egreedy"),
-    ("dbql", "egreedy"),
-    ("dbql", "noisynet"),
-    ("dbql", "icm"),
-    ("dbql", "rnd"),
-    ("dbql", "goexplore_icm"),
-    ("dbql", "goexplore_rnd"),
-)
+THESIS_GRID = (("dqn", "egreedy"), *(("dbql", e) for e in EXPLORATION_ORDER))
 #: Sections of timers.json that the timers table and figure show, in this order.
-TIMER_SECTIONS = (
-    "episode",
-    "acting",
-    "learning_step",
-    "target",
-    "backprop",
-    "soft_update",
-    "matrix_build",
-)
+TIMER_SECTIONS = ("episode", "acting", "learning_step", "target", "backprop", "soft_update", "matrix_build")
 #: Preference order of DSMC methods for the policy's numbers.
 METHOD_ORDER = ("exact", "smc")
 
@@ -39,8 +21,7 @@ def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
 
 
 def config_sort_key(c: Any) -> tuple:
-    """Legend order: the thesis's (DQN, then DBQL × egreedy, noisynet, icm, rnd, Go-Explore),
-    then the other agents and explorations, then n."""
+    """Legend order: the thesis grid, then the other agents and explorations, then n."""
     pair = (c["agent"], c["exploration"])
     thesis = THESIS_GRID.index(pair) if pair in THESIS_GRID else len(THESIS_GRID)
     return (
@@ -54,5 +35,4 @@ def config_sort_key(c: Any) -> tuple:
 
 def ordered_configs(cfg: Any) -> list[Any]:
     """The rows of ``cfg`` (a configs frame) in legend order."""
-    rows: Iterable[Any] = (c for _, c in cfg.iterrows())
-    return sorted(rows, key=config_sort_key)
+    return sorted((c for _, c in cfg.iterrows()), key=config_sort_key)

@@ -1,34 +1,18 @@
-"""Statistics over seeds that the RL community accepts (issue 11; Agarwal et al., "Deep RL
-at the edge of the statistical precipice", NeurIPS 2021, the ``rliable`` library).
+"""Statistics over seeds after Agarwal et al., "Deep RL at the edge of the statistical
+precipice" (NeurIPS 2021, ``rliable``), on the DSMC GRP of each seed's checkpoint (issue 11).
 
-Scores are DSMC GRPs of the checkpoints (exact or statistical, at the report's horizon),
-one per seed:
+- IQM with a 95 % stratified-bootstrap percentile interval, per env and configuration, at
+  the final checkpoint and at the budgets ``Params.budgets`` (shares of the episodes every
+  configuration of the env reached); across envs on the GRP / optimal GRP.
+- Probability of improvement P(X > Y) (Mann–Whitney, ties count ½) per env for every pair
+  of configurations, with an independent-samples bootstrap interval.
+- Performance profiles: the share of runs whose final GRP / optimal exceeds τ.
 
-- **IQM** (interquartile mean, ``rliable.metrics.aggregate_iqm``: the mean of the middle
-  50 % of all runs × tasks) with a 95 % **stratified-bootstrap** percentile interval,
-  per env and per configuration (agent · exploration · n), at the final checkpoint and at
-  the budgets ``Params.budgets`` (shares of the episodes every configuration of the env
-  reached; each seed's last checkpoint at or before the budget). Across envs, per
-  configuration, on the GRP as a share of the optimal GRP within the same horizon (so
-  that envs are comparable), over the envs where the configuration has runs.
-- **Probability of improvement** P(X > Y) (``rliable.metrics.probability_of_improvement``:
-  the Mann–Whitney U statistic — the chance that a random run of X scores higher than a
-  random run of Y, ties count one half) per env for every pair of configurations, with
-  an independent-samples bootstrap interval.
-- **Performance profile**: the share of runs whose final GRP / optimal exceeds τ, for τ
-  on [0, 1], with bootstrap bands (the figure ``profile-<env>``).
-
-Scores are rounded to 1e-9 (float noise of exact evaluation is not a difference). With 3
-seeds the intervals are wide (a bootstrap of 3 values can only say so much), and
-the IQM of 3 runs on one task trims nothing (``scipy.stats.trim_mean`` cuts ⌊0.25·3⌋ = 0
-runs per end): it is the mean. The report says both.
-
-The bootstrap is implemented here, as rliable's ``StratifiedBootstrap`` does it (resample
-the runs of each task with replacement; percentile interval), because rliable 1.2.0's
-bootstrap classes (``rliable.library``) are built on ``arch``: the ``arch<8`` rliable
-pins does not import with pandas 3, and ``arch>=8`` renamed the ``random_state`` argument
-rliable passes. Only ``rliable.metrics`` (NumPy/SciPy) is imported. The bootstrap seed is
-fixed (``Params.bootstrap_seed``), so a report is reproducible.
+Scores are rounded to 1e-9 (float noise of exact evaluation is not a difference). The
+bootstrap is done here as rliable's ``StratifiedBootstrap`` does it, because rliable
+1.2.0's bootstrap classes need ``arch``, whose pinned version does not import with pandas 3
+(and ``arch>=8`` renamed an argument rliable passes); only ``rliable.metrics`` is imported.
+The bootstrap seed is fixed, so a report is reproducible.
 """
 
 from __future__ import annotations
@@ -56,6 +40,10 @@ def iqm(scores: np.ndarray) -> float:
     return float(metrics.aggregate_iqm(np.asarray(scores, dtype=float)))
 
 
+def _interval(stats: np.ndarray, size: float = CONFIDENCE) -> np.ndarray:
+    return np.percentile(stats, [50 * (1 - size), 50 * (1 + size)], axis=0)
+
+
 def stratified_bootstrap(
     func: Callable[[np.ndarray], float],
     scores: np.ndarray,
@@ -63,22 +51,20 @@ def stratified_bootstrap(
     seed: int,
     size: float = CONFIDENCE,
 ) -> tuple[float, float, float]:
-    """(point estimate, low, high): ``func`` on ``scores`` (runs × tasks) and its
-    stratified-bootstrap percentile interval (runs resampled within each task)."""
+    """``func`` on ``scores`` (runs × tasks) and its percentile interval, runs resampled
+    within each task: (point estimate, low, high)."""
     x = np.asarray(scores, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
-    point = float(func(x))
     runs, tasks = x.shape
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, runs, size=(reps, runs, tasks))
+    idx = np.random.default_rng(seed).integers(0, runs, size=(reps, runs, tasks))
     resampled = x[idx, np.arange(tasks)[None, None, :]]  # (reps, runs, tasks)
     if func is iqm:  # rliable's aggregate_iqm of every resample at once
         stats = scipy.stats.trim_mean(resampled.reshape(reps, -1), proportiontocut=0.25, axis=1)
     else:
         stats = np.array([func(r) for r in resampled])
-    lo, hi = np.percentile(stats, [50 * (1 - size), 50 * (1 + size)])
-    return point, float(lo), float(hi)
+    lo, hi = _interval(stats, size)
+    return float(func(x)), float(lo), float(hi)
 
 
 def poi_bootstrap(
@@ -87,13 +73,11 @@ def poi_bootstrap(
     """P(X > Y) (rliable) with an interval from resampling the runs of X and of Y independently."""
     x = np.asarray(x, dtype=float).reshape(len(x), -1)
     y = np.asarray(y, dtype=float).reshape(len(y), -1)
-    point = float(metrics.probability_of_improvement(x, y))
     rng = np.random.default_rng(seed)
     ix = rng.integers(0, len(x), size=(reps, len(x)))
     iy = rng.integers(0, len(y), size=(reps, len(y)))
-    stats = _poi_many(x[ix], y[iy])
-    lo, hi = np.percentile(stats, [50 * (1 - size), 50 * (1 + size)])
-    return point, float(lo), float(hi)
+    lo, hi = _interval(_poi_many(x[ix], y[iy]), size)
+    return float(metrics.probability_of_improvement(x, y)), float(lo), float(hi)
 
 
 def _poi_many(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -108,10 +92,8 @@ def profile(scores: np.ndarray, taus: np.ndarray, reps: int, seed: int) -> tuple
     """Performance profile: share of runs with a score > τ, and its bootstrap band."""
     x = np.asarray(scores, dtype=float).reshape(-1)
     point = np.array([np.mean(x > t) for t in taus])
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(x), size=(reps, len(x)))
-    boot = (x[idx][:, :, None] > taus[None, None, :]).mean(axis=1)
-    lo, hi = np.percentile(boot, [50 * (1 - CONFIDENCE), 50 * (1 + CONFIDENCE)], axis=0)
+    idx = np.random.default_rng(seed).integers(0, len(x), size=(reps, len(x)))
+    lo, hi = _interval((x[idx][:, :, None] > taus[None, None, :]).mean(axis=1))
     return point, lo, hi
 
 
@@ -143,7 +125,7 @@ def compute(a: Any) -> SeedStats:
     rows, poi_rows, overall_rows = [], [], []
     profiles: dict[str, list] = {}
     budgets: dict[str, list[tuple[str, float]]] = {}
-    finals: dict[str, dict[str, np.ndarray]] = {}  # variant -> env -> final GRP per seed
+    finals: dict[str, dict[str, np.ndarray]] = {}  # variant -> env -> final GRP / optimal per seed
     ordered = ordered_configs(a.configs)
     for env in dict.fromkeys(c["env"] for c in ordered):
         cfgs = [c for c in ordered if c["env"] == env and "grp" in a.dsmc.get(c["group"], {})]
@@ -152,24 +134,20 @@ def compute(a: Any) -> SeedStats:
         reached = min(
             min(s["episode"].iloc[-1] for s in a.dsmc[c["group"]]["grp"].seeds.values()) for c in cfgs
         )
-        env_budgets = [(f"{b:.0%} ({int(round(b * reached))} ep.)", b * reached) for b in p.budgets]
-        budgets[env] = env_budgets
+        budgets[env] = [(f"{b:.0%} ({int(round(b * reached))} ep.)", b * reached) for b in p.budgets]
         scores_final: dict[str, np.ndarray] = {}
         for c in cfgs:
             seeds = list(a.dsmc[c["group"]]["grp"].seeds.values())
-            for label, episode in [("final", None), *env_budgets]:
-                # Rounded to 1e-9: exact evaluation gives 1 - 1e-15 for some GRPs of 1, and
-                # float noise must not count as an improvement (P(X > Y) compares runs).
+            for label, episode in [("final", None), *budgets[env]]:
                 v = np.round(np.array([_value_at(s, episode) for s in seeds]), SCORE_DECIMALS)
                 v = v[~np.isnan(v)]
                 if not len(v):
                     continue
                 point, lo, hi = stratified_bootstrap(iqm, v, reps, seed)
+                keys = {k: c[k] for k in ("env", "agent", "exploration")}
                 rows.append(
                     {
-                        "env": env,
-                        "agent": c["agent"],
-                        "exploration": c["exploration"],
+                        **keys,
                         "n": int(c["n"]),
                         "variant": c["variant"],
                         "budget": label,
@@ -184,30 +162,40 @@ def compute(a: Any) -> SeedStats:
                 if episode is None:
                     scores_final[c["variant"]] = v
         opt = a.optimal.get(env, {}).get("grp")
+        normalise = opt is not None and opt > 0
+        profiles[env] = []
         for variant, v in scores_final.items():
-            if opt is not None and opt > 0:
+            if normalise:
                 finals.setdefault(variant, {})[env] = v / opt
-        env_profiles = []
-        for variant, v in scores_final.items():
-            norm = v / opt if opt is not None and opt > 0 else v
-            y, lo, hi = profile(norm, PROFILE_TAUS, reps, seed)
-            env_profiles.append((variant, y, lo, hi))
-        profiles[env] = env_profiles
+            profiles[env].append((variant, *profile(v / opt if normalise else v, PROFILE_TAUS, reps, seed)))
         for (vx, x), (vy, y) in itertools.combinations(scores_final.items(), 2):
             point, lo, hi = poi_bootstrap(x, y, reps, seed)
             poi_rows.append(
-                {"env": env, "x": vx, "y": vy, "runs_x": len(x), "runs_y": len(y),
-                 "p_x_better": point, "p_low": lo, "p_high": hi}
-            )  # fmt: skip
+                {
+                    "env": env,
+                    "x": vx,
+                    "y": vy,
+                    "runs_x": len(x),
+                    "runs_y": len(y),
+                    "p_x_better": point,
+                    "p_low": lo,
+                    "p_high": hi,
+                }
+            )
     for variant, per_env in finals.items():
-        envs = list(per_env)
         runs = min(len(v) for v in per_env.values())
-        matrix = np.column_stack([per_env[e][:runs] for e in envs])
+        matrix = np.column_stack([v[:runs] for v in per_env.values()])
         point, lo, hi = stratified_bootstrap(iqm, matrix, reps, seed)
         overall_rows.append(
-            {"variant": variant, "envs": len(envs), "runs": runs, "iqm_normalised": point,
-             "iqm_low": lo, "iqm_high": hi}
-        )  # fmt: skip
+            {
+                "variant": variant,
+                "envs": len(per_env),
+                "runs": runs,
+                "iqm_normalised": point,
+                "iqm_low": lo,
+                "iqm_high": hi,
+            }
+        )
     return SeedStats(
         pd.DataFrame(rows), pd.DataFrame(overall_rows), pd.DataFrame(poi_rows), profiles, reps, seed, budgets
     )

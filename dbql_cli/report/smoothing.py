@@ -1,29 +1,20 @@
-"""Smoothing and averaging over seeds: pure functions on arrays and frames (spec §7).
+"""Smoothing and averaging over seeds (spec §7); fixed defaults, chosen before any data
+was seen (thesis §6.1.2).
 
-Fixed defaults, chosen before looking at any data (thesis §6.1.2):
-
-- training returns: a simple moving average over the *previous* ``k = 100`` returns,
-  the current one included; the first ``k − 1`` episodes average all returns so far;
-- DSMC results: LOESS (``statsmodels.nonparametric.smoothers_lowess.lowess``) with
-  ``frac = 1/4`` (share of the points in each local fit: 5 of 20 checkpoints) and
-  ``it = 0`` robustifying iterations. The line is for display only; no number of the
-  report is read from it (issue 11). ``it = 0`` makes LOESS a fixed weighted local
-  linear fit, so no checkpoint can be declared an outlier and ignored: the statsmodels
-  default ``it = 3`` (with ``frac = 2/3``) drew an elevators curve whose seed means were
-  0, 0, 0, 1/3, 2/3, 1, … at 1.0 from the first checkpoint, and the end of a racetrack
-  curve (last seed mean 0.296) at 0. ``frac = 1/4`` keeps a phase that spans a few
-  checkpoints visible (a larger window averages it away). Fewer than three points are
-  left unsmoothed, since a local linear fit through one or two points is the points
-  themselves;
-- means over seeds: taken only where *every* seed has data (training: up to the shortest
-  run; DSMC: the checkpoints all seeds share), so a mean never silently changes which
-  seeds it is made of. By wall time, each seed's value at time t is the value of its last
-  episode finished by t, on a grid from the time all seeds have finished their first
-  episode to the time the shortest run ended.
+- Training returns: a trailing SMA over the last ``k = 100`` returns (all so far while fewer).
+- DSMC results: LOESS (statsmodels ``lowess``), display only, ``frac = 1/4`` (5 of 20
+  checkpoints per local fit) and ``it = 0``: robust LOESS (statsmodels' ``it = 3``,
+  ``frac = 2/3``) erased phases that only part of a window shows, e.g. it drew seed means
+  0, 0, 0, 1/3, 2/3, 1 as 1 from the first checkpoint. Fewer than 3 points stay unsmoothed.
+- Means over seeds only where *every* seed has data (training: up to the shortest run;
+  DSMC: the shared checkpoints), so a mean never silently changes which seeds it is of.
+  By wall time: each seed's value of its last episode finished by t, on a grid over the
+  time range all seeds cover.
 """
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 
@@ -35,6 +26,8 @@ LOESS_FRAC = 0.25
 LOESS_IT = 0
 TIME_GRID_POINTS = 500
 
+Curves = Sequence[tuple[np.ndarray, np.ndarray]]
+
 
 def sma(values: Sequence[float] | np.ndarray, k: int = SMA_WINDOW) -> np.ndarray:
     """Trailing mean of the last ``k`` values (all of them while fewer than ``k`` exist)."""
@@ -43,7 +36,6 @@ def sma(values: Sequence[float] | np.ndarray, k: int = SMA_WINDOW) -> np.ndarray
     v = np.asarray(values, dtype=float)
     if v.size == 0:
         return v.copy()
-    # A cumulative sum makes this O(n); float64 keeps the error far below any plotted digit.
     c = np.concatenate([[0.0], np.cumsum(v)])
     i = np.arange(1, v.size + 1)
     lo = np.maximum(i - k, 0)
@@ -51,11 +43,8 @@ def sma(values: Sequence[float] | np.ndarray, k: int = SMA_WINDOW) -> np.ndarray
 
 
 def sma_se(values: Sequence[float] | np.ndarray, k: int = SMA_WINDOW) -> np.ndarray:
-    """Standard error of each SMA value: sample s.d. of its window / sqrt(window size).
-
-    Zero for a one-value window. Used as the noise band when two training curves are
-    compared (``analysis.compare``); the curves themselves are plain ``sma``.
-    """
+    """Standard error of each SMA value (s.d. of its window / sqrt(size); 0 for one value):
+    the noise band of ``analysis.compare`` on training curves."""
     v = np.asarray(values, dtype=float)
     if v.size == 0:
         return v.copy()
@@ -91,66 +80,42 @@ def loess(
         fitted = lowess(ya, xa, frac=frac, it=it, return_sorted=False)
     # On degenerate neighbourhoods (all x equal within a window) lowess returns NaN there.
     bad = ~np.isfinite(fitted)
-    if bad.any():
-        fitted[bad] = ya[bad]
+    fitted[bad] = ya[bad]
     return fitted
 
 
-def seed_mean_by_episode(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+def seed_mean_by_episode(curves: Curves) -> tuple[np.ndarray, np.ndarray]:
     """Mean over seeds at the episodes every seed has; ``curves`` = [(episodes, values)]."""
     if not curves:
         return np.empty(0), np.empty(0)
-    common = curves[0][0]
-    for x, _ in curves[1:]:
-        common = np.intersect1d(common, x)
-    common = np.unique(common)
+    common = np.unique(functools.reduce(np.intersect1d, (x for x, _ in curves)))
     if common.size == 0:
         return np.empty(0), np.empty(0)
     stack = []
     for x, y in curves:
         s = pd.Series(np.asarray(y, dtype=float), index=np.asarray(x))
-        s = s[~s.index.duplicated(keep="last")]
-        stack.append(s.reindex(common).to_numpy())
+        stack.append(s[~s.index.duplicated(keep="last")].reindex(common).to_numpy())
     return common.astype(float), np.mean(np.vstack(stack), axis=0)
 
 
-def seed_mean_by_time(
-    curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = TIME_GRID_POINTS
-) -> tuple[np.ndarray, np.ndarray]:
+def seed_mean_by_time(curves: Curves, points: int = TIME_GRID_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """Mean over seeds on a wall-time grid; ``curves`` = [(wall_time, values)], times sorted."""
-    grid, rows = _on_time_grid(curves, points)
-    if not len(grid):
-        return grid, grid
+    curves = [(np.asarray(t, float), np.asarray(v, float)) for t, v in curves if len(t)]
+    start = max((t[0] for t, _ in curves), default=np.inf)
+    end = min((t[-1] for t, _ in curves), default=-np.inf)
+    if end < start:  # no curves, or one seed ended before another finished its first episode
+        return np.empty(0), np.empty(0)
+    grid = np.array([start]) if end == start else np.linspace(start, end, points)
+    # The value of the last episode finished at or before each grid time (a step function).
+    rows = [v[np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(v) - 1)] for t, v in curves]
     return grid, np.mean(np.vstack(rows), axis=0)
 
 
-def _on_time_grid(
-    curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    curves = [(np.asarray(t, float), np.asarray(v, float)) for t, v in curves if len(t)]
-    if not curves:
-        return np.empty(0), []
-    start = max(t[0] for t, _ in curves)
-    end = min(t[-1] for t, _ in curves)
-    if end < start:  # one seed ended before another finished its first episode
-        return np.empty(0), []
-    grid = np.array([start]) if end == start else np.linspace(start, end, points)
-    rows = []
-    for t, v in curves:
-        # The value of the last episode finished at or before each grid time (a step function).
-        idx = np.searchsorted(t, grid, side="right") - 1
-        rows.append(v[np.clip(idx, 0, len(v) - 1)])
-    return grid, rows
+def matched_checkpoints(seeds: Sequence[pd.DataFrame], x: str, value: str) -> tuple[np.ndarray, np.ndarray]:
+    """Columns ``x`` and ``value`` (seeds × checkpoints) at the checkpoints matched across seeds.
 
-
-def match_checkpoints(
-    seeds: Sequence[pd.DataFrame], x: str, value: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean over seeds of DSMC ``value`` per checkpoint, and of the axis column ``x``.
-
-    Checkpoints are matched by episode when the seeds share at least half of them
-    (checkpoints every K episodes); otherwise by rank, the k-th checkpoint of every seed
-    (checkpoints every X seconds, as in timeout experiments). Returns (x, mean, n_seeds).
+    Matched by episode when the seeds share at least half of them (checkpoints every K
+    episodes), else by rank (checkpoints every X seconds, as in timeout experiments).
     """
     # numpy, not pandas: this runs for every configuration, measure and axis on ~20 rows.
     per_seed = []
@@ -163,16 +128,23 @@ def match_checkpoints(
         last = np.r_[e[1:] != e[:-1], True]  # a checkpoint evaluated twice: the later row
         per_seed.append((e[last], xv[last], vv[last]))
     if not per_seed:
-        return np.empty(0), np.empty(0), np.empty(0)
-    common = per_seed[0][0]
-    for e, _, _ in per_seed[1:]:
-        common = np.intersect1d(common, e)
+        return np.empty((0, 0)), np.empty((0, 0))
+    common = functools.reduce(np.intersect1d, (e for e, _, _ in per_seed))
     if len(common) and len(common) >= 0.5 * min(len(e) for e, _, _ in per_seed):
         idx = [np.searchsorted(e, common) for e, _, _ in per_seed]
     else:
-        m = min(len(e) for e, _, _ in per_seed)
-        idx = [np.arange(m)] * len(per_seed)
-    xs = np.mean(np.vstack([xv[i] for (_, xv, _), i in zip(per_seed, idx, strict=True)]), axis=0)
-    ys = np.mean(np.vstack([vv[i] for (_, _, vv), i in zip(per_seed, idx, strict=True)]), axis=0)
-    order = np.argsort(xs, kind="stable")
-    return xs[order], ys[order], np.full(len(xs), len(per_seed))
+        idx = [np.arange(min(len(e) for e, _, _ in per_seed))] * len(per_seed)
+    xs = np.vstack([xv[i] for (_, xv, _), i in zip(per_seed, idx, strict=True)])
+    return xs, np.vstack([vv[i] for (_, _, vv), i in zip(per_seed, idx, strict=True)])
+
+
+def match_checkpoints(
+    seeds: Sequence[pd.DataFrame], x: str, value: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean ``x``, mean ``value``, seeds) per matched checkpoint, sorted by ``x``."""
+    xs, vs = matched_checkpoints(seeds, x, value)
+    if not len(xs):
+        return np.empty(0), np.empty(0), np.empty(0)
+    mx = np.mean(xs, axis=0)
+    order = np.argsort(mx, kind="stable")
+    return mx[order], np.mean(vs, axis=0)[order], np.full(len(mx), len(xs))
