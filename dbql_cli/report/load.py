@@ -1,15 +1,10 @@
 """Find the runs under some paths and read them into tidy frames (docs/run-directory.md).
 
-A directory is a run iff it holds ``config.yaml`` and ``episodes.csv``. Directories that
-look like a run but are not one (a Hydra job dir with ``.hydra/`` or ``summary.json`` but
-no ``config.yaml``/``episodes.csv``), runs that are not finished (``summary.json`` status
-other than ``complete``) and runs whose files cannot be read are *skipped* with a reason;
-they never stop the report. Runs excluded by ``--where`` are counted, not skipped.
-
-Every frame carries the run's keys: ``run`` (path relative to the inputs), ``env``,
-``agent``, ``exploration``, ``n``, ``seed``, ``variant`` (the curve a run belongs to:
-agent · exploration · n, plus any ``--group-by`` keys) and ``group`` (env + variant).
-Only plain files are read; nothing here imports torch.
+A run is a directory with ``config.yaml`` and ``episodes.csv``. Run-like directories that
+are not runs, unfinished runs and unreadable ones are *skipped* with a reason and never
+stop the report; runs excluded by ``--where`` are counted. Every frame carries the run's
+keys (``KEY_COLUMNS``): ``variant`` is the curve a run belongs to (agent · exploration · n
+and any ``--group-by`` keys), ``group`` is env · variant. Reads plain files only (no torch).
 """
 
 from __future__ import annotations
@@ -30,34 +25,24 @@ from ..errors import DbqlError
 
 #: Written into every report directory so that discovery never mistakes one for runs.
 REPORT_MARKER = ".dbql-report"
+KEY_COLUMNS = ["run", "env", "agent", "exploration", "n", "seed", "variant", "group"]
 #: Directories below a run that are never runs themselves.
 _NOT_RUNS = {"checkpoints", "resume", ".hydra", "__pycache__", ".git", ".venv"}
 _EPISODE_COLUMNS = ["episode", "global_step", "return", "length", "goal", "epsilon", "wall_time"]
 _DSMC_REQUIRED = ["episode", "method", "horizon", "grp", "return"]
-_DSMC_OPTIONAL = [
-    "checkpoint",
-    "global_step",
-    "wall_time",
-    "grp_low",
-    "grp_high",
-    "return_low",
-    "return_high",
-    "n_runs",
-    "cut_off",
-    "eps",
-    "delta",
-]
+_DSMC_OPTIONAL = (
+    "checkpoint global_step wall_time grp_low grp_high return_low return_high n_runs cut_off eps delta"
+).split()
 #: ``where`` shorthands for the run keys.
 KEY_ALIASES = {"env": "env.name", "agent": "agent.name", "exploration": "exploration.name"}
 #: Config keys that, when set, make a run a timeout (fixed wall-clock budget) experiment.
-_TIME_BUDGET_KEYS = (
-    "train.seconds",
-    "train.max_seconds",
-    "train.time_limit",
-    "train.timeout",
-    "train.wall_seconds",
-    "train.budget_seconds",
-)
+_TIME_BUDGET_KEYS = [
+    f"train.{k}"
+    for k in ("seconds", "max_seconds", "time_limit", "timeout", "wall_seconds", "budget_seconds")
+]
+#: Keys that differ between the runs of a sweep and are not hyperparameters.
+_IGNORED_DIFF = ("seed", "hydra.", "paths.", "output", "run_dir")
+_UNREADABLE = (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,13 +109,11 @@ class RunSet:
 def flatten(cfg: Any, prefix: str = "") -> dict[str, Any]:
     """``{"a": {"b": 1}}`` → ``{"a.b": 1}``; lists stay values."""
     out: dict[str, Any] = {}
-    if isinstance(cfg, dict):
-        for k, v in cfg.items():
-            key = f"{prefix}.{k}" if prefix else str(k)
-            if isinstance(v, dict):
-                out.update(flatten(v, key))
-            else:
-                out[key] = v
+    if not isinstance(cfg, dict):
+        return out
+    for k, v in cfg.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        out.update(flatten(v, key) if isinstance(v, dict) else {key: v})
     return out
 
 
@@ -138,39 +121,33 @@ def discover(paths: Sequence[Path]) -> tuple[list[Path], list[Skipped]]:
     """Run directories under ``paths`` (sorted) and run-like directories that are not runs."""
     runs: list[Path] = []
     skipped: list[Skipped] = []
-    for root in paths:
-        root = Path(root)
+    for root in map(Path, paths):
         if not root.exists():
             raise DbqlError(f"{root}: no such file or directory")
         if not root.is_dir():
             raise DbqlError(f"{root}: not a directory (give a run directory or a directory of runs)")
         for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-            here = Path(dirpath)
-            names = set(filenames)
+            here, names = Path(dirpath), set(filenames)
+            dirnames[:] = sorted(n for n in dirnames if n not in _NOT_RUNS and not n.startswith("."))
             if REPORT_MARKER in names:
                 dirnames[:] = []
-                continue
-            dirnames[:] = sorted(n for n in dirnames if n not in _NOT_RUNS and not n.startswith("."))
-            if "config.yaml" in names and "episodes.csv" in names:
+            elif "config.yaml" in names and "episodes.csv" in names:
                 runs.append(here)
                 dirnames[:] = []  # runs do not nest
-                continue
-            # A job with train.seeds (tuning) holds its runs in seed<k>/ beside objective.json.
-            seeds_job = "objective.json" in names
-            hydra_job = (here / ".hydra").is_dir() and "multirun.yaml" not in names and not seeds_job
-            if "config.yaml" in names or "summary.json" in names or hydra_job:
-                missing = [f for f in ("config.yaml", "episodes.csv") if f not in names]
-                skipped.append(Skipped(str(here), f"no {' or '.join(missing)}"))
-                dirnames[:] = []
+            else:
+                # A job with train.seeds (tuning) holds its runs in seed<k>/ beside objective.json.
+                hydra_job = (here / ".hydra").is_dir() and not names & {"multirun.yaml", "objective.json"}
+                if "config.yaml" in names or "summary.json" in names or hydra_job:
+                    missing = [f for f in ("config.yaml", "episodes.csv") if f not in names]
+                    skipped.append(Skipped(str(here), f"no {' or '.join(missing)}"))
+                    dirnames[:] = []
     return sorted(set(runs)), skipped
 
 
 def _key(cfg: dict[str, Any], name: str) -> Any:
     """A run key from the config: ``env: {name: x}`` or ``env: x``."""
     value = cfg.get(name)
-    if isinstance(value, dict):
-        return value.get("name")
-    return value
+    return value.get("name") if isinstance(value, dict) else value
 
 
 def _read_config(run: Path) -> dict[str, Any]:
@@ -182,20 +159,24 @@ def _read_config(run: Path) -> dict[str, Any]:
 
 
 def _time_budget(flat: dict[str, Any]) -> float | None:
-    for key in _TIME_BUDGET_KEYS:
-        value = flat.get(key)
+    for value in map(flat.get, _TIME_BUDGET_KEYS):
         if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
             return float(value)
     return None
 
 
+def _csv_with(path: Path, required: Sequence[str]) -> list[str]:
+    """The columns of a CSV file; ValueError if one of ``required`` is missing."""
+    columns = list(pd.read_csv(path, nrows=0).columns)
+    missing = [c for c in required if c not in columns]
+    if missing:
+        raise ValueError(f"{path.name} has no column {', '.join(missing)}")
+    return columns
+
+
 def _read_episodes(path: Path) -> tuple[pd.DataFrame, int]:
     """The episode rows with a numeric episode and return, sorted; and how many were dropped."""
-    head = pd.read_csv(path, nrows=0)
-    missing = [c for c in ("episode", "return") if c not in head.columns]
-    if missing:
-        raise ValueError(f"episodes.csv has no column {', '.join(missing)}")
-    cols = [c for c in _EPISODE_COLUMNS if c in head.columns]
+    cols = [c for c in _EPISODE_COLUMNS if c in _csv_with(path, ["episode", "return"])]
     df = pd.read_csv(path, usecols=cols)
     for c in cols:
         df[c] = pd.to_numeric(df[c], errors="coerce")
@@ -219,10 +200,7 @@ def _horizon_label(value: Any) -> str:
 
 
 def _read_dsmc(path: Path) -> tuple[pd.DataFrame, int]:
-    head = pd.read_csv(path, nrows=0)
-    missing = [c for c in _DSMC_REQUIRED if c not in head.columns]
-    if missing:
-        raise ValueError(f"dsmc.csv has no column {', '.join(missing)}")
+    _csv_with(path, _DSMC_REQUIRED)
     df = pd.read_csv(path, dtype={"method": str, "horizon": str, "checkpoint": str})
     for c in ["episode", "grp", "return"] + [c for c in _DSMC_OPTIONAL if c != "checkpoint"]:
         if c in df.columns:
@@ -245,9 +223,7 @@ def _read_timers(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
         data = json.load(f)
     if not isinstance(data, dict):
         raise ValueError("timers.json is not an object")
-    means = data.get("means") or {}
-    totals = data.get("totals") or {}
-    counts = data.get("counts") or {}
+    totals, counts = data.get("totals") or {}, data.get("counts") or {}
     rows = [
         {
             "section": str(k),
@@ -255,17 +231,136 @@ def _read_timers(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
             "total": float(totals.get(k, np.nan)),
             "count": float(counts.get(k, np.nan)),
         }
-        for k, v in means.items()
+        for k, v in (data.get("means") or {}).items()
         if isinstance(v, int | float)
     ]
-    cache = data.get("cache") or {}
-    return rows, cache
+    return rows, data.get("cache") or {}
+
+
+def _read_summary(run: Path) -> tuple[str, str]:
+    """(status, which implementation ran each part) from summary.json, if there is one."""
+    if not (run / "summary.json").is_file():
+        return "unknown", ""
+    with open(run / "summary.json", encoding="utf-8") as f:
+        summary = json.load(f)
+    parts = summary.get("implementation") or {}  # older runs: not recorded
+    return str(summary.get("status", "unknown")), " ".join(f"{part}={impl}" for part, impl in parts.items())
 
 
 def variant_label(agent: str, exploration: str, n: int, extra: Iterable[tuple[str, Any]] = ()) -> str:
     """The curve name used in legends and tables: ``dbql_dp · egreedy · n=3``."""
-    parts = [str(agent), str(exploration), f"n={n}"] + [f"{k}={v}" for k, v in extra]
-    return " · ".join(parts)
+    return " · ".join([str(agent), str(exploration), f"n={n}"] + [f"{k}={v}" for k, v in extra])
+
+
+class _Skip(Exception):
+    """A run that cannot be reported (the message is the reason)."""
+
+
+class _Loader:
+    """Reads the runs one by one into rows and frames, collecting skips and notes."""
+
+    def __init__(self, where: Sequence[Filter], group_by: Sequence[str], include_incomplete: bool):
+        self.where, self.group_by, self.include_incomplete = where, group_by, include_incomplete
+        self.runs: list[dict[str, Any]] = []
+        self.episodes: list[pd.DataFrame] = []
+        self.dsmc: list[pd.DataFrame] = []
+        self.timers: list[dict[str, Any]] = []
+        self.notes: list[str] = []
+        self.excluded = 0
+
+    def config(self, run: Path) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """(run keys, flattened config), or None if ``--where`` excludes the run."""
+        try:
+            cfg = _read_config(run)
+        except (OSError, ValueError, yaml.YAMLError) as exc:
+            raise _Skip(f"unreadable config.yaml ({_first_line(exc)})") from exc
+        flat = flatten(cfg)
+        env, agent = _key(cfg, "env"), _key(cfg, "agent")
+        if env is None or agent is None:
+            raise _Skip(f"config.yaml has no {'env.name' if env is None else 'agent.name'}")
+        exploration = _key(cfg, "exploration") or "none"
+        n, seed = cfg.get("n", flat.get("agent.n", 1)), cfg.get("seed")
+        try:
+            n = int(n)
+            seed = int(seed) if seed is not None else 0
+        except (TypeError, ValueError) as exc:
+            raise _Skip(f"config.yaml has a non-integer n or seed ({n!r}, {seed!r})") from exc
+        flat.setdefault("n", n)
+        flat.setdefault("seed", seed)
+        flat.setdefault("env.name", env)
+        flat.setdefault("agent.name", agent)
+        flat.setdefault("exploration.name", exploration)
+        if not all(f.matches(flat) for f in self.where):
+            self.excluded += 1
+            return None
+        variant = variant_label(agent, exploration, n, tuple((k, flat.get(k)) for k in self.group_by))
+        keys = {"env": str(env), "agent": str(agent), "exploration": str(exploration), "n": n, "seed": seed}
+        return {**keys, "variant": variant, "group": f"{env} · {variant}"}, flat
+
+    def read(self, run: Path, rel: str) -> None:
+        """Add one run; raises _Skip if it cannot be reported."""
+        found = self.config(run)
+        if found is None:
+            return
+        keys, flat = {"run": rel, **found[0]}, found[1]
+        try:
+            status, implementation = _read_summary(run)
+        except (OSError, ValueError, AttributeError) as exc:
+            raise _Skip(f"unreadable summary.json ({_first_line(exc)})") from exc
+        if status != "complete" and not self.include_incomplete:
+            why = "no summary.json" if status == "unknown" else f"status {status!r}"
+            raise _Skip(f"incomplete run ({why}; --include-incomplete reports it)")
+        try:
+            episodes, dropped = _read_episodes(run / "episodes.csv")
+        except _UNREADABLE as exc:
+            raise _Skip(f"unreadable episodes.csv ({_first_line(exc)})") from exc
+        if episodes.empty:
+            raise _Skip("episodes.csv has no complete episode rows")
+        if dropped:
+            self.notes.append(
+                f"{rel}: ignored {dropped} episodes.csv row(s) with missing or non-numeric values"
+            )
+        budget = _time_budget(flat)
+        row: dict[str, Any] = {
+            **keys,
+            "status": status,
+            "episodes": int(episodes["episode"].max()),
+            "wall_time": float(episodes["wall_time"].max()) if "wall_time" in episodes else np.nan,
+            "time_budget": budget,
+            "timeout": budget is not None,
+            "dsmc_checkpoints": 0,
+            "cache_hit_rate": np.nan,
+            "implementation": implementation,
+            "config": flat,
+        }
+        self.episodes.append(episodes.assign(**keys))
+        if (run / "dsmc.csv").is_file():
+            try:
+                dsmc, dropped = _read_dsmc(run / "dsmc.csv")
+                if dropped:
+                    self.notes.append(f"{rel}: ignored {dropped} dsmc.csv row(s) with missing values")
+                self.dsmc.append(dsmc.assign(**keys))
+                policy = ~dsmc["method"].isin(["optimal", "random"])
+                row["dsmc_checkpoints"] = int(dsmc.loc[policy, "episode"].nunique())
+            except _UNREADABLE as exc:
+                self.notes.append(f"{rel}: dsmc.csv ignored ({_first_line(exc)})")
+        else:
+            self.notes.append(f"{rel}: no dsmc.csv (not evaluated yet: dbql dsmc {run})")
+        if (run / "timers.json").is_file():
+            try:
+                rows, cache = _read_timers(run / "timers.json")
+                self.timers.extend({**keys, **r} for r in rows)
+                looked_up = (cache.get("hits") or 0) + (cache.get("misses") or 0)
+                # An agent without a cache reports 0 hits of 0 look-ups: no rate, not 0 %.
+                if isinstance(cache.get("hit_rate"), int | float) and looked_up:
+                    row["cache_hit_rate"] = float(cache["hit_rate"])
+            except (OSError, ValueError, TypeError) as exc:
+                self.notes.append(f"{rel}: timers.json ignored ({_first_line(exc)})")
+        self.runs.append(row)
+
+
+def _frame(parts: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=columns)
 
 
 def load(
@@ -283,170 +378,45 @@ def load(
     base = Path(os.path.commonpath([str(r.resolve()) for r in roots]))
     if len(roots) == 1 and roots[0].resolve() in {r.resolve() for r in found}:
         base = roots[0].resolve().parent  # one run given: name it by its own directory
-
-    run_rows, ep_frames, dsmc_frames, timer_rows, notes = [], [], [], [], []
-    excluded = 0
+    loader = _Loader(where, group_by, include_incomplete)
     for run in found:
-        rel = os.path.relpath(run.resolve(), base)
         try:
-            cfg = _read_config(run)
-        except (OSError, ValueError, yaml.YAMLError) as exc:
-            skipped.append(Skipped(str(run), f"unreadable config.yaml ({_first_line(exc)})"))
-            continue
-        flat = flatten(cfg)
-        env, agent = _key(cfg, "env"), _key(cfg, "agent")
-        if env is None or agent is None:
-            what = "env.name" if env is None else "agent.name"
-            skipped.append(Skipped(str(run), f"config.yaml has no {what}"))
-            continue
-        exploration = _key(cfg, "exploration") or "none"
-        n = cfg.get("n", flat.get("agent.n", 1))
-        seed = cfg.get("seed")
-        try:
-            n = int(n)
-            seed = int(seed) if seed is not None else 0
-        except (TypeError, ValueError):
-            skipped.append(Skipped(str(run), f"config.yaml has a non-integer n or seed ({n!r}, {seed!r})"))
-            continue
-        flat.setdefault("n", n)
-        flat.setdefault("seed", seed)
-        flat.setdefault("env.name", env)
-        flat.setdefault("agent.name", agent)
-        flat.setdefault("exploration.name", exploration)
-        if not all(f.matches(flat) for f in where):
-            excluded += 1
-            continue
-
-        status, implementation = "unknown", ""
-        summary_path = run / "summary.json"
-        if summary_path.is_file():
-            try:
-                with open(summary_path, encoding="utf-8") as f:
-                    summary = json.load(f)
-                status = str(summary.get("status", "unknown"))
-                # which implementation ran each part (older runs: not recorded)
-                parts = summary.get("implementation") or {}
-                implementation = " ".join(f"{part}={impl}" for part, impl in parts.items())
-            except (OSError, ValueError, AttributeError) as exc:
-                skipped.append(Skipped(str(run), f"unreadable summary.json ({_first_line(exc)})"))
-                continue
-        if status != "complete" and not include_incomplete:
-            why = "no summary.json" if status == "unknown" else f"status {status!r}"
-            skipped.append(Skipped(str(run), f"incomplete run ({why}; --include-incomplete reports it)"))
-            continue
-
-        try:
-            episodes, dropped = _read_episodes(run / "episodes.csv")
-        except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-            skipped.append(Skipped(str(run), f"unreadable episodes.csv ({_first_line(exc)})"))
-            continue
-        if episodes.empty:
-            skipped.append(Skipped(str(run), "episodes.csv has no complete episode rows"))
-            continue
-        if dropped:
-            notes.append(f"{rel}: ignored {dropped} episodes.csv row(s) with missing or non-numeric values")
-
-        extra = tuple((k, flat.get(k)) for k in group_by)
-        variant = variant_label(agent, exploration, n, extra)
-        keys = {
-            "run": rel,
-            "env": str(env),
-            "agent": str(agent),
-            "exploration": str(exploration),
-            "n": n,
-            "seed": seed,
-            "variant": variant,
-            "group": f"{env} · {variant}",
-        }
-        budget = _time_budget(flat)
-        row: dict[str, Any] = dict(keys)
-        row.update(
-            path=str(run),
-            status=status,
-            episodes=int(episodes["episode"].max()),
-            wall_time=float(episodes["wall_time"].max()) if "wall_time" in episodes else np.nan,
-            time_budget=budget,
-            timeout=budget is not None,
-            horizon_cfg=flat.get("dsmc.horizon"),
-            dsmc_checkpoints=0,
-            cache_hit_rate=np.nan,
-            implementation=implementation,
-            config=flat,
-        )
-        ep = episodes.assign(**keys)
-        ep_frames.append(ep)
-
-        dsmc_path = run / "dsmc.csv"
-        if dsmc_path.is_file():
-            try:
-                dsmc, dropped = _read_dsmc(dsmc_path)
-                if dropped:
-                    notes.append(f"{rel}: ignored {dropped} dsmc.csv row(s) with missing values")
-                dsmc_frames.append(dsmc.assign(**keys))
-                row["dsmc_checkpoints"] = int(
-                    dsmc.loc[~dsmc["method"].isin(["optimal", "random"]), "episode"].nunique()
-                )
-            except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-                notes.append(f"{rel}: dsmc.csv ignored ({_first_line(exc)})")
-        else:
-            notes.append(f"{rel}: no dsmc.csv (not evaluated yet: dbql dsmc {run})")
-
-        timers_path = run / "timers.json"
-        if timers_path.is_file():
-            try:
-                rows, cache = _read_timers(timers_path)
-                timer_rows.extend({**keys, **r} for r in rows)
-                looked_up = (cache.get("hits") or 0) + (cache.get("misses") or 0)
-                # An agent without a cache reports 0 hits of 0 look-ups: no rate, not 0 %.
-                if isinstance(cache.get("hit_rate"), int | float) and looked_up:
-                    row["cache_hit_rate"] = float(cache["hit_rate"])
-            except (OSError, ValueError, TypeError) as exc:
-                notes.append(f"{rel}: timers.json ignored ({_first_line(exc)})")
-        run_rows.append(row)
-
-    key_cols = ["run", "env", "agent", "exploration", "n", "seed", "variant", "group"]
-    runs = pd.DataFrame(run_rows)
+            loader.read(run, os.path.relpath(run.resolve(), base))
+        except _Skip as exc:
+            skipped.append(Skipped(str(run), str(exc)))
+    runs = pd.DataFrame(loader.runs)
     if runs.empty:
-        runs = pd.DataFrame(columns=key_cols)
+        runs = pd.DataFrame(columns=KEY_COLUMNS)
     else:
         runs = runs.sort_values(["env", "agent", "exploration", "n", "variant", "seed", "run"])
         runs = runs.reset_index(drop=True)
-        dup = runs[runs.duplicated(["group", "seed"], keep=False)]
-        for group, rows in dup.groupby("group"):
-            notes.append(
+        for group, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
+            loader.notes.append(
                 f"{group}: several runs share a seed ({', '.join(rows['run'])}); they are averaged "
                 f"as if they were different seeds. Config keys that differ: "
                 f"{', '.join(_differing(rows['config'].tolist())) or 'none'} (see --group-by)"
             )
-    episodes = pd.concat(ep_frames, ignore_index=True) if ep_frames else pd.DataFrame(columns=key_cols)
-    dsmc = pd.concat(dsmc_frames, ignore_index=True) if dsmc_frames else pd.DataFrame(columns=key_cols)
-    timers = pd.DataFrame(timer_rows) if timer_rows else pd.DataFrame(columns=key_cols + ["section", "mean"])
+    timers = (
+        pd.DataFrame(loader.timers)
+        if loader.timers
+        else pd.DataFrame(columns=KEY_COLUMNS + ["section", "mean"])
+    )
     return RunSet(
         runs=runs,
-        episodes=episodes,
-        dsmc=dsmc,
+        episodes=_frame(loader.episodes, KEY_COLUMNS),
+        dsmc=_frame(loader.dsmc, KEY_COLUMNS),
         timers=timers,
         skipped=sorted(skipped, key=lambda s: s.path),
-        notes=notes,
-        excluded=excluded,
+        notes=loader.notes,
+        excluded=loader.excluded,
         roots=roots,
         group_by=list(group_by),
     )
 
 
-# Keys that differ between any two runs of a sweep and are not hyperparameters.
-_IGNORED_DIFF = ("seed", "hydra.", "paths.", "output", "run_dir")
-
-
 def _differing(configs: list[dict[str, Any]]) -> list[str]:
-    keys = set().union(*configs)
-    out = []
-    for k in sorted(keys):
-        if any(k == p or k.startswith(p) for p in _IGNORED_DIFF):
-            continue
-        if len({repr(c.get(k)) for c in configs}) > 1:
-            out.append(k)
-    return out[:8]
+    keys = sorted(k for k in set().union(*configs) if not k.startswith(_IGNORED_DIFF))
+    return [k for k in keys if len({repr(c.get(k)) for c in configs}) > 1][:8]
 
 
 def _first_line(exc: BaseException) -> str:
