@@ -1,26 +1,14 @@
 """The report's figures (matplotlib, Agg backend), each written as PNG and PDF.
 
-Kinds (``--figures``):
-
-- ``training`` — per env: training return SMA, a thin line per configuration and seed,
-  a thick line for the mean over seeds;
-- ``dsmc`` — per env and measure (expected return, GRP): each seed's checkpoint
-  estimates (dots) and LOESS line (thin), the LOESS line of the seed means (thick), and
-  the optimal value within the same horizon as a dashed ceiling;
-- ``nstep`` — per env · agent · exploration with several n: the same curves, one colour
-  per n (training return, DSMC return, DSMC GRP);
-- ``seedstats`` — per env (rliable, ``seedstats``): the IQM of the final GRP and at the
-  budgets with stratified-bootstrap 95 % intervals, and the performance profile (share of
-  runs whose final GRP / optimal exceeds τ, with bootstrap bands);
-- ``timers`` — per env: bars of the mean section times (episode, acting, learning step,
-  target computation, backprop, soft update, matrix building) and the cache hit rate,
-  grouped by agent, one bar per n (mean over seeds; whiskers: the seeds' range).
-
-Curves are drawn for the x-axes asked for (episodes and/or wall time). Colours are fixed
-per configuration for the whole report (``variant_colours``) and per n for every report
-(``N_COLOURS``). Lines are drawn with at most ``MAX_LINE_POINTS`` points (every m-th
-episode of the SMA, which is already a 100-episode average); every number in the tables
-uses all points.
+Kinds (``--figures``): ``training`` (per env: the training-return SMA, thin per seed and
+thick for the mean over seeds), ``dsmc`` (per env and measure: the checkpoints' estimates
+per seed and their seed means as dots, the LOESS line of the seed means, the optimal and
+random values within the horizon), ``nstep`` (the same per env · agent · exploration with
+several n, one colour per n), ``seedstats`` (rliable: IQM with intervals, performance
+profile) and ``timers`` (mean section times and cache hit rate by agent and n).
+Colours are fixed per configuration for the whole report (``variant_colours``) and per n
+for every report (``N_COLOURS``). Lines have at most ``MAX_LINE_POINTS`` points (every
+m-th episode of the SMA); the tables use all of them.
 """
 
 from __future__ import annotations
@@ -31,7 +19,7 @@ import multiprocessing as mp
 import os
 import re
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -41,7 +29,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from .analysis import AXES, Analysis, envs, families  # noqa: E402
+from .analysis import AXES, AXIS_COLUMN, MEASURES, Analysis, envs, families  # noqa: E402
 from .order import THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
 
 KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
@@ -60,43 +48,19 @@ STYLE = {
     "legend.fontsize": 8,
     "legend.frameon": False,
     "lines.linewidth": 1.8,
-    "pdf.fonttype": 3,  # TrueType (not Type 3) fonts in PDFs, as many paper systems require
+    "pdf.fonttype": 3,
 }
-#: Colourblind-safe (Okabe–Ito first), then tab10-like extras: configuration order.
-PALETTE = (
-    "#0072B2",
-    "#E69F00",
-    "#009E73",
-    "#D55E00",
-    "#CC79A7",
-    "#56B4E9",
-    "#F0E442",
-    "#000000",
-    "#8C564B",
-    "#7F7F7F",
-    "#BCBD22",
-    "#17BECF",
-    "#9467BD",
-    "#FF9896",
-    "#98DF8A",
-    "#C5B0D5",
+#: Colourblind-safe (Okabe–Ito first), then tab10-like extras: the colours of n > 7.
+PALETTE = tuple(
+    "#0072B2 #E69F00 #009E73 #D55E00 #CC79A7 #56B4E9 #F0E442 #000000 "
+    "#8C564B #7F7F7F #BCBD22 #17BECF #9467BD #FF9896 #98DF8A #C5B0D5".split()
 )
 #: Colours of the configurations outside the thesis grid (dbql_dp by n, dbql_m, …), in
 #: legend order: distinct from the thesis colours, readable on white (yellow last).
-SPARE_PALETTE = (
-    "#9467BD",
-    "#8C564B",
-    "#17BECF",
-    "#BCBD22",
-    "#7F7F7F",
-    "#FF9896",
-    "#98DF8A",
-    "#C5B0D5",
-    "#F0E442",
-)
+SPARE_PALETTE = tuple("#9467BD #8C564B #17BECF #BCBD22 #7F7F7F #FF9896 #98DF8A #C5B0D5 #F0E442".split())
 #: One colour per n-step value, the same in every report.
 N_COLOURS = {1: "#0072B2", 2: "#E69F00", 3: "#009E73", 4: "#D55E00", 5: "#CC79A7", 6: "#56B4E9", 7: "#000000"}
-#: Their fixed colours (Okabe–Ito, colourblind-safe; black for the DQN baseline).
+#: The thesis grid's fixed colours (Okabe–Ito, colourblind-safe; black for the DQN baseline).
 THESIS_COLOURS = dict(
     zip(
         THESIS_GRID,
@@ -106,13 +70,9 @@ THESIS_COLOURS = dict(
 )
 MEASURE_LABEL = {"return": "expected return", "grp": "goal-reaching probability (GRP)"}
 AXIS_LABEL = {"episodes": "episode", "time": "wall time [s]"}
-TIMER_LABEL = {
-    "episode": "episode",
-    "acting": "acting",
-    "learning_step": "learning step",
+TIMER_LABEL = {s: s.replace("_", " ") for s in TIMER_SECTIONS} | {
     "target": "target computation",
     "backprop": "backpropagation",
-    "soft_update": "soft update",
     "matrix_build": "matrix building",
 }
 
@@ -141,13 +101,9 @@ def n_colour(n: int) -> str:
 
 
 def variant_colours(a: Analysis) -> dict[str, str]:
-    """A fixed colour per configuration, the same in every figure of the report.
-
-    The seven agents of the thesis's exploration grid keep their colour in every report
-    (``THESIS_COLOURS``, keyed by (agent, exploration): the first variant of that pair,
-    e.g. n = 1); every other configuration takes the next unused palette colour in
-    legend order.
-    """
+    """A fixed colour per configuration, the same in every figure of the report: the first
+    variant of each thesis (agent, exploration) pair keeps its ``THESIS_COLOURS`` colour in
+    every report; the others take the next spare colour in legend order."""
     if a.configs.empty:
         return {}
     ordered = ordered_configs(a.configs.drop_duplicates("variant"))
@@ -156,13 +112,8 @@ def variant_colours(a: Analysis) -> dict[str, str]:
         fixed = THESIS_COLOURS.get((c["agent"], c["exploration"]))
         if fixed is not None and fixed not in out.values():
             out[c["variant"]] = fixed
-    spare = [p for p in SPARE_PALETTE if p not in THESIS_COLOURS.values()]
-    i = 0
-    for c in ordered:
-        if c["variant"] not in out:
-            out[c["variant"]] = spare[i % len(spare)]
-            i += 1
-    return out
+    others = [c["variant"] for c in ordered if c["variant"] not in out]
+    return out | {v: SPARE_PALETTE[i % len(SPARE_PALETTE)] for i, v in enumerate(others)}
 
 
 def slug(*parts: object) -> str:
@@ -178,69 +129,68 @@ def _thin(x: np.ndarray, y: np.ndarray, limit: int = MAX_LINE_POINTS) -> tuple[n
 
 
 def _finish(fig, ax, out: Path, stem: str, legend: bool = True) -> None:
-    if legend:
-        handles, labels = ax.get_legend_handles_labels()
-        if handles:
-            # Below the axes: never hides a curve, and stays readable with many entries.
-            ncol = 1 if len(handles) <= 3 else 2 if len(handles) <= 8 else 3
-            ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol)
+    handles, labels = ax.get_legend_handles_labels()
+    if legend and handles:
+        # Below the axes: never hides a curve, and stays readable with many entries.
+        ncol = 1 if len(handles) <= 3 else 2 if len(handles) <= 8 else 3
+        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol)
     fig.savefig(out / f"{stem}.png", bbox_inches="tight")
     fig.savefig(out / f"{stem}.pdf", bbox_inches="tight")
     plt.close(fig)
 
 
-def _seed_proxy(ax) -> None:
+def _train_lines(ax, tc, axis: str, colour: str, label: str, alpha: float) -> None:
+    for s in tc.seeds.values():
+        ax.plot(
+            *_thin(s.episode if axis == "episodes" else s.wall_time, s.sma), color=colour, lw=0.7, alpha=alpha
+        )
+    ax.plot(*_thin(*tc.mean[axis]), color=colour, lw=2.0, label=label)
+
+
+def _train_axes(ax, a: Analysis, axis: str, title: str) -> None:
     ax.plot([], [], color="0.45", lw=0.8, alpha=0.6, label="thin: single seeds")
+    ax.axhline(0.0, color="0.3", lw=0.6)
+    ax.set(xlabel=AXIS_LABEL[axis], ylabel=f"training return (SMA, k = {a.params.sma_window})", title=title)
 
 
-def _optimal_line(ax, a: Analysis, env: str, measure: str) -> None:
-    opt = a.optimal.get(env, {}).get(measure)
-    if opt is not None:
-        ax.axhline(
-            opt, color="black", ls="--", lw=1.0, label=f"optimal within H={a.horizon.get(env)}: {opt:.4g}"
-        )
+def _dsmc_axes(ax, a: Analysis, env: str, measure: str, axis: str, title: str) -> None:
+    """The optimal (ceiling) and random (floor) values within the horizon, and the labels."""
+    for name, ref, style in (
+        ("optimal", a.optimal, {"color": "black", "ls": "--", "lw": 1.0}),
+        ("random policy", a.random, {"color": "0.35", "ls": ":", "lw": 1.2}),
+    ):
+        value = ref.get(env, {}).get(measure)
+        if value is not None:
+            ax.axhline(value, **style, label=f"{name} within H={a.horizon.get(env)}: {value:.4g}")
+    if measure == "grp":
+        ax.set_ylim(-0.03, 1.03)
+    ax.set(xlabel=AXIS_LABEL[axis], ylabel=f"DSMC {MEASURE_LABEL[measure]}", title=title)
 
 
-def _random_line(ax, a: Analysis, env: str, measure: str) -> None:
-    rnd = a.random.get(env, {}).get(measure)
-    if rnd is not None:
-        ax.axhline(
-            rnd, color="0.35", ls=":", lw=1.2, label=f"random policy within H={a.horizon.get(env)}: {rnd:.4g}"
-        )
-
-
-def _axis_ok(curves: Iterable[dict], axis: str) -> bool:
-    return any(axis in c for c in curves)
+def _loess_text(a: Analysis) -> str:
+    return f"LOESS (frac = {a.params.loess_frac:.3g}, it = {a.params.loess_it})"
 
 
 def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[str, str]) -> Figure | None:
-    cfg = a.configs[a.configs["env"] == env]
-    curves = [a.train[g] for g in cfg["group"] if g in a.train]
-    if not curves or not _axis_ok([c.mean for c in curves], axis):
+    cfg = ordered_configs(a.configs[a.configs["env"] == env])
+    drawn = [(c, a.train[c["group"]]) for c in cfg if c["group"] in a.train]
+    drawn = [(c, tc) for c, tc in drawn if axis in tc.mean]
+    if not drawn:
         return None
     fig, ax = plt.subplots()
-    for c in ordered_configs(cfg):
-        tc = a.train.get(c["group"])
-        if tc is None or axis not in tc.mean:
-            continue
-        colour = colours[c["variant"]]
-        for s in tc.seeds.values():
-            x = s.episode if axis == "episodes" else s.wall_time
-            ax.plot(*_thin(x, s.sma), color=colour, lw=0.7, alpha=0.35)
-        x, y = tc.mean[axis]
-        ax.plot(*_thin(x, y), color=colour, lw=2.0, label=f"{c['variant']} (mean of {c['seeds']} seeds)")
-    _seed_proxy(ax)
-    ax.axhline(0.0, color="0.3", lw=0.6)
-    k = a.params.sma_window
-    ax.set(xlabel=AXIS_LABEL[axis], ylabel=f"training return (SMA, k = {k})", title=f"{env}: training return")
+    for c, tc in drawn:
+        _train_lines(
+            ax, tc, axis, colours[c["variant"]], f"{c['variant']} (mean of {c['seeds']} seeds)", 0.35
+        )
+    _train_axes(ax, a, axis, f"{env}: training return")
     stem = slug("training", env, axis)
     _finish(fig, ax, out, stem)
     return Figure(
         "training",
         stem,
         f"{env}: training return by {AXIS_LABEL[axis]}",
-        f"Simple moving average of the last {k} training returns; thin lines are single seeds, "
-        f"thick lines the mean over seeds (where every seed has data).",
+        f"Simple moving average of the last {a.params.sma_window} training returns; thin lines are single "
+        "seeds, thick lines the mean over seeds (where every seed has data).",
         env,
     )
 
@@ -248,42 +198,24 @@ def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[s
 def dsmc_figure(
     a: Analysis, env: str, measure: str, axis: str, out: Path, colours: dict[str, str]
 ) -> Figure | None:
-    cfg = a.configs[a.configs["env"] == env]
-    present = [a.dsmc[g][measure] for g in cfg["group"] if measure in a.dsmc.get(g, {})]
-    if not present or not _axis_ok([c.smooth for c in present], axis):
+    cfg = ordered_configs(a.configs[a.configs["env"] == env])
+    drawn = [(c, a.dsmc[c["group"]][measure]) for c in cfg if measure in a.dsmc.get(c["group"], {})]
+    drawn = [(c, cur) for c, cur in drawn if axis in cur.smooth]
+    if not drawn:
         return None
     fig, ax = plt.subplots()
-    col = "episode" if axis == "episodes" else "wall_time"
-    for c in ordered_configs(cfg):
-        cur = a.dsmc.get(c["group"], {}).get(measure)
-        if cur is None or axis not in cur.smooth:
-            continue
+    for c, cur in drawn:
         colour = colours[c["variant"]]
         for s in cur.seeds.values():
-            ax.scatter(s[col], s["value"], s=7, color=colour, alpha=0.25, linewidths=0)
+            ax.scatter(s[AXIS_COLUMN[axis]], s["value"], s=7, color=colour, alpha=0.25, linewidths=0)
         # The data the tables use: the seed means of the checkpoints, as points.
-        mx, my = cur.mean[axis]
-        ax.scatter(mx, my, s=22, color=colour, edgecolors="white", linewidths=0.5, zorder=3)
+        ax.scatter(*cur.mean[axis], s=22, color=colour, edgecolors="white", linewidths=0.5, zorder=3)
         x, y = cur.smooth[axis]
-        ax.plot(
-            x,
-            y,
-            color=colour,
-            lw=1.8,
-            marker="o" if len(x) == 1 else None,
-            label=f"{c['variant']} (mean of {c['seeds']} seeds; line: LOESS)",
-        )
+        label = f"{c['variant']} (mean of {c['seeds']} seeds; line: LOESS)"
+        ax.plot(x, y, color=colour, lw=1.8, marker="o" if len(x) == 1 else None, label=label)
     ax.scatter([], [], s=7, color="0.45", alpha=0.4, label="small dots: single seeds")
-    _optimal_line(ax, a, env, measure)
-    _random_line(ax, a, env, measure)
-    if measure == "grp":
-        ax.set_ylim(-0.03, 1.03)
     h = a.horizon.get(env)
-    ax.set(
-        xlabel=AXIS_LABEL[axis],
-        ylabel=f"DSMC {MEASURE_LABEL[measure]}",
-        title=f"{env}: DSMC {MEASURE_LABEL[measure]} of the checkpoints, H = {h}",
-    )
+    _dsmc_axes(ax, a, env, measure, axis, f"{env}: DSMC {MEASURE_LABEL[measure]} of the checkpoints, H = {h}")
     stem = slug("dsmc", measure, env, axis)
     _finish(fig, ax, out, stem)
     return Figure(
@@ -291,9 +223,9 @@ def dsmc_figure(
         stem,
         f"{env}: DSMC {MEASURE_LABEL[measure]} by {AXIS_LABEL[axis]} (horizon {h})",
         f"Large dots: the mean over seeds of each checkpoint (the data every table uses); small dots: "
-        f"single seeds; lines: LOESS (frac = {a.params.loess_frac:.3g}, it = {a.params.loess_it}) through "
-        f"the seed means, for display only; dashed: the optimal value (ceiling), dotted: the uniform "
-        f"random policy (floor), both within the same horizon H = {h}.",
+        f"single seeds; lines: {_loess_text(a)} through the seed means, for display only; dashed: the "
+        f"optimal value (ceiling), dotted: the uniform random policy (floor), both within the same "
+        f"horizon H = {h}.",
         env,
     )
 
@@ -309,21 +241,12 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
             tc = a.train.get(c["group"])
             if tc is None or axis not in tc.mean:
                 continue
-            for s in tc.seeds.values():
-                x = s.episode if axis == "episodes" else s.wall_time
-                ax.plot(*_thin(x, s.sma), color=colour, lw=0.7, alpha=0.3)
-            ax.plot(
-                *_thin(*tc.mean[axis]),
-                color=colour,
-                lw=2.0,
-                label=f"n = {c['n']} (mean of {c['seeds']} seeds)",
-            )
+            _train_lines(ax, tc, axis, colour, f"n = {c['n']} (mean of {c['seeds']} seeds)", 0.3)
         else:
             cur = a.dsmc.get(c["group"], {}).get(measure)
             if cur is None or axis not in cur.smooth:
                 continue
-            mx, my = cur.mean[axis]
-            ax.scatter(mx, my, s=14, color=colour, alpha=0.55, linewidths=0)
+            ax.scatter(*cur.mean[axis], s=14, color=colour, alpha=0.55, linewidths=0)
             ax.plot(*cur.smooth[axis], color=colour, lw=2.0, label=f"n = {c['n']} (LOESS of the seed means)")
         drawn = True
     if not drawn:
@@ -332,33 +255,19 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
     title = " · ".join([env, agent, exploration, *extra])
     if measure == "train":
         k = a.params.sma_window
-        _seed_proxy(ax)
-        ax.axhline(0.0, color="0.3", lw=0.6)
-        ax.set(
-            xlabel=AXIS_LABEL[axis],
-            ylabel=f"training return (SMA, k = {k})",
-            title=f"{title}: training return by n",
-        )
+        _train_axes(ax, a, axis, f"{title}: training return by n")
         caption = (
             f"Training return SMA (k = {k}) per n: thin lines single seeds, thick lines the mean over seeds."
         )
         what = "training return"
     else:
-        _optimal_line(ax, a, env, measure)
-        _random_line(ax, a, env, measure)
-        if measure == "grp":
-            ax.set_ylim(-0.03, 1.03)
         h = a.horizon.get(env)
         short = "GRP" if measure == "grp" else "return"
-        ax.set(
-            xlabel=AXIS_LABEL[axis],
-            ylabel=f"DSMC {MEASURE_LABEL[measure]}",
-            title=f"{title}: DSMC {short} by n, H = {h}",
-        )
+        _dsmc_axes(ax, a, env, measure, axis, f"{title}: DSMC {short} by n, H = {h}")
         caption = (
             f"Dots: DSMC {MEASURE_LABEL[measure]} (horizon H = {h}) of the checkpoints, mean over seeds; "
-            f"lines: LOESS (frac = {a.params.loess_frac:.3g}, it = {a.params.loess_it}), for display only; "
-            "dashed: optimal within H; dotted: the uniform random policy within H."
+            f"lines: {_loess_text(a)}, for display only; dashed: optimal within H; dotted: the uniform "
+            "random policy within H."
         )
         what = f"DSMC {MEASURE_LABEL[measure]} (H = {h})"
     stem = slug("nstep", env, agent, exploration, *extra, measure, axis)
@@ -395,14 +304,13 @@ def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Fig
     ax.set(xlabel=f"IQM of the DSMC GRP over seeds (H = {h})", title=f"{env}: IQM with 95 % bootstrap CIs")
     stem = slug("iqm", env)
     _finish(fig, ax, out, stem)
-    runs = int(f["runs"].min())
     return Figure(
         "seedstats",
         stem,
         f"{env}: IQM of the GRP with stratified-bootstrap intervals (rliable)",
         f"Markers: interquartile mean over seeds of the DSMC GRP (H = {h}) at the final checkpoint and at "
         f"the budgets; bars: 95 % stratified-bootstrap percentile intervals ({st.reps} resamples). With "
-        f"{runs} runs per configuration the intervals are wide.",
+        f"{int(f['runs'].min())} runs per configuration the intervals are wide.",
         env,
     )
 
@@ -443,8 +351,7 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     runs = a.rs.runs[a.rs.runs["env"] == env]
     t = t[t["env"] == env] if not t.empty else t
     sections = [s for s in TIMER_SECTIONS if not t.empty and (t["section"] == s).any()]
-    has_cache = runs["cache_hit_rate"].notna().any()
-    panels = sections + (["cache"] if has_cache else [])
+    panels = sections + (["cache"] if runs["cache_hit_rate"].notna().any() else [])
     if not panels:
         return None
     fams = [(k, f) for k, f in families(a) if k[0] == env]
@@ -453,7 +360,6 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.1 * rows), squeeze=False)
     width = 0.8 / max(1, len(ns))
-    labels = [" · ".join(str(v) for v in k[1:]) for k, _ in fams]
     for ax, panel in zip(axes.flat, panels, strict=False):
         for j, n in enumerate(ns):
             heights, lo, hi, xs = [], [], [], []
@@ -465,8 +371,7 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
                 if panel == "cache":
                     vals = runs.loc[runs["group"] == group, "cache_hit_rate"].dropna().to_numpy() * 100
                 else:
-                    sel = t[(t["group"] == group) & (t["section"] == panel)]
-                    vals = sel["mean"].to_numpy(float) * 1e3
+                    vals = t[(t["group"] == group) & (t["section"] == panel)]["mean"].to_numpy(float) * 1e3
                 if not len(vals):
                     continue
                 m = float(np.mean(vals))
@@ -480,7 +385,9 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
                     xs, heights, width=width, color=n_colour(n), label=f"n = {n}", yerr=[lo, hi], capsize=2
                 )
         ax.set_xticks(range(len(fams)))
-        ax.set_xticklabels(labels, rotation=20, ha="right", fontsize=8)
+        ax.set_xticklabels(
+            [" · ".join(str(v) for v in k[1:]) for k, _ in fams], rotation=20, ha="right", fontsize=8
+        )
         ax.set_title(TIMER_LABEL.get(panel, "cache hit rate (v-buffer)"))
         ax.set_ylabel("hit rate [%]" if panel == "cache" else "mean time [ms]")
         ax.grid(axis="x", visible=False)
@@ -514,14 +421,14 @@ def _tasks(
         if "training" in kinds:
             tasks += [(f"training {env} {x}", training_figure, (env, x, out, colours)) for x in axes]
         if "dsmc" in kinds:
-            for m in ("return", "grp"):
+            for m in MEASURES:
                 tasks += [(f"dsmc {m} {env} {x}", dsmc_figure, (env, m, x, out, colours)) for x in axes]
         if "nstep" in kinds:
             for key, fam in families(a):
                 if key[0] != env or fam["n"].nunique() < 2:
                     continue
                 name = " ".join(map(str, key))
-                for m in ("train", "return", "grp"):
+                for m in ("train", *MEASURES):
                     tasks += [(f"nstep {name} {m} {x}", nstep_figure, (key, fam, m, x, out)) for x in axes]
         if "seedstats" in kinds:
             tasks.append((f"iqm {env}", iqm_figure, (env, out, colours)))
@@ -570,10 +477,7 @@ def make_figures(
     jobs: int | None = None,
 ) -> list[Figure]:
     """Write every asked-for figure under ``out`` (PNG + PDF); returns them in report order.
-
-    Figures are independent, so with ``jobs`` > 1 they are drawn by forked worker
-    processes (matplotlib is single-threaded); the files are the same either way.
-    """
+    With ``jobs`` > 1 forked workers draw them (matplotlib is single-threaded); same files."""
     out.mkdir(parents=True, exist_ok=True)
     tasks = _tasks(a, kinds, axes, out)
     jobs = default_jobs() if jobs is None else max(1, jobs)
