@@ -1,10 +1,7 @@
-"""``report.html`` (one self-contained page, images embedded) and ``report.md``.
-
-Both hold every figure and table, the smoothing parameters and definitions, the horizon
-of every DSMC number, the runs included and skipped, and the command that made them.
+"""``report.html`` (self-contained, images embedded) and ``report.md``: every figure and
+table, the parameters and definitions, the runs included and skipped, and the command.
 The HTML page checks its own images once loaded and records the result on ``<body>``
-(``data-image-check="ok 12/12"``), which the headless-Chromium check reads.
-"""
+(``data-image-check="ok 12/12"``), which the headless-Chromium check reads."""
 
 from __future__ import annotations
 
@@ -169,11 +166,29 @@ def _links(files: Sequence[str]) -> str:
     return '<p class="files">' + "".join(f'<a href="{_e(f)}">{_e(Path(f).name)}</a>' for f in files) + "</p>"
 
 
+class _Page:
+    """What both pages show, in their order: the tables of the Tables section (the runs and
+    skipped ones have sections of their own; the detail is linked from improvement), the
+    figures with the env heading each starts, and the runs included and skipped."""
+
+    def __init__(self, a: Analysis, figures: Sequence[Figure], tables: Sequence[Table]):
+        rs = a.rs
+        self.by_name = {t.name: t for t in tables}
+        self.tables = [t for t in tables if t.name not in ("runs", "skipped", "improvement_detail")]
+        starts = [i == 0 or f.env != figures[i - 1].env for i, f in enumerate(figures)]
+        self.figures = [(f.env if start else None, f) for start, f in zip(starts, figures, strict=True)]
+        self.runs = [self.by_name["runs"], self.by_name["skipped"]]
+        self.parameters = pd.DataFrame(parameters(a), columns=["what", "value"])
+        self.excluded = f"; {rs.excluded} excluded by --where" if rs.excluded else ""
+        self.counts = f"{len(rs.runs)} runs in {len(a.configs)} configurations"
+
+
 def write_html(
     a: Analysis, figures: Sequence[Figure], tables: Sequence[Table], out: Path, ctx: Context
 ) -> Path:
     """Write ``out/report.html`` with every PNG embedded as a data URI."""
-    rs = a.rs
+    rs, page = a.rs, _Page(a, figures, tables)
+    envs = a.configs["env"].nunique() if not a.configs.empty else 0
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
@@ -183,34 +198,23 @@ def write_html(
         "<h1>dbql report</h1>",
         f"<p>Command: <code>{_e(ctx.command)}</code><br>Created {_e(ctx.created)} by dbql {_e(ctx.version)}. "
         f"Inputs: {', '.join(f'<code>{_e(r)}</code>' for r in rs.roots)}.</p>",
-        f"<p>{len(rs.runs)} runs in {len(a.configs)} configurations on "
-        f"{a.configs['env'].nunique() if not a.configs.empty else 0} env(s); {len(rs.skipped)} skipped"
-        + (f"; {rs.excluded} excluded by --where" if rs.excluded else "")
-        + ".</p>",
+        f"<p>{page.counts} on {envs} env(s); {len(rs.skipped)} skipped{page.excluded}.</p>",
         "<h2>Parameters and definitions</h2>",
-        _html_table(pd.DataFrame(parameters(a), columns=["what", "value"])),
+        _html_table(page.parameters),
     ]
     if rs.notes:
         parts.append(
             '<h2>Notes</h2><ul class="warn">' + "".join(f"<li>{_e(n)}</li>" for n in rs.notes) + "</ul>"
         )
     parts.append("<h2>Tables</h2>")
-    by_name = {t.name: t for t in tables}
-    for t in tables:
-        if t.name in ("runs", "skipped", "improvement_detail"):
-            continue
-        parts.append(f'<h3 id="table-{_e(t.name)}">{_e(t.title)}</h3>')
-        parts.append(_html_table(t.display))
-        if t.note:
-            parts.append(f'<p class="note">{_e(t.note)}</p>')
-        files = t.files + (by_name["improvement_detail"].files if t.name == "improvement" else [])
-        parts.append(_links(files))
+    for t in page.tables:
+        parts += [f'<h3 id="table-{_e(t.name)}">{_e(t.title)}</h3>', _html_table(t.display)]
+        parts += [f'<p class="note">{_e(t.note)}</p>'] if t.note else []
+        detail = page.by_name["improvement_detail"].files if t.name == "improvement" else []
+        parts.append(_links(t.files + detail))
     parts.append("<h2>Figures</h2>")
-    env = None
-    for f in figures:
-        if f.env != env:
-            env = f.env
-            parts.append(f"<h3>{_e(env)}</h3>")
+    for env, f in page.figures:
+        parts += [f"<h3>{_e(env)}</h3>"] if env is not None else []
         data = base64.b64encode((out / f.png).read_bytes()).decode("ascii")
         wide = ' class="wide"' if f.kind == "timers" else ""
         parts.append(
@@ -219,17 +223,10 @@ def write_html(
             f'<span class="files"><a href="{_e(f.png)}">PNG</a><a href="{_e(f.pdf)}">PDF</a></span>'
             "</figcaption></figure>"
         )
-    runs_t, skipped_t = by_name["runs"], by_name["skipped"]
-    parts.append(f"<h2>Runs included ({len(runs_t.data)})</h2>")
-    parts.append(_html_table(runs_t.display))
-    parts.append(_links(runs_t.files))
-    parts.append(f"<h2>Runs skipped ({len(skipped_t.data)})</h2>")
-    parts.append(_html_table(skipped_t.display))
-    parts.append(_links(skipped_t.files))
-    parts.append(_CHECK_SCRIPT)
-    parts.append("</body></html>")
+    for t in page.runs:
+        parts += [f"<h2>{t.title} ({len(t.data)})</h2>", _html_table(t.display), _links(t.files)]
     path = out / "report.html"
-    atomic_write_text(path, "\n".join(parts))
+    atomic_write_text(path, "\n".join([*parts, _CHECK_SCRIPT, "</body></html>"]))
     return path
 
 
@@ -237,45 +234,31 @@ def write_markdown(
     a: Analysis, figures: Sequence[Figure], tables: Sequence[Table], out: Path, ctx: Context
 ) -> Path:
     """Write ``out/report.md`` (figures referenced by relative path)."""
-    rs = a.rs
+    rs, page = a.rs, _Page(a, figures, tables)
     lines = [
         "# dbql report",
         "",
         f"Command: `{ctx.command}`  ",
         f"Created {ctx.created} by dbql {ctx.version}. Inputs: {', '.join(f'`{r}`' for r in rs.roots)}.",
         "",
-        f"{len(rs.runs)} runs in {len(a.configs)} configurations; {len(rs.skipped)} skipped"
-        + (f"; {rs.excluded} excluded by --where" if rs.excluded else "")
-        + ".",
+        f"{page.counts}; {len(rs.skipped)} skipped{page.excluded}.",
         "",
         "## Parameters and definitions",
         "",
-        to_markdown(pd.DataFrame(parameters(a), columns=["what", "value"])),
+        to_markdown(page.parameters),
     ]
     if rs.notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in rs.notes] + [""]
     lines += ["## Tables", ""]
-    for t in tables:
-        if t.name in ("runs", "skipped", "improvement_detail"):
-            continue
-        lines += [f"### {t.title}", "", to_markdown(t.display)]
-        if t.note:
-            lines += [t.note, ""]
+    for t in page.tables:
+        lines += [f"### {t.title}", "", to_markdown(t.display)] + ([t.note, ""] if t.note else [])
         lines += ["Files: " + ", ".join(f"[{Path(f).name}]({f})" for f in t.files), ""]
     lines += ["## Figures", ""]
-    env = None
-    for f in figures:
-        if f.env != env:
-            env = f.env
-            lines += [f"### {env}", ""]
+    for env, f in page.figures:
+        lines += [f"### {env}", ""] if env is not None else []
         lines += [f"![{f.title}]({f.png})", "", f"*{f.title}.* {f.caption} ([PDF]({f.pdf}))", ""]
-    by_name = {t.name: t for t in tables}
-    lines += [f"## Runs included ({len(by_name['runs'].data)})", "", to_markdown(by_name["runs"].display)]
-    lines += [
-        f"## Runs skipped ({len(by_name['skipped'].data)})",
-        "",
-        to_markdown(by_name["skipped"].display),
-    ]
+    for t in page.runs:
+        lines += [f"## {t.title} ({len(t.data)})", "", to_markdown(t.display)]
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines))
     return path

@@ -1,21 +1,9 @@
-"""The report's tables: CSV (all numbers, machine-readable), Markdown and LaTeX (formatted).
+"""The report's tables: CSV (all numbers), Markdown and LaTeX (formatted for reading).
 
-Tables (one row per env · agent · exploration · n, or per n > 1 for ``improvement``):
-
-- ``learning`` — learned? (training SMA and DSMC), from which episode, seeds that learned,
-  final/best SMA, episodes and seconds to reach the threshold;
-- ``dsmc`` — final and best DSMC GRP and expected return with intervals, their ratio to
-  the optimal value, horizon and method;
-- ``improvement`` — strict / partial / none for each n > 1 against n = 1, per measure and
-  timescale (``improvement_detail.csv`` has the shares and ranges behind each verdict);
-- ``seedstats_iqm`` / ``seedstats_overall`` / ``seedstats_poi`` — rliable: IQM of the GRP
-  with stratified-bootstrap CIs (per env and configuration, final and at budgets; across
-  envs), and the probability of improvement between configurations;
-- ``timers`` — mean section times in ms and the cache hit rate;
-- ``runs`` / ``skipped`` — the runs included and skipped (CSV and Markdown only).
-
-LaTeX tables are ``tabular`` fragments in booktabs style (``\\usepackage{booktabs}``), to
-``\\input`` into a paper.
+``learning`` (learned?, thresholds), ``dsmc`` (final and best policies), ``improvement``
+(n-step verdicts; ``improvement_detail`` the numbers behind them), ``seedstats_*``
+(rliable), ``timers``, and ``runs`` / ``skipped`` (CSV and Markdown only). LaTeX tables are
+booktabs ``tabular`` fragments (``\\usepackage{booktabs}``) to ``\\input`` into a paper.
 """
 
 from __future__ import annotations
@@ -50,8 +38,12 @@ class Table:
         return [f"tables/{self.name}.{e}" for e in exts]
 
 
+def _missing(v: Any) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
 def _num(v: Any, digits: int = 3) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
+    if _missing(v):
         return "—"
     if isinstance(v, bool):
         return "yes" if v else "no"
@@ -61,41 +53,48 @@ def _num(v: Any, digits: int = 3) -> str:
 
 
 def _yes(v: Any) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "—"
-    return "yes" if bool(v) else "no"
+    return "—" if _missing(v) else "yes" if bool(v) else "no"
 
 
 def _yes_from(row: pd.Series, key: str) -> str:
     """ "yes (from episode x)" / "no" / "—"."""
-    text = _yes(row.get(key))
-    start = row.get(f"{key}_from_episode")
-    if text == "yes" and start is not None and not (isinstance(start, float) and math.isnan(start)):
-        text += f" (from {_num(start, 0)})"
-    return text
+    text, start = _yes(row.get(key)), row.get(f"{key}_from_episode")
+    return f"{text} (from {_num(start, 0)})" if text == "yes" and not _missing(start) else text
 
 
 def _ci(row: pd.Series, key: str, digits: int) -> str:
-    v = row.get(key)
-    if v is None or (isinstance(v, float) and math.isnan(v)):
+    v, lo, hi = row.get(key), row.get(f"{key}_low"), row.get(f"{key}_high")
+    if _missing(v):
         return "—"
-    lo, hi = row.get(f"{key}_low"), row.get(f"{key}_high")
     if lo is None or hi is None or math.isnan(lo) or math.isnan(hi) or lo == hi == v:
         return _num(v, digits)  # no interval, or an exact value
+    return _interval(v, lo, hi, digits)
+
+
+def _interval(v: float, lo: float, hi: float, digits: int = 3) -> str:
     return f"{v:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def _share(v: Any, lowest: Any) -> str:
+    return "—" if _missing(v) else f"{v:.0%} (min {lowest:.0%})"
+
+
+def _with_keys(a: Analysis, df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with the configurations' --group-by columns."""
+    if df.empty:
+        return df
+    return df.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
 
 
 def _keys(row: pd.Series, extra: Sequence[str]) -> dict[str, Any]:
     out = {"env": row["env"], "agent": row["agent"], "exploration": row["exploration"], "n": int(row["n"])}
-    for k in extra:
-        out[k] = row.get(f"by:{k}", "")
-    return out
+    return out | {k: row.get(f"by:{k}", "") for k in extra}
 
 
 def learning_table(a: Analysis) -> Table:
-    df = a.learning.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
+    p = a.params
     rows = []
-    for _, r in df.iterrows():
+    for _, r in _with_keys(a, a.learning).iterrows():
         rows.append(
             {
                 **_keys(r, a.rs.group_by),
@@ -118,12 +117,11 @@ def learning_table(a: Analysis) -> Table:
                 "GRP thr.: episodes (mean)": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
                 "GRP thr.: episodes (all seeds)": _num(r.get("dsmc_grp_episodes_to_threshold_all_seeds"), 0),
                 "GRP thr.: seconds (mean)": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
-                f"stable: last {a.params.stable_last_k} ≥ GRP thr.": _share(
+                f"stable: last {p.stable_last_k} ≥ GRP thr.": _share(
                     r.get("dsmc_grp_stable_share"), r.get("dsmc_grp_stable_share_min_seed")
                 ),
             }
         )
-    p = a.params
     thr = "; ".join(
         f"{env}: training return {_num(v, 1)}" for env, v in a.train_threshold.items() if v is not None
     )
@@ -151,18 +149,9 @@ def learning_table(a: Analysis) -> Table:
     return Table("learning", "Learning: learned?, thresholds", _clean(a.learning), pd.DataFrame(rows), note)
 
 
-def _share(v: Any, lowest: Any) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "—"
-    return f"{v:.0%} (min {lowest:.0%})"
-
-
 def dsmc_table(a: Analysis) -> Table:
-    data = a.dsmc_table
     rows = []
-    if not data.empty:
-        data = data.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
-    for _, r in data.iterrows():
+    for _, r in _with_keys(a, a.dsmc_table).iterrows():
         rows.append(
             {
                 **_keys(r, a.rs.group_by),
@@ -198,32 +187,25 @@ def dsmc_table(a: Analysis) -> Table:
 
 
 _MEASURE_NAMES = {"train_return": "training return", "dsmc_return": "DSMC return", "dsmc_grp": "DSMC GRP"}
-_AXIS_NAMES = {"episodes": "episodes", "time": "time"}
 
 
 def improvement_table(a: Analysis) -> tuple[Table, Table]:
     imp = a.improvement
     rows = []
-    if not imp.empty:
-        for _, f in imp.groupby(["env", "agent", "exploration", "variant"], sort=False):
-            first = f.iloc[0]
-            row = {
-                "env": first["env"],
-                "agent": first["agent"],
-                "exploration": first["exploration"],
-                "n": int(first["n"]),
-                "vs": "n = 1",
-            }
-            for _, r in f.iterrows():
-                cell = r["verdict"]
-                if cell in ("strict", "partial", "none") and r["at_end"] != "n/a":
-                    cell = f"{cell} ({r['at_end']} at end)"
-                row[f"{_MEASURE_NAMES[r['measure']]}, {_AXIS_NAMES[r['timescale']]}"] = cell
-            curves = dict.fromkeys(
-                f"{_MEASURE_NAMES[m].split()[0]}: {c}" for m, c in zip(f["measure"], f["curve"])
-            )
-            row["curves compared"] = "; ".join(curves)
-            rows.append(row)
+    groups = imp.groupby(["env", "agent", "exploration", "variant"], sort=False) if not imp.empty else []
+    for _, f in groups:
+        first = f.iloc[0]
+        row = {k: first[k] for k in ("env", "agent", "exploration")} | {"n": int(first["n"]), "vs": "n = 1"}
+        for _, r in f.iterrows():
+            cell = r["verdict"]
+            if cell in ("strict", "partial", "none") and r["at_end"] != "n/a":
+                cell = f"{cell} ({r['at_end']} at end)"
+            row[f"{_MEASURE_NAMES[r['measure']]}, {r['timescale']}"] = cell
+        curves = dict.fromkeys(
+            f"{_MEASURE_NAMES[m].split()[0]}: {c}" for m, c in zip(f["measure"], f["curve"])
+        )
+        row["curves compared"] = "; ".join(curves)
+        rows.append(row)
     p = a.params
     note = (
         "Thesis §6.3: strict = the n-step curve is higher at every point until the curves converge "
@@ -245,6 +227,10 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
     return summary, detail
 
 
+def _intervals(df: pd.DataFrame, v: str, lo: str, hi: str) -> list[str]:
+    return [_interval(*x) for x in zip(df[v], df[lo], df[hi], strict=True)]
+
+
 def seedstats_tables(a: Analysis) -> list[Table]:
     """rliable: IQM with stratified-bootstrap CIs, across envs, probability of improvement."""
     from .seedstats import note as stats_note
@@ -252,68 +238,59 @@ def seedstats_tables(a: Analysis) -> list[Table]:
     st = a.seedstats
     if st is None or st.iqm.empty:
         return []
-    seeds = [int(v) for v in a.configs["seeds"]] if not a.configs.empty else []
-    base = stats_note(st, seeds)
-
-    def ci(v, lo, hi):
-        return f"{v:.3f} [{lo:.3f}, {hi:.3f}]"
-
+    base = stats_note(st, [int(v) for v in a.configs["seeds"]] if not a.configs.empty else [])
     rows = []
-    for (env, _variant), f in st.iqm.groupby(["env", "variant"], sort=False):
-        first = f.iloc[0]
-        row = {"env": env, "agent": first["agent"], "exploration": first["exploration"], "n": int(first["n"]),
-               "runs": int(first["runs"])}  # fmt: skip
-        for _, r in f.iterrows():
-            row[f"IQM GRP, {r['budget']}"] = ci(r["iqm"], r["iqm_low"], r["iqm_high"])
+    for _, f in st.iqm.groupby(["env", "variant"], sort=False):
+        row = {k: f.iloc[0][k] for k in ("env", "agent", "exploration")}
+        row |= {"n": int(f.iloc[0]["n"]), "runs": int(f.iloc[0]["runs"])}
+        row |= {
+            f"IQM GRP, {r['budget']}": _interval(r["iqm"], r["iqm_low"], r["iqm_high"])
+            for _, r in f.iterrows()
+        }
         rows.append(row)
-    iqm = Table(
-        "seedstats_iqm",
-        "IQM of the DSMC GRP over seeds (rliable), final and at budgets",
-        st.iqm,
-        pd.DataFrame(rows),
-        base + " Budgets: shares of the episodes every configuration of the env reached.",
-    )
-    out = [iqm]
+    out = [
+        Table(
+            "seedstats_iqm",
+            "IQM of the DSMC GRP over seeds (rliable), final and at budgets",
+            st.iqm,
+            pd.DataFrame(rows),
+            base + " Budgets: shares of the episodes every configuration of the env reached.",
+        )
+    ]
     if not st.overall.empty:
+        o = st.overall
         disp = pd.DataFrame(
             {
-                "configuration": st.overall["variant"],
-                "envs": st.overall["envs"],
-                "runs per env": st.overall["runs"],
-                "IQM of GRP / optimal [CI]": [
-                    ci(v, lo, hi)
-                    for v, lo, hi in zip(
-                        st.overall["iqm_normalised"], st.overall["iqm_low"], st.overall["iqm_high"]
-                    )
-                ],
+                "configuration": o["variant"],
+                "envs": o["envs"],
+                "runs per env": o["runs"],
+                "IQM of GRP / optimal [CI]": _intervals(o, "iqm_normalised", "iqm_low", "iqm_high"),
             }
         )
         out.append(
             Table(
                 "seedstats_overall",
                 "IQM across envs (final GRP as a share of the optimal GRP)",
-                st.overall,
+                o,
                 disp,
                 base + " Across envs: runs × envs, the runs of each env resampled separately (stratified).",
             )
         )
     if not st.poi.empty:
+        poi = st.poi
         disp = pd.DataFrame(
             {
-                "env": st.poi["env"],
-                "X": st.poi["x"],
-                "Y": st.poi["y"],
-                "P(X > Y) [CI]": [
-                    ci(v, lo, hi)
-                    for v, lo, hi in zip(st.poi["p_x_better"], st.poi["p_low"], st.poi["p_high"])
-                ],
+                "env": poi["env"],
+                "X": poi["x"],
+                "Y": poi["y"],
+                "P(X > Y) [CI]": _intervals(poi, "p_x_better", "p_low", "p_high"),
             }
         )
         out.append(
             Table(
                 "seedstats_poi",
                 "Probability of improvement (rliable), final GRP",
-                st.poi,
+                poi,
                 disp,
                 base
                 + " P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
@@ -325,16 +302,15 @@ def seedstats_tables(a: Analysis) -> list[Table]:
 
 def timers_table(a: Analysis) -> Table:
     t = a.timers
-    rows = []
     present = [s for s in TIMER_SECTIONS if not t.empty and t[f"{s}_ms"].notna().any()]
-    if not t.empty:
-        t = t.merge(a.configs[["group"] + [f"by:{k}" for k in a.rs.group_by]], on="group", how="left")
-    for _, r in t.iterrows():
+    rows = []
+    for _, r in _with_keys(a, t).iterrows():
         row = {**_keys(r, a.rs.group_by), "seeds": int(r["seeds"])}
-        for s in present:
-            row[f"{s} [ms]"] = _num(r[f"{s}_ms"], 3)
-        row["cache hit rate"] = _num(r["cache_hit_rate"], 3)
-        row["implementation"] = r.get("implementation", "—")
+        row |= {f"{s} [ms]": _num(r[f"{s}_ms"], 3) for s in present}
+        row |= {
+            "cache hit rate": _num(r["cache_hit_rate"], 3),
+            "implementation": r.get("implementation", "—"),
+        }
         rows.append(row)
     note = (
         "Means over seeds of each run's mean time per call (timers.json), in milliseconds; cache hit "
@@ -345,27 +321,27 @@ def timers_table(a: Analysis) -> Table:
     return Table("timers", "Timers", _clean(a.timers), pd.DataFrame(rows), note)
 
 
+_RUN_COLUMNS = [
+    "run",
+    "env",
+    "agent",
+    "exploration",
+    "n",
+    "seed",
+    "status",
+    "episodes",
+    "wall_time",
+    "dsmc_checkpoints",
+]
+
+
 def runs_tables(a: Analysis) -> tuple[Table, Table]:
     r = a.rs.runs
-    cols = [
-        "run",
-        "env",
-        "agent",
-        "exploration",
-        "n",
-        "seed",
-        "status",
-        "episodes",
-        "wall_time",
-        "dsmc_checkpoints",
-    ]
-    data = r[cols].copy() if not r.empty else pd.DataFrame(columns=cols)
+    data = r[_RUN_COLUMNS].copy() if not r.empty else pd.DataFrame(columns=_RUN_COLUMNS)
     disp = data.copy()
     if not disp.empty:
         disp["wall_time"] = disp["wall_time"].map(lambda v: _num(v, 1))
-    skipped = pd.DataFrame(
-        [{"path": s.path, "reason": s.reason} for s in a.rs.skipped], columns=["path", "reason"]
-    )
+    skipped = pd.DataFrame([dataclasses.asdict(s) for s in a.rs.skipped], columns=["path", "reason"])
     return (
         Table("runs", "Runs included", data, disp, latex=False),
         Table("skipped", "Runs skipped", skipped, skipped, latex=False),
@@ -377,80 +353,59 @@ def _clean(df: pd.DataFrame) -> pd.DataFrame:
     return df.drop(columns=[c for c in ("config", "seed_list") if c in df.columns], errors="ignore")
 
 
-# ---------------------------------------------------------------------------- formats
+def _plain(v: Any) -> str:
+    if _missing(v):
+        return "—"
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
 
 
 def to_markdown(df: pd.DataFrame) -> str:
     """A GitHub-flavoured Markdown table (pipes in cells escaped)."""
     if df.empty:
         return "_(none)_\n"
-    cols = [str(c) for c in df.columns]
 
-    def cell(v: Any) -> str:
-        return _plain(v).replace("|", "\\|").replace("\n", " ")
+    def line(cells: Sequence[Any]) -> str:
+        return "| " + " | ".join(_plain(v).replace("|", "\\|").replace("\n", " ") for v in cells) + " |"
 
-    lines = ["| " + " | ".join(cell(c) for c in cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
-    return "\n".join(lines) + "\n"
+    lines = [line([str(c) for c in df.columns]), "|" + "|".join("---" for _ in df.columns) + "|"]
+    return "\n".join(lines + [line(row) for row in df.itertuples(index=False)]) + "\n"
 
 
-_LATEX_ESCAPES = {
-    "\\": r"\textbackslash{}",
-    "&": r"\&",
-    "%": r"\%",
-    "$": r"\$",
-    "#": r"\#",
-    "_": r"\_",
-    "{": r"\{",
-    "}": r"\}",
-    "~": r"\textasciitilde{}",
-    "^": r"\textasciicircum{}",
-    "—": "--",
-    "·": r"$\cdot$",
-    "−": "-",
-}
+_LATEX_ESCAPES = str.maketrans(
+    {"\\": r"\textbackslash{}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+    | {ch: "\\" + ch for ch in "&%$#_{}"}
+    | {"—": "--", "·": r"$\cdot$", "−": "-"}
+)
 
 
 def latex_escape(text: str) -> str:
-    return "".join(_LATEX_ESCAPES.get(ch, ch) for ch in text)
+    return text.translate(_LATEX_ESCAPES)
+
+
+def _numeric(v: Any) -> bool:
+    if isinstance(v, int | float):
+        return True
+    try:
+        float(str(v).split(" ")[0].replace("—", "nan"))
+        return True
+    except ValueError:
+        return False
 
 
 def to_latex(df: pd.DataFrame, caption: str = "") -> str:
     """A booktabs ``tabular`` fragment; numbers right-aligned, text left-aligned."""
     if df.empty:
         return f"% {caption}: no rows\n"
-    align = "".join("r" if _numeric_column(df[c]) else "l" for c in df.columns)
-    out = [f"% {latex_escape(caption)} (generated by dbql report; needs \\usepackage{{booktabs}})"]
-    out.append(f"\\begin{{tabular}}{{{align}}}")
-    out.append("\\toprule")
-    out.append(" & ".join(latex_escape(str(c)) for c in df.columns) + r" \\")
-    out.append("\\midrule")
-    for row in df.itertuples(index=False):
-        out.append(" & ".join(latex_escape(_plain(v)) for v in row) + r" \\")
-    out.append("\\bottomrule")
-    out.append("\\end{tabular}")
-    return "\n".join(out) + "\n"
-
-
-def _numeric_column(s: pd.Series) -> bool:
-    def ok(v: Any) -> bool:
-        if isinstance(v, int | float):
-            return True
-        try:
-            float(str(v).split(" ")[0].replace("—", "nan"))
-            return True
-        except ValueError:
-            return False
-
-    return len(s) > 0 and all(ok(v) for v in s)
-
-
-def _plain(v: Any) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "—"
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
+    align = "".join("r" if all(map(_numeric, df[c])) else "l" for c in df.columns)
+    lines = [
+        f"% {latex_escape(caption)} (generated by dbql report; needs \\usepackage{{booktabs}})",
+        f"\\begin{{tabular}}{{{align}}}",
+        "\\toprule",
+        " & ".join(latex_escape(str(c)) for c in df.columns) + r" \\",
+        "\\midrule",
+    ]
+    lines += [" & ".join(latex_escape(_plain(v)) for v in row) + r" \\" for row in df.itertuples(index=False)]
+    return "\n".join([*lines, "\\bottomrule", "\\end{tabular}"]) + "\n"
 
 
 def write_tables(tables: Sequence[Table], out: Path) -> None:
@@ -458,9 +413,7 @@ def write_tables(tables: Sequence[Table], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for t in tables:
         atomic_write_text(out / f"{t.name}.csv", t.data.to_csv(index=False))
-        md = f"### {t.title}\n\n{to_markdown(t.display)}"
-        if t.note:
-            md += f"\n{t.note}\n"
+        md = f"### {t.title}\n\n{to_markdown(t.display)}" + (f"\n{t.note}\n" if t.note else "")
         atomic_write_text(out / f"{t.name}.md", md)
         if t.latex:
             atomic_write_text(out / f"{t.name}.tex", to_latex(t.display, t.title))
