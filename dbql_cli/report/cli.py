@@ -90,25 +90,21 @@ def _kinds(text: str) -> tuple[str, ...]:
 
 def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this report (non-default options only)."""
+    options = [
+        ("--out", args.out, None),
+        ("--figures", args.figures, "all"),
+        *(("--where", w, None) for w in args.where),
+        *(("--group-by", g, None) for g in args.group_by),
+        ("--x", args.x, "both"),
+        ("--sma-window", args.sma_window, 100),
+        ("--loess-frac", args.loess_frac, None),
+        ("--horizon", args.horizon, None),
+        ("--bootstrap-reps", args.bootstrap_reps, 2000),
+    ]
     words = ["dbql", "report", *args.paths]
-    if args.out:
-        words += ["--out", args.out]
-    if args.figures != "all":
-        words += ["--figures", args.figures]
-    for w in args.where:
-        words += ["--where", w]
-    for g in args.group_by:
-        words += ["--group-by", g]
-    if args.x != "both":
-        words += ["--x", args.x]
-    if args.sma_window != 100:
-        words += ["--sma-window", str(args.sma_window)]
-    if args.loess_frac is not None:
-        words += ["--loess-frac", str(args.loess_frac)]
-    if args.horizon:
-        words += ["--horizon", args.horizon]
-    if args.bootstrap_reps != 2000:
-        words += ["--bootstrap-reps", str(args.bootstrap_reps)]
+    for flag, value, default in options:
+        if value not in (None, "", default):
+            words += [flag, str(value)]
     if args.include_incomplete:
         words.append("--include-incomplete")
     return shlex.join(words)
