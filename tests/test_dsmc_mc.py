@@ -28,7 +28,7 @@ DELTA = 1e-3  # per comparison; the test fails only on a real disagreement
 def _acting(ckpt: dict, env: gym.Env):
     """obs → action, straight from the network (memoized per observation: deterministic)."""
     net = build_network(ckpt["network"])
-    net.load_state_dict(ckpt["state_dict"])
+    net.load_state_dict({k: torch.as_tensor(v) for k, v in ckpt["state_dict"].items()})  # NumPy in memory
     net.eval()
     gamma = float(ckpt["gamma"])
     features = env.unwrapped.model.features

@@ -1,28 +1,13 @@
 """Sample sizes, confidence intervals and the sequential stopping rule of SMC (spec §6).
 
-Fixed sample size (what ``modes`` does). The Okamoto/Hoeffding bound: for i.i.d. values
-in ``[a, b]`` and ``N = ⌈(b − a)² · ln(2/δ) / (2ε²)⌉`` runs, the sample mean is within ε
-of the true mean with probability ≥ 1 − δ. GRP (values in {0, 1}) with ε = 0.01,
-δ = 0.05 needs 18,445 runs; returns in [−20, 100] with ε = 1 need 26,560.
-
-Intervals. GRP: Clopper–Pearson (exact binomial, via the Beta quantiles). Its half-widths
-never exceed the Hoeffding half-width ``sqrt(ln(2/δ) / (2n))`` (Hoeffding bounds the
-binomial tails that Clopper–Pearson inverts), so with the Okamoto N the interval is
-always within ±ε of the estimate. Returns: Hoeffding, and in sequential mode also the
-empirical-Bernstein bound of Maurer & Pontil (2009, Thm. 4), which is much narrower when
-the returns vary little (e.g. a policy that almost always reaches the goal). CLT
-intervals are not used: they are unsound at these sample sizes for p near 0 or 1.
-
-Sequential mode (:class:`SequentialSchedule`). Looking at the data after every batch and
-stopping "when the interval is narrow enough" is unsound with fixed-δ intervals (optional
-stopping). We fix in advance a geometric grid of look points ``n_1 < … < n_K`` and split
-δ over them (union bound): the final look ``n_K`` gets δ/2 and each of the K − 1 earlier
-looks gets δ / (2(K − 1)). Then, with probability ≥ 1 − δ, *every* interval computed at a
-look contains the true value, whatever data-dependent rule picks the look we stop at;
-stopping at the first look whose interval is within ±ε of the estimate therefore gives
-an estimate within ε with probability ≥ 1 − δ. ``n_K`` is the Okamoto N for δ/2, where
-the interval is guaranteed narrow enough, so the rule always stops — after at most
-1.19× (GRP: ln(80)/ln(40)) the fixed N, and often far earlier when p is near 0 or 1.
+Okamoto/Hoeffding: N = ⌈(b − a)²·ln(2/δ) / (2ε²)⌉ runs put the mean of values in [a, b]
+within ε w.p. ≥ 1 − δ. GRP intervals are Clopper–Pearson (never wider than Hoeffding, so
+the Okamoto N always gives ±ε); returns use Hoeffding, and in sequential mode also
+Maurer–Pontil's empirical Bernstein bound (narrow when returns vary little). No CLT
+intervals: unsound at these sample sizes near 0 or 1. Sequential mode fixes a geometric
+grid of looks in advance and splits δ over them (union bound: δ/2 for the last look, whose
+N guarantees ±ε, δ/(2(K−1)) for each other), so stopping at the first look within ±ε is
+sound; it runs at most 1.19× the fixed N (GRP: ln(80)/ln(40)).
 """
 
 from __future__ import annotations
@@ -68,10 +53,8 @@ def hoeffding_interval(mean: float, n: int, delta: float, low: float, high: floa
 def empirical_bernstein_interval(
     mean: float, variance: float, n: int, delta: float, low: float, high: float
 ) -> tuple[float, float]:
-    """Maurer–Pontil empirical-Bernstein interval (two-sided: each side at δ/2).
-
-    ``variance`` is the unbiased sample variance of the ``n`` values in ``[low, high]``.
-    """
+    """Maurer–Pontil empirical-Bernstein interval (each side at δ/2); ``variance`` is the
+    unbiased sample variance of the ``n`` values in ``[low, high]``."""
     if n < 2:
         return low, high
     log_term = math.log(4.0 / delta)
@@ -81,11 +64,7 @@ def empirical_bernstein_interval(
 
 @dataclasses.dataclass(frozen=True)
 class Precision:
-    """What one SMC evaluation must achieve: ±ε on GRP (and on the return, if set), at δ.
-
-    ``eps_return=None`` means the return is reported (with its interval) but does not
-    determine N.
-    """
+    """±ε on GRP (and on the return; None: reported but not determining N), at δ."""
 
     eps_grp: float = 0.01
     eps_return: float | None = 1.0
@@ -110,9 +89,7 @@ class SequentialSchedule:
 
     @classmethod
     def for_precision(cls, p: Precision, first: int = 500) -> SequentialSchedule:
-        final = okamoto_n(p.eps_grp, p.delta / 2)
-        if p.eps_return is not None:
-            final = max(final, okamoto_n(p.eps_return, p.delta / 2, p.return_high - p.return_low))
+        final = dataclasses.replace(p, delta=p.delta / 2).fixed_n()
         looks = [final]
         while looks[-1] // 2 >= first:
             looks.append(looks[-1] // 2)
@@ -155,22 +132,15 @@ def estimate(
     unknown_cut_off: bool = False,
     bernstein: bool = False,
 ) -> Estimate:
-    """Estimates and intervals from run counts and sums.
-
-    Cut-off runs count as not reaching the goal (return 0). With ``unknown_cut_off``
-    (unbounded horizon, where the runs were only capped for practicality) their outcome
-    is unknown, so the intervals are widened soundly: the lower ends as if every cut-off
-    run failed (return ``return_low``), the upper ends as if it reached the goal
-    (``return_high``).
-    """
+    """Estimates and intervals from run counts and sums; cut-off runs count as failures
+    (return 0). With ``unknown_cut_off`` (unbounded, capped runs) the intervals are widened
+    soundly: low ends as if each cut-off run returned ``return_low``, high ends ``return_high``."""
     grp = goals / n
     ret = return_sum / n
     extra = cut_off if unknown_cut_off else 0
     lo, _ = clopper_pearson(goals, n, delta)
     _, hi = clopper_pearson(goals + extra, n, delta)
     a, b = p.return_low, p.return_high
-    ret_lo_mean = ret + extra * (a - 0.0) / n
-    ret_hi_mean = ret + extra * (b - 0.0) / n
     if bernstein and extra == 0 and n >= 2:
         # Intersection of Hoeffding and empirical Bernstein, each at δ/2 (union bound).
         var = max(0.0, (return_sq_sum - n * ret * ret) / (n - 1))
@@ -178,8 +148,8 @@ def estimate(
         e_lo, e_hi = empirical_bernstein_interval(ret, var, n, delta / 2, a, b)
         r_lo, r_hi = max(h_lo, e_lo), min(h_hi, e_hi)
     else:
-        r_lo = hoeffding_interval(ret_lo_mean, n, delta, a, b)[0]
-        r_hi = hoeffding_interval(ret_hi_mean, n, delta, a, b)[1]
+        r_lo = hoeffding_interval(ret + extra * a / n, n, delta, a, b)[0]
+        r_hi = hoeffding_interval(ret + extra * b / n, n, delta, a, b)[1]
     return Estimate(n, grp, lo, hi, ret, r_lo, r_hi, cut_off, delta)
 
 

@@ -1,10 +1,6 @@
-"""Statistical model checking of a deterministic policy on the batch env (spec §6).
-
-N runs are simulated at once on :class:`~dbql_cli.envs.vector.BatchEnv`. A policy is
-one action per state, or a function from state indices to actions, called once on all
-decision states (:func:`~dbql_cli.dsmc.exact.policy_actions`); simulation is then pure
-array indexing.
-"""
+"""Statistical model checking of a deterministic policy (one action per state, or a batched
+function of state indices, :func:`~dbql_cli.dsmc.exact.policy_actions`) on a compiled model:
+N runs at once, by array indexing (spec §6)."""
 
 from __future__ import annotations
 
@@ -14,14 +10,13 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse import csgraph
 
-from ..envs.model import CompiledModel, concat_ranges
-from ..envs.vector import BatchEnv
+from ..envs.model import CompiledModel
+from ..envs.optimal import chain_of_pairs, policy_pairs, reaching
 from ..errors import DbqlError
 from .bounds import Estimate, Precision, SequentialSchedule, estimate, narrow_enough
 from .exact import check_inputs, policy_actions
+from .selfloops import invalid_choices
 
 Policy = np.ndarray | Callable[[np.ndarray], np.ndarray]
 
@@ -32,15 +27,12 @@ DEFAULT_BATCH_SIZE = 1 << 15
 
 def check_available(model: CompiledModel, actions: np.ndarray) -> None:
     """Every non-terminal state's action is available (a one-line DbqlError otherwise)."""
-    states = np.flatnonzero(~model.terminal)
-    acts = actions[states]
-    ok = (acts >= 0) & (acts < model.num_actions)
-    ok[ok] = model.action_mask[states[ok], acts[ok]]
-    if not ok.all():
-        s = int(states[~ok][0])
+    bad = np.union1d(np.flatnonzero(~model.terminal & (actions < 0)), invalid_choices(model, actions))
+    if bad.size:
+        s = int(bad[0])
         raise DbqlError(
             f"policy picks unavailable action {int(actions[s])} in state {s} "
-            f"({int((~ok).sum())} non-terminal states affected)"
+            f"({bad.size} non-terminal states affected)"
         )
 
 
@@ -48,10 +40,8 @@ def return_bounds(model: CompiledModel, horizon: int | None) -> tuple[float, flo
     """[a, b] containing every run's return (needed by the Hoeffding bound)."""
     term = model.entry_reward[model.terminal].astype(np.float64)
     step = model.entry_reward[~model.terminal].astype(np.float64)
-    lo = min(0.0, float(term.min())) if term.size else 0.0
-    hi = max(0.0, float(term.max())) if term.size else 0.0
-    s_lo = min(0.0, float(step.min())) if step.size else 0.0
-    s_hi = max(0.0, float(step.max())) if step.size else 0.0
+    lo, hi = float(term.min(initial=0.0)), float(term.max(initial=0.0))
+    s_lo, s_hi = float(step.min(initial=0.0)), float(step.max(initial=0.0))
     if s_lo or s_hi:
         if horizon is None:
             raise DbqlError("unbounded SMC of returns needs rewards on terminal states only")
@@ -62,29 +52,10 @@ def return_bounds(model: CompiledModel, horizon: int | None) -> tuple[float, flo
 
 
 def never_terminating(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
-    """States from which the policy's chain can never reach a terminal state.
-
-    A graph pre-pass (no probabilities): a run that enters such a state neither reaches
-    the goal nor collects a reward again, so simulating it further only burns time — and
-    in unbounded SMC it would otherwise end as an uninformative cut-off.
-    """
-    S = model.num_states
-    live = np.flatnonzero(~model.terminal)
-    pairs = model.pair_index[live, actions[live]]
-    counts = np.diff(model.pair_ptr)[pairs]
-    src = np.repeat(live, counts)
-    starts = model.pair_ptr[pairs]
-    outs = concat_ranges(starts, counts)
-    dst = model.out_next[outs].astype(np.int64)
-    # Reverse edges, plus a super-source S → every terminal state; BFS from it.
-    terminal = np.flatnonzero(model.terminal)
-    rows = np.concatenate([dst, np.full(terminal.size, S)])
-    cols = np.concatenate([src, terminal])
-    rev = sp.csr_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(S + 1, S + 1))
-    reach = csgraph.breadth_first_order(rev, S, directed=True, return_predecessors=False)
-    stuck = np.ones(S + 1, dtype=bool)
-    stuck[reach] = False
-    return stuck[:S]
+    """States from which the policy's chain can never reach a terminal state (a graph pre-pass):
+    a run there never reaches the goal or a reward again, and unbounded it would end cut off."""
+    rows, cols, _ = chain_of_pairs(model, policy_pairs(model, actions))
+    return ~reaching(model.num_states, rows, cols, np.flatnonzero(model.terminal))
 
 
 @dataclasses.dataclass
@@ -116,39 +87,41 @@ def simulate(
     stuck: np.ndarray | None = None,
     stuck_is_cut_off: bool = True,
 ) -> RunStats:
-    """``n`` runs of at most ``max_steps`` decisions each, in batches.
+    """``n`` runs of at most ``max_steps`` decisions each, in batches; runs that enter a
+    ``stuck`` state (:func:`never_terminating`) stop there, as cut off if ``stuck_is_cut_off``
+    (bounded: they would hit the horizon), else as ending without goal or reward (unbounded).
 
-    Runs that enter a ``stuck`` state (see :func:`never_terminating`) are stopped there;
-    they count as cut off if ``stuck_is_cut_off`` (bounded horizon: they would have hit
-    it), else as runs that end without goal or reward (unbounded: that is what they do).
+    Only the live runs are stepped (in index order, so that the random draws, and the
+    results, equal those of :class:`~dbql_cli.envs.vector.BatchEnv`); one random stream
+    across batches, so results do not depend on ``batch_size``.
     """
     stats = RunStats()
     while stats.n < n:
         m = min(batch_size, n - stats.n)
-        env = BatchEnv(model, m, max_steps=max_steps)
-        env.rng = rng  # one stream across batches: results do not depend on batch_size
-        env.reset()
+        states = model.sample_initial(rng, m).astype(np.int64)
         returns = np.zeros(m, dtype=np.float64)
-        goal = np.zeros(m, dtype=bool)
-        cut = np.zeros(m, dtype=bool)
+        live = np.flatnonzero(~model.terminal[states])
+        goals = cut = steps = 0
         if stuck is not None:
-            env.done |= stuck[env.states]
-            cut |= stuck[env.states] & stuck_is_cut_off
-        while not env.done.all():
-            states, rewards, terminated, truncated = env.step(actions[env.states])
-            returns += rewards
+            stopped = stuck[states[live]]
+            cut += int(np.count_nonzero(stopped)) if stuck_is_cut_off else 0
+            live = live[~stopped]
+        current = states[live]
+        while live.size:
+            current, rewards = model.step(current, actions[current], rng)
+            returns[live] += rewards
+            steps += 1
+            terminal = model.terminal[current]
             # A goal counts only when entered by a decision, as in the exact evaluation.
-            goal |= terminated & model.goal[states]
-            cut |= truncated
+            goals += int(np.count_nonzero(terminal & model.goal[current]))
+            ended = terminal | (steps >= max_steps)
+            cut += int(np.count_nonzero(ended & ~terminal))
             if stuck is not None:
-                newly = ~env.done & stuck[states]
-                env.done |= newly
-                cut |= newly & stuck_is_cut_off
-        stats.add(
-            RunStats(
-                m, int(goal.sum()), float(returns.sum()), float(np.dot(returns, returns)), int(cut.sum())
-            )
-        )
+                newly = ~ended & stuck[current]
+                cut += int(np.count_nonzero(newly)) if stuck_is_cut_off else 0
+                ended |= newly
+            live, current = live[~ended], current[~ended]
+        stats.add(RunStats(m, goals, float(returns.sum()), float(np.dot(returns, returns)), cut))
     return stats
 
 
@@ -176,14 +149,10 @@ def smc(
 ) -> SmcResult:
     """GRP and expected return of ``policy`` within ``horizon`` decisions (None: unbounded).
 
-    Fixed mode runs the Okamoto N for ``precision``; sequential mode stops at the first
-    look of :class:`SequentialSchedule` where the intervals are within ±ε (sound by a
-    union bound over the looks; see :mod:`dbql_cli.dsmc.bounds`). With ``detect_stuck``
-    runs are stopped once they enter a state from
-    which they can never terminate (:func:`never_terminating`): within a horizon the
-    results are the same in distribution, only faster; unbounded, such runs count as
-    ending without goal or reward (which they do) instead of as capped runs of unknown
-    outcome.
+    Fixed mode runs the Okamoto N; sequential mode stops at the first look of
+    :class:`SequentialSchedule` within ±ε. ``detect_stuck`` stops runs that can never
+    terminate (:func:`never_terminating`): bounded, the same results in distribution, only
+    faster; unbounded, they end without goal or reward instead of as capped runs.
     """
     started = time.perf_counter()
     check_inputs(model, horizon, "SMC")
@@ -199,12 +168,13 @@ def smc(
     stats = RunStats()
 
     def estimate_now(delta: float, **kwargs: bool) -> Estimate:
+        s = stats
         return estimate(
-            stats.goals,
-            stats.n,
-            stats.return_sum,
-            stats.return_sq_sum,
-            stats.cut_off,
+            s.goals,
+            s.n,
+            s.return_sum,
+            s.return_sq_sum,
+            s.cut_off,
             delta,
             p,
             unknown_cut_off=unknown,

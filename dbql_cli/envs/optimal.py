@@ -129,12 +129,31 @@ def policy_values(
 def _policy_values_of_pairs(
     model: CompiledModel, pairs: np.ndarray, r: np.ndarray, horizon: int | None
 ) -> np.ndarray:
+    return chain_values(model, *chain_of_pairs(model, pairs), r, horizon)
+
+
+def chain_of_pairs(model: CompiledModel, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Markov chain of one pair per state (-1: none): its transitions rows → cols, probabilities."""
     active = np.flatnonzero(pairs >= 0)
     counts = np.diff(model.pair_ptr)[pairs[active]]
-    rows = np.repeat(active, counts)
-    starts = model.pair_ptr[pairs[active]]
-    outs = concat_ranges(starts, counts)
-    return chain_values(model, rows, model.out_next[outs].astype(np.int64), model.out_prob[outs], r, horizon)
+    outs = concat_ranges(model.pair_ptr[pairs[active]], counts)
+    return np.repeat(active, counts), model.out_next[outs].astype(np.int64), model.out_prob[outs]
+
+
+def reaching(num_states: int, rows: np.ndarray, cols: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Which states reach one of ``targets`` along the edges rows → cols (or are one):
+    a breadth-first search from a super-source over the reversed edges."""
+    source = num_states
+    rev = sp.csr_matrix(
+        (
+            np.ones(rows.size + targets.size),
+            (np.concatenate([cols, np.full(targets.size, source)]), np.concatenate([rows, targets])),
+        ),
+        shape=(num_states + 1, num_states + 1),
+    )
+    found = np.zeros(num_states + 1, dtype=bool)
+    found[csgraph.breadth_first_order(rev, source, directed=True, return_predecessors=False)] = True
+    return found[:num_states]
 
 
 def chain_values(
@@ -145,11 +164,10 @@ def chain_values(
     r: np.ndarray,
     horizon: int | None,
 ) -> np.ndarray:
-    """Exact value of every state of the Markov chain a policy induces, given as its
-    transitions ``rows → cols`` with probabilities ``probs`` (a deterministic policy's
-    outcomes, or a stochastic policy's weighted ones); ``r`` is the reward of entering a
-    state, terminal states end the chain. Bounded: ``horizon`` steps; unbounded: a sparse
-    linear solve after a graph pre-pass."""
+    """Exact value of every state of a policy's Markov chain, given as transitions ``rows →
+    cols`` with ``probs`` (a deterministic policy's outcomes, or a stochastic one's weighted
+    ones); ``r`` is the reward of entering a state, terminal states end the chain.
+    Bounded: ``horizon`` steps; unbounded: a sparse solve after a graph pre-pass."""
     S = model.num_states
     b = np.bincount(rows, weights=probs * r[cols], minlength=S)
     cont = ~model.terminal[cols]
@@ -159,19 +177,9 @@ def chain_values(
         for _ in range(horizon):
             v = b + a @ v
         return v
-    # Graph pre-pass: only states that can reach a rewarding step have non-zero value;
-    # on them I − A is non-singular (every such state leaks to termination).
-    source = S
-    rewarding = np.flatnonzero(b != 0)
-    rev = sp.csr_matrix(
-        (
-            np.ones(rows.size + rewarding.size),
-            (np.concatenate([cols, np.full(rewarding.size, source)]), np.concatenate([rows, rewarding])),
-        ),
-        shape=(S + 1, S + 1),
-    )
-    reach = csgraph.breadth_first_order(rev, source, directed=True, return_predecessors=False)
-    live = np.sort(reach[reach != source])
+    # Only states that can reach a rewarding step have a non-zero value; on them I − A is
+    # non-singular (every such state leaks to termination).
+    live = np.flatnonzero(reaching(S, rows, cols, np.flatnonzero(b != 0)))
     v = np.zeros(S)
     if live.size:
         sub = a[live][:, live]
