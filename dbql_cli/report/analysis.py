@@ -1,29 +1,13 @@
 """Curves, classifications and the numbers of the report's tables (spec §7, thesis §6).
 
-Every definition is fixed before any data is seen and stated in the report. Verdicts come
-from the data, never from a smoothed line (issue 11): training verdicts from the seed-mean
-SMA, DSMC ones from the seed means of the checkpoints (linear in between where a common
-grid is needed); the LOESS line is for the eye only. DSMC numbers use one horizon per env
-(``--horizon``, else the one most rows have) and the exact evaluation when a run has one.
-
-- **Learned?** (thesis §6.2): the curve stays above ``LEARNED_THRESHOLD`` from some x₀ to
-  its end, and that stretch covers at least ``LEARNED_MIN_TAIL`` of its x-range (one lucky
-  last point is not learning). **Better than random**: the same with the uniform random
-  policy's value (``method=random`` rows, same horizon; training: the step limit T) plus
-  the tie tolerance as the bar, since a random policy already scores above 0 on some envs.
-- **Stability**: per seed, the share of its last ``STABLE_LAST_K`` checkpoints whose GRP is
-  at or above the GRP threshold (mean over seeds, and the lowest seed).
-- **Thresholds**: training, ``REACH_FRACTION`` of the best seed-mean SMA of the env; GRP,
-  of the optimal GRP (else of the best seed-mean GRP); first reached by the seed mean and
-  by every seed.
-- **n-step improvement** (thesis §6.3): each n > 1 against its n = 1 counterpart, per
-  measure and timescale, on ``COMPARE_POINTS`` points of the common x-range. Better/worse
-  = a difference beyond the tie (``TIE_RETURN``, ``TIE_GRP``: the thesis's DSMC ε) and, for
-  training returns, beyond ``NOISE_Z`` standard errors; runs of at most ``MIN_RUN`` of the
-  range do not change the state; a final stretch of equality (converged) and a leading
-  one are ignored. **strict**: better everywhere in between (at least ``MIN_SECTION`` of
-  the range); **partial**: better on a contiguous section of ``MIN_SECTION``; else
-  **none**. ``at_end`` states the comparison at the end of the range.
+The definitions are fixed before any data is seen; the report states them (html.parameters,
+the tables' notes). Verdicts are read from the data (seed-mean SMA, seed means of the DSMC
+checkpoints), never from the display-only LOESS line (issue 11). DSMC numbers use one
+horizon per env (``--horizon``, else the one most rows have), exact evaluation if a run has
+it. Learned? (thesis §6.2): the curve stays above the threshold on a final stretch of at
+least ``LEARNED_MIN_TAIL`` of its range (one lucky last point is not learning); better than
+random: the same above the uniform random policy's value plus the tie, since a random
+policy already scores above 0 on some envs. n-step improvement (thesis §6.3): ``compare``.
 """
 
 from __future__ import annotations
@@ -145,8 +129,15 @@ def compare(
     se_a: np.ndarray | None = None,
     se_b: np.ndarray | None = None,
 ) -> Comparison:
-    """Strict / partial / no improvement of curve ``a`` over ``b`` (x increasing; module
-    docstring); with standard errors at the curves' x, also beyond ``NOISE_Z`` of them."""
+    """Strict / partial / no improvement of curve ``a`` (n > 1) over ``b`` (n = 1), x increasing.
+
+    On ``points`` points of the common range, ``a`` is better (worse) where it is higher
+    (lower) by more than ``tie`` and, given standard errors at the curves' x, by more than
+    ``NOISE_Z`` of them; runs of at most ``MIN_RUN`` of the range do not change the state; a
+    leading and a final (converged) stretch of equality are ignored. strict: better all the
+    way in between, on at least ``min_section``; partial: better on a contiguous section of
+    ``min_section``; else none.
+    """
     (xa, ya), (xb, yb) = a, b
     if len(xa) == 0 or len(xb) == 0:
         return NO_COMPARISON
@@ -329,11 +320,10 @@ def value_range(rs: RunSet, env: str, measure: str) -> tuple[float, float]:
     cfg = rs.runs.loc[rs.runs["env"] == env, "config"]
     flat = cfg.iloc[0] if len(cfg) else {}
     try:
-        return min(float(flat.get("env.bad_reward", -20.0)), 0.0), max(
-            float(flat.get("env.goal_reward", 100.0)), 0.0
-        )
+        bad, goal = float(flat.get("env.bad_reward", -20.0)), float(flat.get("env.goal_reward", 100.0))
     except (TypeError, ValueError):
         return -20.0, 100.0
+    return min(bad, 0.0), max(goal, 0.0)
 
 
 def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, dict[str, DsmcCurves]]:
@@ -351,16 +341,10 @@ def _dsmc_curves(rs: RunSet, p: Params, horizon: dict[str, str]) -> dict[str, di
                 if method is None or rows.empty:
                     continue
                 rows = rows.drop_duplicates("episode", keep="last").sort_values("episode")
-                seeds[int(seed)] = pd.DataFrame(
-                    {
-                        "episode": rows["episode"].to_numpy(float),
-                        "wall_time": rows["wall_time"].to_numpy(float),
-                        "value": rows[measure].to_numpy(float),
-                        "low": rows[f"{measure}_low"].to_numpy(float),
-                        "high": rows[f"{measure}_high"].to_numpy(float),
-                        "method": method,
-                    }
-                )
+                cols = {"episode": "episode", "wall_time": "wall_time", measure: "value"}
+                cols |= {f"{measure}_low": "low", f"{measure}_high": "high"}
+                rows = rows[list(cols)].rename(columns=cols).astype(float).reset_index(drop=True)
+                seeds[int(seed)] = rows.assign(method=method)
             if not seeds:
                 continue
             lo, hi = value_range(rs, env, measure)
@@ -495,20 +479,14 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
             row[f"dsmc_{measure}_better_than_random"] = above
             row[f"dsmc_{measure}_better_than_random_from_episode"] = start
         cur, thr = dc.get("grp"), a.grp_threshold.get(env)
+        seeds = list(cur.seeds.values()) if cur is not None else []
         for axis, what in (("episodes", "episodes"), ("time", "seconds")):
-            col, found = (
-                f"dsmc_grp_{what}_to_threshold",
-                cur is not None and thr is not None and axis in cur.mean,
-            )
+            col = f"dsmc_grp_{what}_to_threshold"
+            found = cur is not None and thr is not None and axis in cur.mean
             row[col] = first_reach(*cur.mean[axis], thr[0]) if found else None
-            row[f"{col}_all_seeds"] = (
-                first_all_seeds(list(cur.seeds.values()), axis, thr[0]) if found else None
-            )
-        share, lowest = stability(
-            list(cur.seeds.values()) if cur is not None else [], thr[0] if thr else None, p.stable_last_k
-        )
-        row["dsmc_grp_stable_share"] = share
-        row["dsmc_grp_stable_share_min_seed"] = lowest
+            row[f"{col}_all_seeds"] = first_all_seeds(seeds, axis, thr[0]) if found else None
+        stable = stability(seeds, thr[0] if thr else None, p.stable_last_k)
+        row["dsmc_grp_stable_share"], row["dsmc_grp_stable_share_min_seed"] = stable
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -651,10 +629,8 @@ def _configs(rs: RunSet) -> pd.DataFrame:
             "variant": first["variant"],
             "group": group,
             "seeds": len(f),
-            "seed_list": ",".join(str(s) for s in sorted(f["seed"])),
             "episodes": float(f["episodes"].mean()),
             "wall_time": float(f["wall_time"].mean()),
-            "timeout": bool(f["timeout"].any()),
         }
         row.update({f"by:{k}": str(first["config"].get(k)) for k in rs.group_by})
         rows.append(row)

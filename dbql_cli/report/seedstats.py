@@ -97,17 +97,22 @@ def profile(scores: np.ndarray, taus: np.ndarray, reps: int, seed: int) -> tuple
     return point, lo, hi
 
 
+IQM_COLUMNS = ["env", "agent", "exploration", "n", "variant", "budget", "episode", "runs"]
+IQM_COLUMNS += ["iqm", "iqm_low", "iqm_high", "mean"]
+POI_COLUMNS = ["env", "x", "y", "runs_x", "runs_y", "p_x_better", "p_low", "p_high"]
+OVERALL_COLUMNS = ["variant", "envs", "runs", "iqm_normalised", "iqm_low", "iqm_high"]
+
+
 @dataclasses.dataclass
 class SeedStats:
     """rliable's numbers for the tables and figures."""
 
-    iqm: pd.DataFrame  # per env × configuration × budget
+    iqm: pd.DataFrame  # per env × configuration × budget (IQM_COLUMNS)
     overall: pd.DataFrame  # per configuration, across envs (GRP / optimal)
     poi: pd.DataFrame  # per env × pair of configurations
     profiles: dict[str, list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]]  # env -> (variant, y, lo, hi)
     reps: int
     seed: int
-    budgets: dict[str, list[tuple[str, float]]]  # env -> (label, episode)
 
 
 def _value_at(seed: pd.DataFrame, episode: float | None) -> float:
@@ -124,7 +129,6 @@ def compute(a: Any) -> SeedStats:
     reps, seed = int(p.bootstrap_reps), int(p.bootstrap_seed)
     rows, poi_rows, overall_rows = [], [], []
     profiles: dict[str, list] = {}
-    budgets: dict[str, list[tuple[str, float]]] = {}
     finals: dict[str, dict[str, np.ndarray]] = {}  # variant -> env -> final GRP / optimal per seed
     ordered = ordered_configs(a.configs)
     for env in dict.fromkeys(c["env"] for c in ordered):
@@ -134,31 +138,19 @@ def compute(a: Any) -> SeedStats:
         reached = min(
             min(s["episode"].iloc[-1] for s in a.dsmc[c["group"]]["grp"].seeds.values()) for c in cfgs
         )
-        budgets[env] = [(f"{b:.0%} ({int(round(b * reached))} ep.)", b * reached) for b in p.budgets]
+        budgets = [(f"{b:.0%} ({int(round(b * reached))} ep.)", b * reached) for b in p.budgets]
         scores_final: dict[str, np.ndarray] = {}
         for c in cfgs:
             seeds = list(a.dsmc[c["group"]]["grp"].seeds.values())
-            for label, episode in [("final", None), *budgets[env]]:
+            for label, episode in [("final", None), *budgets]:
                 v = np.round(np.array([_value_at(s, episode) for s in seeds]), SCORE_DECIMALS)
                 v = v[~np.isnan(v)]
                 if not len(v):
                     continue
-                point, lo, hi = stratified_bootstrap(iqm, v, reps, seed)
-                keys = {k: c[k] for k in ("env", "agent", "exploration")}
-                rows.append(
-                    {
-                        **keys,
-                        "n": int(c["n"]),
-                        "variant": c["variant"],
-                        "budget": label,
-                        "episode": math.nan if episode is None else float(episode),
-                        "runs": len(v),
-                        "iqm": point,
-                        "iqm_low": lo,
-                        "iqm_high": hi,
-                        "mean": float(np.mean(v)),
-                    }
-                )
+                config = (env, c["agent"], c["exploration"], int(c["n"]), c["variant"])
+                at = math.nan if episode is None else float(episode)
+                ci = stratified_bootstrap(iqm, v, reps, seed)
+                rows.append((*config, label, at, len(v), *ci, float(np.mean(v))))
                 if episode is None:
                     scores_final[c["variant"]] = v
         opt = a.optimal.get(env, {}).get("grp")
@@ -169,36 +161,16 @@ def compute(a: Any) -> SeedStats:
                 finals.setdefault(variant, {})[env] = v / opt
             profiles[env].append((variant, *profile(v / opt if normalise else v, PROFILE_TAUS, reps, seed)))
         for (vx, x), (vy, y) in itertools.combinations(scores_final.items(), 2):
-            point, lo, hi = poi_bootstrap(x, y, reps, seed)
-            poi_rows.append(
-                {
-                    "env": env,
-                    "x": vx,
-                    "y": vy,
-                    "runs_x": len(x),
-                    "runs_y": len(y),
-                    "p_x_better": point,
-                    "p_low": lo,
-                    "p_high": hi,
-                }
-            )
+            poi_rows.append((env, vx, vy, len(x), len(y), *poi_bootstrap(x, y, reps, seed)))
     for variant, per_env in finals.items():
         runs = min(len(v) for v in per_env.values())
         matrix = np.column_stack([v[:runs] for v in per_env.values()])
-        point, lo, hi = stratified_bootstrap(iqm, matrix, reps, seed)
-        overall_rows.append(
-            {
-                "variant": variant,
-                "envs": len(per_env),
-                "runs": runs,
-                "iqm_normalised": point,
-                "iqm_low": lo,
-                "iqm_high": hi,
-            }
-        )
-    return SeedStats(
-        pd.DataFrame(rows), pd.DataFrame(overall_rows), pd.DataFrame(poi_rows), profiles, reps, seed, budgets
-    )
+        overall_rows.append((variant, len(per_env), runs, *stratified_bootstrap(iqm, matrix, reps, seed)))
+    frames = [
+        pd.DataFrame(r, columns=cols)
+        for r, cols in ((rows, IQM_COLUMNS), (overall_rows, OVERALL_COLUMNS), (poi_rows, POI_COLUMNS))
+    ]
+    return SeedStats(*frames, profiles, reps, seed)
 
 
 def note(stats: SeedStats | None, seeds: Sequence[int] = ()) -> str:

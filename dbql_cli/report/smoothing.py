@@ -1,15 +1,8 @@
-"""Smoothing and averaging over seeds (spec §7); fixed defaults, chosen before any data
-was seen (thesis §6.1.2).
-
-- Training returns: a trailing SMA over the last ``k = 100`` returns (all so far while fewer).
-- DSMC results: LOESS (statsmodels ``lowess``), display only, ``frac = 1/4`` (5 of 20
-  checkpoints per local fit) and ``it = 0``: robust LOESS (statsmodels' ``it = 3``,
-  ``frac = 2/3``) erased phases that only part of a window shows, e.g. it drew seed means
-  0, 0, 0, 1/3, 2/3, 1 as 1 from the first checkpoint. Fewer than 3 points stay unsmoothed.
-- Means over seeds only where *every* seed has data (training: up to the shortest run;
-  DSMC: the shared checkpoints), so a mean never silently changes which seeds it is of.
-  By wall time: each seed's value of its last episode finished by t, on a grid over the
-  time range all seeds cover.
+"""Smoothing and means over seeds (spec §7, thesis §6.1.2), with defaults fixed before any
+data was seen. The LOESS line is for display only; ``it = 0`` because robust LOESS erased
+phases that only part of a window shows (seed means 0, 0, 0, 1/3, 2/3, 1 became 1 from the
+first checkpoint), ``frac = 1/4`` keeps a phase of a few checkpoints. Means over seeds are
+taken only where *every* seed has data, so a mean never changes which seeds it is of.
 """
 
 from __future__ import annotations
@@ -34,8 +27,6 @@ def sma(values: Sequence[float] | np.ndarray, k: int = SMA_WINDOW) -> np.ndarray
     if k < 1:
         raise ValueError(f"SMA window must be >= 1, got {k}")
     v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return v.copy()
     c = np.concatenate([[0.0], np.cumsum(v)])
     i = np.arange(1, v.size + 1)
     lo = np.maximum(i - k, 0)
@@ -46,8 +37,6 @@ def sma_se(values: Sequence[float] | np.ndarray, k: int = SMA_WINDOW) -> np.ndar
     """Standard error of each SMA value (s.d. of its window / sqrt(size); 0 for one value):
     the noise band of ``analysis.compare`` on training curves."""
     v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return v.copy()
     mean = sma(v, k)
     c2 = np.concatenate([[0.0], np.cumsum(v * v)])
     i = np.arange(1, v.size + 1)
