@@ -9,11 +9,12 @@ and any ``--group-by`` keys), ``group`` is env · variant. Reads plain files onl
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,11 +36,8 @@ _DSMC_OPTIONAL = (
 ).split()
 #: ``where`` shorthands for the run keys.
 KEY_ALIASES = {"env": "env.name", "agent": "agent.name", "exploration": "exploration.name"}
-#: Config keys that, when set, make a run a timeout (fixed wall-clock budget) experiment.
-_TIME_BUDGET_KEYS = [
-    f"train.{k}"
-    for k in ("seconds", "max_seconds", "time_limit", "timeout", "wall_seconds", "budget_seconds")
-]
+#: Keys under ``train.`` that, when set, make a run a timeout (wall-clock budget) experiment.
+_TIME_BUDGET_KEYS = ("seconds", "max_seconds", "time_limit", "timeout", "wall_seconds", "budget_seconds")
 #: Keys that differ between the runs of a sweep and are not hyperparameters.
 _IGNORED_DIFF = ("seed", "hydra.", "paths.", "output", "run_dir")
 _UNREADABLE = (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError)
@@ -73,9 +71,6 @@ class Filter:
     def matches(self, flat: dict[str, Any]) -> bool:
         hit = self.key in flat and any(_same(flat[self.key], v) for v in self.values)
         return hit != self.negate
-
-    def __str__(self) -> str:
-        return f"{self.key}{'!=' if self.negate else '='}{','.join(self.values)}"
 
 
 def _same(actual: Any, wanted: str) -> bool:
@@ -159,7 +154,7 @@ def _read_config(run: Path) -> dict[str, Any]:
 
 
 def _time_budget(flat: dict[str, Any]) -> float | None:
-    for value in map(flat.get, _TIME_BUDGET_KEYS):
+    for value in (flat.get(f"train.{k}") for k in _TIME_BUDGET_KEYS):
         if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
             return float(value)
     return None
@@ -256,6 +251,14 @@ class _Skip(Exception):
     """A run that cannot be reported (the message is the reason)."""
 
 
+@contextlib.contextmanager
+def _unreadable(name: str, errors: tuple[type[BaseException], ...] = _UNREADABLE) -> Iterator[None]:
+    try:
+        yield
+    except errors as exc:
+        raise _Skip(f"unreadable {name} ({_first_line(exc)})") from exc
+
+
 class _Loader:
     """Reads the runs one by one into rows and frames, collecting skips and notes."""
 
@@ -264,16 +267,14 @@ class _Loader:
         self.runs: list[dict[str, Any]] = []
         self.episodes: list[pd.DataFrame] = []
         self.dsmc: list[pd.DataFrame] = []
-        self.timers: list[dict[str, Any]] = []
+        self.timers: list[pd.DataFrame] = []
         self.notes: list[str] = []
         self.excluded = 0
 
     def config(self, run: Path) -> tuple[dict[str, Any], dict[str, Any]] | None:
         """(run keys, flattened config), or None if ``--where`` excludes the run."""
-        try:
+        with _unreadable("config.yaml", (OSError, ValueError, yaml.YAMLError)):
             cfg = _read_config(run)
-        except (OSError, ValueError, yaml.YAMLError) as exc:
-            raise _Skip(f"unreadable config.yaml ({_first_line(exc)})") from exc
         flat = flatten(cfg)
         env, agent = _key(cfg, "env"), _key(cfg, "agent")
         if env is None or agent is None:
@@ -303,17 +304,13 @@ class _Loader:
         if found is None:
             return
         keys, flat = {"run": rel, **found[0]}, found[1]
-        try:
+        with _unreadable("summary.json", (OSError, ValueError, AttributeError)):
             status, implementation = _read_summary(run)
-        except (OSError, ValueError, AttributeError) as exc:
-            raise _Skip(f"unreadable summary.json ({_first_line(exc)})") from exc
         if status != "complete" and not self.include_incomplete:
             why = "no summary.json" if status == "unknown" else f"status {status!r}"
             raise _Skip(f"incomplete run ({why}; --include-incomplete reports it)")
-        try:
+        with _unreadable("episodes.csv"):
             episodes, dropped = _read_episodes(run / "episodes.csv")
-        except _UNREADABLE as exc:
-            raise _Skip(f"unreadable episodes.csv ({_first_line(exc)})") from exc
         if episodes.empty:
             raise _Skip("episodes.csv has no complete episode rows")
         if dropped:
@@ -349,7 +346,7 @@ class _Loader:
         if (run / "timers.json").is_file():
             try:
                 rows, cache = _read_timers(run / "timers.json")
-                self.timers.extend({**keys, **r} for r in rows)
+                self.timers += [pd.DataFrame([{**keys, **r} for r in rows])] if rows else []
                 looked_up = (cache.get("hits") or 0) + (cache.get("misses") or 0)
                 # An agent without a cache reports 0 hits of 0 look-ups: no rate, not 0 %.
                 if isinstance(cache.get("hit_rate"), int | float) and looked_up:
@@ -396,16 +393,11 @@ def load(
                 f"as if they were different seeds. Config keys that differ: "
                 f"{', '.join(_differing(rows['config'].tolist())) or 'none'} (see --group-by)"
             )
-    timers = (
-        pd.DataFrame(loader.timers)
-        if loader.timers
-        else pd.DataFrame(columns=KEY_COLUMNS + ["section", "mean"])
-    )
     return RunSet(
         runs=runs,
         episodes=_frame(loader.episodes, KEY_COLUMNS),
         dsmc=_frame(loader.dsmc, KEY_COLUMNS),
-        timers=timers,
+        timers=_frame(loader.timers, KEY_COLUMNS + ["section", "mean"]),
         skipped=sorted(skipped, key=lambda s: s.path),
         notes=loader.notes,
         excluded=loader.excluded,
