@@ -19,6 +19,7 @@ import multiprocessing as mp
 import os
 import re
 import sys
+import types
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -96,6 +97,10 @@ class Figure:
         return f"figures/{self.stem}.pdf"
 
 
+#: An empty TrainCurves / DsmcCurves stand-in: no axis has a curve.
+_NO_CURVES = types.SimpleNamespace(mean={}, smooth={})
+
+
 def n_colour(n: int) -> str:
     return N_COLOURS.get(int(n), PALETTE[(int(n) - 1) % len(PALETTE)])
 
@@ -128,22 +133,22 @@ def _thin(x: np.ndarray, y: np.ndarray, limit: int = MAX_LINE_POINTS) -> tuple[n
     return x[idx], y[idx]
 
 
-def _finish(fig, ax, out: Path, stem: str, legend: bool = True) -> None:
+def _finish(fig, ax, out: Path, figure: Figure, legend: bool = True) -> Figure:
+    """Put the legend below the axes (it never hides a curve), write PNG and PDF, close."""
     handles, labels = ax.get_legend_handles_labels()
     if legend and handles:
-        # Below the axes: never hides a curve, and stays readable with many entries.
         ncol = 1 if len(handles) <= 3 else 2 if len(handles) <= 8 else 3
         ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol)
-    fig.savefig(out / f"{stem}.png", bbox_inches="tight")
-    fig.savefig(out / f"{stem}.pdf", bbox_inches="tight")
+    fig.savefig(out / f"{figure.stem}.png", bbox_inches="tight")
+    fig.savefig(out / f"{figure.stem}.pdf", bbox_inches="tight")
     plt.close(fig)
+    return figure
 
 
 def _train_lines(ax, tc, axis: str, colour: str, label: str, alpha: float) -> None:
     for s in tc.seeds.values():
-        ax.plot(
-            *_thin(s.episode if axis == "episodes" else s.wall_time, s.sma), color=colour, lw=0.7, alpha=alpha
-        )
+        x = s.episode if axis == "episodes" else s.wall_time
+        ax.plot(*_thin(x, s.sma), color=colour, lw=0.7, alpha=alpha)
     ax.plot(*_thin(*tc.mean[axis]), color=colour, lw=2.0, label=label)
 
 
@@ -173,33 +178,27 @@ def _loess_text(a: Analysis) -> str:
 
 def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[str, str]) -> Figure | None:
     cfg = ordered_configs(a.configs[a.configs["env"] == env])
-    drawn = [(c, a.train[c["group"]]) for c in cfg if c["group"] in a.train]
-    drawn = [(c, tc) for c, tc in drawn if axis in tc.mean]
+    drawn = [(c, a.train[c["group"]]) for c in cfg if axis in a.train.get(c["group"], _NO_CURVES).mean]
     if not drawn:
         return None
     fig, ax = plt.subplots()
     for c, tc in drawn:
-        _train_lines(
-            ax, tc, axis, colours[c["variant"]], f"{c['variant']} (mean of {c['seeds']} seeds)", 0.35
-        )
+        label = f"{c['variant']} (mean of {c['seeds']} seeds)"
+        _train_lines(ax, tc, axis, colours[c["variant"]], label, 0.35)
     _train_axes(ax, a, axis, f"{env}: training return")
-    stem = slug("training", env, axis)
-    _finish(fig, ax, out, stem)
-    return Figure(
-        "training",
-        stem,
-        f"{env}: training return by {AXIS_LABEL[axis]}",
+    caption = (
         f"Simple moving average of the last {a.params.sma_window} training returns; thin lines are single "
-        "seeds, thick lines the mean over seeds (where every seed has data).",
-        env,
+        "seeds, thick lines the mean over seeds (where every seed has data)."
     )
+    title = f"{env}: training return by {AXIS_LABEL[axis]}"
+    return _finish(fig, ax, out, Figure("training", slug("training", env, axis), title, caption, env))
 
 
 def dsmc_figure(
     a: Analysis, env: str, measure: str, axis: str, out: Path, colours: dict[str, str]
 ) -> Figure | None:
     cfg = ordered_configs(a.configs[a.configs["env"] == env])
-    drawn = [(c, a.dsmc[c["group"]][measure]) for c in cfg if measure in a.dsmc.get(c["group"], {})]
+    drawn = [(c, a.dsmc.get(c["group"], {}).get(measure, _NO_CURVES)) for c in cfg]
     drawn = [(c, cur) for c, cur in drawn if axis in cur.smooth]
     if not drawn:
         return None
@@ -216,42 +215,35 @@ def dsmc_figure(
     ax.scatter([], [], s=7, color="0.45", alpha=0.4, label="small dots: single seeds")
     h = a.horizon.get(env)
     _dsmc_axes(ax, a, env, measure, axis, f"{env}: DSMC {MEASURE_LABEL[measure]} of the checkpoints, H = {h}")
-    stem = slug("dsmc", measure, env, axis)
-    _finish(fig, ax, out, stem)
-    return Figure(
-        "dsmc",
-        stem,
-        f"{env}: DSMC {MEASURE_LABEL[measure]} by {AXIS_LABEL[axis]} (horizon {h})",
+    caption = (
         f"Large dots: the mean over seeds of each checkpoint (the data every table uses); small dots: "
         f"single seeds; lines: {_loess_text(a)} through the seed means, for display only; dashed: the "
         f"optimal value (ceiling), dotted: the uniform random policy (floor), both within the same "
-        f"horizon H = {h}.",
-        env,
+        f"horizon H = {h}."
     )
+    title = f"{env}: DSMC {MEASURE_LABEL[measure]} by {AXIS_LABEL[axis]} (horizon {h})"
+    return _finish(fig, ax, out, Figure("dsmc", slug("dsmc", measure, env, axis), title, caption, env))
 
 
 def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Path) -> Figure | None:
     env, agent, exploration = key[0], key[1], key[2]
     extra = [f"{k}={v}" for k, v in zip(a.rs.group_by, key[3:], strict=False)]
+    if measure == "train":
+        drawn = [(c, a.train.get(c["group"], _NO_CURVES)) for _, c in fam.iterrows()]
+        drawn = [(c, tc) for c, tc in drawn if axis in tc.mean]
+    else:
+        drawn = [(c, a.dsmc.get(c["group"], {}).get(measure, _NO_CURVES)) for _, c in fam.iterrows()]
+        drawn = [(c, cur) for c, cur in drawn if axis in cur.smooth]
+    if not drawn:
+        return None
     fig, ax = plt.subplots()
-    drawn = False
-    for _, c in fam.iterrows():
+    for c, cur in drawn:
         colour = n_colour(c["n"])
         if measure == "train":
-            tc = a.train.get(c["group"])
-            if tc is None or axis not in tc.mean:
-                continue
-            _train_lines(ax, tc, axis, colour, f"n = {c['n']} (mean of {c['seeds']} seeds)", 0.3)
+            _train_lines(ax, cur, axis, colour, f"n = {c['n']} (mean of {c['seeds']} seeds)", 0.3)
         else:
-            cur = a.dsmc.get(c["group"], {}).get(measure)
-            if cur is None or axis not in cur.smooth:
-                continue
             ax.scatter(*cur.mean[axis], s=14, color=colour, alpha=0.55, linewidths=0)
             ax.plot(*cur.smooth[axis], color=colour, lw=2.0, label=f"n = {c['n']} (LOESS of the seed means)")
-        drawn = True
-    if not drawn:
-        plt.close(fig)
-        return None
     title = " · ".join([env, agent, exploration, *extra])
     if measure == "train":
         k = a.params.sma_window
@@ -262,8 +254,14 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         what = "training return"
     else:
         h = a.horizon.get(env)
-        short = "GRP" if measure == "grp" else "return"
-        _dsmc_axes(ax, a, env, measure, axis, f"{title}: DSMC {short} by n, H = {h}")
+        _dsmc_axes(
+            ax,
+            a,
+            env,
+            measure,
+            axis,
+            f"{title}: DSMC {'GRP' if measure == 'grp' else 'return'} by n, H = {h}",
+        )
         caption = (
             f"Dots: DSMC {MEASURE_LABEL[measure]} (horizon H = {h}) of the checkpoints, mean over seeds; "
             f"lines: {_loess_text(a)}, for display only; dashed: optimal within H; dotted: the uniform "
@@ -271,8 +269,9 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         )
         what = f"DSMC {MEASURE_LABEL[measure]} (H = {h})"
     stem = slug("nstep", env, agent, exploration, *extra, measure, axis)
-    _finish(fig, ax, out, stem)
-    return Figure("nstep", stem, f"{title}: {what} by n and {AXIS_LABEL[axis]}", caption, env)
+    return _finish(
+        fig, ax, out, Figure("nstep", stem, f"{title}: {what} by n and {AXIS_LABEL[axis]}", caption, env)
+    )
 
 
 def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
@@ -302,17 +301,13 @@ def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Fig
     ax.set_xlim(-0.03, 1.03)
     h = a.horizon.get(env)
     ax.set(xlabel=f"IQM of the DSMC GRP over seeds (H = {h})", title=f"{env}: IQM with 95 % bootstrap CIs")
-    stem = slug("iqm", env)
-    _finish(fig, ax, out, stem)
-    return Figure(
-        "seedstats",
-        stem,
-        f"{env}: IQM of the GRP with stratified-bootstrap intervals (rliable)",
+    caption = (
         f"Markers: interquartile mean over seeds of the DSMC GRP (H = {h}) at the final checkpoint and at "
         f"the budgets; bars: 95 % stratified-bootstrap percentile intervals ({st.reps} resamples). With "
-        f"{int(f['runs'].min())} runs per configuration the intervals are wide.",
-        env,
+        f"{int(f['runs'].min())} runs per configuration the intervals are wide."
     )
+    title = f"{env}: IQM of the GRP with stratified-bootstrap intervals (rliable)"
+    return _finish(fig, ax, out, Figure("seedstats", slug("iqm", env), title, caption, env))
 
 
 def profile_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
@@ -334,16 +329,12 @@ def profile_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) ->
         title=f"{env}: performance profile",
         ylim=(-0.03, 1.03),
     )
-    stem = slug("profile", env)
-    _finish(fig, ax, out, stem)
-    return Figure(
-        "seedstats",
-        stem,
-        f"{env}: performance profile of the final policies (rliable)",
+    caption = (
         f"For each τ, the share of runs (seeds) whose {what} exceeds τ; bands: 95 % bootstrap intervals "
-        f"({st.reps} resamples). A curve above another is better for every threshold.",
-        env,
+        f"({st.reps} resamples). A curve above another is better for every threshold."
     )
+    title = f"{env}: performance profile of the final policies (rliable)"
+    return _finish(fig, ax, out, Figure("seedstats", slug("profile", env), title, caption, env))
 
 
 def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
@@ -399,16 +390,12 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     fig.legend(
         handles, [f"n = {n}" for n in ns], loc="upper right", ncol=len(ns), bbox_to_anchor=(1.0, 0.955)
     )
-    stem = slug("timers", env)
-    _finish(fig, axes.flat[0], out, stem, legend=False)
-    return Figure(
-        "timers",
-        stem,
-        f"{env}: timers by agent and n",
+    caption = (
         "Mean seconds per call of each timed section (timers.json, in ms), and the share of cache "
-        "look-ups that hit; bars are means over seeds, whiskers the range over seeds.",
-        env,
+        "look-ups that hit; bars are means over seeds, whiskers the range over seeds."
     )
+    figure = Figure("timers", slug("timers", env), f"{env}: timers by agent and n", caption, env)
+    return _finish(fig, axes.flat[0], out, figure, legend=False)
 
 
 def _tasks(

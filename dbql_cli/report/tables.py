@@ -146,7 +146,7 @@ def learning_table(a: Analysis) -> Table:
         "on the wall-time mean over seeds, which covers the time range every seed has (— : not reached "
         "there). DSMC columns are within the horizon DSMC H (decisions)."
     )
-    return Table("learning", "Learning: learned?, thresholds", _clean(a.learning), pd.DataFrame(rows), note)
+    return Table("learning", "Learning: learned?, thresholds", a.learning, pd.DataFrame(rows), note)
 
 
 def dsmc_table(a: Analysis) -> Table:
@@ -183,7 +183,7 @@ def dsmc_table(a: Analysis) -> Table:
         "better than random = final > random + tie; (random 0, optimal 1) = (final − random) / (optimal − "
         "random), the share of the way from the floor to the ceiling."
     )
-    return Table("dsmc", "DSMC: final and best policies", _clean(a.dsmc_table), pd.DataFrame(rows), note)
+    return Table("dsmc", "DSMC: final and best policies", a.dsmc_table, pd.DataFrame(rows), note)
 
 
 _MEASURE_NAMES = {"train_return": "training return", "dsmc_return": "DSMC return", "dsmc_grp": "DSMC GRP"}
@@ -215,20 +215,16 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
         "line, which may drop a phase) — improvement_detail.csv names the curve of every verdict; equal = within "
         f"{p.tie_return:g} (returns) or {p.tie_grp:g} (GRP). 'at end' compares the last common point."
     )
-    summary = Table("improvement", "n-step improvement over n = 1", _clean(imp), pd.DataFrame(rows), note)
+    summary = Table("improvement", "n-step improvement over n = 1", imp, pd.DataFrame(rows), note)
     detail = Table(
         "improvement_detail",
         "n-step comparisons in detail",
-        _clean(imp),
-        _clean(imp),
+        imp,
+        imp,
         "One row per comparison: shares of the common range where the n-step curve is better/worse.",
         latex=False,
     )
     return summary, detail
-
-
-def _intervals(df: pd.DataFrame, v: str, lo: str, hi: str) -> list[str]:
-    return [_interval(*x) for x in zip(df[v], df[lo], df[hi], strict=True)]
 
 
 def seedstats_tables(a: Analysis) -> list[Table]:
@@ -257,46 +253,33 @@ def seedstats_tables(a: Analysis) -> list[Table]:
             base + " Budgets: shares of the episodes every configuration of the env reached.",
         )
     ]
-    if not st.overall.empty:
-        o = st.overall
-        disp = pd.DataFrame(
-            {
-                "configuration": o["variant"],
-                "envs": o["envs"],
-                "runs per env": o["runs"],
-                "IQM of GRP / optimal [CI]": _intervals(o, "iqm_normalised", "iqm_low", "iqm_high"),
-            }
-        )
-        out.append(
-            Table(
-                "seedstats_overall",
-                "IQM across envs (final GRP as a share of the optimal GRP)",
-                o,
-                disp,
-                base + " Across envs: runs × envs, the runs of each env resampled separately (stratified).",
-            )
-        )
-    if not st.poi.empty:
-        poi = st.poi
-        disp = pd.DataFrame(
-            {
-                "env": poi["env"],
-                "X": poi["x"],
-                "Y": poi["y"],
-                "P(X > Y) [CI]": _intervals(poi, "p_x_better", "p_low", "p_high"),
-            }
-        )
-        out.append(
-            Table(
-                "seedstats_poi",
-                "Probability of improvement (rliable), final GRP",
-                poi,
-                disp,
-                base
-                + " P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
-                "of Y (ties count ½); 0.5 = no difference; an interval containing 0.5 shows none.",
-            )
-        )
+    across = " Across envs: runs × envs, the runs of each env resampled separately (stratified)."
+    poi = (
+        " P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
+        "of Y (ties count ½); 0.5 = no difference; an interval containing 0.5 shows none."
+    )
+    for name, title, data, shown, interval, more in (
+        (
+            "seedstats_overall",
+            "IQM across envs (final GRP as a share of the optimal GRP)",
+            st.overall,
+            {"variant": "configuration", "envs": "envs", "runs": "runs per env"},
+            ("IQM of GRP / optimal [CI]", "iqm_normalised", "iqm_low", "iqm_high"),
+            across,
+        ),
+        (
+            "seedstats_poi",
+            "Probability of improvement (rliable), final GRP",
+            st.poi,
+            {"env": "env", "x": "X", "y": "Y"},
+            ("P(X > Y) [CI]", "p_x_better", "p_low", "p_high"),
+            poi,
+        ),
+    ):
+        if not data.empty:
+            disp = data[list(shown)].rename(columns=shown)
+            disp[interval[0]] = [_interval(*x) for x in zip(*(data[c] for c in interval[1:]), strict=True)]
+            out.append(Table(name, title, data, disp, base + more))
     return out
 
 
@@ -318,21 +301,10 @@ def timers_table(a: Analysis) -> Table:
         "what ran each part (summary.json; several entries: the seeds differ; compare only cells that "
         "ran on the same implementation)."
     )
-    return Table("timers", "Timers", _clean(a.timers), pd.DataFrame(rows), note)
+    return Table("timers", "Timers", a.timers, pd.DataFrame(rows), note)
 
 
-_RUN_COLUMNS = [
-    "run",
-    "env",
-    "agent",
-    "exploration",
-    "n",
-    "seed",
-    "status",
-    "episodes",
-    "wall_time",
-    "dsmc_checkpoints",
-]
+_RUN_COLUMNS = "run env agent exploration n seed status episodes wall_time dsmc_checkpoints".split()
 
 
 def runs_tables(a: Analysis) -> tuple[Table, Table]:
@@ -346,11 +318,6 @@ def runs_tables(a: Analysis) -> tuple[Table, Table]:
         Table("runs", "Runs included", data, disp, latex=False),
         Table("skipped", "Runs skipped", skipped, skipped, latex=False),
     )
-
-
-def _clean(df: pd.DataFrame) -> pd.DataFrame:
-    """Drop columns holding Python objects that do not belong in a CSV."""
-    return df.drop(columns=[c for c in ("config", "seed_list") if c in df.columns], errors="ignore")
 
 
 def _plain(v: Any) -> str:
