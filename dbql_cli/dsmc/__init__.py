@@ -1,9 +1,5 @@
-"""Deep statistical model checking of checkpoints: exact and statistical (spec §6).
-
-``bounds`` — sample sizes, intervals, the sequential rule; ``smc`` — simulation on the
-batch env; ``exact`` — the policy's Markov chain solved exactly; ``reference`` — the
-optimal values; ``runner`` — ``dbql dsmc`` over run directories; ``cli`` — its parser.
-"""
+"""Deep statistical model checking of checkpoints, exact and statistical (spec §6): ``bounds``,
+``smc``, ``exact``, ``reference`` (optimal and random values), ``runner`` (``dbql dsmc``), ``cli``."""
 
 from __future__ import annotations
 

@@ -8,7 +8,7 @@ from typing import Any
 
 from ..errors import DbqlError
 from .bounds import SequentialSchedule
-from .runner import CSV_NAME, DsmcOptions, discover_runs, options_for, parse_horizon, run_dsmc
+from .runner import CSV_NAME, METHODS, DsmcOptions, discover_runs, options_for, parse_horizon, run_dsmc
 
 
 def _eps(value: str) -> float | None:
@@ -20,9 +20,10 @@ def _eps(value: str) -> float | None:
         raise argparse.ArgumentTypeError(f"expected a number or 'none', got {value!r}") from None
 
 
-def _horizons(value: str) -> list[int | None]:
+def _horizons(value: str) -> list[int | str]:
+    """Horizons as a config section writes them: decisions, or ``inf``."""
     try:
-        return [parse_horizon(v) for v in value.split(",") if v.strip()]
+        return ["inf" if h is None else h for h in (parse_horizon(v) for v in value.split(",") if v.strip())]
     except DbqlError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -40,21 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="run directories or directories containing runs")
-    # Defaults (None here) come from each run's own `dsmc` config section, then from
-    # DsmcOptions; a flag given on the command line overrides both.
-    p.add_argument(
-        "--method",
-        choices=("exact", "smc", "both"),
-        default=None,
-        help="default: the run's dsmc.method, else both",
-    )
-    p.add_argument(
-        "--eps-grp",
-        type=float,
-        default=None,
-        metavar="EPS",
-        help="±ε for GRP (default: the run's, else 0.01)",
-    )
+    # Defaults (None) come from each run's own `dsmc` section, then from DsmcOptions; a flag overrides both.
+    p.add_argument("--method", choices=METHODS, help="default: the run's dsmc.method, else both")
+    p.add_argument("--eps-grp", type=float, metavar="EPS", help="±ε for GRP (default: the run's, else 0.01)")
     p.add_argument(
         "--eps-return",
         type=_eps,
@@ -62,12 +51,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="EPS",
         help="±ε for the expected return (default: the run's, else 1; 'none': N from --eps-grp alone)",
     )
-    p.add_argument("--delta", type=float, default=None, help="1 − confidence (default: the run's, else 0.05)")
+    p.add_argument("--delta", type=float, help="1 − confidence (default: the run's, else 0.05)")
     p.add_argument(
         "--horizon",
         type=_horizons,
         action="append",
-        default=None,
         metavar="H[,H...]",
         help="decisions per run, or 'inf'; repeatable (default: the run's dsmc.horizons, else its step limit T and inf)",
     )
@@ -78,10 +66,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="SMC stops early once the intervals are within ±ε (default: the run's dsmc.sequential)",
     )
     p.add_argument("--force", action="store_true", help="re-evaluate checkpoints that have rows already")
-    p.add_argument(
-        "--jobs", "-j", type=int, default=None, metavar="N", help="parallel processes (default: cores)"
-    )
-    p.add_argument("--seed", type=int, default=None, help="SMC seed (default: the run's dsmc.seed, else 0)")
+    p.add_argument("--jobs", "-j", type=int, metavar="N", help="parallel processes (default: cores)")
+    p.add_argument("--seed", type=int, help="SMC seed (default: the run's dsmc.seed, else 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -105,8 +91,6 @@ def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
     out = {k: v for k, v in given.items() if v is not None}
     if args.eps_return is not _UNSET:
         out["eps_return"] = args.eps_return
-    if out.get("horizons") is not None:
-        out["horizons"] = ["inf" if h is None else h for h in out["horizons"]]
     return out
 
 

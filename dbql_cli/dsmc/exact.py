@@ -1,11 +1,6 @@
-"""Exact evaluation of a deterministic policy on a compiled model (spec §6 "Exact").
-
-The policy induces a Markov chain; :func:`dbql_cli.envs.optimal.policy_values` computes
-its values (bounded: H sparse matrix–vector products; unbounded: a graph pre-pass for
-the states that cannot reach a reward, then one sparse solve). This module only turns a
-policy into one action per state — one batched call for all decision states — and reads
-off the values of the initial distribution.
-"""
+"""Exact evaluation of a deterministic policy on a compiled model (spec §6 "Exact"): one
+action per state from one batched call, then the values of its Markov chain
+(:func:`dbql_cli.envs.optimal.policy_values`) from the initial distribution."""
 
 from __future__ import annotations
 
@@ -23,10 +18,8 @@ from ..errors import DbqlError
 def policy_actions(
     model: CompiledModel, policy: np.ndarray | Callable[[np.ndarray], np.ndarray]
 ) -> np.ndarray:
-    """One action per state (-1 for terminal states), from an array or a batched function.
-
-    A function is called once, on all non-terminal states.
-    """
+    """One action per state (-1 for terminal states): an array, or a batched function called
+    once on all non-terminal states."""
     if not callable(policy):
         actions = np.asarray(policy, dtype=np.int64)
         if actions.shape != (model.num_states,):

@@ -16,11 +16,9 @@ from ..nn.checkpoint import network_from_checkpoint
 def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], np.ndarray]:
     """state indices → greedy actions (-1 for states without actions), batched, no grad.
 
-    DBQL agents act through the transition function, argmax_a Σ p·[r + γ·V(s')] with
-    V(terminal) = 0; DQN by the masked argmax of Q. Ties go to the first available action.
-    A DQN trained with ``agent.mask=false`` (network entry ``"masked": false``) acts by the
-    argmax over all actions, which may be unavailable: dsmc evaluates such an action as
-    momba.gym steps it, a self-loop (dsmc/selfloops.py).
+    DBQL: argmax_a Σ p·[r + γ·V(s')], V(terminal) = 0; DQN: the masked argmax of Q, or with
+    ``"masked": false`` (``agent.mask=false``) the argmax over all actions, which may be
+    unavailable (dsmc/selfloops.py). Ties go to the first action.
     """
     import torch
 
@@ -44,26 +42,20 @@ def greedy_policy(checkpoint: dict[str, Any], model) -> Callable[[np.ndarray], n
         def value(states: np.ndarray) -> np.ndarray:
             return outputs(states)[:, 0] if states.size else np.zeros(0)
 
-        def policy(states: np.ndarray) -> np.ndarray:
-            states = np.asarray(states, dtype=np.int64)
-            parts = [
-                greedy_actions(states[i : i + chunk], value, model, gamma)
-                for i in range(0, states.size, chunk)
-            ]
-            return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+        def act(states: np.ndarray) -> np.ndarray:
+            return greedy_actions(states, value, model, gamma)
 
-        return policy
+    else:
+        use_mask = bool(checkpoint["network"].get("masked", True))
 
-    use_mask = bool(checkpoint["network"].get("masked", True))
-
-    def q_policy(states: np.ndarray) -> np.ndarray:
-        states = np.asarray(states, dtype=np.int64)
-        out = np.full(states.size, -1, dtype=np.int64)
-        for i in range(0, states.size, chunk):
-            s = states[i : i + chunk]
-            q, mask = outputs(s), model.masks(s)
+        def act(states: np.ndarray) -> np.ndarray:
+            q, mask = outputs(states), model.masks(states)
             masked = np.where(mask, q, -math.inf) if use_mask else q
-            out[i : i + chunk] = np.where(mask.any(axis=1), masked.argmax(axis=1), -1)
-        return out
+            return np.where(mask.any(axis=1), masked.argmax(axis=1), -1)
 
-    return q_policy
+    def policy(states: np.ndarray) -> np.ndarray:
+        states = np.asarray(states, dtype=np.int64)
+        parts = [act(states[i : i + chunk]) for i in range(0, states.size, chunk)]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+    return policy

@@ -1,15 +1,8 @@
-"""The references of every policy's numbers: the optimal (ceiling) and the uniform random
-(floor) GRP / expected return within a horizon (spec §6; issue 11).
-
-The optimal values come from value iteration on the compiled MDP
-(:mod:`dbql_cli.envs.optimal`). The random policy picks uniformly among the *available*
-actions of each state (as an agent that masks unavailable actions and knows nothing);
-it turns the MDP into a Markov chain whose values are exact: H averaged Bellman backups
-(bounded), or one sparse solve after the same graph pre-pass as a policy's (unbounded).
-Both are cached
-in ``<cache>/reference/<model fingerprint>.json``: the fingerprint hashes the model's
-arrays, so the cache is valid for exactly the model it was computed on (whatever config
-produced it), and firewire's unbounded optimum (seconds) is computed once per machine.
+"""The references of every policy's numbers within a horizon (spec §6; issue 11): the optimal
+GRP / expected return (value iteration, the ceiling) and those of the uniform random policy
+over the available actions (exact on its Markov chain, the floor). Both are cached in
+``<cache>/reference/<hash of the model's arrays>.json``: valid for exactly that model,
+whatever config produced it, so firewire's unbounded optimum is computed once per machine.
 """
 
 from __future__ import annotations
@@ -19,6 +12,7 @@ import hashlib
 import json
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,7 +26,6 @@ from ..envs.optimal import (
     initial_value,
     optimal_pairs,
     optimal_values,
-    pair_values,
 )
 from ..paths import cache_dir
 from .smc import horizon_label
@@ -53,11 +46,7 @@ def fingerprint(model: CompiledModel) -> str:
     return h.hexdigest()[:32]
 
 
-def _cache_path(model: CompiledModel):
-    return cache_dir() / "reference" / f"{fingerprint(model)}.json"
-
-
-def _read(path) -> dict[str, Any]:
+def _read(path: Path) -> dict[str, Any]:
     with contextlib.suppress(OSError, ValueError):
         data = json.loads(path.read_text(encoding="utf-8"))
         if isinstance(data, dict):
@@ -72,9 +61,9 @@ def _cached_reference(
     horizon: int | None,
     use_cache: bool,
 ) -> dict[str, float]:
-    """``{"grp", "return", "seconds"}`` of ``values`` from the initial distribution,
-    cached under ``key`` in the model's reference file."""
-    path = _cache_path(model) if use_cache else None
+    """``{"grp", "return", "seconds"}`` of ``values`` from the initial distribution, cached
+    under ``key`` in the model's reference file."""
+    path = cache_dir() / "reference" / f"{fingerprint(model)}.json" if use_cache else None
     if path is not None:
         hit = _read(path).get(key)
         if isinstance(hit, dict) and {"grp", "return", "seconds"} <= hit.keys():
@@ -102,20 +91,12 @@ def optimal_reference(
 
 
 def random_values(model: CompiledModel, objective: ObjectiveName, horizon: int | None) -> np.ndarray:
-    """Exact value of every state under the uniform random policy over available actions."""
-    r = entry_values(model, objective)
-    counts = np.diff(model.state_ptr).astype(np.float64)  # available actions per state
-    weight = np.where(counts[model.pair_state] > 0, 1.0 / np.maximum(counts[model.pair_state], 1), 0.0)
-    if horizon is not None:
-        v = np.zeros(model.num_states)
-        for _ in range(horizon):
-            q = pair_values(model, r, v)
-            v = np.bincount(model.pair_state, weights=weight * q, minlength=model.num_states)
-        return v
-    # The chain: P(s, s') = Σ_a w(s, a)·p(s' | s, a), solved as a policy's chain is.
-    probs = weight[model.out_pair] * model.out_prob
+    """Exact value of every state under the uniform random policy over available actions:
+    the chain P(s, s') = Σ_a p(s' | s, a) / |A(s)|, solved as a policy's chain is."""
+    weight = 1.0 / np.diff(model.state_ptr)[model.pair_state]  # every pair's state has a pair
     rows, cols = model.pair_state[model.out_pair], model.out_next.astype(np.int64)
-    return chain_values(model, rows, cols, probs, r, None)
+    probs = weight[model.out_pair] * model.out_prob
+    return chain_values(model, rows, cols, probs, entry_values(model, objective), horizon)
 
 
 def random_reference(

@@ -35,25 +35,25 @@ def pair_values(model: CompiledModel, r: np.ndarray, v: np.ndarray) -> np.ndarra
     return np.bincount(model.out_pair, weights=per_out, minlength=model.num_pairs)
 
 
-def _max_per_state(model: CompiledModel, q: np.ndarray) -> np.ndarray:
-    """bellman.max_per_group of the model's pairs, with its own state pointers (no bincount)."""
-    v = np.zeros(model.num_states)
+def _per_state(model: CompiledModel, reduce: np.ufunc, values: np.ndarray, empty: float) -> np.ndarray:
+    """``reduce`` (np.maximum, np.minimum) over each state's pairs, ``empty`` for states without;
+    bellman's per-group reductions with the model's own state pointers (no bincount)."""
+    out = np.full(model.num_states, empty, dtype=values.dtype)
     has = model.state_ptr[:-1] < model.state_ptr[1:]
-    if q.size:
-        v[has] = np.maximum.reduceat(q, model.state_ptr[:-1][has])
-    return v
+    if values.size:
+        out[has] = reduce.reduceat(values, model.state_ptr[:-1][has])
+    return out
+
+
+def _max_per_state(model: CompiledModel, q: np.ndarray) -> np.ndarray:
+    return _per_state(model, np.maximum, q, 0.0)
 
 
 def greedy_pairs(model: CompiledModel, q: np.ndarray) -> np.ndarray:
     """Index of the best pair of each state (first among ties); -1 for terminal states."""
-    best = _max_per_state(model, q)
-    is_best = q >= best[model.pair_state] - 1e-12 * np.maximum(1.0, np.abs(best[model.pair_state]))
-    candidates = np.where(is_best, np.arange(model.num_pairs), model.num_pairs)
-    choice = np.full(model.num_states, -1, dtype=np.int64)
-    has = model.state_ptr[:-1] < model.state_ptr[1:]
-    if q.size:
-        choice[has] = np.minimum.reduceat(candidates, model.state_ptr[:-1][has])
-    return choice
+    best = _max_per_state(model, q)[model.pair_state]
+    is_best = q >= best - 1e-12 * np.maximum(1.0, np.abs(best))
+    return _per_state(model, np.minimum, np.where(is_best, np.arange(model.num_pairs), model.num_pairs), -1)
 
 
 def optimal_values(
@@ -79,11 +79,9 @@ def optimal_pairs(
     model: CompiledModel, r: np.ndarray, *, tol: float = 1e-12, max_iterations: int = 1_000_000
 ) -> tuple[np.ndarray, np.ndarray]:
     """(pair of every state, its exact values) of an optimal stationary policy for the
-    unbounded objective with entry rewards ``r``: value iteration, then policy iteration
-    from the greedy policy. Greedy alone is not enough: among value-maximizing actions it
-    may pick one that loops forever (value 0) instead of progressing; switching while a
-    strictly better action exists removes such loops, and the policy's values are then a
-    Bellman fixpoint (for GRP no larger than the optimum, the least fixpoint: optimal)."""
+    unbounded objective with entry rewards ``r``: value iteration, then policy iteration from
+    the greedy policy (which may pick a value-maximizing action that loops forever; switching
+    while a strictly better one exists removes such loops and ends at a Bellman fixpoint)."""
     v = np.zeros(model.num_states)
     for _ in range(max_iterations):
         new = _max_per_state(model, pair_values(model, r, v))
@@ -93,7 +91,7 @@ def optimal_pairs(
             break
     pairs = greedy_pairs(model, pair_values(model, r, v))
     for _ in range(1000):
-        v = _policy_values_of_pairs(model, pairs, r, None)
+        v = chain_values(model, *chain_of_pairs(model, pairs), r, None)
         q = pair_values(model, r, v)
         best = _max_per_state(model, q)
         current = np.where(pairs >= 0, q[np.maximum(pairs, 0)], 0.0)
@@ -121,15 +119,8 @@ def policy_values(
     horizon: int | None = None,
 ) -> np.ndarray:
     """Exact value of every state under a deterministic policy (one action per state)."""
-    return _policy_values_of_pairs(
-        model, policy_pairs(model, actions), entry_values(model, objective), horizon
-    )
-
-
-def _policy_values_of_pairs(
-    model: CompiledModel, pairs: np.ndarray, r: np.ndarray, horizon: int | None
-) -> np.ndarray:
-    return chain_values(model, *chain_of_pairs(model, pairs), r, horizon)
+    rows, cols, probs = chain_of_pairs(model, policy_pairs(model, actions))
+    return chain_values(model, rows, cols, probs, entry_values(model, objective), horizon)
 
 
 def chain_of_pairs(model: CompiledModel, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
