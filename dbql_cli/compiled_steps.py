@@ -1,27 +1,12 @@
 """The training loop's decisions as one compiled kernel (``train.backprop=numba``).
 
-Between two learning steps, ``Trainer.run_episode`` makes up to ``learn_every`` decisions:
-choose an action (ε-greedy, or greedy with NoisyNet's held sample), sample the model's
-outcome, store the transition, hand it to the technique. In Python that costs ~6 µs per
-decision, more than its arithmetic. On a compiled model, for the agents whose memory is a
-plain replay buffer (``dbql``/``dbql_dp``, ``dqn``) and the techniques whose step is
-array bookkeeping (``egreedy``; ``noisynet`` with one sample per learning step; ``icm``
-and ``rnd`` collecting their update's batch; Go-Explore's exploring phase logging its
-archive steps), :func:`decision_steps` runs the decisions up to the next event that needs
-Python — a learning step, a curiosity update, the episode's end — in one call.
-
-It makes the same random draws in the same order from the same generators: the kernel
-advances the run's PCG64 generators on their own state (:mod:`dbql_cli.pcg64`, NumPy's
-``random()`` and ``integers(0, n)``; a run on another bit generator keeps the Python loop).
-The greedy action is the same kernel
-the agents call (``kernels.greedy_action`` / ``q_greedy_action``), kept per state until
-the weights change (the learner's ``version``), like the agents' own cache. So a run's
-numbers are those of the Python loop (tests/test_compiled_steps.py).
-
-Which runs may use it: the agent's and the technique's classes declare the rules the
-kernel reproduces (``compiled_rules``; a subclass that overrides one without declaring it,
-or an instance attribute replacing one, keeps the Python loop), and
-``train.compiled_loop=false`` switches it off.
+Python costs more per decision than its arithmetic, so :func:`decision_steps` runs the
+decisions up to the next event that needs Python (a learning step, a curiosity update,
+the episode's end) in one call, for the agents and techniques whose classes declare the
+rules it reproduces (``compiled_rules``; ``train.compiled_loop=false`` switches it off).
+It makes the same draws in the same order from the run's PCG64 generators (:mod:`.pcg64`)
+and the same greedy actions (cached per learner ``version``), so a run's numbers are the
+Python loop's (tests/test_compiled_steps.py).
 """
 
 from __future__ import annotations
@@ -153,11 +138,10 @@ def decision_steps(
     memory,
     pending,
 ):
-    """Decisions from ``state`` until an event (the returned flags, see :data:`END` …).
+    """Decisions from ``state`` until an event: (state, return, flags, see :data:`END` …).
 
-    ``counters`` (int64, updated in place): [length, global_step, buffer pos, buffer size,
-    pending count (−1: no pending batch), logged steps (−1: no log)]. Returns
-    (state, return, flags); the return accumulates each reward in order, as the loop does.
+    ``counters`` (int64, in place): [length, global_step, buffer pos, buffer size, pending
+    count (−1: no batch), logged steps (−1: no log)]; rewards are summed in order, as the loop does.
     """
     w1, b1, w2, b2, w3, b3 = weights
     length, global_step = counters[0], counters[1]
@@ -299,8 +283,7 @@ class CompiledSteps:
         return cls(model, env, explore, agent, acting, fields, invalid_action_reward, horizon)
 
     def _warm_up(self, state: int) -> None:
-        """Compile (or load) the kernel now, off the training clock: one decision on a
-        throwaway copy of the streams, buffer and cache."""
+        """Compile (or load) the kernel now: one decision on copies of the streams, buffer and cache."""
         words = [np.array(a) for a in self.draws]
         memory = self.memory._replace(
             **{f: np.zeros(1, a.dtype) for f, a in zip(Memory._fields[:5], self.memory)}
@@ -315,9 +298,7 @@ class CompiledSteps:
         )  # fmt: skip
 
     def run(self, state: int, ret: float, length: int, global_step: int, plan: Any) -> tuple[int, float, int]:
-        """Decisions from ``state`` (``length`` made in the episode so far) under the
-        technique's ``plan`` (:meth:`Exploration.compiled_plan`) up to the next event:
-        (state, return, flags); the counters hold the rest."""
+        """:func:`decision_steps` under the technique's ``plan`` (:meth:`Exploration.compiled_plan`)."""
         c, b = self.counters, self.buffer
         c[0], c[1] = length, global_step
         c[2], c[3] = b.cursor()

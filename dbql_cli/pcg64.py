@@ -1,35 +1,17 @@
 """NumPy's PCG64 generator inside numba kernels, on the Python generator's own state.
 
-numba accepts ``np.random.Generator`` arguments, but unboxing one costs ~14 µs per call
-(it re-wires the bit generator's ctypes function pointers every time), more than the
-decisions or the minibatch draw a kernel call replaces. A :class:`Stream` instead holds
-two NumPy arrays that alias the C state of a ``PCG64`` bit generator (NumPy's default):
+Unboxing an ``np.random.Generator`` in numba costs more than the draws a kernel call
+replaces, so a :class:`Stream` holds two arrays aliasing a ``PCG64``'s C state: ``meta``
+(uint32[4]: the ``pcg64_state`` struct's state pointer, ``has_uint32``, ``uinteger``) and
+``words`` (uint64[4]: ``state`` and ``inc``, low word first). The kernels advance it as
+NumPy's C code does (pcg64.h, distributions.c: ``next_double``, Lemire's bounded integers
+on 32-bit draws), so a kernel's draw is the one the Python ``Generator`` would make.
 
-* ``meta`` (uint32[4]): the ``pcg64_state`` struct — pointer to the 128-bit state (two
-  words), ``has_uint32`` and ``uinteger`` (the buffered upper half of a 64-bit draw);
-* ``words`` (uint64[4]): ``state`` and ``inc``, each low word first.
-
-The kernels below advance that state exactly as NumPy's C code does (pcg64.h, the XSL-RR
-output of the 128-bit LCG step; distributions.c's ``next_double`` and Lemire's bounded
-integers with 32-bit draws), so a draw in a kernel is the draw the Python ``Generator``
-would have made and the Python object sees the advanced state.
-
-That layout is NumPy's private business, so :func:`stream` trusts it only after two checks,
-and otherwise returns None (the callers then draw through NumPy: the same numbers, slower)
-and logs one warning per process naming the NumPy version:
-
-1. *Before any pointer is followed*: the address NumPy documents (``bits.ctypes.state_address``)
-   and the ``pcg_state`` pointer read there must both lie inside the bit generator object's
-   own memory (``id(bits)`` to ``id(bits) + __basicsize__``: Cython keeps both structs in the
-   object), aligned and not overlapping; only then are the words read, and they must equal
-   ``bits.state`` — on a copy set to distinctive values, so two fields that trade places
-   cannot hide behind equal contents.
-2. *The draws*: on a copy of the generator (a fresh ``Generator`` with the same state, whose
-   own C state the check aliases) the kernels draw a few hundred values of each kind used —
-   ``random()``, ``integers(0, n)`` for n from 1 to 2^32 (the buffered 32-bit halves and
-   Lemire's rejection), the two interleaved, ``integers_fill`` — and NumPy draws the same
-   from another copy; numbers and final states must be equal. The real generator is only
-   read. This costs ~2 ms per stream (a few streams per run).
+That layout is NumPy's private business, so :func:`stream` trusts it only after two checks
+(else it returns None, the callers draw through NumPy, and one warning names the version):
+every address lies inside the bit generator object and the words read there equal
+``bits.state`` on a copy set to distinctive values; and the kernels' draws of every kind
+used equal NumPy's on two copies of the generator, with equal final states.
 """
 
 from __future__ import annotations
@@ -47,15 +29,12 @@ _MULT_HI, _MULT_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF645
 _LOW32 = np.uint64(0xFFFFFFFF)
 _U32 = np.uint64(32)
 
-# pcg64_state as uint32 words (numpy/random/src/pcg64/pcg64.h): the pointer's low and high
-# words, has_uint32, uinteger. The kernels index meta[2] and meta[3] literally (numba
-# freezes globals when it compiles, and caches the result on disk).
+# pcg64_state as uint32 words (pcg64.h): pointer (low, high), has_uint32, uinteger. The
+# kernels index meta[2] and meta[3] literally (numba freezes globals into its disk cache).
 _POINTER, _HAS_UINT32, _UINTEGER = 0, 2, 3
 _META_BYTES, _WORDS_BYTES = 16, 32
 
-# what the check draws: integers(0, n) for each bound (1: no draw; 2**32: the raw 32-bit
-# half; 2**31 + 7: rejection about half of the time), then random() and integers(0, b)
-# interleaved, then integers_fill
+# the check's bounds: 1 (no draw), 2**32 (the raw 32-bit half), 2**31 + 7 (rejection half the time)
 _COUNT = 256
 _BOUNDS = np.array([1, 2, 3, 10, 1000, 65_537, 2**31 + 7, 2**32 - 1, 2**32], dtype=np.int64)
 _MIXED = np.resize(np.array([5, 1, 2**32, 7, 2**31 + 7, 3, 100_003, 2], dtype=np.int64), _COUNT)
@@ -84,8 +63,7 @@ class _Doubt(Exception):
 
 
 def stream(generator: np.random.Generator) -> Stream | None:
-    """The state views of ``generator``; None if it is not a PCG64 (silently) or if the
-    layout or the draws do not match NumPy's (with one warning per process)."""
+    """The state views of ``generator``; None if it is no PCG64 or fails the checks (module text)."""
     bits = generator.bit_generator
     if type(bits) is not np.random.PCG64:
         return None
@@ -115,8 +93,7 @@ def _inside(address: int, size: int, base: int, end: int) -> bool:
 
 
 def _views(bits: np.random.PCG64) -> tuple[np.ndarray, np.ndarray]:
-    """``meta`` and ``words`` of ``bits``, each address checked before it is read, and
-    their contents checked against ``bits.state``."""
+    """``meta`` and ``words`` of ``bits``, each address checked before it is read."""
     if sys.byteorder != "little" or ctypes.sizeof(ctypes.c_void_p) != 8:
         raise _Doubt(f"a {sys.byteorder}-endian {8 * ctypes.sizeof(ctypes.c_void_p)}-bit platform")
     base = id(bits)
@@ -169,8 +146,7 @@ def _check_draws(state: dict) -> None:
         agree &= np.array_equal(fills[j], theirs.integers(0, n, size=_COUNT))
     if not agree:
         raise _Doubt("the kernels' draws differ from NumPy's")
-    # NumPy goes on from the kernels' state (an odd number of 32-bit halves: one stays
-    # buffered), then the kernels from NumPy's, as in a run
+    # NumPy goes on from the kernels' state (a 32-bit half stays buffered), then the reverse
     agree = np.array_equal(ours.integers(0, 2**32, size=3), theirs.integers(0, 2**32, size=3))
     tail = np.empty(5, dtype=np.int64)
     integers_fill(meta, words, 2**32, tail)

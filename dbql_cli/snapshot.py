@@ -1,26 +1,11 @@
 """Incremental resume snapshots: a run's cost of saving its state stays bounded as it grows.
 
-A resume snapshot holds everything a run needs to continue exactly (networks, optimizer,
-replay buffers, exploration state, RNG states, logged rows). Written whole at every
-checkpoint, it grows with the replay buffer (up to 10^6 entries) and with the rows (one
-per episode), so a long run would spend more and more of its time re-writing data that is
-already on disk. Here a snapshot is instead
-
-- ``resume/state.pt``: a small *manifest* (a pickle), replaced atomically — the state tree with every
-  large array swapped for a reference to its blocks and every append-only list for a
-  reference to its chunks;
-- ``resume/chunks/<sha1>``: content-addressed blocks of ``BLOCK_BYTES`` bytes of the large
-  arrays, and pickled chunks of the items appended to each :class:`AppendOnly` list since
-  the previous snapshot. A block whose content did not change since the previous snapshot
-  has the same name and is not written again; a circular buffer that wraps simply changes
-  the blocks it overwrote.
-
-It is generic: any tree of dicts/lists/tuples whose leaves are NumPy arrays, CPU tensors
-or picklable values works, so agents and explorations can add state without touching
-this module. Writes are ordered so that a SIGKILL at any point leaves a valid snapshot:
-new chunks first (each atomically), then the manifest (atomically), and only then are
-the chunks that no manifest names any more deleted. A reader therefore always sees either
-the previous manifest with all its chunks or the new one with all of its.
+``resume/state.pt`` is a small manifest (a pickle) of the state tree with every large
+array replaced by its content-addressed ``BLOCK_BYTES`` blocks in ``resume/chunks/<sha1>``
+and every :class:`AppendOnly` list by its chunks; a save writes only blocks not on disk
+and the items appended since the last save. Any tree of dicts/lists/tuples of arrays,
+CPU tensors or picklable values works. A SIGKILL at any point leaves a valid snapshot:
+new chunks first (each atomically), then the manifest (atomically), only then deletions.
 """
 
 from __future__ import annotations
@@ -46,8 +31,7 @@ _REF = "__dbql_chunked__"
 
 
 class AppendOnly:
-    """Marks a list that only ever grows at its end (logged rows, checkpoint names): a
-    snapshot stores just the items appended since the previous one."""
+    """A list that only grows at its end (logged rows): a snapshot stores only the new items."""
 
     def __init__(self, items: list) -> None:
         self.items = items
@@ -67,8 +51,6 @@ class SnapshotStore:
 
     def exists(self) -> bool:
         return self.manifest.is_file()
-
-    # -- writing ------------------------------------------------------------------------
 
     def save(self, state: dict[str, Any]) -> None:
         """Replace the snapshot by ``state``, writing only chunks not already on disk."""
@@ -106,7 +88,7 @@ class SnapshotStore:
             torch is not None
             and isinstance(obj, torch.Tensor)
             and obj.device.type == "cpu"
-            and _nbytes(obj) >= MIN_CHUNKED_BYTES
+            and obj.numel() * obj.element_size() >= MIN_CHUNKED_BYTES
         ):
             return self._encode_array(obj.detach().numpy(), present, referenced, tensor=True)
         if isinstance(obj, np.ndarray) and obj.dtype != object and obj.nbytes >= MIN_CHUNKED_BYTES:
@@ -142,11 +124,8 @@ class SnapshotStore:
         lists[path] = (len(items), chunks)
         return {_REF: "list", "chunks": chunks}
 
-    # -- reading ------------------------------------------------------------------------
-
     def load(self) -> dict[str, Any]:
-        """The saved state (arrays as NumPy arrays / tensors, append-only lists as lists);
-        a missing, corrupt or foreign snapshot is a one-line DbqlError."""
+        """The saved state; a missing, corrupt or foreign snapshot is a one-line DbqlError."""
         try:
             with open(self.manifest, "rb") as file:
                 if file.read(4) == _ZIP_MAGIC:
@@ -197,7 +176,3 @@ class SnapshotStore:
             items = [self._decode(v, (*path, i), lists) for i, v in enumerate(obj)]
             return items if isinstance(obj, list) else tuple(items)
         return obj
-
-
-def _nbytes(tensor: Any) -> int:
-    return tensor.numel() * tensor.element_size()

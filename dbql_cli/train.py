@@ -1,23 +1,9 @@
 """The training loop (spec §5, thesis Alg. 1): budgets, checkpoints, logs, timers, resume.
 
-    for each episode:
-        s ← initial state
-        for t < T, until s is terminal:
-            a ← exploration.select_action(agent, s)       (ε-greedy, …)
-            s', r ← model.step(s, a)
-            agent.remember(s, a, r, s', terminated)
-            every C steps: agent.learn()                  (target, backprop, soft update)
-        log the episode; checkpoint every K episodes / X seconds
-
-The run directory (docs/run-directory.md) is written atomically throughout, so a killed
-run leaves parseable files; ``resume/`` holds everything needed to continue exactly
-(networks, optimizer, replay buffer, ε, RNG states, logged rows), written incrementally
-(``snapshot.py``) so that its cost stays bounded as the run grows.
-
-Honest wall clock: ``wall_time`` (the rows' time axis, the ``train.seconds`` budget and
-the ``checkpoint_every_seconds`` cadence) counts training only. Writing checkpoints,
-resume snapshots and logs is timed as ``io`` and DSMC during training as ``dsmc``
-(timers.json ``totals``; summary.json ``io_seconds``/``dsmc_seconds``), both off the clock.
+The run directory (docs/run-directory.md) is written atomically, so a killed run leaves
+parseable files; ``resume/`` (snapshot.py) holds all a run needs to continue exactly.
+``wall_time`` counts training only: file writes (``io``) and DSMC during training
+(``dsmc``) are timed off the clock (timers.json ``totals``, summary.json ``*_seconds``).
 """
 
 from __future__ import annotations
@@ -53,20 +39,9 @@ from .timers import Timers
 
 log = logging.getLogger("dbql.train")
 
-COLUMNS = (
-    "episode",
-    "global_step",
-    "return",
-    "length",
-    "goal",
-    "terminated",
-    "truncated",
-    "epsilon",
-    "intrinsic_reward",
-    "wall_time",
-    "returned",
-    "return_length",
-    "derailed",
+COLUMNS = tuple(
+    "episode global_step return length goal terminated truncated epsilon intrinsic_reward wall_time"
+    " returned return_length derailed".split()
 )
 SNAPSHOT = Path("resume") / "state.pt"  # the snapshot's manifest (snapshot.py)
 
@@ -84,14 +59,9 @@ def format_row(row: tuple) -> str:
     )
 
 
-# -- seeding ------------------------------------------------------------------------------------
-
-
 class Streams:
-    """Independent random streams derived from the seed: the env's dynamics, exploration,
-    replay sampling, and the networks' initial weights (so that, e.g., greedy decisions do
-    not shift the env's draws). Python's and NumPy's global generators are seeded too;
-    nothing draws from torch's (the learner's noise has its own stream, in its state)."""
+    """Independent streams from the seed (env, exploration, replay, initial weights), so that
+    e.g. greedy decisions do not shift the env's draws; nothing draws from torch's."""
 
     def __init__(self, seed: int) -> None:
         random.seed(seed)
@@ -120,16 +90,11 @@ class Streams:
 
 
 class Stepper:
-    """Scalar reset/step on a model; the compiled backend's ``*_one`` methods make the same
-    random draws as the batched ones without building temporary arrays.
+    """Scalar reset/step on a model (``*_one``: the batched draws without temporary arrays).
 
-    An unavailable action (only agents that choose among all actions take one, e.g. dqn
-    with ``agent.mask=false``) is handled as in the Gymnasium env and momba.gym: the state
-    stays, the reward is ``invalid_action_reward``, no random draw is made, and the loop
-    counts the decision toward T.
-
-    The compiled decision loop reproduces :meth:`step` and :meth:`is_terminal`; a subclass
-    that overrides either runs the Python loop (``compiled``).
+    An unavailable action (dqn with ``agent.mask=false``) keeps the state, gives
+    ``invalid_action_reward`` and draws nothing, as in momba.gym. The compiled loop
+    reproduces :meth:`step` and :meth:`is_terminal`; a subclass overriding either does not.
     """
 
     compiled = True
@@ -169,9 +134,6 @@ class Stepper:
 
     def is_goal(self, state: int) -> bool:
         return bool(self._goal[state]) if self.fast else bool(self.model.is_goal(np.asarray([state]))[0])
-
-
-# -- progress -----------------------------------------------------------------------------------
 
 
 class Progress:
@@ -255,12 +217,8 @@ def graceful_stop() -> Iterator[dict[str, int]]:
             signal.signal(s, h)
 
 
-# -- the run --------------------------------------------------------------------------------------
-
-
 def planned_implementation(cfg: Config) -> dict[str, str]:
-    """Which implementation a run of ``cfg`` would run each part on (its trainer's, before
-    the first decision; Go-Explore's returns later add Python decisions to the loop)."""
+    """Which implementation a run of ``cfg`` would run each part on (before its first decision)."""
     with tempfile.TemporaryDirectory() as tmp:
         return Trainer(cfg, Path(tmp), env_dict={}).implementation
 
@@ -278,16 +236,13 @@ class Trainer:
         progress: str | None = None,
     ) -> None:
         self.cfg, self.run_dir, self.env_dict, self.config_text = cfg, Path(run_dir), env_dict, config_text
-        # BLAS threads (OpenBLAS starts one per core): with several jobs per machine extra
-        # threads only contend. Process-wide; torch's own pool where torch is used.
+        # OpenBLAS starts a thread per core: with a job per core extra threads only contend
         threadpool_limits(limits=cfg.train.torch_threads, user_api="blas")
         if cfg.train.backprop == "torch" or "torch" in sys.modules:
             import torch
 
             torch.set_num_threads(cfg.train.torch_threads)
-            # Per thread (the CPU's FTZ/DAZ flags), set so that a run does not inherit an
-            # earlier run's setting in the same thread (a torch run before a numba one);
-            # see TrainConfig.flush_denormals (numba flushes Adam's moments itself).
+            # per thread (FTZ/DAZ): set always, so a run does not inherit an earlier run's
             torch.set_flush_denormal(cfg.train.flush_denormals and cfg.train.backprop == "torch")
         self.model = registry.build(registry.validate(cfg.env)).model
         self.streams = Streams(cfg.seed)
@@ -309,8 +264,6 @@ class Trainer:
             backprop=cfg.train.backprop,
             net_rng=self.streams.networks,
         )
-        # The decisions between learning steps as one kernel where agent and technique allow
-        # (compiled_steps.py: the same draws, the same numbers)
         self.compiled_steps: CompiledSteps | None = None
         self.decisions = [0, 0]  # made by the compiled loop, by the Python loop
         if cfg.train.backprop == "numba" and cfg.train.compiled_loop and self.env.fast and self.env.compiled:
@@ -349,14 +302,11 @@ class Trainer:
         )
 
     def implementations(self) -> dict[str, str]:
-        """Which implementation ran each part (summary.json ``implementation``): the agent's
-        acting, target and learning step, the curiosity module's update, the decision loop."""
+        """Which implementation ran each part (summary.json ``implementation``)."""
         parts = self.agent.implementations()
         module = getattr(self.exploration, "module", None)
         if module is not None:
             parts["curiosity"] = module.adam.implementation
-        # the decisions actually made by the kernel and by Python (a technique may keep every
-        # decision in Python, e.g. Go-Explore's returns or noisynet with resample=decision)
         kernel, python = self.decisions
         if kernel + python == 0:
             parts["decision_loop"] = "numba" if self.compiled_steps is not None else "python"
@@ -364,15 +314,12 @@ class Trainer:
             parts["decision_loop"] = "numba" if python == 0 else "python" if kernel == 0 else "numba+python"
         return parts
 
-    # -- files ------------------------------------------------------------------------------
-
     def wall(self) -> float:
         return self.wall_offset + (time.perf_counter() - self.started)
 
     @contextlib.contextmanager
     def off_the_clock(self, section: str) -> Iterator[None]:
-        """Time a block as ``section`` and take it out of the run's wall clock; nested blocks
-        (a log flush inside a DSMC evaluation) count once, for the outermost section."""
+        """Time a block as ``section``, outside the run's wall clock; nested blocks count once."""
         self._off_clock_depth += 1
         started = time.perf_counter()
         try:
@@ -421,7 +368,6 @@ class Trainer:
             "checkpoints": len(self.checkpoints),
             "implementation": self.implementations(),
             **self.exploration.stats(),
-            # Off the clock (not in wall_time): file writes, and DSMC during training.
             "io_seconds": self.timers.totals.get("io", 0.0),
             "dsmc_seconds": self.timers.totals.get("dsmc", 0.0),
         }
@@ -471,8 +417,7 @@ class Trainer:
         )
 
     def evaluate(self, ckpt_path: Path) -> None:
-        """DSMC of a fresh checkpoint (``dsmc.every_checkpoint``); its time is not training
-        time, so it is taken out of the run's wall clock."""
+        """DSMC of a fresh checkpoint (``dsmc.every_checkpoint``), off the clock."""
         from .dsmc.runner import evaluate_checkpoint
 
         with self.off_the_clock("dsmc"):
@@ -503,8 +448,6 @@ class Trainer:
         self.checkpoints = list(snap["checkpoints"])
         log.info("resumed %s at episode %d (global step %d)", self.run_dir, self.episode, self.global_step)
         return True
-
-    # -- loop -------------------------------------------------------------------------------
 
     def budget_left(self) -> bool:
         t = self.cfg.train
@@ -588,6 +531,10 @@ class Trainer:
             derailed,
         )
 
+    def show_progress(self, force: bool = False) -> None:
+        row, sma = self.rows[-1], float(np.mean([r[2] for r in self.rows[-100:]]))
+        self.progress.update(self.episode, self.global_step, row[9], sma, row[7], force)
+
     def run(self) -> dict[str, Any]:
         """Train until a budget is reached (or a stop signal); return summary.json's content."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -618,8 +565,7 @@ class Trainer:
                         self.write_logs("running")
                     elif time.monotonic() - self.last_flush >= self.cfg.train.flush_every_seconds:
                         self.write_logs("running")
-                    sma = float(np.mean([r[2] for r in self.rows[-100:]]))
-                    self.progress.update(self.episode, self.global_step, row[9], sma, row[7])
+                    self.show_progress()
                     if stop["signals"]:
                         status = "interrupted"
                         break
@@ -630,10 +576,7 @@ class Trainer:
         if self.rows and (not self.checkpoints or self.checkpoints[-1] != checkpoint_name(self.episode)):
             self.checkpoint()
         if self.rows:
-            sma = float(np.mean([r[2] for r in self.rows[-100:]]))
-            self.progress.update(
-                self.episode, self.global_step, self.rows[-1][9], sma, self.rows[-1][7], force=True
-            )
+            self.show_progress(force=True)
         self.progress.close()
         self.write_logs(status)
         summary = self.summary(status)
