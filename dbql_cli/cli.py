@@ -1,8 +1,5 @@
-"""The ``dbql`` command: a thin dispatcher over the packages.
-
-Each command's module is imported only when that command runs (``dbql report`` does not
-import the DSMC code, nor ``dbql run`` the report's), except for ``dbql --help`` and
-errors, which list them all.
+"""The ``dbql`` command: a thin dispatcher; each command's module is imported only when
+that command runs (``dbql --help`` and errors list them all).
 """
 
 from __future__ import annotations
@@ -47,8 +44,7 @@ COMMANDS = {"models": _add_models, "dsmc": _add_dsmc, "report": _add_report, "ru
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The parser of ``dbql``; with ``command``, of that one command only (its module alone
-    is imported), else of every command."""
+    """The parser of ``dbql``; with ``command``, of that command only (importing its module alone)."""
     parser = argparse.ArgumentParser(
         prog="dbql", description="Deep RL experiments on JANI models (DBQL, DQN, DSMC)."
     )
@@ -61,9 +57,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``dbql COMMAND ...``; returns the exit code. Without ``argv`` (the ``dbql`` script,
-    ``python -m dbql_cli.cli``) it is the process's entry point, and once the command is
-    done it ends the process at once (:func:`exit_now`)."""
+    """``dbql COMMAND ...``; returns the exit code. Without ``argv`` (the ``dbql`` script) it
+    ends the process when the command is done (:func:`exit_now`)."""
     code = _run(sys.argv[1:] if argv is None else argv)
     if argv is None:
         exit_now(code)
@@ -71,13 +66,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def exit_now(code: int) -> None:
-    """End the process with ``code`` after the exit handlers, without the interpreter's
-    teardown: freeing the modules of torch, numba and the rest one by one takes 1–4 s
-    (measured by bench/bench_startup.py) and does nothing a finished command needs.
-    ``atexit`` handlers still run (logging's flush of dbql.log, multiprocessing's joins),
-    and the standard streams are flushed. While another non-daemon thread runs, or a
-    profiler or tracer (cProfile, coverage) is active and still has to write its results,
-    the process exits normally."""
+    """End the process with ``code`` after the ``atexit`` handlers and a flush of the standard
+    streams, skipping the interpreter's teardown (seconds of freeing torch and numba modules
+    that a finished command does not need); a normal exit while another non-daemon thread
+    runs or a profiler or tracer still has to write its results."""
     if sys.getprofile() is not None or sys.gettrace() is not None:
         return
     main_thread = threading.main_thread()

@@ -1,16 +1,6 @@
-"""Hydra composition of ``dbql run`` configs, outside the command line.
-
-- :func:`compose_dict` / :func:`compose_config`: the config of ``dbql run <overrides>``
-  (``conf/`` + the overrides), validated into :class:`dbql_cli.config.Config` by
-  :func:`to_config`;
-- :func:`explain`: Hydra's and OmegaConf's multi-line errors as one line naming what is
-  allowed (every error of this module is a one-line :class:`DbqlError`);
-- :func:`merge_overrides`: a saved override list updated by new ones (resume);
-- :data:`MULTIRUN_FILE`: the record Hydra's sweepers write into a sweep directory.
-
-Used by ``dbql run`` (``run_app``, ``sweeps``, ``tuning``) and by library callers (tests,
-benchmarks, notebooks: :func:`dbql_cli.jobs.train_in_process`). Imports neither the
-training code nor torch.
+"""Hydra composition of ``dbql run`` configs outside the command line (run_app, sweeps,
+tuning, and tests, benchmarks, notebooks); its errors as one-line :class:`DbqlError`s
+(:func:`explain`). Imports neither the training code nor torch.
 """
 
 from __future__ import annotations
@@ -63,8 +53,7 @@ def compose_dict(overrides: list[str], *, hydra_config: bool = False) -> DictCon
 
 
 def job_config(hydra_cfg: DictConfig) -> DictConfig:
-    """A composition with the ``hydra`` node (``compose_dict(..., hydra_config=True)``)
-    as the job's config: what ``compose_dict`` of the same overrides returns, without
+    """``compose_dict(overrides)`` from ``compose_dict(overrides, hydra_config=True)``, without
     composing again."""
     cfg = copy.deepcopy(hydra_cfg)
     with open_dict(cfg):
@@ -73,8 +62,7 @@ def job_config(hydra_cfg: DictConfig) -> DictConfig:
 
 
 def compose_config(overrides: list[str]) -> tuple[schema.Config, DictConfig]:
-    """The validated config of ``dbql run <overrides>`` without running Hydra's job
-    machinery (for tests, benchmarks and notebooks)."""
+    """The validated config of ``dbql run <overrides>`` (and its DictConfig), outside Hydra's jobs."""
     cfg = compose_dict(overrides)
     return to_config(cfg), cfg
 
@@ -88,9 +76,6 @@ def merge_overrides(saved: list[str], extra: list[str]) -> list[str]:
     """Saved overrides with those of the same key replaced by ``extra`` (later wins)."""
     keys = {override_key(o) for o in extra}
     return [o for o in saved if override_key(o) not in keys] + extra
-
-
-# -- error messages -------------------------------------------------------------------------
 
 
 def _group_keys(head: str) -> list[str]:

@@ -1,13 +1,5 @@
 """Training runs from composed configs: the in-process entry point and what ``dbql run``'s
-jobs share.
-
-- :func:`train_in_process`: ``dbql run <overrides>`` into a run directory, in this
-  process (tests, benchmarks, notebooks), returning ``summary.json``'s content;
-- :func:`train`: one run of an already composed and validated config;
-- :func:`complete_objective`: with ``train.resume``, the objective of a run that already
-  finished its budgets (a resumed multirun skips it).
-
-The training code (and with it torch and numba) is imported when a run starts, so that
+jobs share. The training code (torch, numba) is imported when a run starts, so that
 composing, validating and planning jobs stay fast.
 """
 
@@ -50,8 +42,8 @@ def objective_of(summary: dict[str, Any]) -> float:
 
 
 def complete_objective(run_dir: Path, obj: schema.Config) -> float | None:
-    """With ``train.resume``: the objective of a run in ``run_dir`` that already finished
-    the same budgets (so a resumed multirun skips it), else None (train or continue it)."""
+    """With ``train.resume``: the objective of a run in ``run_dir`` that already finished the
+    same budgets (a resumed multirun skips it), else None."""
     if not obj.train.resume or not (run_dir / "summary.json").is_file():
         return None
     try:

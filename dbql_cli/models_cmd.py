@@ -1,5 +1,5 @@
 """``dbql models``: list, fetch and inspect the environments' models (the env registry,
-momba and SciPy are imported when the command runs, not when ``dbql`` builds its parser)."""
+momba and SciPy are imported when the command runs)."""
 
 from __future__ import annotations
 
@@ -76,14 +76,11 @@ def run(args: argparse.Namespace) -> int:
     info = {"env": cfg.name, "source": built.source, **model.info()}
     started = time.perf_counter()
     horizon = cfg.max_steps
-    info["optimal_goal_probability"] = {
-        str(horizon): optimal_value(model, "goal", horizon),
-        "unbounded": optimal_value(model, "goal", None),
-    }
-    info["optimal_expected_return"] = {
-        str(horizon): optimal_value(model, "return", horizon),
-        "unbounded": optimal_value(model, "return", None),
-    }
+    for key, kind in (("optimal_goal_probability", "goal"), ("optimal_expected_return", "return")):
+        info[key] = {
+            str(horizon): optimal_value(model, kind, horizon),
+            "unbounded": optimal_value(model, kind, None),
+        }
     info["analysis_seconds"] = time.perf_counter() - started
     info["compile_seconds"] = float(model.meta.get("compile_seconds", float("nan")))
     info["load_seconds"] = built.seconds

@@ -1,11 +1,8 @@
 """``dbql run``: the Hydra app (config root ``conf/``) around :class:`dbql_cli.train.Trainer`.
 
-Hydra composes the config from ``conf/`` and the command line (``env=… agent=… n=3``,
-``-m`` sweeps, ``hydra/launcher=joblib``, ``hydra/sweeper=optuna``); the task validates it
-into :class:`dbql_cli.config.Config`, trains (:mod:`dbql_cli.jobs`), and returns the
-objective for sweepers. Hydra's multi-line errors become one-line :class:`DbqlError`s
-(:func:`dbql_cli.compose.explain`). Before Hydra starts, :func:`main` handles ``--resume``,
-``--dry-run`` and preset files, and plans the jobs (:mod:`dbql_cli.sweeps`).
+:func:`main` handles ``--resume``, ``--dry-run`` and preset files and plans the jobs
+(:mod:`.sweeps`) before Hydra starts; the task trains (:mod:`.jobs`) and returns the
+objective for sweepers. Hydra's multi-line errors become one-line :class:`DbqlError`s.
 """
 
 from __future__ import annotations
@@ -38,8 +35,8 @@ from .paths import CONF_DIR
 log = logging.getLogger("dbql.run")
 
 
-#: A single run's user error, raised again by :func:`main` after Hydra returns (raising it
-#: through Hydra would add Hydra's "Error executing job" line to our one-line message).
+#: A single run's user error, raised by :func:`main` after Hydra returns (through Hydra it
+#: would get Hydra's "Error executing job" line).
 _single_run_error: list[DbqlError] = []
 
 
@@ -94,8 +91,7 @@ def train_run(cfg: DictConfig, obj: schema.Config, run_dir: Path, progress: str)
 
 
 def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
-    """Overrides that continue the run in ``run_dir``: its own + ``extra`` (e.g. a larger
-    ``train.episodes``) + the run dir + ``train.resume=true``."""
+    """Overrides that continue the run in ``run_dir``: its own, then ``extra``, then resume."""
     from .train import is_run_dir
 
     if not run_dir.is_dir():
@@ -119,9 +115,8 @@ def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
 
 
 def agent_file_overrides(args: list[str]) -> list[str]:
-    """``agent=PATH.yaml`` (e.g. the tuned preset that ``thesis_tuning`` writes; also
-    ``exploration=``) → that file's directory on Hydra's search path and ``agent=<its
-    name>``. The file must lie in a directory named after its group (``agent/``)."""
+    """``agent=PATH.yaml`` (or ``exploration=``, e.g. a tuned preset) → ``agent=<its name>`` with
+    the parent of its group directory (``agent/``) on Hydra's search path."""
     out, searchpath = [], []
     for a in args:
         key, _, value = a.partition("=")
@@ -143,8 +138,7 @@ def agent_file_overrides(args: list[str]) -> list[str]:
 
 
 def latest_resumable(overrides: list[str]) -> Path | None:
-    """For ``train.resume=true`` without a run dir: the newest run of the same
-    env/agent/exploration/n/seed (the run-dir layout is predictable from the overrides)."""
+    """For ``train.resume=true`` without a run dir: the newest run of the same configuration."""
     from .train import SNAPSHOT
 
     pattern = Path(str(compose_dict(overrides, hydra_config=True).hydra.run.dir))
@@ -153,9 +147,7 @@ def latest_resumable(overrides: list[str]) -> Path | None:
 
 
 def resume_multirun(sweep_dir: Path, extra: list[str]) -> list[str]:
-    """``dbql run -m`` arguments that continue the multirun in ``sweep_dir``: a grid
-    (:func:`dbql_cli.sweeps.resume_overrides`) or an Optuna study
-    (:func:`dbql_cli.tuning.resume_overrides`)."""
+    """``dbql run -m`` arguments that continue the grid or Optuna multirun in ``sweep_dir``."""
     saved = sweeps.load_multirun(sweep_dir)
     if tuning.is_study(saved):
         return tuning.resume_overrides(sweep_dir, saved, extra)
@@ -164,10 +156,8 @@ def resume_multirun(sweep_dir: Path, extra: list[str]) -> list[str]:
 
 @contextlib.contextmanager
 def hydra_mode_known(mode: Any) -> Iterator[None]:
-    """Hydra's app composes the whole config once just to read ``hydra.mode``
-    (``Hydra.get_mode``) and then again to run it; the plan has composed it already
-    (~0.3 s a composition), so within this block Hydra gets the plan's ``hydra.mode``
-    instead. ``tests/test_sweeps_compose.py`` checks that it is what Hydra computes."""
+    """Within this block ``Hydra.get_mode`` returns the plan's ``hydra.mode`` instead of composing
+    the config once more to read it (tests/test_sweeps_compose.py checks they agree)."""
     from hydra._internal.hydra import Hydra
 
     original = Hydra.get_mode
@@ -212,8 +202,7 @@ def main(argv: list[str]) -> int:
     flags = {a for a in args if a.startswith("-")}
     known_mode: contextlib.AbstractContextManager = contextlib.nullcontext()
     if flags <= {"-m", "--multirun"}:
-        # Reject bad input before Hydra makes a run dir; for a multirun, compose every job
-        # first, so that a missing agent or technique fails before the first job starts.
+        # compose every job first: bad input fails before Hydra makes a run dir or starts a job
         plan = sweeps.plan([a for a in args if not a.startswith("-")], multirun=bool(flags))
         if dry_run:
             print(sweeps.describe(plan))

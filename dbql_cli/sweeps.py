@@ -1,11 +1,8 @@
 """Multiruns before Hydra launches them: the job list, its validation, and resume.
 
-Hydra's basic sweeper launches the product of the sweep overrides (the command line's and
-a preset's ``hydra.sweeper.params``). :func:`plan` computes the same list of jobs, in the
-same order (so job ``k`` of a resumed multirun is job ``k`` of the original), and
-composes every job's config, so that a preset naming an agent or exploration technique
-that does not exist yet fails at start-up with one line instead of after hours of other
-jobs. ``dbql run --dry-run`` prints the plan.
+:func:`plan` computes the jobs Hydra's basic sweeper will launch, in its order (job ``k``
+of a resumed multirun is job ``k`` of the original), and composes each, so that a preset
+naming a missing agent fails at start-up, not hours later. ``--dry-run`` prints it.
 """
 
 from __future__ import annotations
@@ -61,8 +58,7 @@ class Plan:
 
 
 def _split(job: list[str], parser: Any) -> tuple[tuple[str, ...], list[Any]]:
-    """A job's overrides as (the ones that choose what is composed: groups, ``+``/``~``,
-    ``hydra.searchpath``; the plain values, e.g. ``seed=2``, parsed)."""
+    """(the overrides that choose what is composed, the plain values such as ``seed=2``, parsed)."""
     from .paths import CONF_DIR
 
     groups = {p.name for p in CONF_DIR.iterdir() if p.is_dir()}
@@ -79,9 +75,8 @@ def _split(job: list[str], parser: Any) -> tuple[tuple[str, ...], list[Any]]:
 
 
 def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], parser: Any) -> DictConfig:
-    """The job's config. Hydra's compose takes ~0.2 s, so jobs that differ only in plain
-    values (``seed=2``, ``n=3``, ``train.episodes=…``) share one composition of their
-    group choices, with the values set on a copy (the schema checks their types)."""
+    """The job's config: jobs differing only in plain values share one (slow) Hydra composition,
+    the values set on a copy."""
     key, values = _split(job, parser)
     if key not in composed:
         composed[key] = compose_dict(list(key))
@@ -94,18 +89,15 @@ def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], pa
     return cfg
 
 
-def _is_hydra_key(key: str) -> bool:
-    """Hydra's own settings, except the one that changes what a job composes."""
+def _is_hydra(override: str) -> bool:
+    """An override of Hydra's own settings, except the one that changes what a job composes."""
+    key = override.split("=", 1)[0].lstrip("+~")
     return (key == "hydra" or key.startswith(("hydra.", "hydra/"))) and key != "hydra.searchpath"
 
 
 def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> Plan:
-    """The jobs of ``dbql run [-m] <overrides>``, each composed and validated (with
-    ``compose=False`` only their overrides).
-
-    Raises :class:`DbqlError` (one line, naming the job) for the first job whose config
-    does not compose, e.g. ``agent=dbql_m`` before that agent exists.
-    """
+    """The jobs of ``dbql run [-m] <overrides>``, composed and validated unless not ``compose``;
+    a one-line :class:`DbqlError` naming the first job that does not compose."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.types import RunMode
 
@@ -121,10 +113,10 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     preset = OmegaConf.select(hcfg, "experiment.name")
     label = f"+experiment={preset}: " if preset else ""
     sweep_dir = str(OmegaConf.select(hcfg, "hydra.sweep.dir", default=""))
+    base_job = [o for o in base if not _is_hydra(o)]
     if not multirun or sweeper != BASIC_SWEEPER:
-        # One config (a single run, or the base of an optuna search: its trials differ
-        # only in sampled numbers, which the schema's ranges check in each trial).
-        job_lists = [[o for o in base if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))]]
+        # one config: a single run, or an optuna search's base (each trial checks its numbers)
+        job_lists = [base_job]
     else:
         from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
@@ -134,9 +126,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
             batches = BasicSweeper.split_arguments(parser.parse_overrides(lines), None)
         except HydraException as exc:
             raise DbqlError(f"{label}{explain(exc)}") from None
-        job_lists = [
-            [o for o in job if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))] for job in batches[0]
-        ]
+        job_lists = [[o for o in job if not _is_hydra(o)] for job in batches[0]]
     sweep_keys = {
         o.get_key_element() for o in parser.parse_overrides(list(overrides)) if o.is_sweep_override()
     }
@@ -145,9 +135,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)
     if not compose:
         return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, hcfg.hydra.mode)
-    # The base's composition (made above for Hydra's settings) serves the jobs that share
-    # its group choices: a single run composes once here instead of twice.
-    base_job = [o for o in base if not _is_hydra_key(o.split("=", 1)[0].lstrip("+~"))]
+    # the composition made for Hydra's settings serves the jobs with the base's group choices
     composed = {_split(base_job, parser)[0]: job_config(hcfg)}
     for num, job in enumerate(job_lists):
         distinct = [o for o in job if o.split("=", 1)[0] in sweep_keys]
@@ -217,9 +205,6 @@ def describe(p: Plan) -> str:
     return "\n".join(lines)
 
 
-# -- resume a whole multirun ------------------------------------------------------------------
-
-
 def is_multirun_dir(path: Path) -> bool:
     return (path / MULTIRUN_FILE).is_file()
 
@@ -239,11 +224,8 @@ def load_multirun(sweep_dir: Path) -> DictConfig:
 
 
 def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> list[str]:
-    """``dbql run -m`` arguments that relaunch the grid multirun in ``sweep_dir`` (its
-    record ``saved``, :func:`load_multirun`) into the same directory with
-    ``train.resume=true``: every job gets its old number and directory, so complete jobs
-    are skipped, killed ones continue from their last snapshot (or restart if they had
-    none), and jobs that never started run now."""
+    """``dbql run -m`` arguments that relaunch the grid multirun in ``sweep_dir`` with
+    ``train.resume=true``: each job in its old directory, complete ones skipped."""
     if str(OmegaConf.select(saved, "hydra.sweeper._target_")) != BASIC_SWEEPER:
         raise DbqlError(
             f"cannot resume {sweep_dir}: only grid multiruns and Optuna studies can be resumed as a whole"

@@ -11,8 +11,7 @@ SECTIONS = ("episode", "acting", "learning_step", "target", "backprop", "soft_up
 
 
 class _Section:
-    """``Timers.section``: a plain class, not ``contextlib.contextmanager``, whose generator
-    costs ~2 µs per use (several per learning step)."""
+    """``Timers.section``: a plain class, cheaper than a ``contextlib.contextmanager`` generator."""
 
     __slots__ = ("timers", "name", "started")
 
@@ -39,8 +38,7 @@ class Timers:
         self.counts[name] += count
 
     def section(self, name: str) -> _Section:
-        """A context manager that adds its block's wall time to ``name`` (also when the
-        block raises)."""
+        """A context manager adding its block's wall time to ``name`` (also when it raises)."""
         return _Section(self, name)
 
     def means(self) -> dict[str, float]:

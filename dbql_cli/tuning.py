@@ -1,15 +1,8 @@
 """Hyperparameter tuning with Hydra's Optuna sweeper (``+experiment=thesis_tuning``).
 
-Three pieces around the sweeper, which alone neither records its command nor continues
-a killed study nor hands its result back as a config:
-
-- :class:`TuningCallback` (a Hydra callback): at the start it creates the sweep dir (the
-  study's sqlite file lives there) and saves ``multirun.yaml``; at the end it writes the
-  best trial's parameters as ready presets, ``<sweep>/best/agent/<agent>_tuned.yaml`` (and
-  ``best/exploration/…`` if exploration parameters were tuned), usable as
-  ``dbql run agent=<sweep>/best/agent/<agent>_tuned.yaml``.
-- :func:`resume_overrides`: ``dbql run --resume <sweep>`` marks trials that a kill left
-  ``RUNNING`` as failed and runs only the trials still missing, into new job directories.
+:class:`TuningCallback` records the study's command (``multirun.yaml``) and at its end
+writes the best trial's parameters as presets, ``<sweep>/best/agent/<agent>_tuned.yaml``
+(``dbql run agent=<that file>``); :func:`resume_overrides` continues a killed study.
 """
 
 from __future__ import annotations
@@ -89,7 +82,8 @@ def is_study(saved: DictConfig) -> bool:
 
 
 def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> list[str]:
-    """Arguments that continue the Optuna study of ``sweep_dir`` (see the module docstring)."""
+    """Arguments that continue the Optuna study of ``sweep_dir``: trials a kill left ``RUNNING``
+    count as failed, and only the missing trials run, into new job directories."""
     import optuna
 
     storage = OmegaConf.select(saved, "hydra.sweeper.storage")
