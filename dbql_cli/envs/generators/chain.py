@@ -1,30 +1,17 @@
 """A combination lock: a hard-exploration model for Go-Explore (issue 8).
 
-Positions 0 … L; the agent starts at 0 and the goal is L. In every position exactly one of
-the ``actions`` labels (its *key*, fixed pseudo-randomly per position) advances to the next
-position (with probability 1 − ``noise``; otherwise the agent stays); every other label
-drops the agent into ``dead``, which ends the episode (the next one starts at 0 again).
-Rewards are sparse: only the goal pays (env ``goal_reward``; the env config sets
-``bad_reward: 0`` so that failing is not a signal either). An undirected random walk
-reaches position d with probability ~``actions ** -d``.
-
-The observation does not reveal progress: position p is the one-hot vector of Boolean
-variables ``at_0 … at_L`` (``at_p`` true; all false once dead), so no feature grows along
-the chain and a value network cannot "solve" it by generalisation. (With a plain ``pos``
-feature a randomly initialised V that happens to increase with ``pos`` would make the DBQL
-greedy policy — which acts through the transition function — walk straight to the goal.)
-Why failing ends the episode instead of resetting to 0 within it: with a reset, V(start)
-is every state's fallback value, so any V whose maximum lies deep in the chain makes the
-DBQL greedy policy walk there and ε-greedy crawl on from it; with a dead end worth 0, the
-greedy step is a coin flip wherever V ≈ 0, i.e. wherever the agent has learned nothing.
-
-Stochastic on purpose (default ``noise`` 0.05): a replayed trajectory derails when a move
-fails, which is what Stochastic Go-Explore has to cope with. The best policy reaches the
-goal within T decisions with probability P[Binomial(T, 1 − noise) ≥ L] ≈ 1.
-
-Options: ``noise`` (probability that the key fails to advance, default 0.05). Length and
-number of actions are module constants (``LENGTH``, ``ACTIONS``) so that the env config
-stays a plain ``conf/env/chain.yaml``; :func:`build_model` takes them as arguments.
+Positions 0 … L, start 0, goal L. In each position one of the ``actions`` labels, its key
+(fixed pseudo-randomly), advances with probability 1 − ``noise`` (else the agent stays: a
+replayed trajectory derails, which Stochastic Go-Explore has to cope with); every other
+label drops the agent into ``dead``, which ends the episode (the env's ``bad_reward``; the
+next episode starts at 0). A random walk reaches position d with probability ~actions^-d.
+The observation does not reveal progress: position p is the one-hot Booleans ``at_0 …
+at_L`` (all false once dead), so no feature grows along the chain (with a plain ``pos``, a
+random V increasing in it would walk the DBQL greedy policy, which acts through the
+transition function, straight to the goal); and failing ends the episode instead of
+resetting to 0, so that wherever V ≈ 0 (nothing learned) the greedy step is a coin flip.
+Option: ``noise`` (default 0.05); ``LENGTH`` and ``ACTIONS`` are module constants (so that
+``conf/env/chain.yaml`` stays plain), which :func:`build_model` takes as arguments.
 """
 
 from __future__ import annotations
@@ -36,7 +23,16 @@ from typing import Any
 import numpy as np
 
 from ...errors import DbqlError
-from .common import edge, merged_options, noise_option, noisy, not_, one_automaton, reach_avoid_mdp
+from .common import (
+    assignments,
+    edge,
+    merged_options,
+    noise_option,
+    noisy,
+    not_,
+    one_automaton,
+    reach_avoid_mdp,
+)
 
 LENGTH = 10
 ACTIONS = 4
@@ -58,8 +54,8 @@ def build_model(length: int = LENGTH, actions: int = ACTIONS, *, noise: float = 
     at = [f"at_{pos}" for pos in range(length + 1)]
     edges = []
     for pos in range(length):
-        advance = [{"ref": at[pos], "value": False}, {"ref": at[pos + 1], "value": True}]
-        fail = [{"ref": at[pos], "value": False}, {"ref": "dead", "value": True}]
+        advance = assignments({at[pos]: False, at[pos + 1]: True})
+        fail = assignments({at[pos]: False, "dead": True})
         for j, label in enumerate(labels):
             destinations = noisy("chain", noise, advance) if j == key[pos] else noisy("chain", 0.0, fail)
             edges.append(edge("chain", destinations, action=label, guard=at[pos]))

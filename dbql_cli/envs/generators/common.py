@@ -3,6 +3,7 @@ moves, one reach-avoid MDP skeleton)."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any
 
@@ -42,20 +43,12 @@ def add(a: Any, b: Any) -> dict[str, Any]:
 
 
 def all_of(*parts: Any) -> Any:
-    out = parts[0]
-    for p in parts[1:]:
-        out = op("∧", out, p)
-    return out
+    return functools.reduce(lambda a, b: op("∧", a, b), parts)
 
 
 def any_of(*parts: Any) -> Any:
     """The disjunction of ``parts`` (``false`` for none)."""
-    if not parts:
-        return False
-    out = parts[0]
-    for p in parts[1:]:
-        out = op("∨", out, p)
-    return out
+    return functools.reduce(lambda a, b: op("∨", a, b), parts) if parts else False
 
 
 def not_(e: Any) -> dict[str, Any]:
@@ -68,6 +61,15 @@ def ite(c: Any, t: Any, e: Any) -> dict[str, Any]:
 
 def bounded(low: int, high: int) -> dict[str, Any]:
     return {"kind": "bounded", "base": "int", "lower-bound": low, "upper-bound": high}
+
+
+def variable(name: str, typ: Any, initial: Any) -> dict[str, Any]:
+    return {"name": name, "type": typ, "initial-value": initial}
+
+
+def assignments(values: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """``ref := value`` for each item, in order."""
+    return [{"ref": ref, "value": value} for ref, value in values.items()]
 
 
 # -- models ---------------------------------------------------------------------------------

@@ -1,60 +1,27 @@
 """Racetrack JANI models generated from ASCII tracks (spec §2, "Racetrack semantics").
 
-The game is the one of MoGym's ``racetrack_barto_sml.jani``: the car has a position
-(``car_x``, ``car_y``; ``y`` grows downwards, row 0 is the first track row) and a
-velocity (``car_dx``, ``car_dy``). In every decision the controlled automaton ``car``
-picks one of nine edges, the acceleration (ax, ay) ∈ {-1, 0, 1}² in the order
-(-1,-1), (-1,0), (-1,1), (0,-1), …, (1,1); with probability ``1 - noise`` it is applied,
-with probability ``noise`` the velocity stays. The velocity is clamped to
-±``max_speed``. The car then moves in n = max(|dx|, |dy|) unit ticks: tick k goes to
-``start + floor(k * (d / n) + 0.5)`` (per axis, the same real-valued expression as the
-MoGym file, so the same cells are visited). After each tick, a position off the map or
-on a wall cell is a crash (a dead end: terminal, bad) and a goal cell ends the episode
-(terminal, goal). After the last tick the observation is refreshed.
+The game of MoGym's ``racetrack_barto_sml.jani``: a position (``car_x``, ``car_y``; y grows
+downwards) and a velocity (``car_dx``, ``car_dy``). The controlled automaton ``car`` picks
+one of nine edges, an acceleration in ACCELERATIONS order, applied with probability
+1 − noise and clamped to ±max_speed. The move takes n = max(|dx|, |dy|) ticks to
+``start + floor(k·d/n + 0.5)`` (the MoGym file's expression: the same cells), each checked
+for a crash (off the map or a wall: terminal, bad) or a goal. The 15 observation variables
+have the MoGym file's names and bounds (``dist_<dir>`` counts the car's own cell;
+``goal_dist`` is the Manhattan distance to the nearest goal cell, the first in row-major
+order on ties); crash and goal states keep the features of the move's start, as there.
 
-Observation: 15 non-transient global variables, with the MoGym file's names and bounds:
-``car_dx``, ``car_dy``, ``car_x``, ``car_y``, ``dist_<dir>`` for the eight compass
-directions and ``goal_dist``, ``goal_dist_x``, ``goal_dist_y``. As in the MoGym file,
-``dist_<dir>`` is the smallest k ≥ 0 such that the cell k steps from the car in that
-direction is a wall or off the map (so it counts the car's own cell: a car next to a
-wall has distance 1), and ``goal_dist`` is the Manhattan distance to the nearest goal
-cell with ``goal_dist_x = gx - car_x``, ``goal_dist_y = gy - car_y`` (ties: first goal
-cell in row-major order; the MoGym file orders its goal cells arbitrarily, which does not
-matter on barto-small, where the nearest goal cell is always unique). In a crash or goal
-state the position is the cell of the final tick and the other features are those of
-the decision state the move started from (they are refreshed only after a complete
-move) — again as in the MoGym file.
+Unlike the MoGym file (a second automaton walks out the distances cell by cell), the
+per-cell features and cell kinds are precomputed into balanced ``ite`` lookups (plain JANI,
+which Storm parses; transient arrays make momba slower) and one uncontrolled step is one
+tick with its check: barto-small compiles in ~3-4 s instead of ~19 s. The locals
+``start_x``, ``start_y`` and ``counter`` of ``environment`` make the states count as the
+MoGym file's do. ``start: start_cells`` (default, the spec) draws the start uniformly from
+the ``s`` cells; ``any_road`` from every non-wall, non-goal cell, as the MoGym file does
+(the same 17,209 decision states on barto-small, probabilities and optimal values).
 
-Design for fast compilation: the MoGym file computes the distance features with a
-second automaton that walks outwards cell by cell (up to ~38 extra uncontrolled steps per
-decision) and checks every tick in a separate step. Here the generator precomputes the
-per-cell features and cell kinds into constant lookup expressions (balanced ``ite``
-trees on the position; plain JANI, which Storm parses too — array constants are not
-JANI, and transient lookup arrays, as in the MoGym file, make momba several times
-slower), and one uncontrolled step does a tick including its crash/goal check, so a move
-of n ticks has n intermediate states: barto-small compiles in ~3-4 s instead of ~19 s.
-The automaton ``environment`` keeps the MoGym file's local variables ``start_x``,
-``start_y`` (position before the move) and ``counter`` (ticks done): they make terminal
-states distinct per (start cell, velocity), and they make a decision state right after
-the start-cell draw (locals still 0) distinct from the same position reached with
-velocity 0 — which is exactly how the MoGym file's states are counted, so the
-decision-state counts agree (17,209 on barto-small with ``start: any_road``).
-
-Start cells — the one real difference to the MoGym file: the spec (and Barto et al.)
-start the car on a start cell ``s``, drawn uniformly; the MoGym file
-``racetrack_barto_sml.jani`` draws its start uniformly from *every* non-wall, non-goal
-cell (233 = 229 road + 4 start cells on barto-small). The default ``start: start_cells``
-follows the spec; ``start: any_road`` reproduces the MoGym file (same decision states,
-same transition probabilities, same optimal values).
-
-Options (all optional): ``track`` (path of a ``.track`` file, or the name of a bundled
-track in ``models/tracks``; default ``barto-small``), ``noise`` (probability that the
-acceleration fails, default 0.1), ``max_speed`` (velocity clamp, default 50 as in the
-MoGym file), ``start`` (``start_cells`` | ``any_road``).
-
-Track format: optional ``#`` comment lines and blank lines, a header ``dim: <rows>
-<cols>``, then ``rows`` lines of ``cols`` characters ``x`` (wall), ``.`` (road),
-``s`` (start), ``g`` (goal).
+Options: ``track`` (a ``.track`` file, or a bundled track's name; default barto-small),
+``noise`` (0.1), ``max_speed`` (50), ``start``. Track format: ``#`` comment and blank lines,
+a header ``dim: <rows> <cols>``, then rows of ``x`` wall, ``.`` road, ``s`` start, ``g`` goal.
 """
 
 from __future__ import annotations
@@ -71,6 +38,7 @@ from .common import (
     add,
     all_of,
     any_of,
+    assignments,
     bounded,
     edge,
     ite,
@@ -80,17 +48,13 @@ from .common import (
     not_,
     op,
     reach_avoid_mdp,
+    variable,
 )
 
 TRACK_DIR = Path(__file__).resolve().parents[3] / "models" / "tracks"
 DEFAULT_TRACK = "barto-small"
 
-DEFAULTS: dict[str, Any] = {
-    "track": None,
-    "noise": 0.1,
-    "max_speed": 50,
-    "start": "start_cells",
-}
+DEFAULTS: dict[str, Any] = {"track": None, "noise": 0.1, "max_speed": 50, "start": "start_cells"}
 START_MODES = ("start_cells", "any_road")
 
 # Directions of the distance features: name → (dx, dy); north is row - 1.
@@ -206,14 +170,10 @@ def wall_distance(track: Track, x: int, y: int, direction: tuple[int, int]) -> i
 
 
 def goal_vector(track: Track, x: int, y: int) -> tuple[int, int, int]:
-    """(Manhattan distance, gx - x, gy - y) of the nearest goal cell (first in row-major)."""
-    best: tuple[int, int, int] | None = None
-    for gx, gy in track.cells("g"):
-        dist = abs(gx - x) + abs(gy - y)
-        if best is None or dist < best[0]:
-            best = (dist, gx - x, gy - y)
-    assert best is not None
-    return best
+    """(Manhattan distance, gx - x, gy - y) of the nearest goal cell (the first in row-major order)."""
+    return min(
+        ((abs(gx - x) + abs(gy - y), gx - x, gy - y) for gx, gy in track.cells("g")), key=lambda d: d[0]
+    )
 
 
 def cell_features(track: Track, x: int, y: int) -> dict[str, int]:
@@ -230,13 +190,9 @@ Grid = list[list[Any]]  # grid[y][x]: a value, or None where it does not matter
 
 
 class _Expr:
-    """Expressions over a track: lookups of per-cell values as decision trees.
-
-    A lookup is a balanced ``ite`` tree on y, then on x, whose leaves are constants;
-    ranges of cells with one value (ignoring "don't care" cells) become one leaf. Plain
-    JANI (no array constants), which momba evaluates in a few comparisons and Storm
-    can parse.
-    """
+    """Lookups of per-cell values as balanced ``ite`` trees on y, then x, with one constant
+    leaf per range of equal values ("don't care" cells ignored): plain JANI (no array
+    constants), which momba evaluates in a few comparisons and Storm parses."""
 
     def __init__(self, track: Track) -> None:
         self.track = track
@@ -247,26 +203,17 @@ class _Expr:
     def lookup(self, grid: Grid, x: Any, y: Any, default: Any = 0) -> Any:
         """The value of ``grid`` at (x, y), for (x, y) on the map."""
 
-        def values(y0: int, y1: int, x0: int, x1: int) -> set[Any]:
-            return {v for row in grid[y0:y1] for v in row[x0:x1] if v is not None}
-
-        def columns(row: int, x0: int, x1: int) -> Any:
-            found = values(row, row + 1, x0, x1)
+        def tree(y0: int, y1: int, x0: int, x1: int) -> Any:
+            found = {v for row in grid[y0:y1] for v in row[x0:x1] if v is not None}
             if len(found) <= 1:
                 return found.pop() if found else default
+            if y1 - y0 > 1:  # rows first, then the columns of one row
+                mid = (y0 + y1) // 2
+                return ite(op("<", y, mid), tree(y0, mid, x0, x1), tree(mid, y1, x0, x1))
             mid = (x0 + x1) // 2
-            return ite(op("<", x, mid), columns(row, x0, mid), columns(row, mid, x1))
+            return ite(op("<", x, mid), tree(y0, y1, x0, mid), tree(y0, y1, mid, x1))
 
-        def rows(y0: int, y1: int) -> Any:
-            found = values(y0, y1, 0, self.track.width)
-            if len(found) <= 1:
-                return found.pop() if found else default
-            if y1 - y0 == 1:
-                return columns(y0, 0, self.track.width)
-            mid = (y0 + y1) // 2
-            return ite(op("<", y, mid), rows(y0, mid), rows(mid, y1))
-
-        return rows(0, self.track.height)
+        return tree(0, self.track.height, 0, self.track.width)
 
     def cells_in(self, chars: str, x: Any, y: Any, *, off_map: bool) -> Any:
         """Whether (x, y) is a cell with one of ``chars`` (``off_map`` off the map)."""
@@ -276,12 +223,6 @@ class _Expr:
     def stops(self, x: Any, y: Any) -> Any:
         """Entering (x, y) ends the episode: off the map, a wall or a goal cell."""
         return self.cells_in("xg", x, y, off_map=True)
-
-    def crashed(self, x: Any, y: Any) -> Any:
-        return self.cells_in("x", x, y, off_map=True)
-
-    def at_goal(self, x: Any, y: Any) -> Any:
-        return self.cells_in("g", x, y, off_map=False)
 
 
 # -- the model ----------------------------------------------------------------------------
@@ -314,31 +255,22 @@ def build_model(
     def grid(name: str) -> Grid:
         return [[features[(x, y)][name] if (x, y) in features else None for x in range(W)] for y in range(H)]
 
-    x0, y0 = starts[0]
-    variables: list[dict[str, Any]] = [
-        {"name": "car_dx", "type": bounded(-vmax, vmax), "initial-value": 0},
-        {"name": "car_dy", "type": bounded(-vmax, vmax), "initial-value": 0},
-        # Initially on a free cell, so that the state before the start draw is not "bad".
-        {"name": "car_x", "type": bounded(-1, W), "initial-value": x0},
-        {"name": "car_y", "type": bounded(-1, H), "initial-value": y0},
+    # Initially on a free cell, so that the state before the start draw is not "bad".
+    (x0, y0), v_type = starts[0], bounded(-vmax, vmax)
+    variables = [
+        variable("car_dx", v_type, 0),
+        variable("car_dy", v_type, 0),
+        variable("car_x", bounded(-1, W), x0),
+        variable("car_y", bounded(-1, H), y0),
     ]
     bounds = {"goal_dist": (0, W + H + 2), "goal_dist_x": (-W - 1, W + 1), "goal_dist_y": (-H - 1, H + 1)}
-    for name in feature_names:
-        low, high = bounds.get(name, (0, dist_max))
-        variables.append({"name": name, "type": bounded(low, high), "initial-value": 0})
+    variables += [variable(name, bounded(*bounds.get(name, (0, dist_max))), 0) for name in feature_names]
 
     def clamp(v: str, a: int) -> Any:
-        return {
-            "op": "max",
-            "left": {"op": "min", "left": add(v, a), "right": max_speed},
-            "right": -max_speed,
-        }
+        return op("max", op("min", add(v, a), max_speed), -max_speed)
 
     def accelerate(ax: int, ay: int) -> dict[str, Any]:
-        applied = [
-            {"ref": "car_dx", "value": clamp("car_dx", ax)},
-            {"ref": "car_dy", "value": clamp("car_dy", ay)},
-        ]
+        applied = assignments({"car_dx": clamp("car_dx", ax), "car_dy": clamp("car_dy", ay)})
         # (0, 0) changes nothing whether it fails or not: one outcome
         destinations = noisy("drive", 0.0 if (ax, ay) == (0, 0) else noise, applied)
         return edge("drive", destinations, action="accelerate")
@@ -351,84 +283,53 @@ def build_model(
     }
 
     # One tick of the move: tick k = counter + 1 of n = max(|dx|, |dy|).
-    n = {"op": "max", "left": {"op": "abs", "exp": "car_dx"}, "right": {"op": "abs", "exp": "car_dy"}}
+    n = op("max", {"op": "abs", "exp": "car_dx"}, {"op": "abs", "exp": "car_dy"})
     tick = add("counter", 1)
-
     # momba evaluates every operand of a guard (no short-circuit): divide by max(n, 1),
     # which equals n whenever a tick happens, so that a stopped car gives no 0/0.
-    safe_n = {"op": "max", "left": n, "right": 1}
+    safe_n = op("max", n, 1)
 
     def along(origin: str, v: str) -> Any:
         return add(origin, {"op": "floor", "exp": add(op("*", tick, op("/", v, safe_n)), 0.5)})
 
     nx, ny = along("start_x", "car_dx"), along("start_y", "car_dy")
-    # The last tick ends exactly at start + velocity.
-    fx, fy = add("start_x", "car_dx"), add("start_y", "car_dy")
-    move_assignments = [
-        {"ref": "counter", "value": tick},
-        {"ref": "car_x", "value": nx},
-        {"ref": "car_y", "value": ny},
-    ]
-    arrive_assignments = [
-        {"ref": "counter", "value": tick},
-        {"ref": "car_x", "value": fx},
-        {"ref": "car_y", "value": fy},
-    ] + [{"ref": name, "value": ex.lookup(grid(name), fx, fy)} for name in feature_names]
+    fx, fy = add("start_x", "car_dx"), add("start_y", "car_dy")  # the last tick ends at start + velocity
+    move = assignments({"counter": tick, "car_x": nx, "car_y": ny})
+    arrive = assignments({"counter": tick, "car_x": fx, "car_y": fy})
+    arrive += assignments({name: ex.lookup(grid(name), fx, fy) for name in feature_names})
 
     def place(x: int, y: int) -> dict[str, Any]:
-        assigns = [{"ref": "car_x", "value": x}, {"ref": "car_y", "value": y}]
-        assigns += [{"ref": k, "value": v} for k, v in features[(x, y)].items()]
         return {
             "location": "wait_for_car",
             "probability": {"exp": op("/", 1, len(starts))},
-            "assignments": assigns,
+            "assignments": assignments({"car_x": x, "car_y": y, **features[(x, y)]}),
         }
 
-    def tick_edge(guard: Any, target: str, assignments: list[Any]) -> dict[str, Any]:
-        return edge("move", [{"location": target, "assignments": assignments}], guard=guard)
+    def tick_edge(guard: Any, target: str, assigned: list[Any]) -> dict[str, Any]:
+        return edge("move", [{"location": target, "assignments": assigned}], guard=guard)
 
+    started = assignments({"counter": 0, "start_x": "car_x", "start_y": "car_y"})
     environment = {
         "name": "environment",
         "variables": [
-            {"name": "start_x", "type": bounded(-1, W), "initial-value": 0},
-            {"name": "start_y", "type": bounded(-1, H), "initial-value": 0},
-            {"name": "counter", "type": bounded(0, vmax), "initial-value": 0},
+            variable("start_x", bounded(-1, W), 0),
+            variable("start_y", bounded(-1, H), 0),
+            variable("counter", bounded(0, vmax), 0),
         ],
         "locations": [{"name": n} for n in ("initial", "wait_for_car", "move", "stopped")],
         "initial-locations": ["initial"],
         "edges": [
             # The start cell: uniform, as the first (uncontrolled) step.
             {"location": "initial", "destinations": [place(x, y) for x, y in starts]},
-            {
-                "location": "wait_for_car",
-                "action": "accelerate",
-                "destinations": [
-                    {
-                        "location": "move",
-                        "assignments": [
-                            {"ref": "counter", "value": 0},
-                            {"ref": "start_x", "value": "car_x"},
-                            {"ref": "start_y", "value": "car_y"},
-                        ],
-                    }
-                ],
-            },
+            edge("wait_for_car", [{"location": "move", "assignments": started}], action="accelerate"),
             # Velocity 0: the car stays, nothing to recompute.
             tick_edge(op("=", n, 0), "wait_for_car", []),
             # A tick into a wall, off the map or onto a goal: the episode ends there.
-            tick_edge(all_of(op("<", "counter", n), ex.stops(nx, ny)), "stopped", move_assignments),
+            tick_edge(all_of(op("<", "counter", n), ex.stops(nx, ny)), "stopped", move),
             # An intermediate tick on free road.
-            tick_edge(
-                all_of(op("<", tick, n), not_(ex.stops(nx, ny))),
-                "move",
-                move_assignments,
-            ),
+            tick_edge(all_of(op("<", tick, n), not_(ex.stops(nx, ny))), "move", move),
             # The last tick on free road: a new decision state with fresh features.
-            tick_edge(
-                all_of(op("=", tick, n), not_(ex.stops(fx, fy))),
-                "wait_for_car",
-                arrive_assignments,
-            ),
+            tick_edge(all_of(op("=", tick, n), not_(ex.stops(fx, fy))), "wait_for_car", arrive),
         ],
     }
 
@@ -442,8 +343,8 @@ def build_model(
             {"name": "HEIGHT", "type": "int", "value": H},
         ],
         variables=variables,
-        safe=not_(ex.crashed("car_x", "car_y")),
-        goal=ex.at_goal("car_x", "car_y"),
+        safe=not_(ex.cells_in("x", "car_x", "car_y", off_map=True)),
+        goal=ex.cells_in("g", "car_x", "car_y", off_map=False),
         automata=[car, environment],
         system={
             "elements": [{"automaton": "car"}, {"automaton": "environment"}],
