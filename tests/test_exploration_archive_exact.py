@@ -1,6 +1,6 @@
 """The archive's per-step shortcuts are exact: a new entry's priority equals
-Archive.priority of what it stored, and scalar tree updates leave the same tree as
-recomputing it from its leaves."""
+Archive.priority of what it stored, scalar tree updates leave the tree that its leaves
+define, and a restored archive has the trees and index of the one that was saved."""
 
 from __future__ import annotations
 
@@ -10,32 +10,71 @@ from dbql_cli.exploration.goexplore import Archive
 from dbql_cli.exploration.sumtree import MinTree, SumTree
 
 
-def test_new_entries_get_the_priority_of_their_stored_values():
-    archive = Archive(300, return_weight=0.37, replay_penalty=0.5)
+def _random_archive(capacity: int, **kw) -> Archive:
+    archive = Archive(capacity, **kw)
     rng = np.random.default_rng(7)
     for _ in range(60):
         node, start = -1, int(rng.integers(3))
         for _ in range(int(rng.integers(1, 12))):
             reward = float(rng.choice([-1.0, 0.0, 2.5, 100.0]))
             intrinsic = np.float32(rng.random()) if rng.random() < 0.3 else float(rng.random() - 0.2)
-            node = archive.add(node, start, int(rng.integers(4)), int(rng.integers(30)), reward, intrinsic)
+            action, state = int(rng.integers(4)), int(rng.integers(30))
+            node = archive.add(node, start, action, state, reward, intrinsic, terminal=reward == 100.0)
+            if node >= 0:
+                assert archive.priorities.leaves[node] == archive.priority(node)
+                if archive.children[node] == 0:
+                    assert archive.leaf_priorities.leaves[node] == archive.priority(node)
+        if archive.size and rng.random() < 0.3:
+            archive.replayed(int(rng.integers(archive.size)))
+    return archive
+
+
+def test_new_entries_get_the_priority_of_their_stored_values():
+    for literal in (False, True):
+        archive = _random_archive(300, return_weight=0.37, replay_penalty=0.5, return_to_terminal=literal)
+        assert archive.evictions > 0  # the eviction path ran too
+        for node in range(archive.size):
             assert archive.priorities.leaves[node] == archive.priority(node)
-            if archive.children[node] == 0:
-                assert archive.leaf_priorities.leaves[node] == archive.priority(node)
-    assert archive.evictions > 0  # the eviction path ran too
+
+
+def _bottom_up(leaves: np.ndarray, size: int, fill: float, combine) -> np.ndarray:
+    """The tree of these leaves, computed level by level (an independent construction)."""
+    nodes = np.full(2 * size, fill)
+    nodes[size : size + leaves.size] = leaves
+    lo = size
+    while lo > 1:
+        parents = np.arange(lo // 2, lo)
+        nodes[parents] = combine(nodes[2 * parents], nodes[2 * parents + 1])
+        lo //= 2
+    return nodes
 
 
 def test_scalar_updates_leave_the_tree_its_leaves_define():
     rng = np.random.default_rng(8)
-    for tree in (SumTree(1000), MinTree(1000)):
+    for tree, zero, combine in ((SumTree(1000), 0.0, np.add), (MinTree(1000), np.inf, np.minimum)):
         for _ in range(3000):
-            value = (
-                float(rng.random()) if rng.random() < 0.9 else (0.0 if isinstance(tree, SumTree) else np.inf)
-            )
-            tree.update(int(rng.integers(1000)), value)
-        rebuilt = type(tree)(1000)
-        rebuilt.load_state_dict(tree.state_dict())  # recomputes every inner node from the leaves
-        assert np.array_equal(rebuilt.nodes.view(np.uint64), tree.nodes.view(np.uint64))
+            tree.update(int(rng.integers(1000)), float(rng.random()) if rng.random() < 0.9 else zero)
+        rebuilt = _bottom_up(tree.leaves, tree.size, zero, combine)
+        assert np.array_equal(rebuilt.view(np.uint64), tree.nodes.view(np.uint64))
+
+
+def test_a_restored_archive_has_the_saved_trees_and_answers():
+    archive = _random_archive(200, return_weight=0.37, replay_penalty=0.5)
+    restored = Archive(200, return_weight=0.37, replay_penalty=0.5)
+    restored.load_state_dict(archive.state_dict())
+    for tree in ("priorities", "leaf_priorities"):
+        a, b = getattr(archive, tree).nodes, getattr(restored, tree).nodes
+        assert np.array_equal(a.view(np.uint64), b.view(np.uint64)), tree
+    for node in range(archive.size):
+        key = (
+            int(archive.parent[node]),
+            int(archive.start[node]),
+            int(archive.action[node]),
+            int(archive.state[node]),
+        )
+        assert restored.find(*key) == node
+    rng_a, rng_b = np.random.default_rng(1), np.random.default_rng(1)
+    assert [archive.sample(rng_a) for _ in range(50)] == [restored.sample(rng_b) for _ in range(50)]
 
 
 def test_scalar_find_equals_the_batched_search():
@@ -61,10 +100,9 @@ def test_a_replay_penalty_lowers_the_replayed_entrys_priority_in_both_trees():
     for node in (inner, leaf):
         archive.replayed(node)
         archive.replayed(node)
-        assert archive.priority(node) == max(archive.floor, 0.5 - 0.1 * 2)
+        assert archive.priority(node) == max(archive.weights[2], 0.5 - 0.1 * 2)
         assert archive.priorities.leaves[node] == archive.priority(node)
     assert archive.leaf_priorities.leaves[leaf] == archive.priority(leaf)
     assert archive.leaf_priorities.leaves[inner] == np.inf  # an inner node is never evicted
-    rebuilt = SumTree(50)
-    rebuilt.load_state_dict(archive.priorities.state_dict())
-    assert np.array_equal(rebuilt.nodes, archive.priorities.nodes)  # the root paths were updated
+    rebuilt = _bottom_up(archive.priorities.leaves, archive.priorities.size, 0.0, np.add)
+    assert np.array_equal(rebuilt, archive.priorities.nodes)  # the root paths were updated

@@ -3,8 +3,10 @@ derailment, the memory bound, resume, and the episodes.csv columns."""
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
+import tracemalloc
 
 import numpy as np
 import pandas as pd
@@ -16,6 +18,7 @@ from dbql_cli.cli import main
 from dbql_cli.config import GoExploreICMConfig, GoExploreRNDConfig
 from dbql_cli.envs import registry
 from dbql_cli.exploration import build_exploration
+from dbql_cli.exploration.archive import DROPPED
 from dbql_cli.exploration.goexplore import Archive, GoExplore
 from dbql_cli.exploration.sumtree import MinTree, SumTree
 from dbql_cli.report.load import load
@@ -40,7 +43,8 @@ def test_sum_tree_samples_proportionally_to_priority():
     priorities = rng.gamma(0.7, size=n)
     priorities[rng.choice(n, 50, replace=False)] = 0.0  # never drawn
     tree = SumTree(n)
-    tree.update(np.arange(n), priorities)
+    for i, p in enumerate(priorities):
+        tree.update(i, p)
     draws = tree.sample(np.random.default_rng(1), 200_000)
     counts = np.bincount(draws, minlength=n)
     assert counts[priorities == 0].sum() == 0
@@ -56,37 +60,28 @@ def test_sum_tree_chi_square_detects_a_skewed_sampler():
     rng = np.random.default_rng(0)
     priorities = rng.gamma(0.7, size=300) + 1e-3
     skewed = SumTree(300)
-    skewed.update(np.arange(300), np.sqrt(priorities))
+    for i, p in enumerate(np.sqrt(priorities)):
+        skewed.update(i, p)
     counts = np.bincount(skewed.sample(rng, 100_000), minlength=300)
     assert stats.chisquare(counts, priorities / priorities.sum() * 100_000).pvalue < 1e-6
 
 
-def test_sum_tree_totals_after_single_and_batch_updates():
+def test_sum_tree_totals_and_search_against_a_cumulative_sum():
     rng = np.random.default_rng(2)
     n = 1000  # not a power of two
     tree, reference = SumTree(n), np.zeros(n)
-    for _ in range(200):
-        i = int(rng.integers(n))
-        p = float(rng.random())
+    for _ in range(4000):
+        i, p = int(rng.integers(n)), float(rng.random())
         tree.update(i, p)
         reference[i] = p
-        idx = rng.integers(n, size=20)  # with repeats: the last write wins
-        vals = rng.random(20)
-        tree.update(idx, vals)
-        for j, v in zip(idx, vals):
-            reference[j] = v
     assert tree.total == pytest.approx(reference.sum(), rel=1e-12)
     np.testing.assert_array_equal(tree.leaves, reference)
     for node in range(1, tree.size):  # every inner node is exactly left + right
         assert tree.nodes[node] == tree.nodes[2 * node] + tree.nodes[2 * node + 1]
-    # prefix-sum search agrees with a cumulative sum
     masses = rng.random(2000) * tree.total
     np.testing.assert_array_equal(
         tree.find(masses), np.minimum(np.searchsorted(np.cumsum(reference), masses, side="right"), n - 1)
     )
-    restored = SumTree(n)
-    restored.load_state_dict(tree.state_dict())
-    np.testing.assert_array_equal(restored.nodes, tree.nodes)
     with pytest.raises(ValueError):
         tree.update(0, -1.0)
 
@@ -124,6 +119,15 @@ def _check_trie(archive: Archive) -> None:
     np.testing.assert_array_equal(archive.priorities.leaves[~archive.live], 0.0)
 
 
+def _priority(archive: Archive, node: int) -> float:
+    """The priority formula in Python (module docstring of archive.py)."""
+    w, penalty, floor = archive.weights
+    best = float(archive.best[node])
+    return max(
+        floor, float(archive.intrinsic[node]) + w * max(best, 0.0) - penalty * int(archive.replays[node])
+    )
+
+
 def test_archive_shares_prefixes_and_finds_existing_trajectories():
     archive = Archive(100)
     a = archive.add(-1, 7, 0, 8, 0.0, 0.5)
@@ -134,40 +138,101 @@ def test_archive_shares_prefixes_and_finds_existing_trajectories():
     assert archive.add(-1, 7, 0, 8, 0.0, 0.1) == a and archive.intrinsic[a] == 0.1  # same trajectory
     assert archive.add(-1, 6, 0, 8, 0.0, 0.1) != a  # another start state: another trajectory
     assert len(archive) == 4
-    # priority: intrinsic + return term (goal trajectories keep being sampled) − penalty
-    assert archive.priorities[c] == pytest.approx(0.3 + 0.01 * 100.0)
+    # priority: intrinsic + the return term of the best return reached through the entry
+    assert archive.priorities.leaves[c] == pytest.approx(0.3 + 0.01 * 100.0)
+    assert archive.priorities.leaves[a] == pytest.approx(0.1 + 0.01 * 100.0)
     _check_trie(archive)
 
 
-def test_archive_memory_is_bounded_and_evicts_the_lowest_priority_leaf():
+def test_terminal_entries_are_no_return_targets_but_raise_their_prefixes():
+    """Default: a step into a terminal state is not stored; its return G becomes B of every
+    prefix it passed through that had a lower one. return_to_terminal=true stores it with
+    B = its own return, and leaves the prefixes alone (the thesis)."""
+    for literal in (False, True):
+        archive = Archive(100, return_to_terminal=literal)
+        path = [archive.add(-1, 0, 1, 1, 0.0, 0.2)]
+        for k in range(2, 6):
+            path.append(archive.add(path[-1], 0, 1, k, 0.0, 0.2))
+        side = archive.add(path[1], 0, 2, 50, 0.0, 0.2)  # a branch off the path
+        decoy = archive.add(side, 0, 3, 60, 1.0, 0.2, terminal=True)
+        goal = archive.add(path[-1], 0, 1, 99, 100.0, 0.2, terminal=True)
+        if literal:
+            assert len(archive) == 8 and archive.state[goal] == 99 and archive.best[goal] == 100.0
+            assert archive.state[decoy] == 60 and (archive.best[path] == 0.0).all()
+        else:
+            assert len(archive) == 6 and goal == path[-1] and decoy == side  # not stored
+            assert list(archive.best[path]) == [100.0] * 5 and archive.best[side] == 1.0
+            assert 60 not in archive.state[: archive.size] and 99 not in archive.state[: archive.size]
+        for node in range(archive.size):
+            assert archive.priorities.leaves[node] == _priority(archive, node)
+        _check_trie(archive)
+
+
+def test_every_eviction_takes_the_lowest_priority_evictable_leaf():
+    """A long run of random episodes (goal and decoy ends, replays, re-walks) through an
+    archive of 64 nodes; on every eviction the victim is compared with a brute-force scan:
+    the leftmost node of lowest priority among the leaves (no children) other than the
+    episode's current node. The victim is the one node whose key changed."""
     capacity = 64
-    archive = Archive(capacity)
+    archive = Archive(capacity, replay_penalty=0.01)
     rng = np.random.default_rng(4)
-    goal = None
-    for episode in range(400):
+    checked = 0
+    for _ in range(800):
         node, start = -1, int(rng.integers(3))
+        if archive.size and rng.random() < 0.3:
+            archive.replayed(int(rng.integers(archive.size)))
         for _ in range(int(rng.integers(1, 30))):
-            leaves = np.flatnonzero(archive.live & (archive.children == 0))
-            full = archive.size == capacity
-            lowest = leaves[np.argmin(archive.priorities.leaves[leaves])] if full and leaves.size else None
-            before = set(np.flatnonzero(archive.live))
-            node = archive.add(
-                node, start, int(rng.integers(4)), int(rng.integers(40)), 0.0, float(rng.random())
-            )
-            evicted = before - set(np.flatnonzero(archive.live))
-            if evicted and lowest is not None and node != lowest:
-                # the victim is the lowest-priority leaf (ties: the lowest index)
-                (victim,) = evicted
-                assert archive.priorities.leaves[leaves].min() >= 0
-                assert victim == lowest or archive.priority(victim) == archive.priority(lowest)
+            end = rng.random() < 0.05
+            action, state, reward = int(rng.integers(3)), int(rng.integers(12)), 100.0 if end else 0.0
+            size, evictions = archive.size, archive.evictions
+            keys = np.stack([archive.parent, archive.start, archive.action, archive.state])[:, :size].copy()
+            leaves = np.flatnonzero((archive.children[:size] == 0) & (np.arange(size) != node))
+            w, penalty, floor = archive.weights
+            p = archive.intrinsic + w * np.maximum(archive.best, 0.0) - penalty * archive.replays
+            expected = leaves[np.argmin(np.maximum(p, floor)[leaves])] if leaves.size else None  # leftmost
+            intrinsic = float(rng.integers(1, 6)) / 10  # ties are common
+            node = archive.add(node, start, action, state, reward, intrinsic, terminal=end)
+            after = np.stack([archive.parent, archive.start, archive.action, archive.state])[:, :size]
+            (changed,) = np.nonzero((keys != after).any(axis=0))
+            if archive.evictions > evictions:
+                assert changed.tolist() == [expected]
+                checked += 1
+            else:
+                assert changed.size == 0
             assert archive.size <= capacity
-        if episode == 10:  # one goal trajectory: the return term keeps it
-            goal = archive.add(node, start, 0, 99, 100.0, 0.0)
-        if episode == 20:
-            bound = archive.memory_bytes()
+            if end or node == DROPPED:
+                break
     _check_trie(archive)
-    assert archive.evictions > 0 and archive.live[goal] and archive.state[goal] == 99
-    assert archive.memory_bytes() <= bound * 1.05  # constant once full
+    assert checked > 1000, checked
+
+
+def test_eviction_picks_neither_the_current_node_nor_an_inner_node_nor_a_later_tie():
+    archive = Archive(6)
+    inner = archive.add(-1, 0, 0, 1, 0.0, 0.001)  # lowest priority, but a prefix of others
+    archive.add(inner, 0, 0, 2, 0.0, 0.2)
+    victim = archive.add(inner, 0, 1, 3, 0.0, 0.05)  # the lowest leaf
+    archive.add(inner, 0, 2, 4, 0.0, 0.05)  # as low, but to its right
+    archive.add(inner, 0, 3, 5, 0.0, 0.3)
+    current = archive.add(-1, 1, 0, 6, 0.0, 0.0)  # the episode's node: lower still, but it extends
+    assert len(archive) == 6 and archive.children[current] == 0
+    new = archive.add(current, 1, 0, 7, 0.0, 0.5)
+    assert archive.evictions == 1 and new == victim and archive.find(inner, 0, 1, 3) == -1
+    assert archive.find(-1, 1, 0, 6) == current and archive.trajectory(new) == [(1, 0, 6), (6, 0, 7)]
+    _check_trie(archive)
+
+
+def test_a_capacity_below_an_episode_stores_its_start_and_keeps_working():
+    """All nodes on the episode's own path: the rest of the episode is not stored (no
+    crash); the next episode evicts the path's leaf as usual."""
+    archive = Archive(3)
+    node = -1
+    for k in range(10):
+        node = archive.add(node, 0, 0, k, 0.0, 0.1)
+    assert node == DROPPED and len(archive) == 3 and archive.stats()["dropped_steps"] == 7
+    assert archive.trajectory(2) == [(0, 0, 0), (0, 0, 1), (1, 0, 2)]
+    node = archive.add(-1, 5, 1, 1, 0.0, 0.1)
+    assert archive.evictions == 1 and archive.trajectory(node) == [(5, 1, 1)]
+    _check_trie(archive)
 
 
 # -- return and derailment on real models -------------------------------------------------------
@@ -291,19 +356,75 @@ def test_a_random_start_state_is_a_derailment_at_step_0():
     assert archive.start[node] == other and archive.depth[node] == 1  # a trajectory from `other`
 
 
-def test_archive_memory_stays_bounded_in_training():
+def test_goexplore_allocations_stay_bounded_as_episodes_grow():
+    """Python allocations (tracemalloc: numpy's arrays included) of a full archive's run,
+    technique and module included: after a warm-up, 250 more episodes hold no more memory
+    than 50 do (a leak of 4 bytes per episode would show). A full collection before each
+    reading empties the interpreter's free lists (tuples of each size, floats), which hold
+    memory up to a bound that tracemalloc would count."""
     model = registry.load_model("gridworld")
     ge = build_exploration(
         GoExploreRNDConfig(capacity=300, start=1.0, end=1.0), model, np.random.default_rng(9)
     )
     env = Stepper(model, np.random.default_rng(10))
-    sizes = []
-    for _ in range(60):
-        _episode(ge, env)
-        sizes.append(ge.archive.memory_bytes())
+    for _ in range(250):  # the archive fills, every visited state's action list is cached
+        _episode(ge, env, steps=25)
     assert len(ge.archive) == 300 and ge.archive.evictions > 0
-    assert max(sizes[30:]) <= sizes[30] * 1.05
+    tracemalloc.start()
+    try:
+        held = []
+        for episodes in (50, 250):
+            for _ in range(episodes):
+                _episode(ge, env, steps=25)
+            gc.collect()
+            held.append(tracemalloc.get_traced_memory()[0])
+    finally:
+        tracemalloc.stop()
+    assert ge.archive.evictions > 5_000 and ge.counts["returns"] > 250
+    assert held[0] < 20_000 and held[1] - held[0] < 1_000, held
     _check_trie(ge.archive)
+
+
+def _recording(sample, into: list[int]):
+    def recorded(rng):
+        into.append(sample(rng))
+        return into[-1]
+
+    return recorded
+
+
+def test_no_return_goes_to_a_terminal_entry_unless_return_to_terminal():
+    """On the chain almost every random walk dies after a step or two: returned to, such an
+    entry ends the episode at once (the thesis's behaviour, kept as an option)."""
+    model = registry.load_model("chain")
+    for literal in (False, True):
+        ge = _technique(model, return_to_terminal=literal)
+        env = Stepper(model, np.random.default_rng(12))
+        targets: list[int] = []
+        ge.archive.sample = _recording(ge.archive.sample, targets)
+        explored_after_return = []
+        for _ in range(300):
+            path = _episode(ge, env)
+            returned, k, derailed = ge.episode_stats()
+            if returned and not derailed:
+                explored_after_return.append(len(path) > k)
+        terminal = model.is_terminal(ge.archive.state[np.asarray(targets)])
+        stats = ge.stats()["archive"]
+        assert stats["returns"] == len(targets) > 250
+        assert stats["mean_replayed_length"] == pytest.approx(stats["replayed_steps"] / stats["returns"])
+        if literal:
+            assert terminal.mean() > 0.5 and not all(explored_after_return)
+        else:
+            assert not terminal.any() and not model.is_terminal(ge.archive.state[: len(ge.archive)]).any()
+            assert all(explored_after_return) and stats["completed"] > 100
+
+
+def test_a_capacity_below_an_episode_does_not_stop_training():
+    ge = _technique(registry.load_model("gridworld"), capacity=3)
+    env = Stepper(ge.model, np.random.default_rng(13))
+    for _ in range(20):
+        _episode(ge, env)
+    assert len(ge.archive) == 3 and ge.stats()["archive"]["dropped_steps"] > 100
 
 
 # -- the hard-exploration model --------------------------------------------------------------

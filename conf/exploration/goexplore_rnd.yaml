@@ -10,5 +10,9 @@ name: goexplore_rnd
 capacity: 100000       # archive entries (trie nodes); when full the lowest-priority leaf is evicted
 min_size: 50           # explore directly while the archive holds fewer entries
 return_epsilon: null   # probability of a return at episode start; null: the ε-greedy ε
-return_weight: 0.01    # priority = intrinsic + return_weight·max(return, 0) − replay_penalty·replays
+return_weight: 0.01    # priority = intrinsic + return_weight·max(B, 0) − replay_penalty·replays
 replay_penalty: 0.0
+# false: a trajectory ending in a terminal state is never a return target, and B is the best
+# return reached through an entry (docs/goexplore.md); true: the thesis literally (terminal
+# entries are returned to, B = the entry's own return)
+return_to_terminal: false

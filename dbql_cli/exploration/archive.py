@@ -1,31 +1,32 @@
 """The Stochastic Go-Explore archive (thesis Alg. 5; spec §4): trajectories as trie nodes
 in preallocated arrays, sampled ∝ priority from a sum tree.
 
-**A trie of trajectories.** An entry is a node (parent entry, action, state reached); the
-trajectory it stands for is the path from its depth-1 ancestor, whose start state s0
-every node also records. Trajectories that share a prefix share its nodes, so an entry
-costs O(1) memory however long its trajectory (≤ T), and "add the trajectory so far" is
-one node per step. Re-walking a stored trajectory (same s0, same actions and states) finds
-the existing nodes instead of duplicating them and updates their priorities — the
-thesis's "priorities of old entries encountered during an episode are updated".
+**Trie.** An entry is a node (parent, action, state reached, start state s0); its
+trajectory is the path from its depth-1 ancestor. Trajectories that share a prefix share
+its nodes, so an entry costs O(1) memory and "add the trajectory so far" is one node per
+step. Re-walking a stored trajectory finds its nodes and updates their priorities (the
+thesis's "priorities of old entries encountered during an episode are updated").
 
-**Memory bound and eviction.** At most ``capacity`` nodes (default 10^5). When the archive
-is full, the entry with the lowest priority among the trie's leaves is evicted (a
-:class:`MinTree` over leaves, O(log N)); only leaves can go because inner nodes are prefixes
-of other entries. Goal trajectories carry the return term, so they are the last to go; the
-episode's own current node is never a leaf at that moment (its new child is counted first).
-Memory is a constant: the node arrays, two trees and the index (:meth:`Archive.memory_bytes`).
+**Priorities.** p = max(floor, r_i + return_weight · max(B, 0) − replay_penalty · replays),
+with r_i the intrinsic value of the entry's last step when it was last seen or refreshed
+and ``replays`` the returns to it. By default an entry whose last state is terminal is not
+stored (a return to it would end the episode unexplored): its return G only raises B, the
+best return reached through each of its prefixes (kept when the entry that reached it is
+evicted), so the prefixes of goal trajectories are the ones sampled. With
+``return_to_terminal`` (the thesis literally) terminal entries are stored and B is the
+entry's own return G.
 
-**Priorities.** p = max(floor, r_i + return_weight · max(G, 0) − replay_penalty · replays),
-with r_i the intrinsic value of the entry's last step when it was last seen or refreshed,
-G the trajectory's (undiscounted) return and ``replays`` the number of times it was
-sampled for a return. The floor keeps every entry sampleable.
+**Eviction.** At most ``capacity`` nodes, nodes [0, size) in use. When the archive is
+full, the lowest-priority leaf (the leftmost on ties; a :class:`MinTree` over the leaves)
+gives its slot to the new entry: inner nodes are prefixes of other entries, and the
+episode's current node counts its new child first, so it is no leaf then. When every node
+lies on the episode's own path (capacity below the trajectory's length), the step and the
+rest of the episode are not stored (``dropped``).
 
-**Compiled steps.** The archive takes a step per environment step, so the steps run as
-numba kernels over the arrays (``archive_steps``, a batch of steps per call). The index
-from (parent, s0, action, state) to node is an open-addressing hash table of node numbers
-in an array (linear probing, backward-shift deletion: no tombstones, so probes stay short
-through millions of evictions); a slot's key is read from the node arrays it points to.
+**Compiled steps.** The steps run as numba kernels over the arrays. The index from
+(parent, s0, action, state) to node is an open-addressing hash table of node numbers
+(linear probing, backward-shift deletion: no tombstones, so probes stay short through
+millions of evictions); a slot's key is read from the node it points to.
 """
 
 from __future__ import annotations
@@ -38,8 +39,13 @@ from numba import njit
 from .sumtree import MinTree, SumTree, _leftmost_min, _min_path, _sum_path
 
 PRIORITY_FLOOR = 1e-6
-ADD, FOLLOW, REFRESH = 0, 1, 2  # what a step does to the archive (see archive_steps)
-_SIZE, _NEXT_FREE, _EVICTIONS = 0, 1, 2  # Archive.counts
+#: what a step does to the archive (see archive_steps); END: an ADD that entered a terminal state
+ADD, FOLLOW, REFRESH, END = 0, 1, 2, 3
+DROPPED = -2  # the episode's node once its trajectory outgrew the archive
+#: the rows of Archive.ints and Archive.floats
+PARENT, ACTION, STATE, START, DEPTH, REPLAYS, CHILDREN = range(7)
+RET, BEST, INTRINSIC = range(3)
+_SIZE, _EVICTIONS, _DROPPED = range(3)  # Archive.counts
 
 _M1 = np.uint64(0x9E3779B97F4A7C15)
 _M2 = np.uint64(0xC2B2AE3D27D4EB4F)
@@ -48,8 +54,9 @@ _M4 = np.uint64(0xBF58476D1CE4E5B9)
 
 
 @njit(cache=True)
-def _slot(head, action, state, mask):
-    """Home slot of a key (``head``: the parent, or capacity + s0 for a depth-1 node)."""
+def _home(ints, parent, start, action, state, mask):
+    """Home slot of a key; a depth-1 node (no parent) hashes capacity + s0 as its parent."""
+    head = parent if parent >= 0 else ints.shape[1] + start
     x = np.uint64(head) * _M1 ^ np.uint64(action) * _M2 ^ np.uint64(state) * _M3
     x ^= x >> np.uint64(31)
     x *= _M4
@@ -58,25 +65,20 @@ def _slot(head, action, state, mask):
 
 
 @njit(cache=True)
-def _head(parent, start, capacity):
-    return parent if parent >= 0 else capacity + start
-
-
-@njit(cache=True)
-def _lookup(table, parent, start, action, state, a_parent, a_start, a_action, a_state):
+def _lookup(table, ints, parent, start, action, state):
     """(node, slot): the node keyed (parent, s0, action, state), or −1 and the empty slot
     where it would go."""
     mask = table.size - 1
-    h = _slot(_head(parent, start, a_parent.size), action, state, mask)
+    h = _home(ints, parent, start, action, state, mask)
     for _ in range(table.size):
         node = table[h]
         if node < 0:
             return -1, h
         if (
-            a_parent[node] == parent
-            and a_action[node] == action
-            and a_state[node] == state
-            and (parent >= 0 or a_start[node] == start)
+            ints[PARENT, node] == parent
+            and ints[ACTION, node] == action
+            and ints[STATE, node] == state
+            and (parent >= 0 or ints[START, node] == start)
         ):
             return node, h
         h = (h + 1) & mask
@@ -84,9 +86,9 @@ def _lookup(table, parent, start, action, state, a_parent, a_start, a_action, a_
 
 
 @njit(cache=True)
-def _unindex(table, h, a_parent, a_start, a_action, a_state):
+def _unindex(table, h, ints):
     """Empty slot ``h`` and shift back the entries of its probe run that may move into it."""
-    mask, capacity = table.size - 1, a_parent.size
+    mask = table.size - 1
     table[h] = -1
     j = h
     while True:
@@ -94,7 +96,7 @@ def _unindex(table, h, a_parent, a_start, a_action, a_state):
         node = table[j]
         if node < 0:
             return
-        home = _slot(_head(a_parent[node], a_start[node], capacity), a_action[node], a_state[node], mask)
+        home = _home(ints, ints[PARENT, node], ints[START, node], ints[ACTION, node], ints[STATE, node], mask)
         # the entry may fill the hole unless its home lies cyclically in (h, j]
         if (h < home <= j) if h <= j else (home > h or home <= j):
             continue
@@ -104,35 +106,27 @@ def _unindex(table, h, a_parent, a_start, a_action, a_state):
 
 
 @njit(cache=True)
-def priority_of(intrinsic, ret, replays, return_weight, replay_penalty, floor):
-    """max(floor, r_i + w·max(G, 0) − penalty·replays), in the float operations (and
-    the ties) of Python's ``max``."""
-    value = intrinsic + return_weight * (0.0 if 0.0 > ret else ret) - replay_penalty * replays
+def priority_of(intrinsic, best, replays, return_weight, replay_penalty, floor):
+    """max(floor, r_i + w·max(B, 0) − penalty·replays), in the float operations (and the
+    ties) of Python's ``max``."""
+    value = intrinsic + return_weight * (0.0 if 0.0 > best else best) - replay_penalty * replays
     return value if value > floor else floor
 
 
 @njit(cache=True)
-def _set_priority(node, p, children, sum_nodes, min_nodes):
+def _sync(node, ints, floats, sums, mins, weights):
+    """Write the node's priority into the sum tree, and into the min tree if it is a leaf."""
+    p = priority_of(floats[INTRINSIC, node], floats[BEST, node], ints[REPLAYS, node], *weights)
     if not p < np.inf:
         raise ValueError("archive priorities must be finite")
-    _sum_path(sum_nodes, sum_nodes.size // 2 + node, p)
-    if children[node] == 0:
-        _min_path(min_nodes, min_nodes.size // 2 + node, p)
-
-
-@njit(cache=True)
-def _refresh(node, r_i, a_ret, a_intrinsic, a_replays, a_children, sum_nodes, min_nodes, weights):
-    """A stored entry's new intrinsic value and the priority that follows from it."""
-    a_intrinsic[node] = r_i
-    p = priority_of(r_i, a_ret[node], a_replays[node], *weights)
-    _set_priority(node, p, a_children, sum_nodes, min_nodes)
+    _sum_path(sums, sums.size // 2 + node, p)
+    _min_path(mins, mins.size // 2 + node, p if ints[CHILDREN, node] == 0 else np.inf)
 
 
 @njit(cache=True)
 def archive_steps(
     ops, values, next_states, rewards, intrinsics, start, node,
-    a_parent, a_action, a_state, a_start, a_depth, a_ret, a_intrinsic, a_replays, a_children, a_live,
-    sum_nodes, min_nodes, table, counts, return_weight, replay_penalty, floor,
+    ints, floats, sums, mins, table, counts, weights, return_to_terminal,
 ):  # fmt: skip
     """Apply a batch of an episode's steps, in order, from the episode's node ``node``;
     returns the node of its trajectory after them. Step i with intrinsic value
@@ -140,90 +134,93 @@ def archive_steps(
 
     - ADD: the trajectory so far + (·, ``values[i]`` (action), ``next_states[i]``) with
       reward ``rewards[i]``: an existing node gets the new intrinsic value, a new one is
-      allocated (evicting the lowest-priority leaf when full);
+      allocated (evicting the lowest-priority leaf when full); END: the same into a
+      terminal state (without ``return_to_terminal``: only its return is kept, in B);
     - FOLLOW: a replayed step; the trajectory's node is now ``values[i]``;
     - REFRESH: the replay's last step: as FOLLOW, and ``values[i]`` gets the new value.
     """
-    capacity, weights = a_parent.size, (return_weight, replay_penalty, floor)
+    capacity = ints.shape[1]
     for i in range(ops.size):
-        r_i = intrinsics[i]
-        if ops[i] != ADD:
+        op, r_i = ops[i], intrinsics[i]
+        if op == FOLLOW or op == REFRESH:
             node = values[i]
-            if ops[i] == REFRESH:
-                _refresh(node, r_i, a_ret, a_intrinsic, a_replays, a_children, sum_nodes, min_nodes, weights)
+            if op == REFRESH:
+                floats[INTRINSIC, node] = r_i
+                _sync(node, ints, floats, sums, mins, weights)
             continue
-        parent, action, state, reward = node, values[i], next_states[i], rewards[i]
-        found, h = _lookup(table, parent, start, action, state, a_parent, a_start, a_action, a_state)
-        if found >= 0:  # the trajectory is stored: refresh its node
-            _refresh(found, r_i, a_ret, a_intrinsic, a_replays, a_children, sum_nodes, min_nodes, weights)
-            node = found
+        if node == DROPPED:
+            counts[_DROPPED] += 1
             continue
+        parent, action, state = node, values[i], next_states[i]
+        ret, depth = rewards[i] + 0.0, 1
         if parent >= 0:
-            # Count the child first: the parent is then no leaf and cannot be evicted now.
-            a_children[parent] += 1
-            if a_children[parent] == 1:
-                _min_path(min_nodes, min_nodes.size // 2 + parent, np.inf)
-            depth, ret = 1 + a_depth[parent], reward + a_ret[parent]
+            ret, depth = ret + floats[RET, parent], 1 + ints[DEPTH, parent]
+        if not return_to_terminal:
+            up = parent  # the return reached through each prefix
+            while up >= 0 and floats[BEST, up] < ret:
+                floats[BEST, up] = ret
+                _sync(up, ints, floats, sums, mins, weights)
+                up = ints[PARENT, up]
+            if op == END:
+                continue
+        found, h = _lookup(table, ints, parent, start, action, state)
+        if found >= 0:  # the trajectory is stored: refresh its node
+            node = found
+            floats[INTRINSIC, node] = r_i
+            _sync(node, ints, floats, sums, mins, weights)
+            continue
+        if parent >= 0:  # count the child first: the parent is then no leaf, never the victim
+            ints[CHILDREN, parent] += 1
+            _sync(parent, ints, floats, sums, mins, weights)
+        if counts[_SIZE] < capacity:
+            node = counts[_SIZE]
+            counts[_SIZE] += 1
         else:
-            depth, ret = 1, reward + 0.0
-        if counts[_SIZE] >= capacity:
-            node = _leftmost_min(min_nodes, min_nodes.size // 2)
-            if node < 0 or not min_nodes[1] < np.inf:
-                raise RuntimeError("archive full without an evictable leaf")
+            node = _leftmost_min(mins, mins.size // 2) if mins[1] < np.inf else -1
+            if node < 0:  # every node is on this episode's path: store no more of it
+                if parent >= 0:
+                    ints[CHILDREN, parent] -= 1
+                    _sync(parent, ints, floats, sums, mins, weights)
+                node = DROPPED
+                counts[_DROPPED] += 1
+                continue
             _, slot = _lookup(
-                table, a_parent[node], a_start[node], a_action[node], a_state[node],
-                a_parent, a_start, a_action, a_state,
-            )  # fmt: skip
-            _unindex(table, slot, a_parent, a_start, a_action, a_state)
-            a_live[node] = False
-            up = a_parent[node]
+                table, ints, ints[PARENT, node], ints[START, node], ints[ACTION, node], ints[STATE, node]
+            )
+            _unindex(table, slot, ints)
+            up = ints[PARENT, node]
             if up >= 0:
-                a_children[up] -= 1
-                if a_children[up] == 0:
-                    p = priority_of(a_intrinsic[up], a_ret[up], a_replays[up], *weights)
-                    _min_path(min_nodes, min_nodes.size // 2 + up, p)
-            counts[_SIZE] -= 1
+                ints[CHILDREN, up] -= 1
+                if ints[CHILDREN, up] == 0:
+                    _sync(up, ints, floats, sums, mins, weights)
             counts[_EVICTIONS] += 1
-            # The evicted slot goes to the new entry, which overwrites its leaves in both
-            # trees (the trees are functions of their leaves; nothing reads them between).
-            _, h = _lookup(table, parent, start, action, state, a_parent, a_start, a_action, a_state)
-        else:
-            node = counts[_NEXT_FREE]
-            counts[_NEXT_FREE] += 1
-        a_parent[node], a_action[node], a_state[node] = parent, action, state
-        a_start[node], a_depth[node], a_ret[node] = start, depth, ret
-        a_intrinsic[node], a_replays[node], a_children[node] = r_i, 0, 0
-        a_live[node] = True
+            _, h = _lookup(table, ints, parent, start, action, state)  # the index changed
+        # The slot's values (and its leaves in both trees) are overwritten.
+        ints[PARENT, node], ints[ACTION, node], ints[STATE, node] = parent, action, state
+        ints[START, node], ints[DEPTH, node], ints[REPLAYS, node], ints[CHILDREN, node] = start, depth, 0, 0
+        floats[RET, node], floats[BEST, node], floats[INTRINSIC, node] = ret, ret, r_i
         table[h] = node
-        counts[_SIZE] += 1
-        _set_priority(node, priority_of(r_i, ret, 0, *weights), a_children, sum_nodes, min_nodes)
+        _sync(node, ints, floats, sums, mins, weights)
     return node
 
 
 @njit(cache=True)
-def _index_all(table, nodes, a_parent, a_start, a_action, a_state):
-    table[:] = -1
-    for node in nodes:
-        _, h = _lookup(table, a_parent[node], a_start[node], a_action[node], a_state[node],
-                       a_parent, a_start, a_action, a_state)  # fmt: skip
+def _restore(ints, floats, sums, mins, table, weights, size):
+    """The trees and the index of nodes [0, size): functions of the node arrays."""
+    sums[:], mins[:], table[:] = 0.0, np.inf, -1
+    for node in range(size):
+        _sync(node, ints, floats, sums, mins, weights)
+        _, h = _lookup(
+            table, ints, ints[PARENT, node], ints[START, node], ints[ACTION, node], ints[STATE, node]
+        )
         table[h] = node
 
 
 class Archive:
     """Trajectories as trie nodes in a sum tree (see the module docstring)."""
 
-    _ARRAYS = (
-        "parent",
-        "action",
-        "state",
-        "start",
-        "depth",
-        "ret",
-        "intrinsic",
-        "replays",
-        "children",
-        "live",
-    )
+    INTS = ("parent", "action", "state", "start", "depth", "replays", "children")
+    FLOATS = ("ret", "best", "intrinsic")
 
     def __init__(
         self,
@@ -231,36 +228,27 @@ class Archive:
         *,
         return_weight: float = 0.01,
         replay_penalty: float = 0.0,
+        return_to_terminal: bool = False,
         floor: float = PRIORITY_FLOOR,
     ) -> None:
-        self.capacity = int(capacity)
-        self.return_weight, self.replay_penalty, self.floor = (
-            float(return_weight),
-            float(replay_penalty),
-            float(floor),
-        )
-        n = self.capacity
-        self.parent = np.full(n, -1, dtype=np.int32)  # -1: first step of a trajectory
-        self.action = np.zeros(n, dtype=np.int32)
-        self.state = np.zeros(n, dtype=np.int32)  # the state the last step reached
-        self.start = np.zeros(n, dtype=np.int32)  # s0 of the trajectory
-        self.depth = np.zeros(n, dtype=np.int32)  # number of steps
-        self.ret = np.zeros(n, dtype=np.float64)  # undiscounted return of the trajectory
-        self.intrinsic = np.zeros(n, dtype=np.float64)
-        self.replays = np.zeros(n, dtype=np.int32)
-        self.children = np.zeros(n, dtype=np.int32)
-        self.live = np.zeros(n, dtype=bool)
+        self.capacity = n = int(capacity)
+        self.weights = (float(return_weight), float(replay_penalty), float(floor))
+        self.return_to_terminal = bool(return_to_terminal)
+        self.ints = np.zeros((len(self.INTS), n), dtype=np.int32)
+        self.floats = np.zeros((len(self.FLOATS), n))
+        for rows, names in ((self.ints, self.INTS), (self.floats, self.FLOATS)):
+            for row, name in zip(rows, names):
+                setattr(self, name, row)  # a view: archive.parent[node]
         self.priorities = SumTree(n)
-        self.leaf_priorities = MinTree(n)  # priority of leaves, inf for inner/free nodes
+        self.leaf_priorities = MinTree(n)  # the priorities of leaves, inf for inner nodes
         # node of each key, −1 = empty; a power of two ≥ 2·capacity slots (load ≤ ½)
         self.table = np.full(1 << (2 * n - 1).bit_length(), -1, dtype=np.int32)
-        # size, next_free (nodes [next_free, capacity) were never used), evictions
-        self.counts = np.zeros(3, dtype=np.int64)
+        self.counts = np.zeros(3, dtype=np.int64)  # size, evictions, dropped steps
         # Compile (once per machine) or load the kernels now, not in a training step.
-        none, nothing = np.zeros(0, dtype=np.int64), np.zeros(0)
-        self.apply(none, none, none, nothing, nothing, 0, -1)
-        self.find(-1, 0, 0, 0)
-        self.priority(0)
+        none = np.zeros(0, dtype=np.int64)
+        self.apply(none, none, none, none, none, 0, -1)
+        self.priorities.find(0.0)
+        _sync(0, np.zeros((7, 1), np.int32), np.zeros((3, 1)), np.zeros(2), np.zeros(2), self.weights)
 
     def __len__(self) -> int:
         return self.size
@@ -270,139 +258,94 @@ class Archive:
         return int(self.counts[_SIZE])
 
     @property
-    def next_free(self) -> int:
-        return int(self.counts[_NEXT_FREE])
-
-    @property
     def evictions(self) -> int:
         return int(self.counts[_EVICTIONS])
 
-    # -- steps ------------------------------------------------------------------------------
+    @property
+    def live(self) -> np.ndarray:
+        return np.arange(self.capacity) < self.size
 
-    def apply(
-        self,
-        ops: np.ndarray,
-        values: np.ndarray,
-        next_states: np.ndarray,
-        rewards: np.ndarray,
-        intrinsics: np.ndarray,
-        start: int,
-        node: int,
-    ) -> int:
-        """:func:`archive_steps` on this archive (arrays of equal length; an empty batch is
-        a no-op that compiles or loads the kernels)."""
+    def apply(self, ops, values, next_states, rewards, intrinsics, start: int, node: int) -> int:
+        """:func:`archive_steps` on this archive (sequences of equal length)."""
+        steps = [np.asarray(a, dtype=np.int64) for a in (ops, values, next_states)]
+        steps += [np.asarray(a, dtype=np.float64) for a in (rewards, intrinsics)]
+        trees = self.priorities.nodes, self.leaf_priorities.nodes
         return int(
             archive_steps(
-                np.asarray(ops, dtype=np.int64),
-                np.asarray(values, dtype=np.int64),
-                np.asarray(next_states, dtype=np.int64),
-                np.asarray(rewards, dtype=np.float64),
-                np.asarray(intrinsics, dtype=np.float64),
+                *steps,
                 int(start),
                 int(node),
-                *(getattr(self, name) for name in self._ARRAYS),
-                self.priorities.nodes,
-                self.leaf_priorities.nodes,
+                self.ints,
+                self.floats,
+                *trees,
                 self.table,
                 self.counts,
-                self.return_weight,
-                self.replay_penalty,
-                self.floor,
-            )
+                self.weights,
+                self.return_to_terminal,
+            )  # fmt: skip
         )
 
-    def add(self, parent: int, start: int, action: int, state: int, reward: float, intrinsic: float) -> int:
-        """The node of trajectory (parent's trajectory + (·, action, state)): an existing one
-        gets the new intrinsic value, a new one is allocated (evicting if full)."""
-        return self.apply([ADD], [action], [state], [reward], [float(intrinsic)], start, parent)
+    def add(self, parent: int, start: int, action: int, state: int, reward: float, intrinsic: float,
+            terminal: bool = False) -> int:  # fmt: skip
+        """One ADD (END if ``terminal``) step from node ``parent``; returns the episode's node."""
+        op = END if terminal else ADD
+        return self.apply([op], [action], [state], [reward], [float(intrinsic)], start, parent)
 
     def find(self, parent: int, start: int, action: int, state: int) -> int:
         """The node of (parent's trajectory + (·, action, state)), −1 if not stored."""
-        node, _ = _lookup(
-            self.table, parent, start, action, state, self.parent, self.start, self.action, self.state
-        )
-        return int(node)
-
-    # -- priorities --------------------------------------------------------------------------
+        return int(_lookup(self.table, self.ints, parent, start, action, state)[0])
 
     def priority(self, node: int) -> float:
-        return float(
-            priority_of(
-                float(self.intrinsic[node]),
-                float(self.ret[node]),
-                int(self.replays[node]),
-                self.return_weight,
-                self.replay_penalty,
-                self.floor,
-            )
-        )
+        values = float(self.intrinsic[node]), float(self.best[node]), int(self.replays[node])
+        return float(priority_of(*values, *self.weights))
 
     def replayed(self, node: int) -> None:
         """Count a replay (the optional penalty lowers the priority)."""
         self.replays[node] += 1
-        if self.replay_penalty:
-            _set_priority(
-                node, self.priority(node), self.children, self.priorities.nodes, self.leaf_priorities.nodes
-            )
-
-    # -- reading ----------------------------------------------------------------------------
+        trees = self.priorities.nodes, self.leaf_priorities.nodes
+        _sync(node, self.ints, self.floats, *trees, self.weights)
 
     def sample(self, rng: np.random.Generator) -> int:
         return int(self.priorities.sample(rng))
 
     def path(self, node: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         """(s0, actions a_0…a_{n−1}, states s_1…s_n, nodes of each prefix) of an entry."""
-        depth = int(self.depth[node])
-        nodes = np.empty(depth, dtype=np.int64)
-        for k in range(depth - 1, -1, -1):
-            nodes[k] = node
-            node = int(self.parent[node])
+        nodes = np.empty(int(self.depth[node]), dtype=np.int64)
+        for k in range(nodes.size - 1, -1, -1):
+            nodes[k], node = node, int(self.parent[node])
         return int(self.start[nodes[0]]), self.action[nodes].astype(np.int64), self.state[nodes], nodes
 
     def trajectory(self, node: int) -> list[tuple[int, int, int]]:
         """The entry as the thesis writes it: [(s0, a0, s1), …, (s_{n−1}, a_{n−1}, s_n)]."""
         start, actions, states, _ = self.path(node)
-        before = [start, *states[:-1].tolist()]
-        return [(int(s), int(a), int(s2)) for s, a, s2 in zip(before, actions, states)]
-
-    def memory_bytes(self) -> int:
-        """Bytes held by the archive: node arrays, trees and index, all fixed at construction."""
-        arrays = [getattr(self, name) for name in self._ARRAYS] + [self.table, self.counts]
-        return int(sum(a.nbytes for a in arrays) + self.priorities.nbytes + self.leaf_priorities.nbytes)
+        return list(zip([start, *states[:-1].tolist()], actions.tolist(), states.tolist()))
 
     def stats(self) -> dict[str, Any]:
-        depth = self.depth[self.live]
+        depth = self.depth[: self.size]
+        arrays = (
+            self.ints,
+            self.floats,
+            self.table,
+            self.counts,
+            self.priorities.nodes,
+            self.leaf_priorities.nodes,
+        )
         return {
             "size": self.size,
             "capacity": self.capacity,
             "mean_length": float(depth.mean()) if depth.size else 0.0,
             "max_length": int(depth.max()) if depth.size else 0,
             "evictions": self.evictions,
-            "memory_bytes": self.memory_bytes(),
+            "dropped_steps": int(self.counts[_DROPPED]),
+            "memory_bytes": int(sum(a.nbytes for a in arrays)),  # all allocated here
         }
 
-    # -- resume -------------------------------------------------------------------------------
-
     def state_dict(self) -> dict[str, Any]:
-        state: dict[str, Any] = {name: getattr(self, name).copy() for name in self._ARRAYS}
-        state.update(
-            priorities=self.priorities.state_dict(),
-            leaf_priorities=self.leaf_priorities.state_dict(),
-            size=self.size,
-            next_free=self.next_free,
-            evictions=self.evictions,
-        )
-        return state
+        return {"ints": self.ints.copy(), "floats": self.floats.copy(), "counts": self.counts.copy()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if int(state["priorities"]["capacity"]) != self.capacity:
-            raise ValueError(
-                f"archive capacity {state['priorities']['capacity']} in the snapshot != {self.capacity}"
-            )
-        for name in self._ARRAYS:
-            getattr(self, name)[:] = state[name]
-        self.priorities.load_state_dict(state["priorities"])
-        self.leaf_priorities.load_state_dict(state["leaf_priorities"])
-        self.counts[:] = (int(state["size"]), int(state["next_free"]), int(state["evictions"]))
-        # The index is a function of the live nodes (its layout may differ, its answers not).
-        _index_all(self.table, np.flatnonzero(self.live), self.parent, self.start, self.action, self.state)
+        if state["ints"].shape != self.ints.shape:
+            raise ValueError(f"archive capacity {state['ints'].shape[1]} in the snapshot != {self.capacity}")
+        self.ints[:], self.floats[:], self.counts[:] = state["ints"], state["floats"], state["counts"]
+        trees = self.priorities.nodes, self.leaf_priorities.nodes
+        _restore(self.ints, self.floats, *trees, self.table, self.weights, self.size)

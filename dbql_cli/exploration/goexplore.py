@@ -2,22 +2,17 @@
 trajectory's end, then explore from there.
 
     episode start:  explore directly with probability 1 − ε (always while the archive
-                    holds fewer than ``min_size`` entries); otherwise sample a stored
-                    trajectory [(s0, a0, s1), …, (s_{n−1}, a_{n−1}, s_n)] ∝ priority and
-                    *return*: replay a_k while the state reached equals the stored s_{k+1}
+                    holds fewer than ``min_size`` entries); otherwise sample an entry
+                    ∝ priority and *return*: replay its actions while the state reached
+                    equals the stored one
     derailment:     at the first mismatch (or at step 0 if the episode's random start state
-                    is not s0) the return ends and ε-greedy exploration takes over
+                    is not the entry's s0) the return ends and ε-greedy exploration takes over
     while exploring: after every step the episode's trajectory so far enters the archive
-                    with priority = intrinsic value of its last step (ICM/RND, the module of
-                    the ``icm``/``rnd`` technique) + return term − replay penalty
-    completed return: the replayed entry's priority is refreshed with the current module
+                    (a terminal one only with ``return_to_terminal``, see archive.py)
+    completed return: the entry's priority is refreshed with the current module
 
-Everything else — ε-greedy exploration, the curiosity module's training and its bonus in
-the TD targets — is exactly the ``icm``/``rnd`` technique (``cfg.kind``), which this class
-wraps: Go-Explore = that technique + the archive.
-
-The archive (trajectories as trie nodes in a sum tree, bounded memory, compiled steps)
-is :class:`~dbql_cli.exploration.archive.Archive`.
+Everything else (ε-greedy, the curiosity module's training, its bonus in the TD targets)
+is the wrapped ``icm``/``rnd`` technique: Go-Explore = that technique + the archive.
 """
 
 from __future__ import annotations
@@ -28,10 +23,11 @@ import numpy as np
 
 from ..config import ExplorationConfig
 from ..timers import Timers
-from .archive import ADD, FOLLOW, REFRESH, Archive
+from .archive import ADD, END, FOLLOW, REFRESH, Archive
 from .base import LOOP_RULES, CompiledPlan, Exploration
 
 __all__ = ["Archive", "GoExplore"]
+COUNTS = ("returns", "completed", "derailments", "derailed_at_start", "replayed_steps")
 
 
 class GoExplore(Exploration):
@@ -54,34 +50,30 @@ class GoExplore(Exploration):
         self.name = str(cfg.name)
         self.kind = self.name.removeprefix("goexplore_")
         self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers, backprop)
-        # The archive takes a step when the technique has scored its intrinsic value: at
+        # A step waits (``_waiting``) until the technique has scored its intrinsic value: at
         # once with train.backprop=torch, else in one batch at the module's next update or
-        # at the episode's end (bonus.py), with the module the step saw — the values of
-        # one call per step up to float32 rounding, without a forward pass per step. Until
-        # then the step waits in ``_steps``; nothing reads the archive in between (it is
-        # sampled at episode start, saved between episodes).
+        # the episode's end (bonus.py), with the module the step saw; so at most a module
+        # batch waits. Nothing reads the archive in between (it is sampled at episode
+        # start, saved between episodes).
         self.inner.on_scored = self._archive_steps
+        size = int(cfg.update_every)
+        self._waiting = (*(np.zeros(size, np.int64) for _ in range(3)), np.zeros(size))
+        self._n = 0  # steps waiting: (op, action or node, next state, reward) in the arrays
         self.archive = Archive(
             int(cfg.capacity),
             return_weight=float(cfg.return_weight),
             replay_penalty=float(cfg.replay_penalty),
+            return_to_terminal=bool(cfg.return_to_terminal),
         )
-        self.counts = {"returns": 0, "completed": 0, "derailments": 0, "derailed_at_start": 0}
+        self.counts = dict.fromkeys(COUNTS, 0)
         self._reset_episode(-1)
-        #: (actions, next states, rewards) of the compiled loop's exploring steps, sized on first use
-        self._log: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _reset_episode(self, start: int) -> None:
         self.start = start
         self.node = -1  # the archive node of the episode's trajectory so far (-1: empty)
         self.plan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # actions, states, nodes
-        self.target = -1  # the sampled entry
         self.k = 0  # steps of the plan reproduced so far
         self.returned = self.derailed = False
-        # steps not yet in the archive: (ADD, action, state, reward) or (FOLLOW | REFRESH, node, 0, 0)
-        self._steps: list[tuple[int, int, int, float]] = []
-
-    # -- delegated to icm/rnd ---------------------------------------------------------------
 
     @property
     def epsilon(self) -> float:
@@ -95,8 +87,6 @@ class GoExplore(Exploration):
     def module(self):
         return self.inner.module
 
-    # -- the loop's hooks -------------------------------------------------------------------
-
     def start_episode(self, state: int) -> None:
         self.inner.start_episode(state)
         self._reset_episode(state)
@@ -105,11 +95,11 @@ class GoExplore(Exploration):
         p_return = self.inner.epsilon if self.cfg.return_epsilon is None else float(self.cfg.return_epsilon)
         if self.rng.random() >= p_return:
             return  # explore directly (probability 1 − ε)
-        self.target = self.archive.sample(self.rng)
-        self.archive.replayed(self.target)
+        target = self.archive.sample(self.rng)
+        self.archive.replayed(target)
         self.returned = True
         self.counts["returns"] += 1
-        start, actions, states, nodes = self.archive.path(self.target)
+        start, actions, states, nodes = self.archive.path(target)
         if start != state:  # a random initial state other than the trajectory's s0
             self.derailed = True
             self.counts["derailments"] += 1
@@ -123,22 +113,23 @@ class GoExplore(Exploration):
         return self.inner.select_action(agent, state)
 
     def observe(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> float:
-        step = (ADD, action, next_state, reward)  # exploring: the trajectory so far enters the archive
+        step = (END if terminated else ADD, action, next_state, reward)  # exploring: the archive gets it
         if self.plan is not None:
             actions, states, nodes = self.plan
             if next_state == states[self.k]:
-                node = int(nodes[self.k])
                 self.k += 1
-                step = (FOLLOW, node, 0, 0.0)
+                step = (FOLLOW, int(nodes[self.k - 1]), 0, 0.0)
                 if self.k == actions.size:  # the stored trajectory's end: refresh, explore
-                    step = (REFRESH, node, 0, 0.0)
+                    step = (REFRESH, step[1], 0, 0.0)
                     self.counts["completed"] += 1
                     self.plan = None
             else:
                 self.derailed = True  # derailment: this step already starts a new trajectory
                 self.counts["derailments"] += 1
                 self.plan = None
-        self._steps.append(step)  # before the technique's observe, which may score it
+        for column, value in zip(self._waiting, step):  # before the technique's observe, which may score it
+            column[self._n] = value
+        self._n += 1
         r_i = self.inner.observe(state, action, reward, next_state, terminated)
         if not self.inner.defer:
             self._archive_steps((r_i,))
@@ -146,46 +137,46 @@ class GoExplore(Exploration):
 
     def compiled_plan(self) -> CompiledPlan | None:
         inner = self.inner.compiled_plan()
-        own = self._loop_rules_declared()
-        if self.plan is not None or inner is None or inner.pending is None or not own:
+        if self.plan is not None or inner is None or inner.pending is None or not self._loop_rules_declared():
             return None  # returning (Python) or a technique without a pending batch
-        size = inner.pending[1][0].size  # a segment logs at most the pending batch's size
-        if self._log is None or self._log[0].size < size:
-            self._log = (np.zeros(size, np.int64), np.zeros(size, np.int64), np.zeros(size, np.float64))
-        return inner._replace(log=self._log)  # exploring: each step's ADD goes to the log
+        # Exploring: the kernel logs (action, next state, reward) of each step after the
+        # waiting ones (it stops when the module's batch is full, before these arrays are).
+        return inner._replace(log=tuple(column[self._n :] for column in self._waiting[1:]))
 
     def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
-        actions, next_states, rewards = (column[:logged].tolist() for column in self._log)
-        self._steps.extend(zip([ADD] * logged, actions, next_states, rewards))
+        ops, _, next_states, _ = self._waiting
+        i, self._n = self._n, self._n + logged
+        ops[i : self._n] = np.where(self.model.is_terminal(next_states[i : self._n]), END, ADD)
         self.inner.compiled_steps_done(pending, logged, update)
 
     def _archive_steps(self, rewards: np.ndarray | tuple[float, ...]) -> None:
         """Apply the waiting steps, in order, with their intrinsic values ``rewards``."""
-        steps, self._steps = self._steps, []
-        if len(steps) != len(rewards):
-            raise RuntimeError(f"{len(rewards)} intrinsic values for {len(steps)} waiting archive steps")
-        if not steps:
-            return
-        ops, values, next_states, step_rewards = zip(*steps)
-        self.node = self.archive.apply(ops, values, next_states, step_rewards, rewards, self.start, self.node)
+        n, self._n = self._n, 0
+        if n != len(rewards):
+            raise RuntimeError(f"{len(rewards)} intrinsic values for {n} waiting archive steps")
+        if n:
+            steps = (column[:n] for column in self._waiting)
+            self.node = self.archive.apply(*steps, rewards, self.start, self.node)
 
     def end_episode(self) -> None:
         self.inner.end_episode()
+        self.counts["replayed_steps"] += self.k
 
     def episode_intrinsic(self) -> float:
         return self.inner.episode_intrinsic()
-
-    @property
-    def return_length(self) -> int:
-        return self.k
 
     def episode_stats(self) -> tuple[bool, int, bool]:
         return self.returned, self.k, self.derailed
 
     def stats(self) -> dict[str, Any]:
-        return {"archive": {**self.archive.stats(), **self.counts}}
-
-    # -- resume -------------------------------------------------------------------------------
+        """The archive's, the counts, and what a return achieved: the share that reached
+        its entry's end and the mean replayed length."""
+        returns = max(1, self.counts["returns"])
+        achieved = {
+            "completed_share": self.counts["completed"] / returns,
+            "mean_replayed_length": self.counts["replayed_steps"] / returns,
+        }
+        return {"archive": {**self.archive.stats(), **self.counts, **achieved}}
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -197,4 +188,4 @@ class GoExplore(Exploration):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.inner.load_state_dict(state["inner"])
         self.archive.load_state_dict(state["archive"])
-        self.counts = {k: int(v) for k, v in state["counts"].items()}
+        self.counts.update({k: int(v) for k, v in state["counts"].items()})
