@@ -26,14 +26,10 @@ from .order import METHOD_ORDER, TIMER_SECTIONS
 
 LEARNED_THRESHOLD = 0.0
 LEARNED_MIN_TAIL = 0.10
-REACH_FRACTION = 0.90
-TIE_RETURN = 1.0
-TIE_GRP = 0.01
 MIN_SECTION = 0.05
 NOISE_Z = 2.0
 MIN_RUN = 0.01
 COMPARE_POINTS = 1000
-STABLE_LAST_K = 5
 
 MEASURES = ("return", "grp")
 AXES = ("episodes", "time")
@@ -54,11 +50,11 @@ class Params:
     horizon: str | None = None
     learned_threshold: float = LEARNED_THRESHOLD
     learned_min_tail: float = LEARNED_MIN_TAIL
-    reach_fraction: float = REACH_FRACTION
-    tie_return: float = TIE_RETURN
-    tie_grp: float = TIE_GRP
+    reach_fraction: float = 0.90
+    tie_return: float = 1.0  # return units
+    tie_grp: float = 0.01  # the DSMC precision ε of the thesis
     min_section: float = MIN_SECTION
-    stable_last_k: int = STABLE_LAST_K
+    stable_last_k: int = 5
     bootstrap_reps: int = 2000
     bootstrap_seed: int = 0
     budgets: tuple[float, ...] = (0.25, 0.5)

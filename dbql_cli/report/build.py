@@ -81,13 +81,11 @@ def make_report(
     filters = [load.Filter.parse(w) for w in where]
     say = progress or (lambda _msg: None)
     seconds: dict[str, float] = {}
-    clock = time.perf_counter()
+    clock = [time.perf_counter()]
 
     def lap(stage: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[stage] = now - clock
-        clock = now
+        clock.append(time.perf_counter())
+        seconds[stage] = clock[-1] - clock[-2]
 
     rs = load.load(paths, filters, group_by, include_incomplete)
     lap("load")

@@ -1,15 +1,7 @@
-"""The report's figures (matplotlib, Agg backend), each written as PNG and PDF.
-
-Kinds (``--figures``): ``training`` (per env: the training-return SMA, thin per seed and
-thick for the mean over seeds), ``dsmc`` (per env and measure: the checkpoints' estimates
-per seed and their seed means as dots, the LOESS line of the seed means, the optimal and
-random values within the horizon), ``nstep`` (the same per env · agent · exploration with
-several n, one colour per n), ``seedstats`` (rliable: IQM with intervals, performance
-profile) and ``timers`` (mean section times and cache hit rate by agent and n).
-Colours are fixed per configuration for the whole report (``variant_colours``) and per n
-for every report (``N_COLOURS``). Lines have at most ``MAX_LINE_POINTS`` points (every
-m-th episode of the SMA); the tables use all of them.
-"""
+"""The report's figures (matplotlib, Agg), each as PNG and PDF; kinds (``--figures``):
+training, dsmc, nstep (one colour per n), seedstats (rliable IQM, performance profile) and
+timers. Colours are fixed per configuration (``variant_colours``) and per n (``N_COLOURS``);
+lines are thinned to ``MAX_LINE_POINTS`` points (the tables use all)."""
 
 from __future__ import annotations
 

@@ -35,74 +35,45 @@ class Context:
 def parameters(a: Analysis) -> list[tuple[str, str]]:
     """(name, value and meaning) of every fixed parameter and definition the report uses."""
     p = a.params
-    rows = [
-        (
-            "training smoothing",
-            f"simple moving average over the previous k = {p.sma_window} returns (all available while "
-            f"fewer); thesis §6.1.2",
-        ),
-        (
-            "DSMC smoothing (display only)",
-            f"LOESS (statsmodels lowess), frac = {p.loess_frac:.4g}, it = {p.loess_it}, through the seed means "
-            "of the checkpoints, clipped to the measure's range (GRP [0, 1], return [bad, goal reward]); "
-            "fewer than 3 points are not smoothed. it = 0 (no robustifying iterations) because robust LOESS "
-            "treats a phase that only part of the window shows as outliers and erases it (statsmodels' "
-            "it = 3, frac = 2/3 drew 0, 0, 0, 1/3, 2/3, 1, … as 1 from the first checkpoint, and a final "
-            "rise to 0.3 as 0); a small frac keeps a phase of a few checkpoints visible. No number of the "
-            "report is read from this line; the seed means are drawn as points beside it",
-        ),
-        (
-            "verdicts",
-            "learned?, better than random, thresholds, first-reached episodes/seconds, best values and the "
-            "n-step comparison are read from the data: the seed-mean training SMA and the seed means of the "
-            "DSMC checkpoints",
-        ),
-        (
-            "means over seeds",
-            "by episode: at the episodes every seed has; by wall time: each seed's value of its last "
-            "episode finished by t, on the time range all seeds cover; DSMC: checkpoints matched by "
-            "episode (or by rank when seeds checkpoint at different episodes)",
-        ),
-        (
-            "learned?",
-            f"the smoothed curve stays > {p.learned_threshold:g} from some point to the end, on at least "
-            f"the last {p.learned_min_tail:.0%} of its range (thesis §6.2)",
-        ),
-        (
-            "threshold (training)",
-            f"{p.reach_fraction:.0%} of the best seed-mean SMA of the env: "
-            + (", ".join(f"{e} {v:.1f}" for e, v in a.train_threshold.items() if v is not None) or "none"),
-        ),
-        (
-            "threshold (DSMC GRP)",
-            ", ".join(f"{e} {t[0]:.3g} = {t[1]}" for e, t in a.grp_threshold.items() if t is not None)
-            or "none",
-        ),
-        (
-            "n-step improvement",
-            f"strict / partial / none (thesis §6.3); equal within {p.tie_return:g} (returns) or "
-            f"{p.tie_grp:g} (GRP); a section counts from {p.min_section:.0%} of the common range",
-        ),
-        (
-            "better than random",
-            "the thesis's learned? test with the uniform random policy's value (method=random rows of "
-            "dsmc.csv: exact, over the available actions) + the tie tolerance as the bar, instead of 0",
-        ),
-        (
-            "stability",
-            f"share of each seed's last k = {p.stable_last_k} checkpoints with GRP at or above the GRP "
-            "threshold (mean over seeds, and the lowest seed)",
-        ),
-        (
-            "seed statistics (rliable)",
-            f"IQM with 95 % stratified-bootstrap percentile intervals, {p.bootstrap_reps} resamples, seed "
-            f"{p.bootstrap_seed}; budgets {', '.join(f'{b:.0%}' for b in p.budgets)} of the episodes every "
-            "configuration of the env reached, and the final checkpoint; probability of improvement "
-            "(Mann–Whitney) with an independent-samples bootstrap interval. With 3 seeds the intervals are "
-            "wide, and the IQM of 3 runs is their mean",
-        ),
-        ("DSMC method", "exact evaluation when a run has it, else statistical (smc)"),
-    ]
+    train_thr = ", ".join(f"{e} {v:.1f}" for e, v in a.train_threshold.items() if v is not None)
+    grp_thr = ", ".join(f"{e} {t[0]:.3g} = {t[1]}" for e, t in a.grp_threshold.items() if t is not None)
+    rows = {
+        "training smoothing": f"simple moving average over the previous k = {p.sma_window} returns "
+        "(all available while fewer); thesis §6.1.2",
+        "DSMC smoothing (display only)": f"LOESS (statsmodels lowess), frac = {p.loess_frac:.4g}, "
+        f"it = {p.loess_it}, through the seed means of the checkpoints, clipped to the measure's range "
+        "(GRP [0, 1], return [bad, goal reward]); fewer than 3 points are not smoothed. it = 0 (no "
+        "robustifying iterations) because robust LOESS treats a phase that only part of the window "
+        "shows as outliers and erases it (statsmodels' it = 3, frac = 2/3 drew 0, 0, 0, 1/3, 2/3, 1, … "
+        "as 1 from the first checkpoint, and a final rise to 0.3 as 0); a small frac keeps a phase of a "
+        "few checkpoints visible. No number of the report is read from this line; the seed means are "
+        "drawn as points beside it",
+        "verdicts": "learned?, better than random, thresholds, first-reached episodes/seconds, best values "
+        "and the n-step comparison are read from the data: the seed-mean training SMA and the seed means "
+        "of the DSMC checkpoints",
+        "means over seeds": "by episode: at the episodes every seed has; by wall time: each seed's value "
+        "of its last episode finished by t, on the time range all seeds cover; DSMC: checkpoints matched "
+        "by episode (or by rank when seeds checkpoint at different episodes)",
+        "learned?": f"the smoothed curve stays > {p.learned_threshold:g} from some point to the end, on at "
+        f"least the last {p.learned_min_tail:.0%} of its range (thesis §6.2)",
+        "threshold (training)": f"{p.reach_fraction:.0%} of the best seed-mean SMA of the env: "
+        + (train_thr or "none"),
+        "threshold (DSMC GRP)": grp_thr or "none",
+        "n-step improvement": f"strict / partial / none (thesis §6.3); equal within {p.tie_return:g} "
+        f"(returns) or {p.tie_grp:g} (GRP); a section counts from {p.min_section:.0%} of the common range",
+        "better than random": "the thesis's learned? test with the uniform random policy's value "
+        "(method=random rows of dsmc.csv: exact, over the available actions) + the tie tolerance as the "
+        "bar, instead of 0",
+        "stability": f"share of each seed's last k = {p.stable_last_k} checkpoints with GRP at or above the "
+        "GRP threshold (mean over seeds, and the lowest seed)",
+        "seed statistics (rliable)": "IQM with 95 % stratified-bootstrap percentile intervals, "
+        f"{p.bootstrap_reps} resamples, seed {p.bootstrap_seed}; budgets "
+        f"{', '.join(f'{b:.0%}' for b in p.budgets)} of the episodes every configuration of the env "
+        "reached, and the final checkpoint; probability of improvement (Mann–Whitney) with an "
+        "independent-samples bootstrap interval. With 3 seeds the intervals are wide, and the IQM of 3 "
+        "runs is their mean",
+        "DSMC method": "exact evaluation when a run has it, else statistical (smc)",
+    }
     for env in a.horizon:
         others = [h for h in a.horizons_present.get(env, []) if h != a.horizon[env]]
         opt = a.optimal.get(env)
@@ -116,8 +87,8 @@ def parameters(a: Analysis) -> list[tuple[str, str]]:
             text += f"; uniform random policy within H: GRP {rnd['grp']:.4g}, return {rnd['return']:.4g}"
         if others:
             text += f" (also evaluated, not shown: H = {', '.join(others)}; choose with --horizon)"
-        rows.append((f"DSMC horizon ({env})", text))
-    return rows
+        rows[f"DSMC horizon ({env})"] = text
+    return list(rows.items())
 
 
 _CSS = """

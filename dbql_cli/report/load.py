@@ -1,11 +1,8 @@
 """Find the runs under some paths and read them into tidy frames (docs/run-directory.md).
 
-A run is a directory with ``config.yaml`` and ``episodes.csv``. Run-like directories that
-are not runs, unfinished runs and unreadable ones are *skipped* with a reason and never
-stop the report; runs excluded by ``--where`` are counted. Every frame carries the run's
-keys (``KEY_COLUMNS``): ``variant`` is the curve a run belongs to (agent · exploration · n
-and any ``--group-by`` keys), ``group`` is env · variant. Reads plain files only (no torch).
-"""
+A run is a directory with ``config.yaml`` and ``episodes.csv``; run-like directories that
+are not, unfinished and unreadable runs are skipped with a reason, never stopping the
+report. Every frame carries the run keys (``KEY_COLUMNS``). Plain files only (no torch)."""
 
 from __future__ import annotations
 

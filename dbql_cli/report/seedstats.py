@@ -1,19 +1,10 @@
-"""Statistics over seeds after Agarwal et al., "Deep RL at the edge of the statistical
-precipice" (NeurIPS 2021, ``rliable``), on the DSMC GRP of each seed's checkpoint (issue 11).
-
-- IQM with a 95 % stratified-bootstrap percentile interval, per env and configuration, at
-  the final checkpoint and at the budgets ``Params.budgets`` (shares of the episodes every
-  configuration of the env reached); across envs on the GRP / optimal GRP.
-- Probability of improvement P(X > Y) (Mann–Whitney, ties count ½) per env for every pair
-  of configurations, with an independent-samples bootstrap interval.
-- Performance profiles: the share of runs whose final GRP / optimal exceeds τ.
-
-Scores are rounded to 1e-9 (float noise of exact evaluation is not a difference). The
-bootstrap is done here as rliable's ``StratifiedBootstrap`` does it, because rliable
-1.2.0's bootstrap classes need ``arch``, whose pinned version does not import with pandas 3
-(and ``arch>=8`` renamed an argument rliable passes); only ``rliable.metrics`` is imported.
-The bootstrap seed is fixed, so a report is reproducible.
-"""
+"""rliable's statistics over seeds (Agarwal et al., NeurIPS 2021; issue 11) on the DSMC GRP
+of each seed's checkpoint: IQM with stratified-bootstrap intervals (per env at the final
+checkpoint and at budgets, across envs on GRP / optimal), probability of improvement and
+performance profiles. Scores are rounded to 1e-9 (float noise of exact evaluation is not
+a difference). The bootstrap is done here as rliable's ``StratifiedBootstrap`` does it:
+rliable 1.2.0's bootstrap classes need an ``arch`` that does not import with pandas 3.
+The bootstrap seed is fixed, so a report is reproducible."""
 
 from __future__ import annotations
 

@@ -1,10 +1,5 @@
-"""The report's tables: CSV (all numbers), Markdown and LaTeX (formatted for reading).
-
-``learning`` (learned?, thresholds), ``dsmc`` (final and best policies), ``improvement``
-(n-step verdicts; ``improvement_detail`` the numbers behind them), ``seedstats_*``
-(rliable), ``timers``, and ``runs`` / ``skipped`` (CSV and Markdown only). LaTeX tables are
-booktabs ``tabular`` fragments (``\\usepackage{booktabs}``) to ``\\input`` into a paper.
-"""
+"""The report's tables: CSV (every number), Markdown and LaTeX (booktabs ``tabular``
+fragments to ``\\input``); ``runs`` and ``skipped`` are CSV and Markdown only."""
 
 from __future__ import annotations
 
