@@ -1,7 +1,6 @@
-"""Checkpoints (docs/run-directory.md): the trained network's spec and ``state_dict`` in
-``torch.save``'s file format, which ``torch.load(weights_only=True)`` reads, whichever
-implementation trained it. Writing needs no torch (a numba run never imports it: 2 s of
-every job's start-up); reading imports it."""
+"""Checkpoints (docs/run-directory.md): the network's spec and ``state_dict`` in
+``torch.save``'s format (``torch.load(weights_only=True)`` reads it), written without torch
+(a numba run never imports it); reading imports it."""
 
 from __future__ import annotations
 
@@ -18,17 +17,8 @@ from ..atomic import atomic_write_bytes
 from ..errors import DbqlError
 
 FORMAT = "dbql-checkpoint/1"
-REQUIRED_KEYS = (
-    "format",
-    "episode",
-    "global_step",
-    "wall_time",
-    "agent",
-    "network",
-    "gamma",
-    "state_dict",
-    "feature_names",
-    "env",
+REQUIRED_KEYS = tuple(
+    "format episode global_step wall_time agent network gamma state_dict feature_names env".split()
 )
 
 
@@ -49,8 +39,7 @@ def make_checkpoint(
     env: dict[str, Any],
     **extra: Any,
 ) -> dict[str, Any]:
-    """The checkpoint dict of docs/run-directory.md; ``state`` maps parameter names to
-    arrays or tensors, copied as NumPy arrays (``torch.load`` gives them back as tensors)."""
+    """The checkpoint dict of docs/run-directory.md; ``state``'s arrays or tensors are copied."""
     return {
         "format": FORMAT,
         "episode": int(episode),
@@ -77,12 +66,10 @@ def _numpy(value: Any) -> np.ndarray:
     return np.array(value, copy=True)
 
 
-# -- torch.save's file format, written without torch ------------------------------------
-# A zip archive (entries stored, tensor data 64-byte aligned) with ``archive/data.pkl``, a
-# protocol-2 pickle in which each tensor is ``torch._utils._rebuild_tensor_v2`` of a
-# persistent storage id, ``archive/data/<key>`` with each storage's raw bytes, and
-# ``archive/version`` (https://pytorch.org/docs/stable/notes/serialization.html). The pickle
-# is written opcode by opcode: the stdlib pickler would import torch to name its globals.
+# torch.save's format (https://pytorch.org/docs/stable/notes/serialization.html): a zip of a
+# protocol-2 pickle (tensors as ``_rebuild_tensor_v2`` of persistent storage ids) and each
+# storage's bytes, 64-byte aligned. The pickle is written opcode by opcode: the stdlib
+# pickler would import torch to name its globals.
 _STORAGE_TYPES = {
     "float32": "FloatStorage",
     "float64": "DoubleStorage",
@@ -97,8 +84,7 @@ _STORAGE_TYPES = {
 
 
 def torch_file_bytes(obj: Any) -> bytes:
-    """``obj`` (dicts, lists, tuples, str, int, float, bool, None, NumPy arrays as tensors)
-    as the bytes ``torch.save(obj, f)`` would give, up to zip layout."""
+    """``obj`` (containers, scalars, str, None, arrays as tensors) as ``torch.save`` would write it."""
     storages: list[np.ndarray] = []
     pickled = b"\x80\x02" + _pickle(obj, storages) + b"."
     buffer = io.BytesIO()
@@ -200,8 +186,7 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
 
 
 def network_from_checkpoint(checkpoint: dict[str, Any]) -> Any:
-    """The online network of a checkpoint as a torch module in eval mode; for a NoisyNet
-    checkpoint the plain MLP of its mean weights μ (evaluation and dsmc use μ)."""
+    """The online network of a checkpoint as a torch module in eval mode (NoisyNet: its μ)."""
     from .modules import network_from_state
 
     try:

@@ -1,24 +1,11 @@
 """The numba kernels of the ``numba`` implementation (``train.backprop=numba``, the default).
 
-The networks are tiny (2 × 64 MLPs, minibatches of 25), so a learning step in NumPy or
-torch is almost all per-call overhead. Each kernel here does one piece of arithmetic in
-one call, on NumPy arrays (the Learner's parameters, the compiled model's CSR arrays):
-
-* :func:`mlp_forward`, :func:`regression_gradients`, :func:`noisy_gradients`,
-  :func:`adam_update`, :func:`soft_update`, :func:`build_noisy_layer` — the
-  :class:`~dbql_cli.nn.learner.NumbaLearner`'s forward, backward, Adam and soft update;
-* :func:`dp_tree`, :func:`dp_values` — the n-step expected target of a batch of states
-  (``targets.dp_targets``), :func:`path_values` — the matrix agent's (``matrix_targets``),
-  from the model's CSR arrays;
-* :func:`greedy_action`, :func:`q_greedy_action`, :func:`q_targets` — DBQL's and DQN's
-  acting rule and DQN's target;
-* :func:`icm_gradients`, :func:`icm_raw_intrinsic`, :func:`rnd_gradients`,
-  :func:`rnd_raw_intrinsic` — the curiosity modules' update and rewards.
-
-Each equals its reference (the ``torch`` implementation, ``agents/targets.py``) up to
-float32 rounding (tests/test_nn_kernels.py). ``error_model="numpy"``: a division is IEEE
-(no Python-style zero check, which keeps the loops vectorizable). Kernels compile once
-per machine into numba's on-disk cache and load in well under a second afterwards.
+The networks are tiny, so a learning step in NumPy or torch is almost all per-call
+overhead; each kernel does one piece of arithmetic in one call: the NumbaLearner's forward,
+backward, Adam and soft update, the agents' acting rules and targets, the curiosity
+modules' updates and rewards. Each equals its reference (torch, ``agents/targets.py``) up
+to float32 rounding (tests/test_nn_kernels.py). ``error_model="numpy"``: IEEE division,
+without Python's zero check, which keeps the loops vectorizable.
 """
 
 from __future__ import annotations
@@ -42,11 +29,9 @@ def _three_layer(x, w1, b1, w2, b2, w3, b3):
 
 @njit(cache=True)
 def dp_tree(roots, n, state_ptr, pair_ptr, out_next, terminal, mark):
-    """The n-step DP tree of ``roots`` as its distinct states per depth: ``nodes[ptr[k] :
-    ptr[k + 1]]`` are depth k (0: the distinct roots; k + 1: the distinct non-terminal
-    outcomes of depth k), with each root's position in depth 0 and the number of (state,
-    depth) lookups of a memoizing recursion. ``mark`` (−1 everywhere, the model's size) is
-    scratch, left as found."""
+    """The n-step DP tree of ``roots``: ``nodes[ptr[k] : ptr[k + 1]]`` are the distinct states of
+    depth k (the roots, then the non-terminal outcomes of depth k − 1), each root's position
+    in depth 0, and a memoizing recursion's lookups. ``mark`` (−1s) is scratch, left as found."""
     nodes = np.empty(max(16, 2 * roots.size), np.int64)
     ptr = np.zeros(n + 2, np.int64)
     root_inv = np.empty(roots.size, np.int64)
@@ -85,11 +70,10 @@ def dp_values(
     nodes, ptr, state_ptr, pair_ptr, out_next, out_prob, out_reward, terminal, features,
     w1, b1, w2, b2, w3, b3, gamma, bonus, dense,
 ):  # fmt: skip
-    """``targets.dp_targets`` on a :func:`dp_tree`: V at the deepest level in one forward
-    pass, then DP(s, k) = max_a Σ_{s'} p·[r + bonus + γ·DP(s', k − 1)] up to depth 0, a
-    terminal s' contributing r. ``bonus`` holds one value per outcome of ``nodes[:ptr[n]]``
-    in :func:`outcome_transitions`'s order, or is empty; ``dense`` (float64, the model's
-    size) is scratch. Returns the values of depth 0."""
+    """``targets.dp_targets`` on a :func:`dp_tree`: V at depth n, then DP(s, k) = max_a Σ_{s'}
+    p·[r + bonus + γ·DP(s', k − 1)] (terminal s': r) up to depth 0, whose values it returns.
+    ``bonus``: per outcome of ``nodes[:ptr[n]]`` as :func:`outcome_transitions` orders them, or
+    empty; ``dense`` (float64, the model's size) is scratch."""
     n = ptr.size - 2
     x = np.empty((ptr[n + 1] - ptr[n], features.shape[1]), np.float32)
     for j in range(x.shape[0]):
@@ -131,9 +115,8 @@ def dp_values(
 
 @njit(cache=True, error_model="numpy")
 def path_values(ptr, ret, coef, leaf, features, w1, b1, w2, b2, w3, b3, mark, uniq):
-    """``targets.matrix_targets``: max_i (R̂_i + C_i·V(S_i)) over each root's paths (0 for
-    a root without paths), V on the distinct live leaves in one forward pass. ``mark`` (−1
-    everywhere) and ``uniq`` are scratch arrays of the model's size, left as found."""
+    """``targets.matrix_targets``: max_i (R̂_i + C_i·V(S_i)) per root (0 without paths); ``mark``
+    (−1s) and ``uniq`` are scratch of the model's size, left as found."""
     live = np.flatnonzero(coef > 0)
     x, slot = _distinct_rows(leaf[live], features, mark, uniq)
     _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
@@ -149,8 +132,7 @@ def path_values(ptr, ret, coef, leaf, features, w1, b1, w2, b2, w3, b3, mark, un
 
 @njit(cache=True, error_model="numpy")
 def _three_layer_backward(x, h1, h2, d_out, w2, w3, dw1, db1, dw2, db2, dw3, db3):
-    """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3: its last
-    layer, then the first two as a Linear–ReLU–Linear network."""
+    """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3."""
     dw3[:] = np.dot(d_out.T, h2)
     _column_sums(d_out, db3)
     d2 = np.dot(d_out, w3)
@@ -172,8 +154,7 @@ def mlp_forward(x, w1, b1, w2, b2, w3, b3):
 
 @njit(cache=True, error_model="numpy")
 def regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
-    """dL/dθ of L = Σ_i scale_i·(out[i, columns_i] − y_i)² into the gradient views
-    (overwritten): the learning step's loss Σ_terms mean((ŷ − y)²) has scale_i = 1/|term|."""
+    """dL/dθ of L = Σ_i scale_i·(out[i, columns_i] − y_i)² into the gradient views (overwritten)."""
     n = x.shape[0]
     h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
     d = np.zeros_like(out)
@@ -185,10 +166,9 @@ def regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1,
 
 @njit(cache=True, error_model="numpy")
 def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_root, step_size, flush):
-    """θ ← θ − step_size · m / (√v + eps_root) after the moment updates m ← m + (1−β1)(g − m),
-    v ← β2·v + (1−β2)·g², element by element in float32 (all scalars float32). ``flush``:
-    moments below float32's normal range become 0 — a moment whose gradient is mostly 0
-    decays through the subnormals, where each operation is ~20× slower (FTZ for Adam)."""
+    """θ ← θ − step_size · m / (√v + eps_root) after m ← m + (1−β1)(g − m), v ← β2·v + (1−β2)·g²,
+    in float32. ``flush``: subnormal moments become 0 (a mostly-zero gradient's moment decays
+    through the subnormals, where every operation is much slower)."""
     tiny = np.float32(1.1754944e-38)
     for i in range(theta.size):
         g = grad[i]
@@ -206,9 +186,8 @@ def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_
 
 @njit(cache=True, fastmath={"contract"})
 def soft_update(target, online, tau):
-    """θ' ← θ' + τ·(θ − θ') on flat float32 parameters: torch's ``lerp_`` for τ < ½, whose
-    vector kernel is one fused multiply-add per element; ``contract`` lets LLVM fuse the
-    same way, which gives ``lerp_``'s bits (tested against it)."""
+    """θ' ← θ' + τ·(θ − θ') (spec §3 **fix**); ``contract`` lets LLVM fuse the multiply-add as
+    torch's ``lerp_`` does for τ < ½, for its bits (tested)."""
     for i in range(target.size):
         target[i] = target[i] + tau * (online[i] - target[i])
 
@@ -218,8 +197,7 @@ def greedy_action(
     state, state_ptr, pair_ptr, pair_action, out_next, out_prob, out_reward, terminal, features,
     w1, b1, w2, b2, w3, b3, gamma,
 ):  # fmt: skip
-    """The first action maximizing Σ_{s'} p·[r + γ·V(s')] (V = 0 at terminal s'), or −1
-    for a state without actions."""
+    """The first action maximizing Σ_{s'} p·[r + γ·V(s')] (V(terminal) = 0); −1 without actions."""
     p0, p1 = state_ptr[state], state_ptr[state + 1]
     if p0 == p1:
         return -1
@@ -254,8 +232,7 @@ def _two_layer(x, w1, b1, w2, b2):
 
 @njit(cache=True, error_model="numpy")
 def _hidden_backward(x, h, d_out, w2, dw1, db1, dw2, db2):
-    """Gradients of a Linear–ReLU–Linear network (input x, hidden h) into dw1 … db2;
-    returns dL/d(first layer's output), whose product with w1 is dL/dx."""
+    """Gradients of a Linear–ReLU–Linear network into dw1 … db2; returns dL/d(first layer's output)."""
     dw2[:] = np.dot(d_out.T, h)
     _column_sums(d_out, db2)
     dh = np.dot(d_out, w2)
@@ -271,9 +248,8 @@ def icm_gradients(
     e_w1, e_b1, e_w2, e_b2, i_w1, i_b1, i_w2, i_b2, f_w1, f_b1, f_w2, f_b2,
     de_w1, de_b1, de_w2, de_b2, di_w1, di_b1, di_w2, di_b2, df_w1, df_b1, df_w2, df_b2,
 ):  # fmt: skip
-    """``ICM.gradients`` (exploration/curiosity.py) in one call: the loss
-    β·½·mean‖f(φ(s), a) − φ(s')‖² + (1 − β)·CE(inverse(φ(s), φ(s')), a), φ(s') detached
-    in the forward term; returns the batch's raw intrinsic rewards ½η‖f − φ(s')‖²."""
+    """ICM's loss β·½·mean‖f(φ(s), a) − φ(s')‖² + (1 − β)·CE(inverse(φ(s), φ(s')), a) (φ(s')
+    detached in the forward term); returns the raw rewards ½η‖f − φ(s')‖²."""
     n, k = x.shape[0], e_w2.shape[0]
     both = np.empty((2 * n, x.shape[1]), np.float32)
     both[:n] = x
@@ -292,8 +268,7 @@ def icm_gradients(
         e[actions[i]] -= np.float32(1.0)
         p[i] = e * scale
     d_pair = np.dot(_hidden_backward(pair, h_i, p, i_w2, di_w1, di_b1, di_w2, di_b2), i_w1)
-    # forward model on cat(φ(s), one-hot a): the one-hot product is a column of its first
-    # weight, and so is that column's gradient (no (k + |A|)-wide products)
+    # forward model on cat(φ(s), one-hot a): the one-hot product is a column of its weight
     w_phi = np.ascontiguousarray(f_w1[:, :k])
     pre = np.dot(phi_both[:n], w_phi.T)
     for i in range(n):
@@ -350,8 +325,8 @@ def _squared_distance(a, i, b, r):
 
 @njit(cache=True, error_model="numpy")
 def _distinct_rows(states, table, mark, uniq):
-    """(the table rows of the distinct ``states``, each input's row among them); ``mark``
-    (−1 everywhere) and ``uniq`` are scratch arrays of the model's size, left as found."""
+    """(the rows of the distinct ``states``, each input's row among them); ``mark`` (−1s) and
+    ``uniq`` are scratch of the model's size, left as found."""
     u = 0
     slot = np.empty(states.size, np.int64)
     for i in range(states.size):
@@ -372,9 +347,8 @@ def _distinct_rows(states, table, mark, uniq):
 def icm_raw_intrinsic(
     states, actions, next_states, table, mark, uniq, e_w1, e_b1, e_w2, e_b2, f_w1, f_b1, f_w2, f_b2, eta
 ):  # fmt: skip
-    """``ICM.raw_intrinsic``: ½η‖f(φ(s), a) − φ(s')‖² per transition, φ once per distinct
-    state (``mark`` −1 everywhere and ``uniq`` are scratch arrays of the model's size, left
-    as they were found); the one-hot product is a column of the forward model's weight."""
+    """``ICM.raw_intrinsic``: ½η‖f(φ(s), a) − φ(s')‖², φ once per distinct state (scratch as
+    :func:`_distinct_rows`')."""
     n = states.size
     x, slot = _distinct_rows(np.concatenate((states, next_states)), table, mark, uniq)
     _, phi = _two_layer(x, e_w1, e_b1, e_w2, e_b2)
@@ -401,8 +375,8 @@ def rnd_gradients(
     x, scale, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3,
     dw1, db1, dw2, db2, dw3, db3,
 ):  # fmt: skip
-    """``RND.gradients``: dL/dθ of mean ‖predictor(s') − target(s')‖² into the predictor's
-    gradient views; returns the batch's raw rewards scale·‖predictor − target‖²."""
+    """dL/dθ of mean ‖predictor(s') − target(s')‖² into the predictor's gradient views; returns
+    the raw rewards scale·‖predictor − target‖²."""
     n = x.shape[0]
     h1, h2, error = _three_layer(x, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3)
     _, _, target = _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)
@@ -442,8 +416,7 @@ def rnd_raw_intrinsic(
 
 @njit(cache=True, error_model="numpy")
 def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1, w2, b2, w3, b3, gamma):
-    """``targets.dqn_targets``: r + γ·max_{a' (available)} Q_θ'(s', a'), r alone after
-    termination or where no action is available."""
+    """``targets.dqn_targets``: r + γ·max_{a' (available)} Q_θ'(s', a'); r after termination."""
     n = next_states.size
     x = np.empty((n, features.shape[1]), np.float32)
     for i in range(n):
@@ -462,8 +435,7 @@ def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1,
 
 @njit(cache=True, error_model="numpy")
 def q_greedy_action(state, features, action_mask, masked, w1, b1, w2, b2, w3, b3):
-    """DQN's acting rule: the first action maximizing Q_θ(s, ·) (over the available ones
-    when ``masked``; −1 if none is available)."""
+    """The first action maximizing Q_θ(s, ·) (available ones if ``masked``; −1 if none)."""
     _, _, q = _three_layer(features[state : state + 1], w1, b1, w2, b2, w3, b3)
     best, action = -np.inf, -1
     for a in range(q.shape[1]):
@@ -477,8 +449,7 @@ def q_greedy_action(state, features, action_mask, masked, w1, b1, w2, b2, w3, b3
 
 @njit(cache=True, error_model="numpy")
 def build_noisy_layer(e_out, e_in, sigma_w, mu_w, w, sigma_b, mu_b, b):
-    """w = (ε_out ⊗ ε_in)⊙σ_w + μ_w and b = σ_b⊙ε_out + μ_b, each element with the float32
-    operations of NumPy's ``multiply.outer``, ``multiply``, ``add`` (the same bits)."""
+    """w = (ε_out ⊗ ε_in)⊙σ_w + μ_w and b = σ_b⊙ε_out + μ_b, in NumPy's float32 operation order."""
     for i in range(w.shape[0]):
         for j in range(w.shape[1]):
             w[i, j] = (e_out[i] * e_in[j]) * sigma_w[i, j] + mu_w[i, j]
@@ -487,8 +458,7 @@ def build_noisy_layer(e_out, e_in, sigma_w, mu_w, w, sigma_b, mu_b, b):
 
 @njit(cache=True, error_model="numpy")
 def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b):
-    """A factorized noisy layer's gradients from those of its built weight and bias:
-    dμ = dW, dσ = dW ⊙ (ε_out ⊗ ε_in), dμ_b = db, dσ_b = db ⊙ ε_out."""
+    """dμ = dW, dσ = dW ⊙ (ε_out ⊗ ε_in), dμ_b = db, dσ_b = db ⊙ ε_out of a noisy layer."""
     d_mu[:] = dw
     d_mu_b[:] = db
     for i in range(dw.shape[0]):
@@ -503,8 +473,7 @@ def noisy_gradients(
     d_mu1, d_mu_b1, d_sigma1, d_sigma_b1, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2,
     d_mu3, d_mu_b3, d_sigma3, d_sigma_b3,
 ):  # fmt: skip
-    """:func:`regression_gradients` of a network of three noisy layers, through their
-    built weights (:func:`build_noisy_layer`) for the current noise sample."""
+    """:func:`regression_gradients` of three noisy layers under their current noise sample."""
     dw1, dw2, dw3 = np.empty_like(w1), np.empty_like(w2), np.empty_like(w3)
     db1, db2, db3 = np.empty_like(b1), np.empty_like(b2), np.empty_like(b3)
     regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3)
@@ -515,9 +484,7 @@ def noisy_gradients(
 
 @njit(cache=True, error_model="numpy")
 def outcome_transitions(roots, state_ptr, pair_ptr, pair_action, out_next):
-    """(s, a, s') of every outcome of every available action of ``roots``, in CSR order
-    (``model.successors(roots)``'s): what an intrinsic bonus of the targets is asked for
-    (of a :func:`dp_tree`'s ``nodes[:ptr[n]]``)."""
+    """(s, a, s') of every outcome of every action of ``roots``, in ``model.successors``' order."""
     total = 0
     for s in roots:
         total += pair_ptr[state_ptr[s + 1]] - pair_ptr[state_ptr[s]]

@@ -1,24 +1,12 @@
 """The learning core: one interface, two implementations (``train.backprop``).
 
-A :class:`Learner` owns an agent's online network θ, its target copy θ' and Adam. Agents
-(and, through :class:`Trainable`, the curiosity modules) describe *what* to learn — a
-list of :class:`Regression` terms, Σ mean((ŷ − y)²) — and the learner does the rest:
-
-    learner.outputs(x, "online" | "target")   network outputs on a float32 batch (no grad)
-    learner.fit(terms)                        one Adam step on the terms' loss
-    learner.soft_update(tau)                  θ' ← θ' + τ·(θ − θ')  (spec §3 **fix**)
-    learner.resample_noise(which)             NoisyNet: a new noise sample
-    learner.state_dict() / load_state_dict()  resume snapshots (NumPy arrays, one format)
-
-* :class:`TorchLearner` (``torch``): autograd and ``torch.optim.Adam``, any network
-  shape. The reference, and the path a new agent gets for free.
-* :class:`NumbaLearner` (``numba``, the default where it applies): the same arithmetic
-  as numba kernels (:mod:`.kernels`) on flat float32 arrays, for the agents' network
-  (two hidden layers, plain or noisy). It needs no torch.
-
-Both keep the parameters as NumPy arrays named as torch's ``state_dict`` (the torch
-modules alias them), so a checkpoint or a resume snapshot is the same whichever
-implementation trained it, and either can continue the other's run.
+A :class:`Learner` owns an agent's online network θ, its target θ' and Adam. Agents say
+*what* to learn (:class:`Regression` terms, Σ mean((ŷ − y)²)); ``outputs``, ``fit``,
+``soft_update`` (θ' ← θ' + τ·(θ − θ'), spec §3 **fix**), ``resample_noise`` and
+``state_dict`` do the rest. :class:`TorchLearner` is the reference (autograd, any shape);
+:class:`NumbaLearner` the same arithmetic as kernels for two hidden layers, without torch.
+Both keep the parameters as NumPy arrays named as torch's ``state_dict``, so checkpoints
+and snapshots are the same whichever trained them, and either can continue the other's run.
 """
 
 from __future__ import annotations
@@ -39,9 +27,8 @@ BETAS, EPS = (0.9, 0.999), 1e-8  # torch.optim.Adam's defaults
 
 
 class Regression(NamedTuple):
-    """One term mean((ŷ − y)²) of a learning step's loss: the online network's outputs on
-    ``states`` (for Q networks the column of each row's ``actions``) regressed on the TD
-    targets ``targets`` (computed without gradient). The loss is the sum of the terms."""
+    """One term mean((ŷ − y)²) of the loss: the online outputs on ``states`` (Q networks: the
+    column of each row's ``actions``) regressed on ``targets``; the loss sums the terms."""
 
     states: np.ndarray
     targets: np.ndarray
@@ -51,9 +38,8 @@ class Regression(NamedTuple):
 def flat_views(
     arrays: dict[str, np.ndarray], names: Sequence[str]
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """One flat float32 array holding ``arrays[names]`` and a dict whose entries for
-    ``names`` are views of it (the others unchanged): elementwise updates (Adam, the soft
-    update) then take one pass."""
+    """One flat float32 array of ``arrays[names]`` and a copy of ``arrays`` whose ``names`` are
+    views of it (so Adam and the soft update take one pass)."""
     flat = np.concatenate([arrays[n].ravel() for n in names]).astype(np.float32)
     out, start = {k: v.copy() for k, v in arrays.items()}, 0
     for n in names:
@@ -64,9 +50,8 @@ def flat_views(
 
 
 class Trainable:
-    """Parameters trained by Adam: a flat float32 array θ with named views, and the
-    moments of Adam in the same layout. The base of both learners, and what the curiosity
-    modules train their networks with."""
+    """Parameters trained by Adam: a flat float32 θ with named views (the learners' and the
+    curiosity modules' base)."""
 
     implementation = ""
 
@@ -97,8 +82,8 @@ class Trainable:
 
 
 class NumbaAdam(Trainable):
-    """Adam (torch's formula, float32) as one kernel pass over θ; gradients are written
-    into :attr:`grads` (views of one flat array, in ``trained`` order) by a kernel."""
+    """Adam (torch's formula, float32) as one kernel pass; kernels write :attr:`grads` (views of
+    one flat array, in ``trained`` order)."""
 
     implementation = "numba"
 
@@ -134,8 +119,7 @@ class NumbaAdam(Trainable):
 
 
 class TorchAdam(Trainable):
-    """``torch.optim.Adam`` over torch parameters that alias θ's views (:attr:`modules`:
-    name → ``nn.Module`` built by the caller with :func:`~.modules.aliasing_network`)."""
+    """``torch.optim.Adam`` over torch parameters aliasing θ's views (:attr:`tensors`)."""
 
     implementation = "torch"
 
@@ -183,8 +167,7 @@ class TorchAdam(Trainable):
 
 
 class Learner:
-    """An online network θ (trained) and its target θ' (soft-updated); see the module
-    docstring. Built by :func:`make_learner`."""
+    """An online network θ (trained) and its target θ' (soft-updated); see :func:`make_learner`."""
 
     implementation = ""
 
@@ -215,16 +198,13 @@ class Learner:
         return self.adam.version
 
     def parameters(self, which: str = "online") -> dict[str, np.ndarray]:
-        """The network's parameters and noise buffers (a checkpoint's ``state_dict``); who
-        writes into them in place calls :meth:`changed` afterwards."""
+        """The network's parameters and noise buffers (a checkpoint's ``state_dict``); call
+        :meth:`changed` after writing into them."""
         return self._networks[which]
 
     def changed(self) -> None:
-        """The weights or the noise changed outside the interface: caches keyed on
-        :attr:`version` (greedy actions, built noisy weights) are stale."""
+        """The weights or noise changed outside the interface: caches keyed on :attr:`version` are stale."""
         self.adam.changed()
-
-    # -- the interface ---------------------------------------------------------------------
 
     def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
         raise NotImplementedError
@@ -256,8 +236,6 @@ class Learner:
         self.rng.bit_generator.state = state["noise"]
         self.adam.changed()
 
-    # -- shared by both -----------------------------------------------------------------
-
     def _batch(self, terms: Sequence[Regression]) -> tuple[np.ndarray, ...]:
         """(x, column, y, scale) of all terms, one row per sample: scale = 1/|term|."""
         if any(np.ndim(t.states) != 1 for t in terms):
@@ -287,8 +265,7 @@ class Learner:
 
 
 class NumbaLearner(Learner):
-    """The ``numba`` implementation: the agents' network (two hidden layers; plain, or
-    noisy with factorized noise) through :mod:`.kernels`."""
+    """The ``numba`` implementation: two hidden layers, plain or noisy, through :mod:`.kernels`."""
 
     implementation = "numba"
 
@@ -306,8 +283,8 @@ class NumbaLearner(Learner):
         super().__init__(*args, **kwargs)
         layers = layer_names(self.spec)
         own = ("weight_mu", "bias_mu") if self.noisy else ("weight", "bias")
-        # (w1, b1, …) per network: views of the parameters (stable: updates are in place),
-        # or for a noisy network the arrays its weights are built into per noise sample
+        # (w1, b1, …) per network: views of the parameters, or for a noisy network the arrays
+        # its weights are built into per noise sample
         self._weights = {
             which: [
                 net[f"{layer}.{p}"] if not self.noisy else np.empty_like(net[f"{layer}.{p}"])
@@ -329,8 +306,7 @@ class NumbaLearner(Learner):
         kernels.soft_update(self.target_flat[:0], self.adam.theta[:0], np.float32(0.0))
 
     def kernel_weights(self, which: str = "online") -> list[np.ndarray]:
-        """(w1, b1, w2, b2, w3, b3) as the network's next forward pass uses them: views of a
-        plain network's parameters, a noisy one's weights built for its current sample."""
+        """(w1, b1, w2, b2, w3, b3) of the next forward pass (noisy: built for the current sample)."""
         weights = self._weights[which]
         if self.noisy and self._built[which] != self.version:
             for i, (e_out, e_in, sigma_w, mu_w, sigma_b, mu_b) in enumerate(self._noisy_layers[which]):
@@ -361,8 +337,7 @@ class NumbaLearner(Learner):
 
 
 class TorchLearner(Learner):
-    """The ``torch`` implementation: ``nn.Module``s aliasing the parameters, autograd and
-    ``torch.optim.Adam``; any network shape."""
+    """The ``torch`` implementation: ``nn.Module``s aliasing the parameters; any network shape."""
 
     implementation = "torch"
 
@@ -411,8 +386,8 @@ def make_learner(
     rng: np.random.Generator,
     implementation: str = "numba",
 ) -> Learner:
-    """The learner of ``implementation``; ``numba`` where the kernels cover ``spec``, else
-    ``torch`` (said once in the log: the run's summary.json records which ran)."""
+    """The learner of ``implementation``; ``numba`` falls back to ``torch`` (with a warning) where
+    the kernels do not cover ``spec``."""
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"learner implementation {implementation!r}; allowed: {', '.join(IMPLEMENTATIONS)}")
     if implementation == "numba":

@@ -1,6 +1,5 @@
 """torch modules of the networks in :mod:`.networks` (the ``torch`` implementation and the
-checkpoints' format). Imported only where torch is used: the compiled path never needs it
-during training."""
+checkpoints' format); imported only where torch is used."""
 
 from __future__ import annotations
 
@@ -14,9 +13,8 @@ from .networks import NOISY_PARAMETERS, layer_sizes, mean_parameters, plain_spec
 
 
 class NoisyLinear(nn.Module):
-    """Factorized Gaussian noisy linear layer (:mod:`.networks`); the noise is a buffer that
-    the owner resamples, so all forward passes between two resamples share a sample. In
-    eval mode the layer uses μ only."""
+    """Factorized Gaussian noisy linear layer (:mod:`.networks`); the owner resamples its noise
+    buffers. In eval mode it uses μ only."""
 
     def __init__(self, in_features: int, out_features: int) -> None:
         super().__init__()
@@ -50,8 +48,7 @@ def build_network(spec: dict[str, Any]) -> nn.Sequential:
 def aliasing_network(
     spec: dict[str, Any], params: dict[str, np.ndarray], tensors: dict[str, nn.Parameter] | None = None
 ) -> nn.Sequential:
-    """:func:`build_network` whose parameters and buffers share memory with ``params``: an
-    in-place torch update (Adam, ``lerp_``) is seen by the arrays and vice versa.
+    """:func:`build_network` sharing memory with ``params`` (in-place updates are seen both ways);
     ``tensors``: the ``nn.Parameter`` objects to use (e.g. an optimizer's), by name."""
     net = build_network(spec)
     for name, module in net.named_children():
@@ -74,8 +71,7 @@ def state_dict_tensors(params: dict[str, np.ndarray]) -> dict[str, torch.Tensor]
 
 
 def network_from_state(spec: dict[str, Any], state: dict[str, Any]) -> nn.Sequential:
-    """The plain module of a checkpoint's network (arrays or tensors), in eval mode (a noisy
-    one's μ)."""
+    """The plain module of a checkpoint's network in eval mode (a noisy one's μ)."""
     net = build_network(spec)
     net.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
     if not spec.get("noisy"):

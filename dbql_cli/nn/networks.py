@@ -1,16 +1,12 @@
-"""The networks of dbql (spec §3): MLPs described by a small JSON-able *spec*, their
-parameters NumPy float32 arrays named as in torch's ``state_dict`` of
-:func:`~dbql_cli.nn.modules.build_network` (so a checkpoint is a torch state dict whichever
-implementation trained it, and this module needs no torch).
-
-The agents' network is Linear → ReLU → Linear → ReLU → Linear (2 × 64 hidden units); with
-``spec["noisy"]`` (exploration ``noisynet``) every linear layer is a factorized Gaussian
+"""The networks of dbql (spec §3): MLPs described by a JSON-able *spec*, their parameters
+float32 arrays named as in torch's ``state_dict`` of :func:`~.modules.build_network` (this
+module needs no torch). With ``spec["noisy"]`` every linear layer is a factorized Gaussian
 noisy layer (Fortunato et al. 2018, §3.2):
 
     y = (μ_w + σ_w ⊙ ε_w) x + μ_b + σ_b ⊙ ε_b,   ε_w = f(ε_out) ⊗ f(ε_in),  ε_b = f(ε_out),
 
-f(x) = sgn(x)·√|x|. Init (torch's ``nn.Linear`` default): μ, w, b ~ U(−1/√p, 1/√p) for
-p = fan-in, σ = σ0/√p, drawn from a NumPy generator (the run's seed decides them).
+f(x) = sgn(x)·√|x|. Init as torch's ``nn.Linear``: μ, w, b ~ U(−1/√p, 1/√p) for fan-in p,
+σ = σ0/√p, drawn from a NumPy generator.
 """
 
 from __future__ import annotations
@@ -33,9 +29,7 @@ def network_spec(
     noisy: bool = False,
     sigma0: float = 0.5,
 ) -> dict[str, Any]:
-    """The checkpoint's ``network`` entry: ``kind`` is ``"value"`` (V(s)), ``"q"`` (Q(s, ·))
-    or ``"mlp"`` (any other output, e.g. a curiosity module's); noisy networks also record
-    their ``sigma0``."""
+    """The checkpoint's ``network`` entry; ``kind``: ``"value"`` (V(s)), ``"q"`` (Q(s, ·)) or ``"mlp"``."""
     if kind not in ("value", "q", "mlp"):
         raise ValueError(f"network kind {kind!r}; allowed: value, q, mlp")
     spec = {
@@ -86,8 +80,8 @@ def init_parameters(spec: dict[str, Any], rng: np.random.Generator) -> dict[str,
 
 
 def resample_noise(params: dict[str, np.ndarray], rng: np.random.Generator) -> None:
-    """A new factorized noise sample for every noisy layer of ``params``, in place: one
-    draw of Σ(p + q) standard normals, f(x) = sgn(x)·√|x|, layer by layer ε_in then ε_out."""
+    """A new noise sample for every noisy layer, in place: one draw of standard normals through
+    f, layer by layer ε_in then ε_out."""
     buffers = [a for name, a in params.items() if name.rsplit(".", 1)[-1] in NOISE_BUFFERS]
     if not buffers:
         return
@@ -100,8 +94,7 @@ def resample_noise(params: dict[str, np.ndarray], rng: np.random.Generator) -> N
 
 
 def mean_parameters(spec: dict[str, Any], params: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The plain MLP's parameters of a noisy network's mean weights μ (``params`` if plain);
-    checkpoints are evaluated that way."""
+    """The plain MLP of a noisy network's mean weights μ (``params`` if plain)."""
     if not spec.get("noisy"):
         return params
     out = {}
