@@ -1,5 +1,4 @@
-"""Agents (spec §3): DQN and the DBQL family (incl. the matrix agent dbql_m), on shared
-networks, buffers and targets."""
+"""Agents (spec §3): DQN, Double DQN and the DBQL family, on shared networks, buffers and targets."""
 
 from __future__ import annotations
 
@@ -40,10 +39,8 @@ def build_agent(
     backprop: str = "numba",
     net_rng: np.random.Generator | None = None,
 ) -> Agent:
-    """The agent ``cfg.name`` on ``model``: ``rng`` draws its minibatches, ``net_rng`` its
-    initial weights and NoisyNet noise (default: a stream derived from ``rng``); ``noisy``:
-    NoisyNet layers with ``sigma0``; ``bonus_fn``: intrinsic reward in TD targets;
-    ``backprop`` (``train.backprop``): the learner's implementation, ``numba`` or ``torch``."""
+    """The agent ``cfg.name`` on ``model``: ``rng`` draws its minibatches, ``net_rng`` (default:
+    derived from ``rng``) its weights and noise; ``bonus_fn``: intrinsic reward in TD targets."""
     return AGENT_CLASSES[cfg.name](
         cfg, model, n, rng, timers=timers, noisy=noisy, sigma0=sigma0, bonus_fn=bonus_fn, backprop=backprop,
         net_rng=net_rng,

@@ -1,6 +1,5 @@
-"""What every agent shares: the learner (online/target networks and Adam, ``nn/learner.py``),
-the learning step's skeleton, the greedy-action cache and the state a resume snapshot
-needs. Concrete agents add a buffer, a target and an action rule (``dqn.py``, ``dbql.py``)."""
+"""What every agent shares: the learner (``nn/learner.py``), the learning step, the
+greedy-action cache and the resume state; agents add a buffer, a target and an action rule."""
 
 from __future__ import annotations
 
@@ -33,12 +32,9 @@ class CompiledActing(NamedTuple):
 
 
 class Agent:
-    """Base class; the training loop calls ``greedy_action``, ``remember``,
-    ``end_episode``, ``can_learn`` and ``learn``.
-
-    ``compiled_rules`` names the :data:`LOOP_RULES` that a class's compiled decision loop
-    reproduces as the class defines them. A subclass that overrides one of them without
-    declaring ``compiled_rules`` again runs the Python loop (see ``__init_subclass__``)."""
+    """Base class; the training loop calls ``greedy_action``, ``remember``, ``end_episode``,
+    ``can_learn`` and ``learn``. ``compiled_rules``: the :data:`LOOP_RULES` the compiled loop
+    reproduces as the class defines them (an undeclared override keeps the Python loop)."""
 
     name = "agent"
     kind = "value"  # network output: "value" = V(s), "q" = Q(s, ·)
@@ -71,24 +67,19 @@ class Agent:
         self.cache = CacheStats()
         out = 1 if self.kind == "value" else model.num_actions
         self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy, sigma0)
-        # network init and NoisyNet's noise: their own stream (the run's, else one from rng)
         net_rng = net_rng if net_rng is not None else np.random.default_rng(int(rng.integers(2**63)))
         self.learner: Learner = make_learner(
             self.spec, self.features_of, lr=cfg.lr, rng=net_rng, implementation=backprop
         )
-        # On a compiled model with the numba learner, acting and targets run as kernels
-        # (nn/kernels.py) that read every state's network input from one float32 table.
+        # numba learner on a compiled model: acting and targets as kernels on this input table
         self.kernel_features = None
         if self.learner.implementation == "numba" and isinstance(model, CompiledModel):
             self.kernel_features = np.ascontiguousarray(model.features, dtype=np.float32)
         self.buffer = self.make_buffer()
-        # state → greedy action under the learner's current weights (version): acting
-        # revisits states between two learning steps (elevators, blocksworld: ~70 % of greedy
-        # decisions), and the same weights give the same action.
+        # state → greedy action under the learner's current weights (version): acting revisits
+        # states between two learning steps
         self.greedy_cache: dict[int, int] = {}
         self._cache_version = -1
-
-    # -- to be provided by the agents ---------------------------------------------------
 
     def make_buffer(self) -> Any:
         raise NotImplementedError
@@ -101,33 +92,25 @@ class Agent:
         raise NotImplementedError
 
     def regressions(self) -> list[Regression]:
-        """Sample minibatch(es), compute their TD targets (timed as ``target``); the loss
-        is the sum of the returned terms."""
+        """Minibatch(es) and their TD targets (timed as ``target``); the loss sums the terms."""
         raise NotImplementedError
 
     def implementations(self) -> dict[str, str]:
-        """Which implementation runs each part (summary.json ``implementation``): acting and
-        target ``numba`` (a kernel) or ``reference`` (NumPy on the learner's outputs), the
-        learning step the learner's."""
+        """Which implementation runs each part (summary.json ``implementation``): ``numba`` (a
+        kernel) or ``reference`` (NumPy on the learner's outputs), the learning step the learner's."""
         return {"acting": "reference", "target": "reference", "learning_step": self.learner.implementation}
 
     def compiled_acting(self) -> CompiledActing | None:
-        """How the compiled decision loop acts like this agent, or None if it cannot: the
-        acting rule is no kernel, or the class (or this instance) overrides a loop rule
-        without declaring it in ``compiled_rules``."""
+        """How the compiled decision loop acts like this agent, or None if it cannot."""
         return None
 
     def compiled_buffer_fields(self) -> tuple[str, ...] | None:
-        """The replay buffer fields that :meth:`remember` fills, for the compiled loop:
-        ``("state",)`` or ``("state", "action", "reward", "next_state", "done")``; None if
-        remembering is more than one buffer slot per step (n-step windows, path caches)."""
+        """The replay buffer fields :meth:`remember` fills, one slot per step, for the compiled loop
+        (``("state",)`` or all five); None if remembering is more than that."""
         return None
 
-    # -- shared ---------------------------------------------------------------------------
-
     def _loop_rules_declared(self) -> bool:
-        """Does the compiled loop reproduce every loop rule of this object (its class
-        declares them and no instance attribute replaces one)?"""
+        """Does the compiled loop reproduce every loop rule (declared, none replaced per instance)?"""
         own = vars(self)
         return set(LOOP_RULES) <= set(self.compiled_rules) and not any(rule in own for rule in LOOP_RULES)
 
@@ -136,8 +119,7 @@ class Agent:
         return np.ascontiguousarray(self.model.observe(np.asarray(states)), dtype=np.float32)
 
     def greedy_action(self, state: int) -> int:
-        """:meth:`compute_greedy_action`, kept per state in :attr:`greedy_cache` until the
-        learner's weights or noise sample change."""
+        """:meth:`compute_greedy_action`, cached per state until the weights or noise change."""
         if self._cache_version != self.learner.version:
             self.greedy_cache.clear()
             self._cache_version = self.learner.version
@@ -147,19 +129,15 @@ class Agent:
         return action
 
     def action_mask(self, state: int) -> np.ndarray:
-        """The actions this agent chooses among in ``state`` (bool per action): the
-        available ones; all of them for an agent that ignores availability (dqn with
-        ``agent.mask=false``). Exploration draws its random actions from here."""
+        """The actions this agent chooses among in ``state`` (bool per action; exploration draws
+        from them): the available ones."""
         return self.model.masks(np.asarray([state]))[0]
 
     def end_episode(self, last_state: int, terminated: bool) -> None:
         """Hook for n-step windows (the NBuffer); nothing by default."""
 
     def resample_noise(self) -> None:
-        """NoisyNet: a new noise sample for the online network, used by every forward pass
-        until the next call (``exploration.resample=decision`` calls it per decision, so
-        all successors or action values of one decision share a sample). A no-op for plain
-        networks."""
+        """NoisyNet: a new noise sample for the online network (a no-op for plain networks)."""
         if self.learner.noisy:
             self.learner.resample_noise("online")
 
@@ -167,9 +145,8 @@ class Agent:
         return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
 
     def learn(self) -> None:
-        """One learning step: TD targets of a minibatch, an Adam step, the soft target
-        update. Noisy networks draw independent noise for online and target first (one
-        sample for the whole minibatch)."""
+        """One learning step: TD targets, an Adam step, the soft target update; noisy networks
+        first draw new noise for online and target (one sample per minibatch)."""
         learner = self.learner
         with self.timers.section("learning_step"):
             if learner.noisy:

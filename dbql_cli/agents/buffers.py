@@ -1,8 +1,5 @@
-"""Replay buffers: preallocated NumPy arrays, circular, sampled uniformly with replacement.
-
-On the compiled backend states are stored as integer indices (features are a row lookup
-in ``model.features``), so a 10^6-entry buffer costs a few MB.
-"""
+"""Replay buffers: preallocated NumPy arrays, circular, sampled uniformly with replacement;
+states are stored as indices (a row lookup in ``model.features``)."""
 
 from __future__ import annotations
 
@@ -17,12 +14,11 @@ from .targets import Paths
 
 
 class ReplayBuffer:
-    """A circular buffer of named fields: a dtype for a scalar field, e.g.
-    ``{"state": np.int64}``, or ``(dtype, shape)`` for a fixed-size array per entry."""
+    """A circular buffer of named fields: ``{"state": np.int64}``, or ``(dtype, shape)`` per entry."""
 
     def __init__(self, capacity: int, fields: dict[str, Any]) -> None:
         self.capacity = int(capacity)
-        # np.zeros is lazily backed by the OS: untouched pages of a large buffer cost nothing.
+        # np.zeros is lazily backed by the OS: untouched pages of a large buffer cost nothing
         self.data = {
             name: np.zeros((self.capacity, *spec[1]), dtype=spec[0])
             if isinstance(spec, tuple)
@@ -50,8 +46,7 @@ class ReplayBuffer:
         self.pos, self.size = int(pos), int(size)
 
     def add_one(self, value: Any) -> None:
-        """:meth:`add` of a one-field buffer (e.g. DBQL's visited states): the per-step
-        hot path without a keyword dict."""
+        """:meth:`add` of a one-field buffer, without a keyword dict (hot path)."""
         (array,) = self.data.values()
         i = self.pos
         array[i] = value
@@ -76,8 +71,7 @@ class ReplayBuffer:
         return {name: array[idx] for name, array in self.data.items()}
 
     def indices(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
-        """``rng.integers(0, size, size=batch_size)``: uniform with replacement. A PCG64
-        generator draws them in a kernel (pcg64.py: the same numbers, ~1 µs instead of ~8)."""
+        """``rng.integers(0, size, size=batch_size)``, in a kernel for a PCG64 (the same numbers)."""
         if rng is not self._stream_rng:
             self._stream_rng, self._stream = rng, pcg64.stream(rng)
         if self._stream is None or not 0 < self.size <= 2**32:
@@ -101,16 +95,10 @@ class ReplayBuffer:
 
 
 class PathCache:
-    """The matrix agent's per-state path matrices (R̂, C, leaves; thesis Alg. 4 stores them
-    in the replay buffer), built once per state by ``build`` (a batched enumeration) and
-    kept while they fit into ``limit_bytes``.
-
-    When the cache is full (or one state's paths alone exceed the bound), a new state is
-    not cached: its paths are rebuilt each time it is sampled (counted in ``uncached``),
-    so results never depend on the bound, only speed does. Nothing is evicted. The
-    contents are not part of a resume snapshot (they are rebuilt on demand); the counters
-    are.
-    """
+    """The matrix agent's per-state path matrices (thesis Alg. 4 keeps them in the buffer),
+    built by ``build`` and kept while they fit into ``limit_bytes``; a state that does not
+    fit is rebuilt when sampled (``uncached``), so the bound changes speed only. Nothing is
+    evicted; snapshots keep the counters, not the contents."""
 
     def __init__(self, limit_bytes: int, build: Callable[[np.ndarray], Paths]) -> None:
         self.limit_bytes = int(limit_bytes)
@@ -123,14 +111,8 @@ class PathCache:
         return len(self.entries)
 
     def get(self, states: np.ndarray, prefetch: Callable[[], Iterable[int]] | None = None) -> Paths:
-        """The paths of every state of the batch (duplicates included), in batch order.
-
-        When some are missing, the uncached states ``prefetch()`` names (e.g. those stored in
-        the replay buffer since the last build) are built in the same call while the cache
-        has room: one batched enumeration instead of one per learning step, and later
-        samples of them are hits. Returns the paths; ``builds`` counts the calls to
-        ``build``.
-        """
+        """The paths of every state of the batch, in batch order. A build also builds the states
+        ``prefetch()`` names while the cache has room (one enumeration, not one per step)."""
         states = np.asarray(states, dtype=np.int64)
         entries = self.entries
         keys = states.tolist()
@@ -193,10 +175,8 @@ class PathCache:
 
 
 class Window(tuple):
-    """One n-step window: compares equal to its summary tuple
-    ``(s_t, R_t^n, s_{t+k}, γ^k·(1 − terminated))`` and carries its raw ``steps``
-    ``(states, actions, rewards, next_states)`` (arrays of length k), so that a learning-time
-    bonus can be added to each step (``NStepBuffer``)."""
+    """An n-step window: the tuple ``(s_t, R_t^n, s_{t+k}, γ^k·(1 − terminated))`` carrying its
+    raw ``steps`` (states, actions, rewards, next_states) for a learning-time bonus."""
 
     steps: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
@@ -207,17 +187,10 @@ class Window(tuple):
 
 
 class NStepWindow:
-    """The FIFO cache of the Rainbow n-step buffer ("NBuffer", spec §3 item 4).
-
-    Push the transitions of one episode; each start state s_t becomes a window
-    (s_t, R_t^n, s_{t+k}, discount) with R_t^n = Σ_{j<k} γ^j r_{t+j+1} over k ≤ n steps and
-    discount = γ^k·(1 − terminated): full windows while the episode runs, and at its end
-    the remaining partial ones. Windows never cross episodes; a time-limit cut is not
-    termination (the window bootstraps). Each window also keeps its k raw steps
-    (:class:`Window`), because R_t^n must not be frozen when rewards get a bonus that
-    changes over time (ICM/RND): :class:`NStepBuffer` stores the steps and sums them at
-    learning time.
-    """
+    """The FIFO cache of the Rainbow n-step buffer ("NBuffer", spec §3 item 4): each start
+    state s_t of an episode becomes a :class:`Window` with R_t^n = Σ_{j<k} γ^j r_{t+j+1}
+    over k ≤ n steps, partial at the episode's end. Windows never cross episodes; a
+    time-limit cut is not termination (the window bootstraps)."""
 
     def __init__(self, n: int, gamma: float) -> None:
         self.n, self.gamma = int(n), float(gamma)
@@ -264,15 +237,9 @@ class NStepWindow:
 
 
 class NStepBuffer(ReplayBuffer):
-    """The NBuffer's replay part: each entry is a window's k ≤ n raw steps (fixed-size
-    arrays of length n, padded), k, its last state and its bootstrap discount. The n-step
-    return is summed when a batch is sampled,
-
-        R_t^n = Σ_{j<k} γ^j·(r_{t+j+1} + b(s_{t+j}, a_{t+j}, s_{t+j+1})),
-
-    so an intrinsic bonus ``b`` (ICM/RND) is the current module's at learning time. Without
-    a bonus the sum is the same floating-point sum as :class:`NStepWindow`'s.
-    """
+    """The NBuffer's replay part: a window's k ≤ n raw steps (padded to n), k, its last state
+    and discount. R_t^n = Σ_{j<k} γ^j·(r_{t+j+1} + b(s, a, s')) is summed at sampling, so an
+    intrinsic bonus b is the current module's; without one it is :class:`NStepWindow`'s sum."""
 
     def __init__(self, capacity: int, n: int, gamma: float) -> None:
         self.n = int(n)

@@ -3,15 +3,9 @@ through the known transition function (thesis Eq. 2.4),
 
     a_t = argmax_{a ∈ A(s)} Σ_{s'} T(s, a)(s') · [r + γ · V_θ(s')],   V(terminal) = 0,
 
-and learns from one of two targets:
-
-* ``DBQLSample`` (``dbql_s``): sample updates on stored transitions,
-  y = r + γ·V_θ'(s'); with n > 1 also n-step windows from the NBuffer,
-  yⁿ = R_t^n + γ^k·V_θ'(s_{t+k}), loss = (y − V_θ(s))² + (yⁿ − V_θ(s))²   (Alg. 2).
-  The NBuffer keeps each window's raw steps and sums R_t^n at learning time, so an
-  intrinsic bonus (ICM/RND) enters every step with the module's current value.
-* ``DBQLExpected`` (``dbql``, ``dbql_dp``): expected updates on stored states,
-  y = DP(s, n), the exact n-step expected target by dynamic programming      (Alg. 3).
+and learns by sample updates (``DBQLSample``, Alg. 2: y = r + γ·V_θ'(s'), with n > 1 also
+the NBuffer's n-step windows) or by expected updates (``DBQLExpected``, Alg. 3: the exact
+n-step expected target by dynamic programming).
 """
 
 from __future__ import annotations
@@ -54,15 +48,14 @@ class ValueAgent(Agent):
 
 
 class DBQLExpected(ValueAgent):
-    """``dbql`` (n = 1) and ``dbql_dp`` (any n): the buffer holds visited states only; the
-    target is computed at learning time from the model (batched DP over ``successors``)."""
+    """``dbql`` (n = 1) and ``dbql_dp`` (any n): the buffer holds visited states, the target is
+    computed from the model at learning time."""
 
     name = "dbql_dp"
     compiled_rules = LOOP_RULES
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        # on the numba path the target is kernels (kernels.dp_tree, dp_values), for any n
         self.kernel_target = self.kernel_features is not None
         if self.kernel_target:
             m, none = self.model, np.zeros(0, dtype=np.int64)
@@ -103,8 +96,7 @@ class DBQLExpected(ValueAgent):
         return [Regression(states, td_target)]
 
     def _kernel_targets(self, states: np.ndarray) -> np.ndarray:
-        """:func:`dp_targets` (same bonus, same cache statistics) as kernels: the tree of
-        distinct states per depth, the bonus of its transitions, the backup."""
+        """:func:`dp_targets` (same bonus, same cache statistics) as kernels."""
         m = self.model
         nodes, ptr, root_inv, lookups = self._tree(states)
         bonus = self._no_bonus

@@ -1,12 +1,6 @@
-"""Double DQN (van Hasselt et al. 2016): DQN whose target picks the next action with the
-online network and scores it with the target network,
-
-    y = r + γ · Q_θ'(s', argmax_{a' ∈ A(s')} Q_θ(s', a'))      (y = r if s' is terminal),
-
-which removes the max operator's overestimation. Everything else — acting, buffer, loss,
-``agent.mask`` (``false``: the argmax over all actions, as MoGym's DQN) — is :class:`DQN`'s.
-The target uses only the learner's ``outputs``, so it runs under both implementations.
-"""
+"""Double DQN (van Hasselt et al. 2016): the online network picks the next action, the target
+network scores it, y = r + γ·Q_θ'(s', argmax_{a' ∈ A(s')} Q_θ(s', a')) (r if s' is terminal),
+against the max's overestimation. Everything else (acting, buffer, ``agent.mask``) is DQN's."""
 
 from __future__ import annotations
 

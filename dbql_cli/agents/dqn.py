@@ -1,14 +1,8 @@
-"""DQN (spec §3 agent 1): the baseline.
-
-Q_θ(s, ·) over all actions; action selection and the target mask out unavailable actions:
-
-    y = r + γ · max_{a' ∈ A(s')} Q_θ'(s', a')      (y = r if s' is terminal)
-    loss = (y − Q_θ(s, a))²
-
-With ``agent.mask=false`` (MoGym's DQN, docs/baselines.md) every max, and ε-greedy's
-random draw, runs over all |A| actions; an unavailable action is a decision with reward
-``env.invalid_action_reward`` that leaves the state unchanged (the training loop's
-``Stepper``), so it enters the replay buffer as (s, a, r_invalid, s, not done).
+"""DQN (spec §3 agent 1): the baseline. Q_θ(s, ·) over all actions, regressed on
+y = r + γ·max_{a' ∈ A(s')} Q_θ'(s', a') (y = r if s' is terminal), the max and action
+selection over the available actions. With ``agent.mask=false`` (MoGym's DQN,
+docs/baselines.md) they run over all |A| actions, and an unavailable one is a decision
+with reward ``env.invalid_action_reward`` that leaves the state unchanged.
 """
 
 from __future__ import annotations
@@ -29,7 +23,7 @@ class DQN(Agent):
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.masked = bool(getattr(self.cfg, "mask", True))
-        # The checkpoint's network entry says how to act with it (dsmc/policy.py).
+        # the checkpoint's network entry says how to act with it (dsmc/policy.py)
         self.spec = {**self.spec, "masked": self.masked}
         if self.kernel_features is not None:  # compile or load the kernels now
             self.compute_greedy_action(0)
@@ -82,8 +76,7 @@ class DQN(Agent):
         return ("state", "action", "reward", "next_state", "done")
 
     def target_values(self, rewards: np.ndarray, next_states: np.ndarray, done: np.ndarray) -> np.ndarray:
-        """y = r + γ·max_{a'} Q_θ'(s', a') (over the available a' when masked; y = r after
-        termination)."""
+        """y = r + γ·max_{a'} Q_θ'(s', a') (available a' when masked; r after termination)."""
         if self.kernel_features is not None:
             return kernels.q_targets(
                 rewards, next_states, done, self.kernel_features, self.model.action_mask, self.masked,

@@ -1,24 +1,13 @@
 """DBQL_M^n, the matrix agent (spec §3 agent 6, thesis §4.3 and Alg. 4).
 
-For a stored state s the agent knows all outgoing paths of length ≤ n (actions and
-outcomes; a path ends early in a terminal state) as three m × 1 matrices: the
-probability-weighted discounted rewards R̂, the leaf weights C and the leaf states S.
-Its target is the largest weighted return of any path,
-
-    y = max(R̂ + C ⊙ V_θ'(S)),   loss = (y − V_θ(s))²,
-
-with V_θ' evaluated on all leaves of the minibatch in one forward pass. The max runs over
-paths, not over actions: this is not the Bellman optimality target (thesis Fig. 4.2:
-DP target 10, matrix target 5; with ``agent.weighted=false``, plain path returns, 100).
-
-The matrices are built once per state, in one batched enumeration
-(``targets.enumerate_paths``) when a minibatch samples a state without them — together
-with every state stored since the previous build, so that builds are rare once the
-replay buffer is large — and kept in a memory-bounded
-``PathCache`` (``agent.cache_mb``; timer ``matrix_build``, its usage in timers.json's
-``cache``). Without an intrinsic bonus the cache keeps only the paths that can be the max
-(``enumerate_paths(..., prune=True)``); with one (ICM/RND) every path keeps its transitions, and the
-bonus of each step is added to R̂ at learning time with the current module.
+For a stored state s the agent knows all paths of length ≤ n (ending early in a terminal)
+as matrices R̂ (probability-weighted discounted rewards), C (leaf weights) and S (leaves),
+and regresses on the largest weighted path return, y = max(R̂ + C ⊙ V_θ'(S)). The max runs
+over paths, not actions: not the Bellman optimality target (thesis Fig. 4.2: DP target 10,
+matrix target 5; with ``agent.weighted=false``, plain path returns, 100). The matrices are
+built in batches (with every state stored since the previous build) into a bounded
+``PathCache``; without a bonus only the paths that can be the max are kept, with one
+(ICM/RND) the steps' bonus is added to R̂ at learning time.
 """
 
 from __future__ import annotations
@@ -35,9 +24,7 @@ from .targets import Paths, enumerate_paths, matrix_targets, path_bonus
 
 
 class DBQLMatrix(DBQLExpected):
-    """``dbql_m``: the replay buffer holds visited states (as ``dbql_dp``'s, so the compiled
-    decision loop fills it); their path matrices live in the path cache (Alg. 4 stores them
-    with the state)."""
+    """``dbql_m``: ``dbql_dp``'s buffer of visited states, their path matrices in a path cache."""
 
     name = "dbql_m"
 

@@ -1,14 +1,7 @@
-"""TD targets as pure functions of (states, value function, model) (spec §3).
-
-Every function works on a whole batch at once through ``model.successors(states)`` (a
-CSR gather) and NumPy reductions (``envs/bellman.py``); there is no Python loop over
-states. Values of states come from a ``value_fn: int array of states -> float array``
-(the target network V_θ' through its learner), evaluated once per batch on the unique
-states only. These are the reference targets; ``nn/kernels.py`` has compiled forms of
-some of them.
-
-Conventions (spec §3): a terminal successor contributes its reward only (V(terminal) = 0);
-reaching the step limit T is not termination.
+"""TD targets as pure functions of (states, value function, model) (spec §3), the reference
+ones (``nn/kernels.py`` compiles some): batched through ``model.successors`` and NumPy, V
+evaluated once per batch on the unique states. A terminal successor contributes its
+reward only (V(terminal) = 0); reaching the step limit T is not termination.
 """
 
 from __future__ import annotations
@@ -33,14 +26,9 @@ def _outcome_bonus(bonus_fn: BonusFn | None, states: np.ndarray, succ: Successor
     return np.asarray(bonus_fn(s, succ.pair_action[succ.out_pair], succ.out_next), dtype=np.float64)
 
 
-# -- targets -----------------------------------------------------------------------------
-
-
 @dataclasses.dataclass
 class CacheStats:
-    """Usage of the DP value cache, with the semantics of a memoizing recursion keyed by
-    (state, depth): every child a computed node asks for is a lookup; a lookup of an
-    already computed (state, depth) is a hit."""
+    """Usage of the DP value cache as a memoizing recursion on (state, depth) would count it."""
 
     hits: int = 0
     misses: int = 0
@@ -65,17 +53,9 @@ def dp_targets(
     stats: CacheStats | None = None,
 ) -> np.ndarray:
     """Exact n-step expected target (thesis Alg. 3 with the spec's **fix** R + γ·V):
-
-        DP(s, 1) = max_a Σ_{s'} T(s,a)(s')·[r + γ·V(s')]
-        DP(s, k) = max_a Σ_{s'} T(s,a)(s')·[r + γ·DP(s', k−1)],  terminal s' contributing r.
-
-    Computed level by level instead of recursively: expand the unique non-terminal states
-    of depth k−1 in one ``successors`` call (the frontier of depth k is ``np.unique`` of
-    their outcomes), evaluate V once on the unique depth-n leaves, then back the values
-    up with ``bincount`` (expectation) and ``maximum.reduceat`` (max over actions).
-    The unique-ing is the value cache: each (state, depth) is computed once per call.
-    ``n = 1`` is the 1-step DBQL target.
-    """
+    DP(s, k) = max_a Σ_{s'} T(s,a)(s')·[r + γ·DP(s', k−1)], DP(s', 0) = V(s'), terminal s'
+    contributing r. Level by level: one ``successors`` call per depth on its unique states,
+    V once on the unique leaves, then the backup; each (state, depth) is computed once."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     states = np.asarray(states, dtype=np.int64)
@@ -106,15 +86,9 @@ def dp_targets(
 
 
 class Paths(NamedTuple):
-    """All outgoing paths of length ≤ n of a batch of root states, grouped by root (CSR).
-
-    Path ``i`` of root ``b`` (``ptr[b] <= i < ptr[b+1]``) has the discounted reward
-    ``ret[i]`` (R̂_i, or the plain Σ γ^k r_k), the leaf weight ``coef[i]`` (C_i; 0 if the
-    path ended in a terminal state) and the leaf state ``leaf[i]``. With ``steps``, also
-    its transitions (s_k, a_k, s_{k+1}) per step and their reward weights
-    γ^k·Π_{j≤k} p_j (or γ^k), -1 / 0 after a terminal: what an intrinsic bonus computed
-    at learning time needs.
-    """
+    """All paths of length ≤ n of a batch of roots, by root (CSR ``ptr``): R̂ (``ret``), C
+    (``coef``, 0 after a terminal), the leaf; with ``steps`` also each step's transition and
+    reward weight (−1 / 0 after a terminal), for a bonus computed at learning time."""
 
     ptr: np.ndarray  # int64 [B+1]
     ret: np.ndarray  # float64 [P]
@@ -141,25 +115,15 @@ def enumerate_paths(
     steps: bool = False,
     prune: bool = False,
 ) -> Paths:
-    """Every path of ``n`` decisions (actions and outcomes) from each of ``states``, a
-    path ending early when it enters a terminal state:
+    """Every path of ``n`` decisions from each of ``states`` (ending early in a terminal):
+    R̂ = Σ_k γ^k·(Π_{j≤k} p_j)·r_k and C = γ^n·Π_j p_j, or with ``weighted=False`` Σ_k γ^k·r_k
+    and γ^n (C = 0 after a terminal). Level by level, then one stable sort by root, so a
+    root's paths do not depend on the batch.
 
-        R̂ = Σ_k γ^k·(Π_{j≤k} p_j)·r_k,   C = γ^n·Π_j p_j (0 after a terminal),
-
-    or, with ``weighted=False``, R = Σ_k γ^k·r_k and C = γ^n (0 after a terminal).
-
-    Level by level, like :func:`dp_targets`: one ``successors`` call expands the open
-    ends of all paths of all roots; paths entering a terminal state are set aside. At the
-    end one stable sort groups the paths by root, so a root's paths (and their order) do
-    not depend on the other roots of the batch.
-
-    ``prune=True`` keeps only paths that can be the max, for any V (not with ``steps``:
-    rewards that still change, e.g. an intrinsic bonus, need every path): two open paths
-    of a root that end in the same state with the same probability (weighted) — or just in
-    the same state (unweighted) — have the same continuations and the same C, so only the
-    one with the larger R̂ can win; of the paths ended in a terminal (C = 0) only the best
-    one per root. Done after every level, this keeps the enumeration close to the size of
-    the DP's tree instead of |A|^n·|outcomes|^n.
+    ``prune=True`` keeps only paths that can be the max for any V: of the open paths of a
+    root ending in the same state (with the same probability, if weighted) the one with the
+    largest R̂, of those ended in a terminal the best one (not with ``steps``: a changing
+    bonus needs every path). This keeps the enumeration near the DP tree's size.
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
@@ -228,25 +192,20 @@ def _pad(columns: np.ndarray, n: int, fill: float) -> np.ndarray:
 
 
 def _best_per_key(key: np.ndarray, ret: np.ndarray, prob: np.ndarray | None = None) -> np.ndarray:
-    """Indices of the first element with the largest ``ret`` of each distinct ``key``
-    (and ``prob``, compared exactly), in the order of the elements."""
-    if prob is None:
-        order = np.lexsort((-ret, key))
-        first = np.empty(order.size, dtype=bool)
-        first[:1] = True
-        first[1:] = np.diff(key[order]) != 0
-    else:
-        order = np.lexsort((-ret, prob, key))
-        k, p = key[order], prob[order]
-        first = np.empty(order.size, dtype=bool)
-        first[:1] = True
-        first[1:] = (k[1:] != k[:-1]) | (p[1:] != p[:-1])
+    """Indices of the first largest ``ret`` per distinct ``key`` (and exact ``prob``), in order."""
+    order = np.lexsort((-ret, key) if prob is None else (-ret, prob, key))
+    k = key[order]
+    first = np.empty(order.size, dtype=bool)
+    first[:1] = True
+    first[1:] = k[1:] != k[:-1]
+    if prob is not None:
+        p = prob[order]
+        first[1:] |= p[1:] != p[:-1]
     return np.sort(order[first])
 
 
 def path_bonus(paths: Paths, bonus_fn: BonusFn) -> np.ndarray:
-    """Σ_k w_k·bonus(s_k, a_k, s_{k+1}) per path, the bonus evaluated once per distinct
-    transition of the batch (with the current ICM/RND module)."""
+    """Σ_k w_k·bonus(s_k, a_k, s_{k+1}) per path, the bonus once per distinct transition."""
     assert paths.step_state is not None, "paths enumerated without steps"
     valid = paths.step_state >= 0
     s, a, s2 = paths.step_state[valid], paths.step_action[valid], paths.step_next[valid]
@@ -260,9 +219,8 @@ def path_bonus(paths: Paths, bonus_fn: BonusFn) -> np.ndarray:
 
 
 def matrix_targets(paths: Paths, value_fn: ValueFn, *, bonus: np.ndarray | None = None) -> np.ndarray:
-    """y = max_i (R̂_i + C_i·V_θ'(S_i)) per root (spec §3.6), V on the unique live leaves
-    of the whole batch in one forward pass; ``bonus`` is added to R̂ per path. A root
-    without paths (a terminal state) gets 0."""
+    """y = max_i (R̂_i + C_i·V_θ'(S_i)) per root (spec §3.6), ``bonus`` added to R̂ per path; a
+    root without paths (a terminal state) gets 0."""
     ret = paths.ret if bonus is None else paths.ret + bonus
     live = paths.coef > 0
     values = np.zeros(ret.size)
@@ -279,9 +237,8 @@ def sample_targets(
     value_fn: ValueFn,
     discount: float | np.ndarray,
 ) -> np.ndarray:
-    """DBQL_S target y = r + γ^k·V(s') with V := 0 after termination (spec §3 **fix**:
-    the thesis's Alg. 1 line 17 subtracts V_θ(s), which is the TD error, not the target).
-    ``discount`` is γ (1-step) or γ^k per sample (n-step windows)."""
+    """DBQL_S target y = r + γ^k·V(s') with V := 0 after termination (spec §3 **fix**: the
+    thesis's Alg. 1 line 17 subtracts V_θ(s), the TD error); ``discount``: γ, or γ^k per sample."""
     next_states = np.asarray(next_states, dtype=np.int64)
     live = ~np.asarray(done, dtype=bool)
     v = np.zeros(next_states.size, dtype=np.float64)
@@ -301,8 +258,8 @@ def dqn_targets(
     *,
     masked: bool = True,
 ) -> np.ndarray:
-    """DQN target y = r + γ·max_{a' available in s'} Q_θ'(s', a'), r only after termination;
-    ``masked=False`` (MoGym's DQN) takes the max over all actions."""
+    """DQN target y = r + γ·max_{a' available in s'} Q_θ'(s', a'), r after termination;
+    ``masked=False``: the max over all actions."""
     next_states = np.asarray(next_states, dtype=np.int64)
     q = q_fn(next_states)
     if not masked:
