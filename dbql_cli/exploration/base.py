@@ -1,11 +1,7 @@
-"""The exploration protocol (spec §4): how a technique plugs into the training loop.
-
-The loop calls, per episode, ``start_episode`` → (``select_action`` → ``observe``)* →
-``end_episode``. A technique never looks into an agent: it asks the agent for its greedy
-action (``agent.greedy_action``) and may give the agent, at construction, an intrinsic
-reward for TD targets (``bonus_fn``, ICM/RND) or ask for noisy networks (``noisy``,
-NoisyNet). Go-Explore fits the same hooks: ``start_episode`` samples a trajectory to
-replay and ``select_action`` follows it until derailment.
+"""The exploration protocol (spec §4): per episode the loop calls ``start_episode`` →
+(``select_action`` → ``observe``)* → ``end_episode``. A technique never looks into an agent:
+it asks for ``agent.greedy_action`` and may, at construction, give the agent an intrinsic
+reward for TD targets (``bonus_fn``) or ask for noisy networks (``noisy``).
 """
 
 from __future__ import annotations
@@ -19,9 +15,9 @@ from ..timers import Timers
 
 
 class CompiledPlan(NamedTuple):
-    """A technique's part of the compiled loop (see :meth:`Exploration.compiled_plan`)."""
+    """A technique's part of the compiled loop (:meth:`Exploration.compiled_plan`)."""
 
-    epsilon: float  # ε of the ε-greedy choice
+    epsilon: float
     draw_epsilon: bool  # ε-greedy (one uniform draw per decision) or greedy (no draw)
     #: (steps already pending, (states, actions, next_states)) of a curiosity update's batch
     pending: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
@@ -34,11 +30,8 @@ LOOP_RULES = ("select_action", "observe", "random_action")
 
 
 class Exploration:
-    """Base class: greedy actions, no intrinsic reward, no state.
-
-    ``compiled_rules`` names the :data:`LOOP_RULES` that the class's :meth:`compiled_plan`
-    reproduces as the class defines them; a subclass that overrides one of them without
-    declaring ``compiled_rules`` again keeps the Python loop (``__init_subclass__``)."""
+    """Base class: greedy actions, no intrinsic reward, no state. ``compiled_rules``: the
+    :data:`LOOP_RULES` the :meth:`compiled_plan` reproduces (an undeclared override does not)."""
 
     name = "greedy"
     compiled_rules: tuple[str, ...] = ()
@@ -89,28 +82,24 @@ class Exploration:
         pass
 
     def compiled_plan(self) -> CompiledPlan | None:
-        """How the next decisions run in the compiled loop (compiled_steps.py), or None if
-        they need :meth:`select_action` and :meth:`observe` in Python."""
+        """How the next decisions run in the compiled loop (compiled_steps.py), or None (Python)."""
         return None
 
     def _loop_rules_declared(self) -> bool:
-        """Does the kernel reproduce every loop rule of this object (its class declares them
-        and no instance attribute replaces one)?"""
+        """Does the kernel reproduce every loop rule (declared, none replaced per instance)?"""
         own = vars(self)
         return set(LOOP_RULES) <= set(self.compiled_rules) and not any(rule in own for rule in LOOP_RULES)
 
     def compiled_steps_done(self, pending: int, logged: int, update: bool) -> None:
-        """After compiled decisions: the pending batch now holds ``pending`` steps (and is
-        full if ``update``), ``logged`` steps were written to the plan's log."""
+        """After compiled decisions: the batch holds ``pending`` steps (full if ``update``), the
+        log ``logged``."""
 
     def episode_intrinsic(self) -> float:
-        """Intrinsic reward of the episode just ended that :meth:`observe` did not return
-        step by step (logged in batches); added to the ``intrinsic_reward`` column."""
+        """Intrinsic reward of the episode just ended that :meth:`observe` did not return."""
         return 0.0
 
     def episode_stats(self) -> tuple[bool, int, bool]:
-        """(returned, return length, derailed) of the episode just run (Go-Explore's
-        episodes.csv columns; no returns for other techniques)."""
+        """(returned, return length, derailed) of the episode just run (Go-Explore's columns)."""
         return False, 0, False
 
     def stats(self) -> dict[str, Any]:
@@ -118,10 +107,8 @@ class Exploration:
         return {}
 
     def random_action(self, state: int, agent: Any = None) -> int:
-        """A uniformly random action among those ``agent`` chooses from
-        (``agent.action_mask``: the available ones, or all for dqn with mask=false). The
-        list is computed once per state (hot path); the draw equals indexing
-        ``flatnonzero(mask)``."""
+        """A uniformly random action among ``agent.action_mask(state)``; the draw indexes
+        ``flatnonzero(mask)``, kept per state (hot path)."""
         choices = self._available.get(state)
         if choices is None:
             mask = agent.action_mask(state) if agent is not None else self.model.masks(np.asarray([state]))[0]

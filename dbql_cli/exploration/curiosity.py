@@ -1,34 +1,17 @@
-"""Curiosity modules (spec §4): the Intrinsic Curiosity Module and Random Network
-Distillation behind one API, used by ``icm``/``rnd`` (a TD-target bonus) and by
-Stochastic Go-Explore (archive priorities).
+"""Curiosity modules (spec §4), ICM and RND behind one API, for ``icm``/``rnd`` (a TD-target
+bonus) and Stochastic Go-Explore (archive priorities): ``module.intrinsic(s, a, s')``,
+``module.update(s, a, s')`` (one Adam step). States are indices; their features are scaled
+to [0, 1] by the model's declared ranges (a fixed normalisation: no warm-up, and an
+earlier reward keeps its meaning).
 
-    module = build_curiosity("icm", cfg, model, rng)
-    r_i = module.intrinsic(states, actions, next_states)   # float64 per transition, no grad
-    module.update(states, actions, next_states)            # one Adam step on the batch
+* ICM (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖², loss β·L_F + (1 − β)·L_I; the
+  forward loss's target φ(s') is detached, so the encoder learns from the inverse loss
+  and cannot shrink the forward error by collapsing φ.
+* RND (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖² for a fixed random g; loss r_i/scale.
 
-States are state *indices* of ``model``; the module looks their features up and scales
-them to [0, 1] with the model's declared feature ranges, so that the small networks see
-inputs of one scale on every model (a fixed normalisation: unlike Burda et al.'s running
-observation statistics it needs no warm-up and never changes an earlier reward's meaning).
-
-* ICM (Pathak et al. 2017): encoder φ, inverse model (φ(s), φ(s')) → logits over |A|,
-  forward model (φ(s), one-hot a) → φ̂(s'); r_i = η/2·‖φ̂(s') − φ(s')‖²;
-  loss = β·L_F + (1 − β)·L_I with L_F = ½·mean ‖φ̂(s') − φ(s')‖², L_I the cross-entropy of
-  the taken action. The forward loss's target φ(s') is detached: the encoder learns its
-  features from the inverse loss (action-relevant features, the point of ICM) and cannot
-  shrink the forward error by collapsing φ.
-* RND (Burda et al. 2019): a fixed random target network g and a trained predictor ĝ of
-  the same shape; r_i = scale·‖ĝ(s') − g(s')‖² (it ignores s and a). Loss = mean r_i/scale.
-
-The parameters are NumPy arrays trained by :class:`~dbql_cli.nn.learner.Trainable`
-(``train.backprop``): ``torch`` — the losses below through autograd and
-``torch.optim.Adam`` (the reference); ``numba`` — the same losses' gradients and the
-rewards as kernels (``nn/kernels.py``: ``icm_*``, ``rnd_*``).
-
-Normalisation (``normalize``): off by default, i.e. the raw error (times η for ICM, times
-``scale`` for RND). With ``normalize=true`` rewards are divided by a running standard
-deviation of the raw rewards of the batches seen by :meth:`CuriosityModule.update`
-(Welford's algorithm; Burda et al.'s reward normalisation without the return filter).
+``torch`` trains them by autograd (the reference), ``numba`` by kernels (``nn/kernels.py``).
+``normalize`` divides rewards by a running standard deviation of the raw rewards of the
+updates' batches (Burda et al.'s reward normalisation without the return filter).
 """
 
 from __future__ import annotations
@@ -80,7 +63,7 @@ class CuriosityModule:
     """The shared API of ICM and RND (see the module docstring)."""
 
     kind = "curiosity"
-    #: name → (input, hidden, output) of every network, and which of them Adam trains
+    #: the networks Adam trains
     trained: tuple[str, ...] = ()
 
     def __init__(self, cfg: Any, model: Any, rng: np.random.Generator, backprop: str = "numba") -> None:
@@ -93,13 +76,12 @@ class CuriosityModule:
         span = high - low
         self._low = low
         self._inv_span = np.where(span > 0, 1.0 / np.where(span > 0, span, 1.0), 1.0).astype(np.float32)
-        # Compiled models: the scaled feature table once (a row lookup per call after that).
+        # compiled models: the scaled feature table once (a row lookup per call after that)
         table = getattr(model, "features", None)
         self._table = self._scale(table) if isinstance(table, np.ndarray) else None
         self.normalize = bool(getattr(cfg, "normalize", False))
         self._recent: dict[tuple[int, int, int], float] = {}  # intrinsic_one's raw rewards
         self.reward_std = RunningStd()
-        self.batch_raw = np.zeros(0, dtype=np.float32)
         # every network's parameters, named "<network>.<layer>.<weight|bias>", drawn from rng
         self.specs = self.network_specs(int(model.num_features))
         params: dict[str, np.ndarray] = {}
@@ -123,15 +105,12 @@ class CuriosityModule:
             self.raw_intrinsic(zero, zero, zero)
             self._kernel_gradients(x, zero, x)
 
-    # -- provided by ICM / RND -------------------------------------------------------------
-
     def network_specs(self, in_features: int) -> dict[str, dict[str, Any]]:
         raise NotImplementedError
 
     def weights(self, net: str) -> list[np.ndarray]:
         """(w1, b1, w2, b2, …) of a network, for the kernels."""
-        spec = self.specs[net]
-        return [self.params[f"{net}.{p}"] for p in parameter_names(spec)]
+        return [self.params[f"{net}.{p}"] for p in parameter_names(self.specs[net])]
 
     def _kernel_raw(self, states, actions, next_states, table, mark, uniq) -> np.ndarray:
         """Raw rewards of transitions given as rows of ``table`` (the ``numba`` form)."""
@@ -148,8 +127,6 @@ class CuriosityModule:
     def loss(self, x: Any, actions: Any, x_next: Any) -> Any:
         """The torch loss of a batch (``torch`` implementation)."""
         raise NotImplementedError
-
-    # -- shared ------------------------------------------------------------------------------
 
     def network(self, net: str) -> dict[str, np.ndarray]:
         """One network's parameters, named as its torch module's ``state_dict``."""
@@ -200,10 +177,8 @@ class CuriosityModule:
         return raw / self.reward_std.std if self.normalize else raw
 
     def intrinsic_one(self, state: int, action: int, next_state: int) -> float:
-        """:meth:`intrinsic` of one transition (the training loop asks for one per step with
-        ``train.backprop=torch``). The weights change only in :meth:`update` and
-        :meth:`load_state_dict`, which clear :attr:`_recent`, so a transition seen again
-        since then gets its stored raw reward."""
+        """:meth:`intrinsic` of one transition; a transition seen again since the weights last
+        changed (:meth:`update`, :meth:`load_state_dict`) gets its stored raw reward."""
         key = (int(state), int(action), int(next_state))
         recent = self._recent
         raw = recent.get(key)
@@ -214,11 +189,8 @@ class CuriosityModule:
         return raw / self.reward_std.std if self.normalize else raw
 
     def update(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray | None:
-        """One Adam step on the batch (and, with ``normalize``, the reward statistics).
-
-        With ``backprop=numba`` it returns the batch's intrinsic rewards as :meth:`intrinsic`
-        gave them just before the step (same weights, same statistics), read off the step's
-        own forward pass; None with ``backprop=torch``."""
+        """One Adam step on the batch (and the reward statistics); with ``backprop=numba`` returns
+        the batch's :meth:`intrinsic` from just before the step, else None."""
         states = np.asarray(states, dtype=np.int64).reshape(-1)
         if states.size == 0:
             return np.zeros(0, dtype=np.float64) if self.backprop == "numba" else None
@@ -342,9 +314,8 @@ class RND(CuriosityModule):
 def build_curiosity(
     kind: str, cfg: Any, model: Any, rng: np.random.Generator, backprop: str = "numba"
 ) -> CuriosityModule:
-    """``kind`` ∈ {"icm", "rnd"}; ``cfg`` needs ``lr``, ``hidden``, ``feature_dim``,
-    ``normalize`` and ``eta``/``beta`` (ICM) or ``scale`` (RND); weights come from ``rng``;
-    ``backprop`` (``train.backprop``) is the implementation of its updates."""
+    """``kind`` ∈ {"icm", "rnd"}; ``cfg`` needs ``lr``, ``hidden``, ``feature_dim``, ``normalize``
+    and ``eta``/``beta`` (ICM) or ``scale`` (RND); weights come from ``rng``."""
     classes: dict[str, type[CuriosityModule]] = {"icm": ICM, "rnd": RND}
     if kind not in classes:
         raise ValueError(f"unknown curiosity module {kind!r}; allowed: {', '.join(CURIOSITY_KINDS)}")

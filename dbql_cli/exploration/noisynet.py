@@ -1,21 +1,9 @@
-"""``noisynet``: exploration by factorized Gaussian noisy layers (Fortunato et al. 2018).
-
-The agent builds its online and target networks from
-factorized noisy layers (:mod:`dbql_cli.nn.networks`) (``noisy = True``, σ0 from
-``exploration.sigma0``); there is no ε (the logged ε is 0). A decision takes the greedy
-action of the online network with its current noise sample: all successors a DBQL agent
-scores in the decision (or all Q-values of DQN) share the sample. Every learning step draws
-new, independent noise for the online and the target network (in ``Agent.learn``).
-
-``exploration.resample`` says when acting gets new noise:
-
-- ``learning_step`` (default): acting keeps the online sample of the last learning step
-  until the next one, as the thesis describes NoisyNet ("held constant in between
-  learning", l. 348) and as the NoisyNet paper's DQN and Rainbow implementations do (a new
-  sample every replay period). Between two learning steps the greedy action of a state is
-  then fixed, so the agent's greedy-action cache serves revisits.
-- ``decision``: a fresh online sample before every decision (``agent.resample_noise()``).
-
+"""``noisynet``: factorized Gaussian noisy layers (Fortunato et al. 2018) instead of ε; a
+decision is the online network's greedy action under its current noise sample, and every
+learning step draws new noise for online and target. ``exploration.resample``:
+``learning_step`` (default) keeps the acting sample between learning steps, as the thesis
+("held constant in between learning", l. 348) and the NoisyNet paper's DQN do, so the
+greedy-action cache serves revisits; ``decision`` draws a new one before every decision.
 Checkpoints, greedy evaluation and ``dbql dsmc`` use the mean weights μ.
 """
 
