@@ -1,10 +1,6 @@
-"""The explicit decision MDP as arrays (spec §2 "Compiled explicit MDP").
-
-States are integer indices. Per state its available actions are a CSR slice of
-*pairs*; per pair its outcomes are a CSR slice of (next state, probability, reward).
-Everything the agents, the Gymnasium env and DSMC need is a few fancy-indexing
-operations on these arrays.
-"""
+"""The explicit decision MDP as arrays (spec §2 "Compiled explicit MDP"): states are
+indices, each state's available actions a CSR slice of *pairs*, each pair's outcomes a CSR
+slice of (next state, probability, reward); and the semantics options that define it."""
 
 from __future__ import annotations
 
@@ -17,22 +13,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import DbqlError
-
-ARRAY_FIELDS = (
-    "features",
-    "terminal",
-    "goal",
-    "entry_reward",
-    "state_ptr",
-    "pair_action",
-    "pair_ptr",
-    "out_next",
-    "out_prob",
-    "init_states",
-    "init_probs",
-    "feature_low",
-    "feature_high",
-)
 
 
 class StateLimitExceeded(DbqlError):
@@ -112,9 +92,6 @@ class CompiledModel:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._derive()
-
-    def _derive(self) -> None:
         S, A = self.num_states, self.num_actions
         pair_state = np.repeat(np.arange(S, dtype=np.int32), np.diff(self.state_ptr))
         self.pair_state = pair_state
@@ -135,8 +112,6 @@ class CompiledModel:
         self._init_cum = np.cumsum(self.init_probs)
         self._init_cum[-1] = 1.0
 
-    # -- sizes ------------------------------------------------------------------------
-
     @property
     def num_states(self) -> int:
         return int(self.features.shape[0])
@@ -153,8 +128,6 @@ class CompiledModel:
     def num_outcomes(self) -> int:
         return int(self.out_next.shape[0])
 
-    # -- per-state lookups (the interface shared with the on-the-fly backend) ---------
-
     backend = "compiled"
 
     def observe(self, states: np.ndarray) -> np.ndarray:
@@ -169,8 +142,6 @@ class CompiledModel:
     def is_goal(self, states: np.ndarray) -> np.ndarray:
         return self.goal[states]
 
-    # -- sampling ---------------------------------------------------------------------
-
     @property
     def outcome_cum(self) -> np.ndarray:
         """float64 [O]: outcome j of pair p is sampled for p + u ∈ [cum[j-1], cum[j])."""
@@ -178,8 +149,7 @@ class CompiledModel:
 
     def sample_initial(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
         u = rng.random(size if size is not None else 1)
-        states = self.init_states[np.searchsorted(self._init_cum, u, side="right")]
-        return states if size is not None else states[:1]
+        return self.init_states[np.searchsorted(self._init_cum, u, side="right")]
 
     def sample_pairs(self, pairs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Sample one outcome index for each pair (vectorized)."""
@@ -197,18 +167,12 @@ class CompiledModel:
         out = self.sample_pairs(pairs, rng)
         return self.out_next[out], self.out_reward[out]
 
-    # -- scalar fast path (one state at a time, e.g. the Gymnasium env) ---------------
-    #
-    # Same results and the same random draws as the batched methods with one element
-    # (``rng.random()`` yields the value ``rng.random(1)[0]`` would), without creating
-    # arrays: the per-element lookups go through Python lists built on first use.
+    # One state at a time (the Gymnasium env): the same results and random draws as the
+    # batched methods (``rng.random()`` is ``rng.random(1)[0]``), on Python lists.
 
-    @property
+    @functools.cached_property
     def scalar(self) -> ScalarTables:
-        tables = self.__dict__.get("_scalar")
-        if tables is None:
-            tables = self._scalar = ScalarTables(self)
-        return tables
+        return ScalarTables(self)
 
     def sample_initial_one(self, rng: np.random.Generator) -> int:
         """``int(sample_initial(rng, 1)[0])``."""
@@ -227,8 +191,6 @@ class CompiledModel:
         # entries before it are <= p and its last entry is exactly p + 1.
         o = lo if hi - lo == 1 else min(bisect_right(t.cum, p + u, lo, hi), hi - 1)
         return t.out_next[o], t.out_reward[o]
-
-    # -- transition function ----------------------------------------------------------
 
     def successors(self, states: np.ndarray) -> Successors:
         """All outcomes of all available actions of ``states`` (one batched gather)."""
@@ -254,15 +216,12 @@ class CompiledModel:
 
     def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
         """T(s) as a dict: action → [(next state, probability, reward, terminal)]."""
-        t = self.scalar
-        outcomes, pair_ptr = t.outcomes, t.pair_ptr
-        result: dict[int, list[tuple[int, float, float, bool]]] = {}
-        state = int(state)
-        for p in range(t.state_ptr[state], t.state_ptr[state + 1]):
-            result[t.pair_action[p]] = outcomes[pair_ptr[p] : pair_ptr[p + 1]]
-        return result
-
-    # -- persistence ------------------------------------------------------------------
+        t, state = self.scalar, int(state)
+        outcomes, ptr, action = t.outcomes, t.pair_ptr, t.pair_action
+        return {
+            action[p]: outcomes[ptr[p] : ptr[p + 1]]
+            for p in range(t.state_ptr[state], t.state_ptr[state + 1])
+        }
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in ARRAY_FIELDS}
@@ -278,6 +237,10 @@ class CompiledModel:
             "outcomes": self.num_outcomes,
             "initial_states": int(self.init_states.shape[0]),
         }
+
+
+#: The arrays that define a model (what the compile cache stores); the rest is derived.
+ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(CompiledModel) if f.type == "np.ndarray")
 
 
 class ScalarTables:
@@ -298,8 +261,8 @@ class ScalarTables:
 
     @functools.cached_property
     def outcomes(self) -> list[tuple[int, float, float, bool]]:
-        """T(s) entries (next state, probability, reward, terminal), one per outcome, built on
-        the first T(s) query: T(s) is then a few list slices."""
+        """T(s) entries (next state, probability, reward, terminal) per outcome: T(s) is then
+        a few list slices."""
         m = self._m
         return list(zip(self.out_next, m.out_prob.tolist(), self.out_reward, m.terminal[m.out_next].tolist()))
 
@@ -309,7 +272,6 @@ def concat_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     total = int(counts.sum())
     if total == 0:
         return np.zeros(0, dtype=np.int64)
-    # start - (exclusive prefix sum of counts), repeated: the prefix sum as cumsum - counts
-    # saves building [0, cumsum[:-1]] (a list-to-array conversion) on the per-batch path.
+    # The exclusive prefix sum as cumsum - counts: no [0, ...] concatenation per batch.
     offsets = np.repeat(starts - (np.cumsum(counts) - counts), counts)
     return np.arange(total, dtype=np.int64) + offsets

@@ -1,19 +1,17 @@
-"""MoGym semantics over the momba engine (spec §2).
+"""MoGym semantics over the momba engine (spec §2), the basis of both backends.
 
-A JANI network becomes a *decision MDP*: states in which the controlled automaton has a
-choice (or which are terminal); uncontrolled steps in between are collapsed, resolving
-uncontrolled nondeterminism uniformly, into one distribution over the next decision or
-terminal states. This mirrors ``momba.gym.generic.GenericExplorer`` but keys states by
-their *values* (momba engine states hash by identity) and fixes its by-label mode.
-
-Both backends (compiled arrays and the lazy on-the-fly model) are built from this class.
+A JANI network becomes a *decision MDP*: the states in which the controlled automaton has a
+choice, or which are terminal; the uncontrolled steps in between are collapsed (their
+nondeterminism resolved uniformly) into one distribution over the next such states. As
+``momba.gym.generic.GenericExplorer``, but states are keyed by value (momba engine states
+hash by identity) and the by-label mode works.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Hashable, Iterator, Mapping, Sequence
+from collections.abc import Hashable, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 from momba import engine, model
@@ -37,6 +35,18 @@ def _flatten(value: Any, out: list[float]) -> None:
         out.append(float(value))
 
 
+def _mixture(
+    parts: Iterable[tuple[float, list[tuple[StateKey, float, Any]]]],
+) -> list[tuple[StateKey, float, Any]]:
+    """Σ weight · distribution over (state key, probability, engine state), merged by key."""
+    merged: dict[StateKey, list[Any]] = {}
+    for weight, distribution in parts:
+        for key, p, raw in distribution:
+            entry = merged.setdefault(key, [0.0, raw])
+            entry[0] += weight * p
+    return [(k, v[0], v[1]) for k, v in merged.items()]
+
+
 def _freeze(value: Any) -> Hashable:
     if isinstance(value, list):
         return tuple(_freeze(v) for v in value)
@@ -44,12 +54,8 @@ def _freeze(value: Any) -> Hashable:
 
 
 class StateKeyer:
-    """State identity by value: variable values and JANI location names.
-
-    momba engine states hash by identity; and the engine's location names carry a
-    numbering that differs between explorers of the same model (it follows set
-    iteration order), so the JANI location names are used instead.
-    """
+    """State identity by value: variable values and JANI location names (the engine's own
+    location names are numbered differently by each explorer of the same model)."""
 
     def __init__(self, translation: Any) -> None:
         declarations = translation.declarations
@@ -66,9 +72,11 @@ class StateKeyer:
         ]
 
     def __call__(self, raw: Any) -> StateKey:
-        values = tuple(_freeze(raw.get_global_value(v)) for v in self.variables)
+        values = tuple(map(raw.get_global_value, self.variables))
+        if list in set(map(type, values)):  # arrays, hashable as nested tuples
+            values = tuple(map(_freeze, values))
         return values + tuple(
-            names[raw.get_location_of(n)] for n, names in zip(self.instances, self.locations)
+            [names[raw.get_location_of(n)] for n, names in zip(self.instances, self.locations)]
         )
 
 
@@ -108,23 +116,20 @@ class MombaSemantics:
         self._init_features(network, declarations)
         self._init_actions()
 
-    # -- layout -----------------------------------------------------------------------
-
     def _init_features(self, network: model.Network, declarations: Any) -> None:
         """Feature order as MoGym: globals by name, then locals by name (spec §2)."""
         mode = self.semantics.observations
         groups: list[tuple[str, list[model.VariableDeclaration], Mapping[str, Any]]] = []
         globals_ = [v for v in network.ctx.global_scope.variable_declarations if not v.is_transient]
         groups.append(("", globals_, declarations.globals_table))
-        instances: list[model.Instance] = []
-        if mode in (ObservationMode.LOCAL, ObservationMode.ALL):
-            instances.append(self.instance)
-        if mode is ObservationMode.ALL:
-            others = sorted(
-                (i for i in network.instances if i is not self.instance),
-                key=lambda i: str(i.automaton.name),
-            )
-            instances += others
+        others = sorted(
+            (i for i in network.instances if i is not self.instance), key=lambda i: str(i.automaton.name)
+        )
+        instances = {
+            ObservationMode.GLOBAL: [],
+            ObservationMode.LOCAL: [self.instance],
+            ObservationMode.ALL: [self.instance, *others],
+        }[mode]
         for inst in instances:
             local = [v for v in inst.automaton.scope.variable_declarations if not v.is_transient]
             groups.append((f"{inst.automaton.name}.", local, declarations.locals_table[inst]))
@@ -163,12 +168,8 @@ class MombaSemantics:
             self.action_names = [f"edge{i}" for i in range(len(edges))]
             self._edge_to_action = list(range(len(edges)))
             return
-        labels: list[str] = []
-        for action_type in self.network.ctx.action_types.values():  # JANI file order
-            if any(
-                e.action_pattern is not None and e.action_pattern.action_type == action_type for e in edges
-            ):
-                labels.append(action_type.label)
+        used = {e.action_pattern.action_type for e in edges if e.action_pattern is not None}
+        labels = [t.label for t in self.network.ctx.action_types.values() if t in used]  # JANI file order
         has_silent = any(e.action_pattern is None for e in edges)
         self.action_names = labels + (["<silent>"] if has_silent else [])
         index = {label: i for i, label in enumerate(labels)}
@@ -183,8 +184,6 @@ class MombaSemantics:
     @property
     def num_features(self) -> int:
         return len(self.feature_names)
-
-    # -- states -----------------------------------------------------------------------
 
     def _initial_raw_states(self) -> list[Any]:
         return list(self._raw.initial_states())
@@ -210,18 +209,15 @@ class MombaSemantics:
         return None
 
     def _is_final(self, raw: Any, transitions: Sequence[Any]) -> bool:
-        if self.is_terminal(raw, transitions):
-            return True
-        return any(self._controlled_edge(t) is not None for t in transitions)
+        return self.is_terminal(raw, transitions) or any(
+            self._controlled_edge(t) is not None for t in transitions
+        )
 
     def closure(
         self, raw: Any, memo: dict[StateKey, list[tuple[StateKey, float, Any]]] | None = None
     ) -> list[tuple[StateKey, float, Any]]:
-        """Distribution over the first decision/terminal states reached from ``raw``.
-
-        Uncontrolled steps are resolved uniformly among the enabled transitions. ``memo``
-        caches the closures of intermediate states (shared sub-paths, e.g. racetrack ticks).
-        """
+        """Distribution over the first decision/terminal states reached from ``raw``, uncontrolled
+        steps resolved uniformly; ``memo`` caches intermediate states' closures (e.g. racetrack ticks)."""
         memo = {} if memo is None else memo
         root_key = self.key(raw)
         # Iterative post-order DFS: intermediate chains can be hundreds of steps long.
@@ -253,12 +249,7 @@ class MombaSemantics:
                             )
                         stack.append((child_key, child, None))
                 continue
-            merged: dict[StateKey, list[Any]] = {}
-            for prob, child_key, _ in children:
-                for final_key, p, final_raw in memo[child_key]:
-                    entry = merged.setdefault(final_key, [0.0, final_raw])
-                    entry[0] += prob * p
-            memo[key] = [(k, v[0], v[1]) for k, v in merged.items()]
+            memo[key] = _mixture((prob, memo[child_key]) for prob, child_key, _ in children)
             in_progress.discard(key)
         return memo[root_key]
 
@@ -286,11 +277,8 @@ class MombaSemantics:
         for action in sorted(by_action):
             transitions = by_action[action]
             share = 1.0 / len(transitions)  # several transitions per action: uniform (MoGym)
-            merged: dict[StateKey, list[Any]] = {}
-            for t in transitions:
-                for dest in t.destinations():
-                    p_dest = share * float(dest.probability())
-                    for key, p, final in self.closure(dest.successor(), memo):
-                        entry = merged.setdefault(key, [0.0, final])
-                        entry[0] += p_dest * p
-            yield action, [(k, v[0], v[1]) for k, v in merged.items()]
+            dests = (dest for t in transitions for dest in t.destinations())
+            yield (
+                action,
+                _mixture((share * float(d.probability()), self.closure(d.successor(), memo)) for d in dests),
+            )
