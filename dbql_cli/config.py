@@ -1,9 +1,6 @@
-"""Structured configs of ``dbql run`` (schemas of ``conf/``), validated at start-up.
-
-Types are checked by OmegaConf while Hydra composes (``train.episodes=abc`` fails there);
-ranges by :func:`check`, called from each dataclass's ``__post_init__`` when the composed
-config is turned into objects. Every failure becomes a one-line :class:`ConfigError`
-naming the key and its allowed values (see :func:`explain` for Hydra's own errors).
+"""Structured configs of ``dbql run`` (schemas of ``conf/``), validated at start-up: types by
+OmegaConf while Hydra composes, ranges by :func:`check` in each ``__post_init__``, each
+failure a one-line :class:`ConfigError` naming the key and its allowed values.
 """
 
 from __future__ import annotations
@@ -26,10 +23,8 @@ class EnvConfig:
     """A JANI model + reach-avoid property + semantics options (spec §2)."""
 
     name: str = MISSING
-    # Where the model comes from: a JANI file (name on the model search path, or a path)
-    # or one of the project's generators ("racetrack", "gridworld").
-    file: str | None = None
-    generator: str | None = None
+    file: str | None = None  # a JANI file: a name on the model search path, or a path
+    generator: str | None = None  # instead of a file: "racetrack", "gridworld"
     track: str | None = None  # racetrack generator: ASCII track file
     noise: float | None = None  # generators: probability that a move/acceleration fails
     start: str | None = None  # racetrack generator: "start_cells" or "any_road"
@@ -42,9 +37,7 @@ class EnvConfig:
     observations: str = "global"  # global | local | all
     goal_reward: float = 100.0
     bad_reward: float = -20.0
-    # Reward of an unavailable action (the state stays, the decision counts toward T).
-    # Only agents that choose among all actions (dqn with agent.mask=false) and raw
-    # Gymnasium users see it; momba.gym's default (Rewards.invalid_action) is -100.
+    # of an unavailable action (dqn with agent.mask=false; momba.gym's default is -100)
     invalid_action_reward: float = -100.0
     max_steps: int = 100  # T: decisions per episode before truncation
     backend: str = "auto"  # auto | compiled | onthefly
@@ -142,11 +135,8 @@ def _type_phrase(annotation: Any) -> str:
 
 @dataclasses.dataclass
 class AgentConfig:
-    """Hyperparameters shared by all agents; defaults from the thesis §9.1.
-
-    These dataclass defaults are the one source of the shared values: ``conf/agent/*.yaml``
-    state only the agent's name and what differs from here.
-    """
+    """Hyperparameters shared by all agents; defaults from the thesis §9.1 (``conf/agent/*.yaml``
+    state only what differs from here)."""
 
     name: str = MISSING
     gamma: float = field(0.99, UNIT)
@@ -164,9 +154,7 @@ class AgentConfig:
 
 @dataclasses.dataclass
 class DQNConfig(AgentConfig):
-    """``mask=true``: the max in action selection, ε-greedy and the target runs over the
-    available actions. ``mask=false`` is MoGym's DQN: all |A| actions, an unavailable one
-    costs ``env.invalid_action_reward`` and leaves the state unchanged (docs/baselines.md)."""
+    """``mask=false``: MoGym's DQN over all |A| actions, not the available ones (docs/baselines.md)."""
 
     name: str = "dqn"
     mask: bool = True
@@ -203,10 +191,8 @@ class DBQLDPConfig(AgentConfig):
 
 @dataclasses.dataclass
 class DBQLMConfig(AgentConfig):
-    """The matrix agent (spec §3.6, thesis Alg. 4): max over all paths of length ≤ n of
-    R̂ + C·V_θ'(leaf). ``weighted=false`` uses plain path returns (overestimates).
-    ``cache_mb`` bounds the memory of the per-state path cache (a state that does not fit
-    is rebuilt each time it is sampled)."""
+    """The matrix agent (spec §3.6, thesis Alg. 4); ``weighted=false``: plain path returns
+    (overestimates); ``cache_mb`` bounds the path cache."""
 
     name: str = "dbql_m"
     weighted: bool = True
@@ -340,9 +326,7 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
 
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
-#: the learner's implementation (nn/learner.py): numba kernels where they apply (the run
-#: says in its log and summary.json where a part runs otherwise), or torch autograd +
-#: torch.optim.Adam (the reference, any network shape)
+#: the learner's implementation (nn/learner.py): numba kernels where they apply, or torch
 BACKPROP_MODES = ("numba", "torch")
 
 
@@ -362,23 +346,15 @@ class TrainConfig:
     progress: str = field("auto", one_of(*PROGRESS_MODES))
     log_every_seconds: float = field(30.0, POSITIVE)
     flush_every_seconds: float = field(2.0, POSITIVE)  # episodes.csv / timers.json rewrites
-    # threads of torch and of NumPy's BLAS in a run: 1, since jobs run one per core and these
-    # tiny products gain nothing from more (OpenBLAS threads spinning beside a parallel job
-    # made runs 3–5× slower)
+    # torch's and BLAS's threads: jobs run one per core, and these tiny products gain nothing
     torch_threads: int = field(1, at_least(1))
     backprop: str = field("numba", one_of(*BACKPROP_MODES))
-    # the decisions between learning steps as one numba kernel (compiled_steps.py) where the
-    # agent and technique declare that it reproduces them; false: the Python loop
-    compiled_loop: bool = True
-    # Flush float32 subnormals to zero: Adam's moments in the numba kernel, the training
-    # thread's FTZ/DAZ flags with torch (torch.set_flush_denormal). Adam's first moment of a
-    # weight whose gradient is zero in most minibatches (sparse integer features, dead ReLUs)
-    # decays by β1 = 0.9 per step through the subnormal range, where every float operation is
-    # ~20× slower (measured: an Adam step 96 µs instead of 19 after 1,500 elevators episodes).
+    compiled_loop: bool = True  # the decisions between learning steps as one kernel where possible
+    # float32 subnormals to zero (Adam's moments; torch: FTZ/DAZ): a mostly-zero gradient's
+    # moment decays through the subnormals, where every operation is much slower
     flush_denormals: bool = True
-    # Several seeds in one job, one after another (for tuning: the objective returned to the
-    # sweeper is their mean, so one lucky seed cannot win); each seed trains in the job
-    # directory's subdirectory seed<k>/. None: one run with ``seed``.
+    # seeds run one after another in seed<k>/ of one job, the objective their mean (tuning:
+    # one lucky seed cannot win); None: one run with ``seed``
     seeds: list[int] | None = field(None, at_least(0))
 
     def __post_init__(self) -> None:
@@ -407,14 +383,9 @@ class DsmcConfig:
 
 @dataclasses.dataclass
 class ExperimentConfig:
-    """A preset of ``conf/experiment/`` (``+experiment=NAME``, see docs/reproduce.md).
-
-    ``scale`` multiplies the preset's budgets and checkpoint cadences (episodes, steps,
-    seconds), so ``experiment.scale=0.05`` is a 5 % reproduction with the same number of
-    checkpoints. The presets apply it with the ``${scaled:VALUE,${experiment.scale}}``
-    resolver (:func:`scaled`). A preset compares its cells, so it refuses to start when
-    they would run a part on different implementations, unless ``allow_mixed``.
-    """
+    """A preset of ``conf/experiment/`` (docs/reproduce.md). ``scale`` multiplies its budgets and
+    checkpoint cadences (:func:`scaled`); ``allow_mixed`` lets its cells run a part on
+    different implementations."""
 
     name: str | None = None
     scale: float = field(1.0, POSITIVE)
