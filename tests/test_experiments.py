@@ -253,12 +253,22 @@ def test_presets_end_to_end_at_a_tiny_scale(tmp_path, capsys):
         main(["dsmc", str(tmp_path), "--method", "exact", "--horizon", "inf", "--no-progress", "-j", "1"])
         == 0
     )
-    assert main(["report", str(tmp_path), "-q", "--out", str(tmp_path / "report")]) == 0
-    assert "6 runs" in capsys.readouterr().out
-    # every figure drawn, the time-budget runs' too (checkpoints by seconds: other episodes per seed)
-    page = (tmp_path / "report" / "report.html").read_text()
-    assert (
-        "could not be drawn" not in page and len(list((tmp_path / "report" / "figures").glob("*.png"))) > 10
+    assert main(["report", str(tmp_path), "-q", "--figures", "none", "--out", str(tmp_path / "tables")]) == 0
+    assert "6 runs, 0 skipped" in capsys.readouterr().out
+    # The time-budget runs' figures, every one drawn: the only real runs with checkpoints by
+    # seconds (other episodes per seed). The episode-checkpoint runs' figures are drawn from
+    # real runs by test_report_e2e.py (the same kinds; ~1.5 s each, PNG and PDF).
+    report = tmp_path / "report"
+    assert main(["report", str(tmp_path), "-q", "--where", "env=cdrive", "--out", str(report)]) == 0
+    assert "2 runs, 0 skipped" in capsys.readouterr().out
+    assert "could not be drawn" not in (report / "report.html").read_text()
+    assert sorted(p.stem for p in (report / "figures").glob("*.png")) == sorted(
+        [
+            f"{kind}-cdrive-{x}"
+            for kind in ("training", "dsmc-return", "dsmc-grp")
+            for x in ("episodes", "time")
+        ]
+        + [f"{kind}-cdrive" for kind in ("iqm", "profile", "timers")]
     )
 
 
