@@ -3,13 +3,17 @@
 ``write_run`` writes one run with known returns: config.yaml, episodes.csv, summary.json,
 and optionally dsmc.csv and timers.json. ``write_multirun`` lays runs out like a Hydra
 multirun sweep (``<sweep>/multirun.yaml``, ``<sweep>/<job>/.hydra/``). ``synthetic_sweep``
-makes a whole experiment with learning curves that get faster with n.
+makes a whole experiment with learning curves that get faster with n;
+``synthetic_report`` is such a sweep with its full report, made once for the report tests.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import subprocess
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -17,6 +21,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import yaml
+
+REPO = Path(__file__).resolve().parents[1]
 
 EPISODE_COLUMNS = [
     "episode",
@@ -290,3 +296,35 @@ def synthetic_sweep(
                         )
                     )
     return write_multirun(Path(root), jobs)
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticReport:
+    sweep: Path  # a multirun: dbql_dp and dbql_m, n = 1, 2, 2 seeds, 600 episodes, a broken job
+    report: Path  # its `dbql report` with every figure kind
+    torch_imported: bool  # whether that `dbql report` process imported torch
+
+
+_SYNTHETIC: list[SyntheticReport] = []
+
+
+def synthetic_report(tmp_path_factory: Any) -> SyntheticReport:
+    """The synthetic sweep and its report, made once per test process (test_report_cli's and
+    test_report_html's fixtures share it). `dbql report` runs in a fresh interpreter (the
+    cli's main()) that says whether it imported torch, and whose figures are drawn by forked
+    workers even when the test process has loaded torch."""
+    if not _SYNTHETIC:
+        sweep = tmp_path_factory.mktemp("sweep") / "multirun" / "2026-12-14" / "10-00-00"
+        synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
+        (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
+        code = (
+            "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
+            "print('torch' in sys.modules); sys.exit(code)"
+        )
+        cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+        assert res.returncode == 0, res.stdout + res.stderr
+        torch = res.stdout.strip().splitlines()[-1]
+        assert torch in ("True", "False"), res.stdout
+        _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch == "True"))
+    return _SYNTHETIC[0]

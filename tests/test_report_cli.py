@@ -4,34 +4,32 @@ from __future__ import annotations
 
 import base64
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from PIL import Image
-from report_fixtures import synthetic_sweep, write_run
+from report_fixtures import SyntheticReport, synthetic_report, write_run
 
 from dbql_cli.cli import main
 
-REPO = Path(__file__).resolve().parents[1]
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory) -> SyntheticReport:
+    return synthetic_report(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
-def sweep(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("sweep") / "multirun" / "2026-12-14" / "10-00-00"
-    synthetic_sweep(root, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
-    # one broken job in the sweep: it must be listed, not stop the report
-    (root / "99" / ".hydra").mkdir(parents=True)
-    return root
+def sweep(shared) -> Path:
+    """dbql_dp and dbql_m, n = 1, 2, 2 seeds, and one broken job (listed, not fatal)."""
+    return shared.sweep
 
 
 @pytest.fixture(scope="module")
-def report(sweep) -> Path:
-    assert main(["report", str(sweep), "-q"]) == 0
-    return sweep / "report"
+def report(shared) -> Path:
+    """`dbql report SWEEP -q` (the cli's main() in a fresh process)."""
+    return shared.report
 
 
 def check_png(path: Path) -> None:
@@ -164,7 +162,7 @@ def test_only_broken_runs_is_an_error(tmp_path, capsys):
 def test_a_run_without_episodes_is_skipped_but_the_rest_is_reported(tmp_path, capsys):
     write_run(tmp_path / "good", np.r_[np.full(50, -20.0), np.full(150, 100.0)])
     write_run(tmp_path / "broken", [1.0], episodes_csv=False)
-    assert main(["report", str(tmp_path), "-q"]) == 0
+    assert main(["report", str(tmp_path), "-q", "--figures", "none"]) == 0
     captured = capsys.readouterr()
     assert f"dbql: skipped {tmp_path / 'broken'}: no episodes.csv" in captured.err
     assert "1 runs, 1 skipped" in captured.out
@@ -217,14 +215,9 @@ def test_single_run_with_options(tmp_path):
     assert sorted(p.name for p in run.iterdir()) == ["config.yaml", "episodes.csv", "report", "summary.json"]
 
 
-def test_report_does_not_import_torch(sweep, tmp_path):
-    code = (
-        "import sys; from dbql_cli.report.build import make_report; "
-        f"make_report([{str(sweep)!r}], out={str(tmp_path / 'o')!r}, kinds=('training',)); "
-        "print('torch' in sys.modules)"
-    )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
-    assert res.stdout.strip().splitlines()[-1] == "False"
+def test_report_does_not_import_torch(shared):
+    # every figure kind, table and page of the sweep, in a process that had not loaded torch
+    assert not shared.torch_imported
 
 
 def test_runs_without_wall_time_get_no_time_figures(tmp_path):

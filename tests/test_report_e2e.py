@@ -1,5 +1,5 @@
-"""Real multiruns → `dbql dsmc` → `dbql report`: every figure, table and page is there, and
-the learning, DSMC and improvement tables agree with a reading of the raw rows (dsmc.csv,
+"""Real runs → `dbql dsmc` → `dbql report`: every figure, table and page is there, and the
+learning, DSMC and improvement tables agree with a reading of the raw rows (dsmc.csv,
 episodes.csv) in plain pandas (issue 11).
 
 dqn and dbql, and dbql_dp n = 1, 2, × 3 seeds on gridworld, 100 episodes, a checkpoint
@@ -19,34 +19,38 @@ import pytest
 from PIL import Image
 
 from dbql_cli.cli import main
+from dbql_cli.jobs import train_in_process
+
+#: (agent, n) of the runs, 3 seeds each.
+CONFIGS = [("dqn", 1), ("dbql", 1), ("dbql_dp", 1), ("dbql_dp", 2)]
 
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory) -> Path:
-    """Two real 3-seed sweeps (dqn/dbql; dbql_dp n = 1, 2), `dbql dsmc`, `dbql report`: the
-    commands in this process (the `dbql` process itself is tested by test_cli_exit.py,
-    test_launchers.py and the SIGKILL tests of test_experiments.py)."""
+    """The 12 runs trained by jobs.train_in_process (what each job of `dbql run -m` does,
+    without Hydra composing every job three times; the multirun itself and its report are
+    tested by test_experiments.py), then `dbql dsmc` and `dbql report`, all in this process
+    (the `dbql` process itself is tested by test_cli_exit.py, test_launchers.py and the
+    SIGKILL tests of test_experiments.py)."""
     root = tmp_path_factory.mktemp("e2e")
-    sweep = root / "multirun" / "2026-12-14" / "10-00-00"
-    nstep = root / "multirun" / "2026-12-14" / "11-00-00"
-    common = ["env=gridworld", "seed=1,2,3", "train.episodes=100", "train.checkpoint_every_episodes=25",
-              "train.progress=none"]  # fmt: skip
+    common = ["env=gridworld", "train.episodes=100", "train.checkpoint_every_episodes=25"]
+    for agent, n in CONFIGS:
+        for seed in (1, 2, 3):
+            run = root / "runs" / f"{agent}-n{n}-seed{seed}"
+            train_in_process([f"agent={agent}", f"n={n}", f"seed={seed}", *common], run)
     out = io.StringIO()
-    with contextlib.chdir(root):
-        assert main(["run", "-m", "agent=dqn,dbql", *common, f"hydra.sweep.dir={sweep}"]) == 0
-        assert main(["run", "-m", "agent=dbql_dp", "n=1,2", *common, f"hydra.sweep.dir={nstep}"]) == 0
-        # -j 1: in a process that has loaded torch, dsmc's workers would be spawned (seconds each)
-        dsmc = ["dsmc", str(root / "multirun"), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5"]
-        assert main([*dsmc, "-j", "1"]) == 0
-        with contextlib.redirect_stdout(out):
-            assert main(["report", str(root / "multirun")]) == 0
+    # -j 1: in a process that has loaded torch, dsmc's workers would be spawned (seconds each)
+    dsmc = ["dsmc", str(root / "runs"), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5"]
+    assert main([*dsmc, "-j", "1"]) == 0
+    with contextlib.redirect_stdout(out):
+        assert main(["report", str(root / "runs")]) == 0
     assert "12 runs, 0 skipped" in out.getvalue()
     return root
 
 
 @pytest.fixture(scope="module")
 def report(root) -> Path:
-    return root / "multirun" / "report"
+    return root / "runs" / "report"
 
 
 def test_every_figure_exists_and_is_a_valid_image(report):
@@ -110,8 +114,8 @@ def _by_hand(root: Path) -> dict[tuple[str, int], dict[str, pd.DataFrame]]:
     import yaml
 
     out: dict[tuple[str, int], dict[str, list]] = {}
-    for cfg in sorted(root.glob("multirun/*/*/*/.hydra/config.yaml")):
-        run = cfg.parent.parent
+    for cfg in sorted(root.glob("runs/*/config.yaml")):
+        run = cfg.parent
         c = yaml.safe_load((run / "config.yaml").read_text())
         key = (c["agent"]["name"], int(c["n"]))
         entry = out.setdefault(key, {"episodes": [], "dsmc": []})

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from report_fixtures import dsmc_rows, write_run
+from report_fixtures import synthetic_report, write_run
 
 from dbql_cli.cli import main
 
@@ -21,16 +21,8 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def test_report_renders_without_missing_images(tmp_path):
-    for n in (1, 2):
-        ck = np.arange(50, 301, 50)
-        grp = np.linspace(0.1, 0.8, len(ck)) ** (1 / n)
-        rows = dsmc_rows(ck, grp, -20 + 120 * grp, optimal=(0.9, 88.0))
-        write_run(
-            tmp_path / "runs" / f"n{n}", np.r_[np.full(100, -20.0), np.full(200, 100.0)], n=n, dsmc=rows
-        )
-    out = tmp_path / "runs" / "report"
-    assert main(["report", str(tmp_path / "runs"), "-q"]) == 0
+def test_report_renders_without_missing_images(tmp_path_factory, tmp_path):
+    out = synthetic_report(tmp_path_factory).report  # every figure kind (test_report_cli's report)
     figures = len(list((out / "figures").glob("*.png")))
     assert figures > 5
     shot = tmp_path / "shot.png"
