@@ -121,6 +121,8 @@ def _check_trie(archive: Archive) -> None:
 
 def _priority(archive: Archive, node: int) -> float:
     """The priority formula in Python (module docstring of archive.py)."""
+    if archive.excluded[node]:
+        return 0.0
     w, penalty, floor = archive.weights
     best = float(archive.best[node])
     return max(
@@ -145,9 +147,10 @@ def test_archive_shares_prefixes_and_finds_existing_trajectories():
 
 
 def test_terminal_entries_are_no_return_targets_but_raise_their_prefixes():
-    """Default: a step into a terminal state is not stored; its return G becomes B of every
-    prefix it passed through that had a lower one. return_to_terminal=true stores it with
-    B = its own return, and leaves the prefixes alone (the thesis)."""
+    """Default: an entry ending in a terminal state has priority 0 (never sampled, evicted
+    first); its return G becomes B of every prefix it passed through that had a lower one.
+    return_to_terminal=true samples it like any entry, with B = its own return, and leaves
+    the prefixes alone (the thesis)."""
     for literal in (False, True):
         archive = Archive(100, return_to_terminal=literal)
         path = [archive.add(-1, 0, 1, 1, 0.0, 0.2)]
@@ -156,13 +159,16 @@ def test_terminal_entries_are_no_return_targets_but_raise_their_prefixes():
         side = archive.add(path[1], 0, 2, 50, 0.0, 0.2)  # a branch off the path
         decoy = archive.add(side, 0, 3, 60, 1.0, 0.2, terminal=True)
         goal = archive.add(path[-1], 0, 1, 99, 100.0, 0.2, terminal=True)
+        assert len(archive) == 8 and archive.state[goal] == 99 and archive.state[decoy] == 60
+        assert archive.best[goal] == 100.0 and archive.best[decoy] == 1.0
         if literal:
-            assert len(archive) == 8 and archive.state[goal] == 99 and archive.best[goal] == 100.0
-            assert archive.state[decoy] == 60 and (archive.best[path] == 0.0).all()
+            assert (archive.best[path] == 0.0).all() and archive.best[side] == 0.0
+            assert archive.priorities.leaves[goal] == pytest.approx(0.2 + 0.01 * 100.0)
         else:
-            assert len(archive) == 6 and goal == path[-1] and decoy == side  # not stored
             assert list(archive.best[path]) == [100.0] * 5 and archive.best[side] == 1.0
-            assert 60 not in archive.state[: archive.size] and 99 not in archive.state[: archive.size]
+            assert archive.priorities.leaves[goal] == archive.priorities.leaves[decoy] == 0.0
+            assert archive.leaf_priorities.argmin() == decoy  # evicted first
+            assert archive.priorities.leaves[path[0]] == pytest.approx(0.2 + 0.01 * 100.0)
         for node in range(archive.size):
             assert archive.priorities.leaves[node] == _priority(archive, node)
         _check_trie(archive)
@@ -189,7 +195,8 @@ def test_every_eviction_takes_the_lowest_priority_evictable_leaf():
             leaves = np.flatnonzero((archive.children[:size] == 0) & (np.arange(size) != node))
             w, penalty, floor = archive.weights
             p = archive.intrinsic + w * np.maximum(archive.best, 0.0) - penalty * archive.replays
-            expected = leaves[np.argmin(np.maximum(p, floor)[leaves])] if leaves.size else None  # leftmost
+            p = np.where(archive.excluded, 0.0, np.maximum(p, floor))
+            expected = leaves[np.argmin(p[leaves])] if leaves.size else None  # the leftmost lowest
             intrinsic = float(rng.integers(1, 6)) / 10  # ties are common
             node = archive.add(node, start, action, state, reward, intrinsic, terminal=end)
             after = np.stack([archive.parent, archive.start, archive.action, archive.state])[:, :size]
@@ -415,7 +422,7 @@ def test_no_return_goes_to_a_terminal_entry_unless_return_to_terminal():
         if literal:
             assert terminal.mean() > 0.5 and not all(explored_after_return)
         else:
-            assert not terminal.any() and not model.is_terminal(ge.archive.state[: len(ge.archive)]).any()
+            assert not terminal.any() and stats["excluded"] > 0
             assert all(explored_after_return) and stats["completed"] > 100
 
 

@@ -9,12 +9,12 @@ thesis's "priorities of old entries encountered during an episode are updated").
 
 **Priorities.** p = max(floor, r_i + return_weight · max(B, 0) − replay_penalty · replays),
 with r_i the intrinsic value of the entry's last step when it was last seen or refreshed
-and ``replays`` the returns to it. By default an entry whose last state is terminal is not
-stored (a return to it would end the episode unexplored): its return G only raises B, the
-best return reached through each of its prefixes (kept when the entry that reached it is
-evicted), so the prefixes of goal trajectories are the ones sampled. With
-``return_to_terminal`` (the thesis literally) terminal entries are stored and B is the
-entry's own return G.
+and ``replays`` the returns to it. By default an entry whose last state is terminal is no
+return target (a return to it would end the episode unexplored): its priority is 0, so it
+is never sampled and evicted first, and its return G raises B, the best return reached
+through each of its prefixes (kept when the entry that reached it is evicted), so the
+prefixes of goal trajectories are the ones sampled. With ``return_to_terminal`` (the thesis
+literally) terminal entries are sampled like any other and B is the entry's own return G.
 
 **Eviction.** At most ``capacity`` nodes, nodes [0, size) in use. When the archive is
 full, the lowest-priority leaf (the leftmost on ties; a :class:`MinTree` over the leaves)
@@ -43,7 +43,7 @@ PRIORITY_FLOOR = 1e-6
 ADD, FOLLOW, REFRESH, END = 0, 1, 2, 3
 DROPPED = -2  # the episode's node once its trajectory outgrew the archive
 #: the rows of Archive.ints and Archive.floats
-PARENT, ACTION, STATE, START, DEPTH, REPLAYS, CHILDREN = range(7)
+PARENT, ACTION, STATE, START, DEPTH, REPLAYS, CHILDREN, EXCLUDED = range(8)
 RET, BEST, INTRINSIC = range(3)
 _SIZE, _EVICTIONS, _DROPPED = range(3)  # Archive.counts
 
@@ -116,7 +116,11 @@ def priority_of(intrinsic, best, replays, return_weight, replay_penalty, floor):
 @njit(cache=True)
 def _sync(node, ints, floats, sums, mins, weights):
     """Write the node's priority into the sum tree, and into the min tree if it is a leaf."""
-    p = priority_of(floats[INTRINSIC, node], floats[BEST, node], ints[REPLAYS, node], *weights)
+    p = (
+        0.0
+        if ints[EXCLUDED, node]
+        else priority_of(floats[INTRINSIC, node], floats[BEST, node], ints[REPLAYS, node], *weights)
+    )
     if not p < np.inf:
         raise ValueError("archive priorities must be finite")
     _sum_path(sums, sums.size // 2 + node, p)
@@ -135,7 +139,7 @@ def archive_steps(
     - ADD: the trajectory so far + (·, ``values[i]`` (action), ``next_states[i]``) with
       reward ``rewards[i]``: an existing node gets the new intrinsic value, a new one is
       allocated (evicting the lowest-priority leaf when full); END: the same into a
-      terminal state (without ``return_to_terminal``: only its return is kept, in B);
+      terminal state (without ``return_to_terminal`` of priority 0: never sampled, evicted first);
     - FOLLOW: a replayed step; the trajectory's node is now ``values[i]``;
     - REFRESH: the replay's last step: as FOLLOW, and ``values[i]`` gets the new value.
     """
@@ -161,8 +165,6 @@ def archive_steps(
                 floats[BEST, up] = ret
                 _sync(up, ints, floats, sums, mins, weights)
                 up = ints[PARENT, up]
-            if op == END:
-                continue
         found, h = _lookup(table, ints, parent, start, action, state)
         if found >= 0:  # the trajectory is stored: refresh its node
             node = found
@@ -198,6 +200,7 @@ def archive_steps(
         # The slot's values (and its leaves in both trees) are overwritten.
         ints[PARENT, node], ints[ACTION, node], ints[STATE, node] = parent, action, state
         ints[START, node], ints[DEPTH, node], ints[REPLAYS, node], ints[CHILDREN, node] = start, depth, 0, 0
+        ints[EXCLUDED, node] = op == END and not return_to_terminal
         floats[RET, node], floats[BEST, node], floats[INTRINSIC, node] = ret, ret, r_i
         table[h] = node
         _sync(node, ints, floats, sums, mins, weights)
@@ -219,7 +222,7 @@ def _restore(ints, floats, sums, mins, table, weights, size):
 class Archive:
     """Trajectories as trie nodes in a sum tree (see the module docstring)."""
 
-    INTS = ("parent", "action", "state", "start", "depth", "replays", "children")
+    INTS = ("parent", "action", "state", "start", "depth", "replays", "children", "excluded")
     FLOATS = ("ret", "best", "intrinsic")
 
     def __init__(
@@ -248,7 +251,7 @@ class Archive:
         none = np.zeros(0, dtype=np.int64)
         self.apply(none, none, none, none, none, 0, -1)
         self.priorities.find(0.0)
-        _sync(0, np.zeros((7, 1), np.int32), np.zeros((3, 1)), np.zeros(2), np.zeros(2), self.weights)
+        _sync(0, np.zeros((8, 1), np.int32), np.zeros((3, 1)), np.zeros(2), np.zeros(2), self.weights)
 
     def __len__(self) -> int:
         return self.size
@@ -297,7 +300,7 @@ class Archive:
 
     def priority(self, node: int) -> float:
         values = float(self.intrinsic[node]), float(self.best[node]), int(self.replays[node])
-        return float(priority_of(*values, *self.weights))
+        return 0.0 if self.excluded[node] else float(priority_of(*values, *self.weights))
 
     def replayed(self, node: int) -> None:
         """Count a replay (the optional penalty lowers the priority)."""
@@ -337,6 +340,7 @@ class Archive:
             "max_length": int(depth.max()) if depth.size else 0,
             "evictions": self.evictions,
             "dropped_steps": int(self.counts[_DROPPED]),
+            "excluded": int(self.excluded[: self.size].sum()),  # terminal entries, no return targets
             "memory_bytes": int(sum(a.nbytes for a in arrays)),  # all allocated here
         }
 

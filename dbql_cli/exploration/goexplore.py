@@ -8,7 +8,7 @@ trajectory's end, then explore from there.
     derailment:     at the first mismatch (or at step 0 if the episode's random start state
                     is not the entry's s0) the return ends and ε-greedy exploration takes over
     while exploring: after every step the episode's trajectory so far enters the archive
-                    (a terminal one only with ``return_to_terminal``, see archive.py)
+                    (a terminal one is no return target unless ``return_to_terminal``)
     completed return: the entry's priority is refreshed with the current module
 
 Everything else (ε-greedy, the curiosity module's training, its bonus in the TD targets)
@@ -90,8 +90,8 @@ class GoExplore(Exploration):
     def start_episode(self, state: int) -> None:
         self.inner.start_episode(state)
         self._reset_episode(state)
-        if len(self.archive) < int(self.cfg.min_size):
-            return
+        if len(self.archive) < int(self.cfg.min_size) or not self.archive.priorities.total > 0:
+            return  # too few entries, or only terminal ones
         p_return = self.inner.epsilon if self.cfg.return_epsilon is None else float(self.cfg.return_epsilon)
         if self.rng.random() >= p_return:
             return  # explore directly (probability 1 − ε)
