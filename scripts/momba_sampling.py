@@ -34,7 +34,7 @@ from dbql_cli.envs import registry
 from dbql_cli.envs.compile import compile_with_index
 from dbql_cli.envs.optimal import optimal_value
 
-#: The envs whose model is a shared benchmark file (/work/shared/models), in table order.
+#: The envs whose model is a shared benchmark file (in $DBQL_MODEL_PATH), in table order.
 MODELS = ("elevators", "blocksworld", "cdrive2", "cdrive3", "cdrive", "firewire", "racetrack_mogym")
 
 

@@ -1,6 +1,6 @@
 # @package _global_
 # Thesis exploration experiments (RQ 1.1, 1.2): `dbql run -m +experiment=thesis_exploration`
-# 3 envs × 7 cells × 3 seeds = 63 jobs. Line numbers: /work/shared/seed/000_83e2c9e983eb91a1.txt
+# 3 envs × 7 cells × 3 seeds = 63 jobs. Line numbers: ../shared/seed/000_83e2c9e983eb91a1.txt
 #   l. 721 (§6.2): "DBQL agents with different exploration techniques are trained on Elevators,
 #     Firewire and Blocksworld. The exploration techniques are ϵ-greedy, RND, ICM, NoisyNet and
 #     Stochastic Go-Explore in two variants: one with ICM and with RND [...] As a baseline, DQN

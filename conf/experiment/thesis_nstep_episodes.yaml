@@ -1,10 +1,10 @@
 # @package _global_
 # Thesis n-step experiments, sample efficiency (RQ 2.1): `dbql run -m +experiment=thesis_nstep_episodes`
-# 2 envs × 2 agents × n ∈ {1,2,3} × 3 seeds = 36 jobs. Lines of /work/shared/seed/000_83e2c9e983eb91a1.txt:
+# 2 envs × 2 agents × n ∈ {1,2,3} × 3 seeds = 36 jobs. Lines of ../shared/seed/000_83e2c9e983eb91a1.txt:
 #   l. 744 (§6.3): "the n-step agents are trained on Cdrive and Racetrack [...] the training
 #     episodes are fixed to 10,000 and the n-step agents also use ϵ-greedy for exploration"
-#   l. 760: DBQL_S^n dropped; "The other two agents [DBQL_DP^n, DBQL_M^n] are trained on each
-#     environment using three n-steps (n ∈ 1, 2, 3) and for each n-step on three random seeds"
+#   l. 751: "The other two agents [DBQL_DP^n, DBQL_M^n] are trained on each environment using
+#     three n-steps (n ∈ 1, 2, 3) and for each n-step on three random seeds"; l. 760: DBQL_S^n dropped
 #   l. 762: "policies are extracted every 500 episodes"
 #   l. 780–792 (Fig. 6.4, "N-step Experiments Summary", RQ 2.1 column): Cdrive, Racetrack;
 #     DBQL_DP^n, DBQL_M^n; seeds 1,2,3; 10,000 episodes; policy extraction every 500 episodes.

@@ -1,7 +1,7 @@
 # @package _global_
 # Thesis n-step experiments, time efficiency (RQ 2.2): `dbql run -m +experiment=thesis_nstep_timeout`
 # The cells of thesis_nstep_episodes under a wall-clock budget instead of an episode budget:
-# 2 envs × 2 agents × n ∈ {1,2,3} × 3 seeds = 36 jobs. Lines of /work/shared/seed/000_83e2c9e983eb91a1.txt:
+# 2 envs × 2 agents × n ∈ {1,2,3} × 3 seeds = 36 jobs. Lines of ../shared/seed/000_83e2c9e983eb91a1.txt:
 #   l. 753: "For Cdrive, the returns have converged after approximately 5000 episodes which
 #     equals an execution time of about 283 seconds. On Racetrack [...] 1404 seconds. For both
 #     the matrix (DBQL_M^n) and the DP agent (DBQL_DP^n) the timeout experiments use these

@@ -1,6 +1,6 @@
 # @package _global_
 # Thesis hyperparameter tuning (§6.1.3): `dbql run +experiment=thesis_tuning`
-# Lines of /work/shared/seed/000_83e2c9e983eb91a1.txt:
+# Lines of ../shared/seed/000_83e2c9e983eb91a1.txt:
 #   l. 713: "the common hyperparameters are tuned by using DQN on Racetrack [...] Tuning is
 #     done by sampling 20 configurations of predefined parameter values and evaluating the
 #     policies using DSMC."
