@@ -13,8 +13,9 @@ greedy one scores every successor) while NoisyNet always acts greedily:
 
 - *start*: the defaults (ε from 1.0), i.e. the first episodes of a run, mostly random
   actions for the ε-greedy techniques;
-- *late*: ε-greedy techniques at ε = 0.1 (``exploration.start=0.1``, the floor that the
-  default decay reaches after ~2,300 episodes), i.e. the bulk of a 10,000-episode run.
+- *late*: ε-greedy techniques at ε = ``exploration.end`` (``exploration.start=<end>``), the
+  floor that the default decay reaches after the episodes :func:`floor_episode` computes,
+  i.e. the bulk of a long run.
 
 Targets (issue 8): noisynet, icm, rnd ≤ 2× egreedy's ms/episode; Go-Explore ≤ 3×.
 
@@ -23,6 +24,7 @@ Targets (issue 8): noisynet, icm, rnd ≤ 2× egreedy's ms/episode; Go-Explore �
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import tempfile
@@ -36,37 +38,21 @@ AGENT = "dbql"
 EPISODES = {False: 80, True: 15}
 REPEATS = {False: 3, True: 1}
 SEED = 1
-REGIMES = {"start": [], "late": ["exploration.start=0.1"]}
+
+
+def floor_episode() -> tuple[float, int]:
+    """(ε floor, the episode from which the default schedule is at it): start · decay^n ≤ end."""
+    from dbql_cli.config import EGreedyConfig
+
+    cfg = EGreedyConfig()
+    return cfg.end, math.ceil(math.log(cfg.end / cfg.start) / math.log(cfg.decay))
+
+
+REGIMES = {"start": [], "late": [f"exploration.start={floor_episode()[0]}"]}
 
 
 #: Options measured beside the defaults: (technique, extra overrides); rows without a target.
 VARIANTS = {"noisynet, resample=decision": ("noisynet", ["exploration.resample=decision"])}
-
-#: How to read the ratios (updated 2026-12-17 01:00 UTC).
-READING = (
-    "*Reading the ratios.* They divide by `egreedy`, whose cost per decision fell about 3× "
-    "during 2026-12-15 (learning steps in NumPy, `train.backprop=numpy`; a per-state "
-    "greedy-action cache between weight changes, which serves ~70 % of ε-greedy's greedy "
-    "decisions on elevators; float32 subnormals flushed to zero, `train.flush_denormals`, "
-    "which made Adam steps 5× cheaper). Every technique got those too. `noisynet` now keeps "
-    "its acting noise between learning steps (`exploration.resample=learning_step`, the "
-    'thesis\'s "held constant in between learning"), so the greedy-action cache serves it '
-    "as well, and its acting forward pass builds the noisy weights once per sample; the row "
-    "`noisynet, resample=decision` is the option that draws new noise before every decision "
-    "(no target: not the default). ICM/RND add, per 20 steps, one module update (ICM ≈ 155 µs "
-    "on elevators: three small MLPs forward and backward plus Adam on 17,193 weights) and the "
-    "bonus of every outcome in each DP target (≈ 75 µs for a 25-state elevators batch). In "
-    "the *start* regime ε-greedy acts almost only at random, which costs nothing, so that is "
-    "where those additions weigh most (elevators `icm`: 1.8–2.2× over this day's runs, around its 2× target). "
-    "Since 2026-12-17 the decisions between learning steps run as one compiled kernel "
-    "(`dbql_cli/compiled_steps.py`, returns identical), which took more than half off "
-    "`egreedy` (elevators *start* 2.00 → 0.9–1.0 ms/episode on the AMD machine) and less off "
-    "the techniques, whose module updates and target bonuses are the small matrix products "
-    "above (elevators *start* `icm` 3.71 → 2.2–2.3, `rnd` 3.19 → 2.0–2.1, `goexplore_icm` "
-    "3.62 → 2.8; firewire *start* `icm` 3.19 → 1.9). Every technique is faster than when these "
-    "targets were met; `icm` and `rnd` now sit above their 2× (and `goexplore_icm` at 2.9–3.2×, "
-    "around its 3×): the targets were set against an `egreedy` twice as slow as this one."
-)
 
 
 def target_of(name: str) -> float | None:
@@ -120,14 +106,16 @@ def section(
     results: dict[str, dict], errors: list[str], techniques: list[str], quick: bool, seconds: float, load: str
 ) -> str:
     E = EPISODES[quick]
+    floor, floor_at = floor_episode()
     lines = [
         "## Exploration: ms/episode of each technique vs `egreedy` (issue 8)",
         "",
         f"`agent={AGENT}`, seed {SEED}, {E} episodes from scratch per configuration, in process (wall time of "
         f"the training loop with its file writes; best of {REPEATS[quick]}, configurations interleaved). "
-        "*start*: default ε schedule (ε from 1.0: the ε-greedy techniques act mostly at random, which costs "
-        "nothing, while `noisynet` always scores every successor); *late*: ε-greedy techniques at "
-        "ε = 0.1 (`exploration.start=0.1`), the floor the default decay reaches after ~2,300 episodes. "
+        "*start*: default ε schedule (ε from its start: the ε-greedy techniques act mostly at random, which "
+        f"costs nothing, while `noisynet` always scores every successor); *late*: ε-greedy techniques at "
+        f"ε = {floor:g} (`exploration.start={floor:g}`), the floor the default decay reaches after "
+        f"{floor_at:,} episodes. "
         "Episode lengths differ between techniques (different policies), hence ms/step too. "
         "Targets: `noisynet`, `icm`, `rnd` ≤ 2× egreedy; Go-Explore ≤ 3×. "
         f"Whole benchmark: {seconds:.0f} s; 1-minute load average at its start / end: {load} on "
@@ -158,10 +146,27 @@ def section(
                     f"| {ratio:.2f}× | {mark} |"
                 )
     lines += ["", "Missed targets: " + ("; ".join(verdicts) if verdicts else "none") + "."]
-    lines += ["", READING]
+    lines += ["", reading(results)]
     for e in errors:
         lines += ["", f"**not measured** — {e}"]
     return "\n".join(lines)
+
+
+def reading(results: dict[str, dict]) -> str:
+    """How to read the ratios, with this run's egreedy baselines."""
+    base = "; ".join(
+        f"{model} {regime} {rows['egreedy'].ms_per_episode:.2f}"
+        for model, by_regime in results.items()
+        for regime, rows in by_regime.items()
+        if "egreedy" in rows
+    )
+    return (
+        f"*Reading the ratios.* They divide by `egreedy`'s ms/episode in this run ({base or 'not measured'}). "
+        "In the *start* regime ε-greedy acts almost only at random, which costs nothing, so that is where "
+        "the other techniques' additions weigh most: ICM/RND's module update every `update_every` steps and "
+        "the bonus of every outcome in each DP target, and Go-Explore's archive step per step on top. "
+        "`noisynet, resample=decision` draws new noise before every decision (an option, no target)."
+    )
 
 
 def run(quick: bool = False) -> str:

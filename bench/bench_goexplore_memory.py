@@ -5,12 +5,12 @@ evicted when full; dbql_cli/exploration/archive.py), so its memory after 100,000
 episodes is its memory at capacity. Two measurements:
 
 1. *Growth*: ``dbql run env=elevators agent=dbql exploration=goexplore_icm`` for
-   ``EPISODES`` episodes; archive entries and bytes (``Archive.memory_bytes``) per episode,
+   ``EPISODES`` episodes; archive entries and bytes (``memory_bytes`` of ``Archive.stats``) per episode,
    hence the episode by which the archive is full (extrapolated linearly — an upper bound
    on the time to fill, since repeated trajectories add no entries).
 2. *At capacity*: an archive of the default capacity (10^5) filled with 1.5·10^5 steps of
    random walks over elevators' state and action ranges (so it has evicted ~5·10^4
-   entries), measured with ``Archive.memory_bytes`` and cross-checked with
+   entries), measured with ``memory_bytes`` of ``Archive.stats`` and cross-checked with
    ``tracemalloc`` (Python allocations made while filling it).
 
     python -m bench.bench_goexplore_memory [--quick]
@@ -90,7 +90,7 @@ def run(quick: bool = False) -> str:
             "",
             f"*Measured at capacity*: an archive of capacity {c['capacity']:,} after {FILL[quick]:,} added "
             f"steps over elevators' {model.num_states} states × {model.num_actions} actions "
-            f"({c['evictions']:,} evictions): `Archive.memory_bytes` = {c['memory_bytes'] * mb:.1f} MB "
+            f"({c['evictions']:,} evictions): `memory_bytes` of `Archive.stats()` = {c['memory_bytes'] * mb:.1f} MB "
             f"(tracemalloc: {c['traced_bytes'] * mb:.1f} MB).",
             "",
             f"**Archive memory after {TARGET_EPISODES:,} episodes on elevators: "

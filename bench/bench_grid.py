@@ -11,10 +11,8 @@ by the number of seeds):
   ``SAMPLE`` episodes (at most the preset's own) from scratch
   (:func:`dbql_cli.jobs.train_in_process`, the real training loop); its per-episode
   ``wall_time`` (training only, file writes are off the clock) is read in three windows.
-  Episode cost changes as learning progresses (ε decays from 1.0 by ×0.999 per episode, to
-  its floor 0.1 after ~2,300 episodes; a cell that learns has ever shorter episodes:
-  elevators dbql+egreedy falls from ~92 decisions and 2.4 ms per episode to ~16 and 0.5 ms
-  between episodes 3,000 and 4,000), so the sample is long enough to pass that point and
+  Episode cost changes as learning progresses (ε decays per episode to its floor; a cell
+  that learns has ever shorter episodes), so the sample is long enough to pass that point and
   the projection uses the **last window** (the most trained episodes of the sample) for
   all the preset's episodes — an assumption, labelled as such in the output. The samples
   run ``PARALLEL_JOBS`` at a time, as the grid's jobs do;
@@ -26,7 +24,7 @@ Jobs run 2 at a time (joblib, one per core on this 2-core machine): projected ho
 Σ job seconds / 2. Cells whose agent or exploration is not registered in this build are
 reported as **not measured** and left out of the sum (re-run after merging them). The
 CPU time of each sample run is shown too: on a loaded machine wall time overstates what
-an idle core needs, and the CPU-based projection is the one for an idle machine.
+an idle core needs; the verdict states both projections.
 
 Besides its ``docs/benchmarks.md`` section, the run rewrites the "Projected full-scale
 time" section of ``docs/reproduce.md`` (between ``<!-- bench:grid -->`` markers).
@@ -367,30 +365,33 @@ def run(quick: bool = False) -> str:
     grand_cpu = sum(t[1] for t in totals.values()) / PARALLEL_JOBS
     missing_jobs = sum(t[3] for t in totals.values())
 
-    def extrapolated(t: tuple[float, float, int, int]) -> float:
-        """CPU seconds of all the preset's jobs, the unmeasured ones at the measured mean."""
-        return t[1] * (t[2] + t[3]) / t[2] if t[2] else float("nan")
+    def extrapolated(t: tuple[float, float, int, int], which: int = 1) -> float:
+        """Seconds (1: CPU, 0: wall) of all the preset's jobs, the unmeasured ones at the measured mean."""
+        return t[which] * (t[2] + t[3]) / t[2] if t[2] else float("nan")
 
     grand_extra = sum(extrapolated(t) for t in totals.values()) / PARALLEL_JOBS
-    verdict = "met" if grand_extra / 3600 < TARGET_HOURS else "MISSED"
-    if missing_jobs:
-        verdict += " (extrapolated over the unmeasured cells)"
+    wall_extra = sum(extrapolated(t, 0) for t in totals.values()) / PARALLEL_JOBS
+
+    def verdict(seconds: float) -> str:
+        return f"{_hours(seconds)}, {'met' if seconds / 3600 < TARGET_HOURS else 'MISSED'}"
+
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
     summary_rows = [
         "| preset | jobs measured | jobs not measured | measured jobs (wall, this run) "
-        "| measured jobs (CPU, idle machine) | all jobs, unmeasured at the measured mean (CPU) |",
-        "|---|--:|--:|--:|--:|--:|",
+        "| measured jobs (CPU, idle machine) | all jobs, unmeasured at the measured mean (wall) "
+        "| all jobs, unmeasured at the measured mean (CPU) |",
+        "|---|--:|--:|--:|--:|--:|--:|",
     ]
     for preset, t in totals.items():
         w, c, measured, missing = t
         summary_rows.append(
             f"| {preset} | {measured} | {missing} | {_hours(w / PARALLEL_JOBS)} | {_hours(c / PARALLEL_JOBS)} "
-            f"| {_hours(extrapolated(t) / PARALLEL_JOBS)} |"
+            f"| {_hours(extrapolated(t, 0) / PARALLEL_JOBS)} | {_hours(extrapolated(t) / PARALLEL_JOBS)} |"
         )
     summary_rows.append(
         f"| **all four** | | {missing_jobs} | **{_hours(grand_wall)}** | **{_hours(grand_cpu)}** "
-        f"| **{_hours(grand_extra)}** |"
+        f"| **{_hours(wall_extra)}** | **{_hours(grand_extra)}** |"
     )
     assumptions = [
         f"Projected, not measured at full scale: per cell one sample run (seed {SEED}) from scratch of "
@@ -417,10 +418,11 @@ def run(quick: bool = False) -> str:
         "## Full-scale projection of the thesis grid (Fig. 6.4, issue 10)",
         "",
         f"Target: all four presets at full scale under {TARGET_HOURS:g} h on this 2-core machine "
-        f"({PARALLEL_JOBS} jobs in parallel). **Projection: {_hours(grand_extra)} (CPU-based, with the "
+        f"({PARALLEL_JOBS} jobs in parallel). **Projection from CPU times (an idle machine): "
+        f"{verdict(grand_extra)}; from this run's wall times: {verdict(wall_extra)}** (the "
         f"{missing_jobs} unmeasured jobs at their preset's measured mean — a lower bound if they are the "
-        f"costlier techniques; measured jobs alone: {_hours(grand_cpu)} CPU, {_hours(grand_wall)} from this "
-        f"run's wall times) — {verdict}.** Whole benchmark: {time.perf_counter() - started:.0f} s.",
+        f"costlier techniques; measured jobs alone: {_hours(grand_cpu)} CPU, {_hours(grand_wall)} wall). "
+        f"Whole benchmark: {time.perf_counter() - started:.0f} s.",
         "",
         *summary_rows,
         "",
