@@ -96,8 +96,9 @@ def run(quick: bool = False) -> str:
             f"**Archive memory after {TARGET_EPISODES:,} episodes on elevators: "
             f"{c['memory_bytes'] * mb:.1f} MB** (extrapolated: the archive is full long before, "
             "and from then on its size and memory are constant by construction — capacity nodes, "
-            "evictions free exactly the slot the next entry takes). A 100,000-node archive "
-            "without prefix sharing would store up to 100 steps per entry instead of one node.",
+            f"evictions free exactly the slot the next entry takes). A {c['capacity']:,}-node archive "
+            f"without prefix sharing would store up to {g['max_length']} steps (the longest trajectory "
+            "measured above) per entry instead of one node.",
         ]
     )
 
