@@ -1,18 +1,13 @@
 """ε-greedy plus a curiosity bonus (the shared part of ``icm`` and ``rnd``, spec §4).
 
-Acting is :class:`~.egreedy.EGreedy`'s. The technique owns a curiosity module
-(:mod:`.curiosity`) and hands the agent ``bonus_fn = module.intrinsic``: the agent adds
-the intrinsic reward of every transition that enters a TD target *when it computes the
-target*, with the module as it is then (the sampled transition for ``dqn``/``dbql_s``,
-each (s, a, s') of the expectation for ``dbql``/``dbql_dp``, each step of an n-step
-window). Intrinsic reward never enters the logged return; :meth:`observe` returns the
-observed step's reward for the ``intrinsic_reward`` column.
+Acting is :class:`~.egreedy.EGreedy`'s. The agent gets ``bonus_fn = module.intrinsic`` and
+adds the intrinsic reward of every transition that enters a TD target when it computes the
+target, with the module as it is then (the sampled transition, each (s, a, s') of an
+expectation, each step of an n-step window). The logged return never includes it.
 
-Training: the observed transitions are collected in order, and every ``update_every``
-of them (default 20 = the agents' ``learn_every``) make one Adam step, so each
-transition trains the module exactly once, in the order it was experienced, as in the
-papers' on-policy rollouts. That costs one small forward/backward per ``update_every``
-steps and needs no replay of its own.
+Training: every ``update_every`` observed transitions (default 20, the agents'
+``learn_every``) make one Adam step on them, so each transition trains the module once,
+in the order it was experienced, as in the papers' on-policy rollouts.
 """
 
 from __future__ import annotations
@@ -49,11 +44,10 @@ class CuriosityBonus(EGreedy):
         self._count = 0
         self._intrinsic_one = self.module.intrinsic_one
         # The logged intrinsic reward (``intrinsic_reward`` column) of the pending steps is
-        # computed in one batch at the module's next update (from its forward pass, before
-        # the step) and at the episode's end, with the module every one of those steps saw:
-        # the same values as one call per step up to float32 rounding (batched products),
-        # for ~1/10 of the cost. Only the log is affected (targets use ``bonus_fn`` at
-        # learning time). Off with train.backprop=torch (one reward per step, the reference).
+        # computed in one batch at the module's next update (its forward pass) and at the
+        # episode's end, with the module those steps saw: one call per step's values up to
+        # float32 rounding. Only the log is affected (targets use ``bonus_fn``). Off with
+        # train.backprop=torch (one reward per step, the reference).
         self.defer = self.backprop != "torch"
         # Called with the rewards of the steps just scored (in order, each step once) at
         # both points: Go-Explore hands them to its archive (goexplore.py).
