@@ -125,9 +125,6 @@ def parse_horizon(value: Any) -> Horizon:
     return h
 
 
-# -- runs ---------------------------------------------------------------------------------
-
-
 def is_run(path: Path) -> bool:
     return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
 
@@ -188,9 +185,6 @@ def options_for(run_dir: Path, overrides: Mapping[str, Any] | None = None) -> Ds
         return DsmcOptions.from_mapping({**section, **(overrides or {})})
     except (DbqlError, TypeError) as exc:
         raise DbqlError(f"{run_dir}/config.yaml dsmc section: {exc}") from None
-
-
-# -- dsmc.csv -----------------------------------------------------------------------------
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
@@ -255,9 +249,6 @@ def merge_rows(run_dir: Path, new_rows: Sequence[Mapping[str, Any]]) -> None:
         writer.writeheader()
         writer.writerows(rows)
         atomic_write_text(path, buf.getvalue())
-
-
-# -- tasks --------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -439,9 +430,6 @@ def _worker_init() -> None:
         import torch
 
         torch.set_num_threads(1)
-
-
-# -- planning and running -----------------------------------------------------------------
 
 
 @dataclasses.dataclass

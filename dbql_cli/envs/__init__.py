@@ -13,12 +13,8 @@ __all__ = ["CompiledModel", "DbqlEnv", "make_env", "register_envs"]
 
 
 def make_env(name: str = "racetrack", *, render_mode: str | None = None, **overrides: Any) -> DbqlEnv:
-    """A Gymnasium env for a registered env name (or a JANI file path).
-
-    ``overrides`` are ``EnvConfig`` keys (``env.*`` of ``dbql run``), so the env's own
-    options reach ``gym.make``: e.g. ``gym.make("dbql/Elevators-v0",
-    invalid_action_reward=-20, max_steps=50)``.
-    """
+    """A Gymnasium env for a registered env name (or a JANI file path); ``overrides`` are
+    ``EnvConfig`` keys, e.g. ``gym.make("dbql/Elevators-v0", invalid_action_reward=-20)``."""
     from .registry import build, env_config
 
     cfg = env_config(name, **overrides)

@@ -1,8 +1,6 @@
-"""Bellman backups over a model's successor CSR groups (``model.successors(states)``):
-Q(s, a) = Σ_{s'} p·[r + γ·V(s')] per pair, max and first argmax per state, and the greedy
-action of DBQL (thesis Eq. 2.4) — pure NumPy on whole batches, shared by the agents' TD
-targets and the DSMC policy of a checkpoint. Conventions (spec §3): a terminal successor
-contributes its reward only (V(terminal) = 0)."""
+"""Bellman backups over a model's successor CSR groups (``model.successors(states)``), in
+NumPy on whole batches, for the agents' TD targets and the DSMC greedy policy: Q(s, a) =
+Σ p·[r + γ·V(s')] with V(terminal) = 0 (spec §3), per-group max and first argmax."""
 
 from __future__ import annotations
 
@@ -50,8 +48,8 @@ def expected_pair_values(
     gamma: float,
     bonus: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Q(s, a) = Σ_{s'} p·[r + γ·V(s')] for every pair of ``succ``; ``next_values`` is V
-    per outcome (ignored for terminal outcomes), ``bonus`` an intrinsic reward per outcome."""
+    """Q(s, a) = Σ_{s'} p·[r + γ·V(s')] for every pair of ``succ``; ``next_values``: V per
+    outcome (ignored for terminal ones), ``bonus``: an intrinsic reward per outcome."""
     r = succ.out_reward.astype(np.float64)
     if bonus is not None:
         r = r + bonus

@@ -1,18 +1,13 @@
-"""On-disk cache of compiled models, keyed by model content, parameters and semantics.
-
-Entries are ``.npz`` files written atomically, so concurrent runs may share the cache;
-an entry that fails to load or does not match its key is rebuilt, never used. When many
-jobs of a sweep start on the same model at once, :func:`build_lock` lets one of them
-compile while the others wait for its entry and load it (instead of all compiling).
-"""
+"""On-disk cache of compiled models, keyed by model content, parameters and semantics:
+``.npz`` entries written atomically, so concurrent runs may share it; an entry that fails to
+load or does not match its key is rebuilt, never used."""
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -95,22 +90,16 @@ def _validate(m: CompiledModel) -> None:
         raise ValueError("inconsistent arrays")
 
 
-@contextlib.contextmanager
-def build_lock(key: str) -> Iterator[None]:
-    """Held while compiling the entry ``key``: other processes wait here (an OS file lock,
-    released if its holder dies), then find the entry and load it."""
-    path = entry_path(key).with_suffix(".lock")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with FileLock(str(path)):
-        yield
-
-
 def load_or_build(key: str, build: Callable[[], CompiledModel]) -> tuple[CompiledModel, bool]:
-    """(model, loaded_from_cache); concurrent callers with the same key build it once."""
+    """(model, loaded_from_cache). Many jobs of a sweep starting on one model compile it
+    once: one holds the entry's file lock (an OS lock, released if its holder dies) while it
+    compiles, the others wait for it and load its entry."""
     model = load(key)
     if model is not None:
         return model, True
-    with build_lock(key):
+    lock = entry_path(key).with_suffix(".lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(lock)):
         model = load(key)  # built by another process while this one waited
         if model is not None:
             return model, True

@@ -12,10 +12,8 @@ from .semantics import MombaSemantics, StateKey
 
 
 class ModelBuilder:
-    """Assigns indices to decision states and records their arrays as they are expanded.
-
-    Used for the full compilation and, state by state, by the on-the-fly backend.
-    """
+    """Indexes decision states and records their arrays as they are expanded (for the full
+    compilation and, state by state, for the on-the-fly backend)."""
 
     def __init__(self, sem: MombaSemantics) -> None:
         self.sem = sem

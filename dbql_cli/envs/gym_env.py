@@ -13,14 +13,11 @@ from .model import CompiledModel, Successors
 
 
 class DbqlEnv(gym.Env):
-    """One episode = decisions from the initial distribution until a terminal state
-    (``terminated``) or ``max_steps`` decisions (``truncated``).
-
-    ``info["action_mask"]`` marks the available actions; an unavailable action leaves
-    the state unchanged with reward ``invalid_action_reward`` and counts as a decision
-    toward ``max_steps`` (as momba.gym does; its default reward is -100). The known
-    transition function is :meth:`transitions` (one state) and :meth:`successors`
-    (a batch of states), used by the DBQL agents.
+    """One episode: decisions from the initial distribution until a terminal state
+    (``terminated``) or ``max_steps`` decisions (``truncated``). As in momba.gym, an
+    unavailable action (see ``info["action_mask"]``) leaves the state unchanged with reward
+    ``invalid_action_reward`` (momba's default -100) and counts as a decision. The transition
+    function: :meth:`transitions` (one state) and :meth:`successors` (a batch).
     """
 
     metadata = {"render_modes": ["ansi"]}
@@ -45,28 +42,25 @@ class DbqlEnv(gym.Env):
         self.observation_space = spaces.Box(low=low, high=high, dtype=np.float32)
         self.state = -1
         self.steps = 0
-        # Compiled models: per-call work on Python lists and array rows, no temporary
-        # arrays (same results and random draws as the generic path below).
+        # Compiled models: Python lists and array rows, no temporary arrays (the same results
+        # and random draws as the generic path).
         self._compiled = isinstance(model, CompiledModel)
         if self._compiled:
-            self._tables = model.scalar
-            tb = self._tables
+            tb = self._tables = model.scalar
             self._lists = (tb.terminal, tb.goal, tb.pair_ptr, tb.cum, tb.out_next, tb.out_reward)
-            self._features = (
-                model.features if model.features.dtype == np.float32 else model.features.astype(np.float32)
-            )
+            self._features = np.asarray(model.features, dtype=np.float32)
             self._mask = model.action_mask
             self._pair_index = model.pair_index
 
     def _info(self) -> dict[str, Any]:
+        s = self.state
         if self._compiled:
-            s = self.state
             return {"action_mask": self._mask[s].copy(), "state": s, "is_goal": self._tables.goal[s]}
-        s = np.asarray([self.state])
+        one = np.asarray([s])
         return {
-            "action_mask": self.model.masks(s)[0].copy(),
-            "state": self.state,
-            "is_goal": bool(self.model.is_goal(s)[0]),
+            "action_mask": self.model.masks(one)[0].copy(),
+            "state": s,
+            "is_goal": bool(self.model.is_goal(one)[0]),
         }
 
     def _obs(self) -> np.ndarray:
@@ -86,8 +80,7 @@ class DbqlEnv(gym.Env):
     def step(self, action: int):
         if not self._compiled:
             return self._step_generic(action)
-        # Compiled models: _step_generic below with CompiledModel.step_one inlined, on
-        # Python lists (this is the hot path of every agent; see docs/benchmarks.md).
+        # _step_generic with CompiledModel.step_one inlined: every agent's hot path (docs/benchmarks.md).
         s = self.state
         if s < 0:
             raise RuntimeError("call reset() before step()")

@@ -1,13 +1,11 @@
-"""Loading JANI models with momba and resolving what the environment needs from them.
-
-Everything here is about the *model*: the network, its open constants, the controlled
-automaton instance and the reach-avoid objective of a property (spec §2).
-"""
+"""JANI models loaded with momba, and what an env needs from one (spec §2): the network,
+its open constants, the controlled automaton instance and a property's reach-avoid objective."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import operator
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -142,13 +140,13 @@ def constant_value(
     if isinstance(expr, expressions.ArithmeticBinary):
         left = constant_value(expr.left, network, parameters)
         right = constant_value(expr.right, network, parameters)
-        if left is None or right is None:
-            return None
-        ops = {
-            operators.ArithmeticBinaryOperator.ADD: lambda a, b: a + b,
-            operators.ArithmeticBinaryOperator.SUB: lambda a, b: a - b,
-            operators.ArithmeticBinaryOperator.MUL: lambda a, b: a * b,
-        }
-        fn = ops.get(expr.operator)
-        return fn(left, right) if fn else None
+        fn = _ARITHMETIC.get(expr.operator)
+        return None if left is None or right is None or fn is None else fn(left, right)
     return None
+
+
+_ARITHMETIC = {
+    operators.ArithmeticBinaryOperator.ADD: operator.add,
+    operators.ArithmeticBinaryOperator.SUB: operator.sub,
+    operators.ArithmeticBinaryOperator.MUL: operator.mul,
+}

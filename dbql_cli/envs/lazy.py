@@ -1,9 +1,6 @@
-"""On-the-fly backend: the decision MDP explored through the momba engine as needed.
-
-For models too large to enumerate. States get integer indices as they are discovered and
-each state is expanded once; the interface is that of :class:`CompiledModel` (the parts
-the Gymnasium env and the agents use), so everything above works with either backend.
-"""
+"""On-the-fly backend for models too large to enumerate: the decision MDP explored through
+the momba engine as needed, with the interface of :class:`CompiledModel` that the env and
+the agents use. States get indices as they are discovered and are expanded once."""
 
 from __future__ import annotations
 

@@ -1,8 +1,5 @@
-"""Named environments (``conf/env/*.yaml``), the model search path, fetching and building.
-
-The YAML files of the ``env`` config group are the single source of truth: the Hydra app
-composes them, and ``dbql models`` and ``gymnasium.make("dbql/...")`` read them here.
-"""
+"""Named environments (``conf/env/*.yaml``, the one source of the Hydra app, ``dbql models``
+and ``gymnasium.make``), the model search path, fetching and building."""
 
 from __future__ import annotations
 
@@ -60,12 +57,14 @@ def validate(cfg: EnvConfig | DictConfig) -> EnvConfig:
     if isinstance(cfg, DictConfig):
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EnvConfig), cfg))
     checks = [
-        (cfg.actions in ACTION_MODES, f"env.actions={cfg.actions!r}; allowed: {', '.join(ACTION_MODES)}"),
-        (
-            cfg.observations in OBSERVATION_MODES,
-            f"env.observations={cfg.observations!r}; allowed: {', '.join(OBSERVATION_MODES)}",
+        *(
+            (getattr(cfg, key) in allowed, f"env.{key}={getattr(cfg, key)!r}; allowed: {', '.join(allowed)}")
+            for key, allowed in (
+                ("actions", ACTION_MODES),
+                ("observations", OBSERVATION_MODES),
+                ("backend", BACKENDS),
+            )
         ),
-        (cfg.backend in BACKENDS, f"env.backend={cfg.backend!r}; allowed: {', '.join(BACKENDS)}"),
         (cfg.max_steps >= 1, f"env.max_steps={cfg.max_steps}; must be >= 1"),
         (cfg.state_limit >= 1, f"env.state_limit={cfg.state_limit}; must be >= 1"),
         (
@@ -78,9 +77,6 @@ def validate(cfg: EnvConfig | DictConfig) -> EnvConfig:
         if not ok:
             raise DbqlError(f"invalid value {msg}")
     return cfg
-
-
-# -- model files ------------------------------------------------------------------------
 
 
 def find_model_file(cfg: EnvConfig) -> Path:
@@ -146,11 +142,7 @@ def model_text(cfg: EnvConfig) -> tuple[str, str]:
 
         if cfg.generator not in GENERATORS:
             raise DbqlError(f"unknown generator {cfg.generator!r}; allowed: {', '.join(sorted(GENERATORS))}")
-        options = {
-            k: v
-            for k, v in {"track": cfg.track, "noise": cfg.noise, "start": cfg.start}.items()
-            if v is not None
-        }
+        options = {k: getattr(cfg, k) for k in ("track", "noise", "start") if getattr(cfg, k) is not None}
         text = GENERATORS[cfg.generator](options)
         return text, f"generator {cfg.generator} {options}"
     path = find_model_file(cfg)
@@ -159,9 +151,6 @@ def model_text(cfg: EnvConfig) -> tuple[str, str]:
         return path.read_text(encoding="utf-8"), str(path)
     except (OSError, UnicodeDecodeError) as exc:
         raise DbqlError(f"cannot read model file {path}: {exc}") from None
-
-
-# -- building ---------------------------------------------------------------------------
 
 
 @dataclasses.dataclass

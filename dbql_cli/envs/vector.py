@@ -8,11 +8,8 @@ from .model import CompiledModel
 
 
 class BatchEnv:
-    """``n`` episodes on a compiled model; finished episodes stay finished (no autoreset).
-
-    ``step(actions)`` ignores the actions of finished copies. Rewards, termination and
-    truncation follow :class:`~dbql_cli.envs.gym_env.DbqlEnv`.
-    """
+    """``n`` episodes on a compiled model, rewarded, terminated and truncated as
+    :class:`~dbql_cli.envs.gym_env.DbqlEnv`; finished ones stay finished (no autoreset)."""
 
     def __init__(self, model: CompiledModel, n: int, max_steps: int = 100, seed: int | None = None) -> None:
         self.model = model

@@ -1,17 +1,13 @@
 """A combination lock: a hard-exploration model for Go-Explore (issue 8).
 
-Positions 0 … L, start 0, goal L. In each position one of the ``actions`` labels, its key
-(fixed pseudo-randomly), advances with probability 1 − ``noise`` (else the agent stays: a
-replayed trajectory derails, which Stochastic Go-Explore has to cope with); every other
-label drops the agent into ``dead``, which ends the episode (the env's ``bad_reward``; the
-next episode starts at 0). A random walk reaches position d with probability ~actions^-d.
-The observation does not reveal progress: position p is the one-hot Booleans ``at_0 …
-at_L`` (all false once dead), so no feature grows along the chain (with a plain ``pos``, a
-random V increasing in it would walk the DBQL greedy policy, which acts through the
-transition function, straight to the goal); and failing ends the episode instead of
-resetting to 0, so that wherever V ≈ 0 (nothing learned) the greedy step is a coin flip.
-Option: ``noise`` (default 0.05); ``LENGTH`` and ``ACTIONS`` are module constants (so that
-``conf/env/chain.yaml`` stays plain), which :func:`build_model` takes as arguments.
+Positions 0 … L, start 0, goal L. In each position one label, its key (fixed
+pseudo-randomly), advances with probability 1 − ``noise`` (else the agent stays, so replayed
+trajectories derail); any other label ends the episode in ``dead`` (reward: the env's
+``bad_reward``). A random walk reaches position d with probability ~actions^-d. Positions are
+one-hot Booleans ``at_0 … at_L``, so no feature grows along the chain for a value network to
+generalise from, and failing ends the episode instead of resetting to 0, so the DBQL greedy
+step is a coin flip wherever V ≈ 0. Option: ``noise`` (0.05); :func:`build_model` also takes
+the length and the number of actions (``LENGTH``, ``ACTIONS`` for the env).
 """
 
 from __future__ import annotations

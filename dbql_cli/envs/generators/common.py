@@ -31,9 +31,6 @@ def noise_option(generator: str, value: Any, *, below_one: bool = False) -> floa
     return p
 
 
-# -- JANI expressions -----------------------------------------------------------------------
-
-
 def op(name: str, left: Any, right: Any) -> dict[str, Any]:
     return {"op": name, "left": left, "right": right}
 
@@ -70,9 +67,6 @@ def variable(name: str, typ: Any, initial: Any) -> dict[str, Any]:
 def assignments(values: Mapping[str, Any]) -> list[dict[str, Any]]:
     """``ref := value`` for each item, in order."""
     return [{"ref": ref, "value": value} for ref, value in values.items()]
-
-
-# -- models ---------------------------------------------------------------------------------
 
 
 def noisy(location: str, noise: float, assignments: list[Any]) -> list[dict[str, Any]]:

@@ -1,27 +1,19 @@
 """Racetrack JANI models generated from ASCII tracks (spec §2, "Racetrack semantics").
 
-The game of MoGym's ``racetrack_barto_sml.jani``: a position (``car_x``, ``car_y``; y grows
-downwards) and a velocity (``car_dx``, ``car_dy``). The controlled automaton ``car`` picks
-one of nine edges, an acceleration in ACCELERATIONS order, applied with probability
-1 − noise and clamped to ±max_speed. The move takes n = max(|dx|, |dy|) ticks to
-``start + floor(k·d/n + 0.5)`` (the MoGym file's expression: the same cells), each checked
-for a crash (off the map or a wall: terminal, bad) or a goal. The 15 observation variables
-have the MoGym file's names and bounds (``dist_<dir>`` counts the car's own cell;
-``goal_dist`` is the Manhattan distance to the nearest goal cell, the first in row-major
-order on ties); crash and goal states keep the features of the move's start, as there.
+The game of MoGym's ``racetrack_barto_sml.jani`` (position ``car_x``, ``car_y``, y downwards;
+velocity ``car_dx``, ``car_dy``; nine accelerations in ACCELERATIONS order, failing with
+probability ``noise``; a move of n = max(|dx|, |dy|) ticks to ``start + floor(k·d/n + 0.5)``,
+each checked for a crash or a goal), with that file's 15 observation variables, names and
+bounds; crash and goal states keep the features of the move's start, as there. It compiles
+faster (barto-small: ~3-4 s instead of ~19 s): per-cell features and cell kinds are
+precomputed ``ite`` lookups (plain JANI, which Storm parses) and one uncontrolled step is one
+tick with its check; the locals ``start_x``, ``start_y`` and ``counter`` keep the file's
+state count. ``start: start_cells`` (the spec) starts on the ``s`` cells; ``any_road`` on any
+cell but walls and goals, as the file does (the same 17,209 decision states and values).
 
-Unlike the MoGym file (a second automaton walks out the distances cell by cell), the
-per-cell features and cell kinds are precomputed into balanced ``ite`` lookups (plain JANI,
-which Storm parses; transient arrays make momba slower) and one uncontrolled step is one
-tick with its check: barto-small compiles in ~3-4 s instead of ~19 s. The locals
-``start_x``, ``start_y`` and ``counter`` of ``environment`` make the states count as the
-MoGym file's do. ``start: start_cells`` (default, the spec) draws the start uniformly from
-the ``s`` cells; ``any_road`` from every non-wall, non-goal cell, as the MoGym file does
-(the same 17,209 decision states on barto-small, probabilities and optimal values).
-
-Options: ``track`` (a ``.track`` file, or a bundled track's name; default barto-small),
-``noise`` (0.1), ``max_speed`` (50), ``start``. Track format: ``#`` comment and blank lines,
-a header ``dim: <rows> <cols>``, then rows of ``x`` wall, ``.`` road, ``s`` start, ``g`` goal.
+Options: ``track`` (a ``.track`` file or a bundled track's name; default barto-small),
+``noise`` (0.1), ``max_speed`` (50), ``start``. Tracks: ``#`` comment lines, a header
+``dim: <rows> <cols>``, then rows of ``x`` wall, ``.`` road, ``s`` start, ``g`` goal.
 """
 
 from __future__ import annotations
@@ -69,9 +61,6 @@ DIRECTIONS: dict[str, tuple[int, int]] = {
     "north_west": (-1, -1),
 }
 ACCELERATIONS = [(ax, ay) for ax in (-1, 0, 1) for ay in (-1, 0, 1)]
-
-
-# -- tracks -------------------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,9 +147,6 @@ def load_track(track: Any = None) -> Track:
     return dataclasses.replace(parse_track(text, source=str(path)), name=path.stem)
 
 
-# -- precomputed features -----------------------------------------------------------------
-
-
 def wall_distance(track: Track, x: int, y: int, direction: tuple[int, int]) -> int:
     """Smallest k ≥ 0 such that the cell k steps away is a wall or off the map."""
     k = 0
@@ -181,9 +167,6 @@ def cell_features(track: Track, x: int, y: int) -> dict[str, int]:
     feats = {f"dist_{name}": wall_distance(track, x, y, vec) for name, vec in DIRECTIONS.items()}
     feats["goal_dist"], feats["goal_dist_x"], feats["goal_dist_y"] = goal_vector(track, x, y)
     return feats
-
-
-# -- JANI expression helpers --------------------------------------------------------------
 
 
 Grid = list[list[Any]]  # grid[y][x]: a value, or None where it does not matter
@@ -223,9 +206,6 @@ class _Expr:
     def stops(self, x: Any, y: Any) -> Any:
         """Entering (x, y) ends the episode: off the map, a wall or a goal cell."""
         return self.cells_in("xg", x, y, off_map=True)
-
-
-# -- the model ----------------------------------------------------------------------------
 
 
 def _options(options: Mapping[str, Any]) -> dict[str, Any]:
