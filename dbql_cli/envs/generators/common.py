@@ -92,21 +92,22 @@ def edge(location: str, destinations: list[Any], *, action: str | None = None, g
     return out | {"destinations": destinations}
 
 
+def automaton(name: str, locations: list[str], edges: list[Any], variables: list[Any] | None = None) -> dict:
+    """A JANI automaton (with local ``variables``, if any) that starts in its first location."""
+    head = {"name": name} | ({"variables": variables} if variables else {})
+    return head | {
+        "locations": [{"name": n} for n in locations],
+        "initial-locations": locations[:1],
+        "edges": edges,
+    }
+
+
 def one_automaton(location: str, actions: list[str], edges: list[Any]) -> dict[str, Any]:
     """``automata`` and ``system`` of a model whose only automaton, ``agent``, has one location."""
+    syncs = [{"synchronise": [a], "result": a} for a in actions]
     return {
-        "automata": [
-            {
-                "name": "agent",
-                "locations": [{"name": location}],
-                "initial-locations": [location],
-                "edges": edges,
-            }
-        ],
-        "system": {
-            "elements": [{"automaton": "agent"}],
-            "syncs": [{"synchronise": [a], "result": a} for a in actions],
-        },
+        "automata": [automaton("agent", [location], edges)],
+        "system": {"elements": [{"automaton": "agent"}], "syncs": syncs},
     }
 
 
@@ -125,22 +126,18 @@ def reach_avoid_mdp(
 ) -> dict[str, Any]:
     """A JANI MDP (a JSON-able dict) whose one property, ``goal``, is Pmax[safe U goal]
     from the initial states."""
-    model: dict[str, Any] = {"jani-version": 1, "name": name, "type": "mdp"}
-    if features:
-        model["features"] = features
-    model["metadata"] = {"description": description}
-    model["actions"] = [{"name": a} for a in actions]
-    if constants:
-        model["constants"] = constants
     reach = {"op": "Pmax", "exp": {"op": "U", "left": safe, "right": goal}}
-    return model | {
+    goal_property = {"op": "filter", "fun": "max", "values": reach, "states": {"op": "initial"}}
+    return {
+        "jani-version": 1,
+        "name": name,
+        "type": "mdp",
+        **({"features": features} if features else {}),
+        "metadata": {"description": description},
+        "actions": [{"name": a} for a in actions],
+        **({"constants": constants} if constants else {}),
         "variables": variables,
-        "properties": [
-            {
-                "name": "goal",
-                "expression": {"op": "filter", "fun": "max", "values": reach, "states": {"op": "initial"}},
-            }
-        ],
+        "properties": [{"name": "goal", "expression": goal_property}],
         "automata": automata,
         "system": system,
     }

@@ -31,6 +31,7 @@ from .common import (
     all_of,
     any_of,
     assignments,
+    automaton,
     bounded,
     edge,
     ite,
@@ -255,12 +256,7 @@ def build_model(
         destinations = noisy("drive", 0.0 if (ax, ay) == (0, 0) else noise, applied)
         return edge("drive", destinations, action="accelerate")
 
-    car = {
-        "name": "car",
-        "locations": [{"name": "drive"}],
-        "initial-locations": ["drive"],
-        "edges": [accelerate(ax, ay) for ax, ay in ACCELERATIONS],
-    }
+    car = automaton("car", ["drive"], [accelerate(ax, ay) for ax, ay in ACCELERATIONS])
 
     # One tick of the move: tick k = counter + 1 of n = max(|dx|, |dy|).
     n = op("max", {"op": "abs", "exp": "car_dx"}, {"op": "abs", "exp": "car_dy"})
@@ -289,29 +285,23 @@ def build_model(
         return edge("move", [{"location": target, "assignments": assigned}], guard=guard)
 
     started = assignments({"counter": 0, "start_x": "car_x", "start_y": "car_y"})
-    environment = {
-        "name": "environment",
-        "variables": [
-            variable("start_x", bounded(-1, W), 0),
-            variable("start_y", bounded(-1, H), 0),
-            variable("counter", bounded(0, vmax), 0),
-        ],
-        "locations": [{"name": n} for n in ("initial", "wait_for_car", "move", "stopped")],
-        "initial-locations": ["initial"],
-        "edges": [
-            # The start cell: uniform, as the first (uncontrolled) step.
-            {"location": "initial", "destinations": [place(x, y) for x, y in starts]},
-            edge("wait_for_car", [{"location": "move", "assignments": started}], action="accelerate"),
-            # Velocity 0: the car stays, nothing to recompute.
-            tick_edge(op("=", n, 0), "wait_for_car", []),
-            # A tick into a wall, off the map or onto a goal: the episode ends there.
-            tick_edge(all_of(op("<", "counter", n), ex.stops(nx, ny)), "stopped", move),
-            # An intermediate tick on free road.
-            tick_edge(all_of(op("<", tick, n), not_(ex.stops(nx, ny))), "move", move),
-            # The last tick on free road: a new decision state with fresh features.
-            tick_edge(all_of(op("=", tick, n), not_(ex.stops(fx, fy))), "wait_for_car", arrive),
-        ],
-    }
+    # The move's start and ticks done: terminal states distinct per (start, velocity), as in the MoGym file.
+    ticks = {"start_x": bounded(-1, W), "start_y": bounded(-1, H), "counter": bounded(0, vmax)}
+    edges = [
+        # The start cell: uniform, as the first (uncontrolled) step.
+        {"location": "initial", "destinations": [place(x, y) for x, y in starts]},
+        edge("wait_for_car", [{"location": "move", "assignments": started}], action="accelerate"),
+        # Velocity 0: the car stays, nothing to recompute.
+        tick_edge(op("=", n, 0), "wait_for_car", []),
+        # A tick into a wall, off the map or onto a goal: the episode ends there.
+        tick_edge(all_of(op("<", "counter", n), ex.stops(nx, ny)), "stopped", move),
+        # An intermediate tick on free road.
+        tick_edge(all_of(op("<", tick, n), not_(ex.stops(nx, ny))), "move", move),
+        # The last tick on free road: a new decision state with fresh features.
+        tick_edge(all_of(op("=", tick, n), not_(ex.stops(fx, fy))), "wait_for_car", arrive),
+    ]
+    locations = ["initial", "wait_for_car", "move", "stopped"]
+    environment = automaton("environment", locations, edges, [variable(k, t, 0) for k, t in ticks.items()])
 
     return reach_avoid_mdp(
         f"racetrack {track.name}",
