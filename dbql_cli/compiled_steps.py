@@ -192,11 +192,9 @@ def decision_steps(
             size += 1
         # exploration.observe: Go-Explore's archive step, the curiosity module's batch
         if logged >= 0:
-            pending.log_action[logged], pending.log_next[logged], pending.log_reward[logged] = (
-                action,
-                next_state,
-                reward,
-            )
+            pending.log_action[logged] = action
+            pending.log_next[logged] = next_state
+            pending.log_reward[logged] = reward
             logged += 1
         if count >= 0:
             pending.state[count], pending.action[count], pending.next_state[count] = state, action, next_state
@@ -241,12 +239,7 @@ class CompiledSteps:
         fields = buffer.fields(buffer_fields)
         full = len(fields) == 5
         if not full:  # dummies of the full buffer's types
-            fields += [
-                np.zeros(0, np.int64),
-                np.zeros(0, np.float32),
-                np.zeros(0, np.int64),
-                np.zeros(0, np.bool_),
-            ]
+            fields += [np.zeros(0, dtype) for dtype in (np.int64, np.float32, np.int64, np.bool_)]
         self.buffer = buffer
         self.memory = Memory(*fields, full, buffer.capacity)
         cfg = agent.cfg

@@ -144,15 +144,13 @@ class Progress:
             mode = "bar" if sys.stderr.isatty() else "log"
         self.mode, self.budget, self.log_every, self.label = mode, budget, log_every, label
         self.last_draw = self.last_log = -math.inf
-        self.origin: tuple[float, int, int] | None = None  # (wall, episode, step) at start/resume
+        self.origin = (0.0, 0, 0)  # (wall, episode, step) at start/resume
 
     def update(
         self, episode: int, step: int, wall: float, sma: float, eps: float, force: bool = False
     ) -> None:
         if self.mode == "none":
             return
-        if self.origin is None:
-            self.origin = (0.0, 0, 0)
         now = time.monotonic()
         interval = 0.1 if self.mode == "bar" else self.log_every
         if not force and now - (self.last_draw if self.mode == "bar" else self.last_log) < interval:
@@ -514,22 +512,9 @@ class Trainer:
         timers.add("episode", time.perf_counter() - started)
         self.episode += 1
         truncated = not terminated and length >= T
-        returned, return_length, derailed = exploration.episode_stats()
-        return (
-            self.episode,
-            self.global_step,
-            ret,
-            length,
-            env.is_goal(s),
-            terminated,
-            truncated,
-            epsilon,
-            intrinsic,
-            self.wall(),
-            returned,
-            return_length,
-            derailed,
-        )
+        stats = exploration.episode_stats()  # returned, return_length, derailed
+        row = (self.episode, self.global_step, ret, length, env.is_goal(s), terminated, truncated, epsilon)
+        return (*row, intrinsic, self.wall(), *stats)
 
     def show_progress(self, force: bool = False) -> None:
         row, sma = self.rows[-1], float(np.mean([r[2] for r in self.rows[-100:]]))

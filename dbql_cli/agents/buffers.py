@@ -260,16 +260,10 @@ class NStepBuffer(ReplayBuffer):
 
     def add_window(self, window: Window) -> None:
         s, _, last, discount = window
-        states, actions, rewards, nexts = window.steps
-        k, i = states.size, self.pos
+        k, i = window.steps[0].size, self.pos
         d = self.data
         d["state"][i], d["last_state"][i], d["discount"][i], d["k"][i] = s, last, discount, k
-        for name, values in (
-            ("step_state", states),
-            ("step_action", actions),
-            ("step_reward", rewards),
-            ("step_next", nexts),
-        ):
+        for name, values in zip(("step_state", "step_action", "step_reward", "step_next"), window.steps):
             d[name][i, :k] = values
             d[name][i, k:] = 0  # a reused slot must not keep an older window's steps
         self.pos = (i + 1) % self.capacity

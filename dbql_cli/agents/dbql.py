@@ -132,13 +132,7 @@ class DBQLSample(ValueAgent):
             self.nbuffer = NStepBuffer(self.cfg.buffer_capacity, self.n, self.gamma)
 
     def make_buffer(self) -> ReplayBuffer:
-        fields = {
-            "state": np.int64,
-            "action": np.int64,
-            "reward": np.float64,
-            "next_state": np.int64,
-            "done": np.bool_,
-        }
+        fields = dict(state=np.int64, action=np.int64, reward=np.float64, next_state=np.int64, done=np.bool_)
         return ReplayBuffer(self.cfg.buffer_capacity, fields)
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:

@@ -30,13 +30,7 @@ class DQN(Agent):
             self.target_values(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool))
 
     def make_buffer(self) -> ReplayBuffer:
-        fields = {
-            "state": np.int64,
-            "action": np.int64,
-            "reward": np.float32,
-            "next_state": np.int64,
-            "done": np.bool_,
-        }
+        fields = dict(state=np.int64, action=np.int64, reward=np.float32, next_state=np.int64, done=np.bool_)
         return ReplayBuffer(self.cfg.buffer_capacity, fields)
 
     def action_mask(self, state: int) -> np.ndarray:

@@ -49,15 +49,9 @@ class DBQLMatrix(DBQLExpected):
 
     def build_matrices(self, states: np.ndarray) -> Paths:
         """R̂, C, S (Alg. 4 line 14 ``update_matrices``) of a batch of states."""
-        with_bonus = self.bonus_fn is not None
+        bonus = self.bonus_fn is not None  # each step's bonus is added at learning time
         return enumerate_paths(
-            states,
-            self.model,
-            self.gamma,
-            self.n,
-            weighted=self.weighted,
-            steps=with_bonus,  # the bonus of each step is added at learning time
-            prune=not with_bonus,
+            states, self.model, self.gamma, self.n, weighted=self.weighted, steps=bonus, prune=not bonus
         )
 
     def regressions(self) -> list[Regression]:

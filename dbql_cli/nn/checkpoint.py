@@ -140,28 +140,13 @@ def _pickle(obj: Any, storages: list[np.ndarray]) -> bytes:
     if isinstance(obj, np.ndarray) and obj.dtype.name in _STORAGE_TYPES:
         array = np.require(obj, obj.dtype.newbyteorder("<"), "C")
         storages.append(array)
-        pid = (
-            b"("
-            + _text("storage")
-            + _global("torch", _STORAGE_TYPES[obj.dtype.name])
-            + _text(str(len(storages) - 1))
-            + _text("cpu")
-            + _pickle(array.size, storages)
-            + b"tQ"
-        )
+        storage = _global("torch", _STORAGE_TYPES[obj.dtype.name]) + _text(str(len(storages) - 1))
+        pid = b"(" + _text("storage") + storage + _text("cpu") + _pickle(array.size, storages) + b"tQ"
         strides = tuple(int(np.prod(array.shape[i + 1 :])) for i in range(array.ndim))
-        return (
-            _global("torch._utils", "_rebuild_tensor_v2")
-            + b"("
-            + pid
-            + _pickle(0, storages)
-            + _pickle(tuple(array.shape), storages)
-            + _pickle(strides, storages)
-            + b"\x89"
-            + _global("collections", "OrderedDict")
-            + b")R"
-            + b"tR"
-        )
+        # _rebuild_tensor_v2(storage, offset 0, shape, strides, requires_grad False, OrderedDict())
+        args = pid + _pickle(0, storages) + _pickle(tuple(array.shape), storages) + _pickle(strides, storages)
+        hooks = _global("collections", "OrderedDict") + b")R"
+        return _global("torch._utils", "_rebuild_tensor_v2") + b"(" + args + b"\x89" + hooks + b"tR"
     raise TypeError(f"a checkpoint cannot hold {type(obj).__name__}")
 
 
