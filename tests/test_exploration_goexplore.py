@@ -426,6 +426,21 @@ def test_no_return_goes_to_a_terminal_entry_unless_return_to_terminal():
             assert all(explored_after_return) and stats["completed"] > 100
 
 
+def test_an_archive_of_terminal_entries_only_is_not_sampled():
+    from dbql_cli.envs.generators import chain
+
+    model = registry.load_model("chain")
+    ge, s0 = _technique(model), int(model.init_states[0])
+    wrong = (int(chain.keys()[0]) + 1) % chain.ACTIONS
+    dead, reward = model.step_one(s0, wrong, np.random.default_rng(0))
+    ge.start_episode(s0)
+    ge.observe(s0, wrong, reward, dead, True)
+    ge.end_episode()
+    assert len(ge.archive) == 1 and ge.archive.excluded[0]
+    ge.start_episode(s0)  # min_size 1 and ε = 1, but nothing to return to: explore
+    assert ge.episode_stats() == (False, 0, False)
+
+
 def test_a_capacity_below_an_episode_does_not_stop_training():
     ge = _technique(registry.load_model("gridworld"), capacity=3)
     env = Stepper(ge.model, np.random.default_rng(13))
