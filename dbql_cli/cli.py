@@ -66,10 +66,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def exit_now(code: int) -> None:
-    """End the process with ``code`` after the ``atexit`` handlers and a flush of the standard
-    streams, skipping the interpreter's teardown (seconds of freeing torch and numba modules
-    that a finished command does not need); a normal exit while another non-daemon thread
-    runs or a profiler or tracer still has to write its results."""
+    """End the process after the ``atexit`` handlers and a flush of the standard streams,
+    skipping the interpreter's slow teardown (not while another non-daemon thread runs or a
+    profiler or tracer still has to write its results)."""
     if sys.getprofile() is not None or sys.gettrace() is not None:
         return
     main_thread = threading.main_thread()

@@ -1,6 +1,5 @@
-"""Hydra composition of ``dbql run`` configs outside the command line (run_app, sweeps,
-tuning, and tests, benchmarks, notebooks); its errors as one-line :class:`DbqlError`s
-(:func:`explain`). Imports neither the training code nor torch.
+"""Hydra composition of ``dbql run`` configs outside the command line, its errors as one-line
+:class:`DbqlError`s (:func:`explain`); imports neither the training code nor torch.
 """
 
 from __future__ import annotations

@@ -383,9 +383,8 @@ class DsmcConfig:
 
 @dataclasses.dataclass
 class ExperimentConfig:
-    """A preset of ``conf/experiment/`` (docs/reproduce.md). ``scale`` multiplies its budgets and
-    checkpoint cadences (:func:`scaled`); ``allow_mixed`` lets its cells run a part on
-    different implementations."""
+    """A preset of ``conf/experiment/`` (docs/reproduce.md): ``scale`` multiplies its budgets
+    (:func:`scaled`); with ``allow_mixed`` its cells may run a part on different implementations."""
 
     name: str | None = None
     scale: float = field(1.0, POSITIVE)

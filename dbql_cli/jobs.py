@@ -1,6 +1,5 @@
-"""Training runs from composed configs: the in-process entry point and what ``dbql run``'s
-jobs share. The training code (torch, numba) is imported when a run starts, so that
-composing, validating and planning jobs stay fast.
+"""Training runs from composed configs; the training code (torch, numba) is imported only
+when a run starts, so composing and planning jobs stay fast.
 """
 
 from __future__ import annotations

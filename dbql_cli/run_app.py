@@ -1,8 +1,6 @@
-"""``dbql run``: the Hydra app (config root ``conf/``) around :class:`dbql_cli.train.Trainer`.
-
+"""``dbql run``: the Hydra app (config root ``conf/``) around :class:`dbql_cli.train.Trainer`;
 :func:`main` handles ``--resume``, ``--dry-run`` and preset files and plans the jobs
-(:mod:`.sweeps`) before Hydra starts; the task trains (:mod:`.jobs`) and returns the
-objective for sweepers. Hydra's multi-line errors become one-line :class:`DbqlError`s.
+(:mod:`.sweeps`) before Hydra starts, and makes Hydra's errors one-line :class:`DbqlError`s.
 """
 
 from __future__ import annotations
@@ -87,9 +85,6 @@ def train_run(cfg: DictConfig, obj: schema.Config, run_dir: Path, progress: str)
     return jobs.objective_of(jobs.train(cfg, obj, run_dir, progress))
 
 
-# -- the command line -----------------------------------------------------------------------
-
-
 def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
     """Overrides that continue the run in ``run_dir``: its own, then ``extra``, then resume."""
     from .train import is_run_dir
@@ -161,11 +156,7 @@ def hydra_mode_known(mode: Any) -> Iterator[None]:
     from hydra._internal.hydra import Hydra
 
     original = Hydra.get_mode
-
-    def get_mode(self: Any, config_name: str | None, overrides: list[str]) -> Any:
-        return mode
-
-    Hydra.get_mode = get_mode  # type: ignore[method-assign]
+    Hydra.get_mode = lambda self, config_name, overrides: mode  # type: ignore[method-assign]
     try:
         yield
     finally:
@@ -174,9 +165,8 @@ def hydra_mode_known(mode: Any) -> Iterator[None]:
 
 def main(argv: list[str]) -> int:
     """``dbql run [--resume RUN_DIR|MULTIRUN_DIR] [--dry-run] [Hydra overrides and flags]``."""
-    args = list(argv)
-    dry_run = "--dry-run" in args
-    args = [a for a in args if a != "--dry-run"]
+    dry_run = "--dry-run" in argv
+    args = [a for a in argv if a != "--dry-run"]
     if "--resume" in args:
         i = args.index("--resume")
         if i + 1 >= len(args) or args[i + 1].startswith("-") or "=" in args[i + 1]:

@@ -1,8 +1,6 @@
-"""Multiruns before Hydra launches them: the job list, its validation, and resume.
-
-:func:`plan` computes the jobs Hydra's basic sweeper will launch, in its order (job ``k``
-of a resumed multirun is job ``k`` of the original), and composes each, so that a preset
-naming a missing agent fails at start-up, not hours later. ``--dry-run`` prints it.
+"""Multiruns before Hydra launches them: :func:`plan` lists and composes the basic sweeper's
+jobs in its order (job ``k`` of a resumed multirun is job ``k`` of the original), so a bad
+job fails at start-up, not hours later; ``--dry-run`` prints it.
 """
 
 from __future__ import annotations
@@ -127,9 +125,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
         except HydraException as exc:
             raise DbqlError(f"{label}{explain(exc)}") from None
         job_lists = [[o for o in job if not _is_hydra(o)] for job in batches[0]]
-    sweep_keys = {
-        o.get_key_element() for o in parser.parse_overrides(list(overrides)) if o.is_sweep_override()
-    }
+    sweep_keys = {o.get_key_element() for o in parsed if o.is_sweep_override()}
     sweep_keys |= {str(k) for k in (hcfg.hydra.sweeper.get("params") or {})}
     jobs: list[Job] = []
     n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)

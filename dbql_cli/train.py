@@ -1,9 +1,6 @@
 """The training loop (spec §5, thesis Alg. 1): budgets, checkpoints, logs, timers, resume.
-
-The run directory (docs/run-directory.md) is written atomically, so a killed run leaves
-parseable files; ``resume/`` (snapshot.py) holds all a run needs to continue exactly.
-``wall_time`` counts training only: file writes (``io``) and DSMC during training
-(``dsmc``) are timed off the clock (timers.json ``totals``, summary.json ``*_seconds``).
+The run directory (docs/run-directory.md) is written atomically; ``wall_time`` counts
+training only, file writes (``io``) and DSMC during training (``dsmc``) are timed apart.
 """
 
 from __future__ import annotations
@@ -90,12 +87,9 @@ class Streams:
 
 
 class Stepper:
-    """Scalar reset/step on a model (``*_one``: the batched draws without temporary arrays).
-
-    An unavailable action (dqn with ``agent.mask=false``) keeps the state, gives
-    ``invalid_action_reward`` and draws nothing, as in momba.gym. The compiled loop
-    reproduces :meth:`step` and :meth:`is_terminal`; a subclass overriding either does not.
-    """
+    """Scalar reset/step on a model. An unavailable action (dqn with ``agent.mask=false``) keeps
+    the state, gives ``invalid_action_reward`` and draws nothing, as in momba.gym. The compiled
+    loop reproduces :meth:`step` and :meth:`is_terminal`; a subclass overriding either does not."""
 
     compiled = True
 
@@ -344,23 +338,20 @@ class Trainer:
     def summary(self, status: str) -> dict[str, Any]:
         returns = np.asarray([r[2] for r in self.rows], dtype=np.float64)
         goals = np.asarray([r[4] for r in self.rows], dtype=np.float64)
-        sma_return = float(returns[-100:].mean()) if returns.size else None
-        sma_goal = float(goals[-100:].mean()) if goals.size else None
-        mean_return = float(returns.mean()) if returns.size else None
-        objective = {"sma100_return": sma_return, "sma100_goal": sma_goal, "mean_return": mean_return}[
-            self.cfg.train.objective
-        ]
+        stats = {
+            "sma100_return": float(returns[-100:].mean()) if returns.size else None,
+            "sma100_goal": float(goals[-100:].mean()) if goals.size else None,
+            "mean_return": float(returns.mean()) if returns.size else None,
+        }
         wall = self.rows[-1][9] if self.rows else 0.0
         return {
             "status": status,
             "episodes": self.episode,
             "global_step": self.global_step,
             "wall_time": wall,
-            "objective": objective,
+            "objective": stats[self.cfg.train.objective],
             "objective_name": self.cfg.train.objective,
-            "sma100_return": sma_return,
-            "sma100_goal": sma_goal,
-            "mean_return": mean_return,
+            **stats,
             "final_epsilon": self.exploration.epsilon,
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
@@ -375,44 +366,41 @@ class Trainer:
         wall = self.rows[-1][9] if self.rows else self.wall()
         name = checkpoint_name(self.episode)
         with self.off_the_clock("io"):
-            self._save_checkpoint(name, wall)
+            ckpt = make_checkpoint(
+                episode=self.episode,
+                global_step=self.global_step,
+                wall_time=wall,
+                agent=self.cfg.agent.name,
+                network=self.agent.spec,
+                gamma=self.agent.gamma,
+                state=self.agent.learner.parameters("online"),
+                feature_names=list(self.model.feature_names),
+                env=self.env_dict,
+                n=self.cfg.n,
+                exploration=self.cfg.exploration.name,
+                seed=self.cfg.seed,
+            )
+            save_checkpoint(self.run_dir / "checkpoints" / name, ckpt)
+            if name not in self.checkpoints:
+                self.checkpoints.append(name)
+            self.snapshots.save(
+                {
+                    "episode": self.episode,
+                    "global_step": self.global_step,
+                    "wall_time": wall,
+                    "last_checkpoint_wall": wall,
+                    "agent": self.agent.state_dict(),
+                    "exploration": self.exploration.state_dict(),
+                    "streams": self.streams.state_dict(),
+                    "timers": self.timers.state_dict(),
+                    "decisions": list(self.decisions),
+                    "rows": AppendOnly(self.rows),
+                    "checkpoints": self.checkpoints,
+                }
+            )
         self.last_checkpoint_wall = wall
         if self.cfg.dsmc.every_checkpoint:
             self.evaluate(self.run_dir / "checkpoints" / name)
-
-    def _save_checkpoint(self, name: str, wall: float) -> None:
-        ckpt = make_checkpoint(
-            episode=self.episode,
-            global_step=self.global_step,
-            wall_time=wall,
-            agent=self.cfg.agent.name,
-            network=self.agent.spec,
-            gamma=self.agent.gamma,
-            state=self.agent.learner.parameters("online"),
-            feature_names=list(self.model.feature_names),
-            env=self.env_dict,
-            n=self.cfg.n,
-            exploration=self.cfg.exploration.name,
-            seed=self.cfg.seed,
-        )
-        save_checkpoint(self.run_dir / "checkpoints" / name, ckpt)
-        if name not in self.checkpoints:
-            self.checkpoints.append(name)
-        self.snapshots.save(
-            {
-                "episode": self.episode,
-                "global_step": self.global_step,
-                "wall_time": wall,
-                "last_checkpoint_wall": wall,
-                "agent": self.agent.state_dict(),
-                "exploration": self.exploration.state_dict(),
-                "streams": self.streams.state_dict(),
-                "timers": self.timers.state_dict(),
-                "decisions": list(self.decisions),
-                "rows": AppendOnly(self.rows),
-                "checkpoints": self.checkpoints,
-            }
-        )
 
     def evaluate(self, ckpt_path: Path) -> None:
         """DSMC of a fresh checkpoint (``dsmc.every_checkpoint``), off the clock."""

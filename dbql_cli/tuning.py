@@ -1,8 +1,6 @@
-"""Hyperparameter tuning with Hydra's Optuna sweeper (``+experiment=thesis_tuning``).
-
-:class:`TuningCallback` records the study's command (``multirun.yaml``) and at its end
-writes the best trial's parameters as presets, ``<sweep>/best/agent/<agent>_tuned.yaml``
-(``dbql run agent=<that file>``); :func:`resume_overrides` continues a killed study.
+"""Hyperparameter tuning with Hydra's Optuna sweeper (``+experiment=thesis_tuning``): the
+record of a study, its best trial as presets (``<sweep>/best/agent/<agent>_tuned.yaml``,
+for ``dbql run agent=<that file>``), and the resume of a killed study.
 """
 
 from __future__ import annotations
