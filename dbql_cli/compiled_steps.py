@@ -1,12 +1,9 @@
 """The training loop's decisions as one compiled kernel (``train.backprop=numba``).
 
-Python costs more per decision than its arithmetic, so :func:`decision_steps` runs the
-decisions up to the next event that needs Python (a learning step, a curiosity update,
-the episode's end) in one call, for the agents and techniques whose classes declare the
-rules it reproduces (``compiled_rules``; ``train.compiled_loop=false`` switches it off).
-It makes the same draws in the same order from the run's PCG64 generators (:mod:`.pcg64`)
-and the same greedy actions (cached per learner ``version``), so a run's numbers are the
-Python loop's (tests/test_compiled_steps.py).
+:func:`decision_steps` runs the decisions up to the next event needing Python (a learning
+step, a curiosity update, the episode's end) in one call, for agents and techniques that
+declare the rules it reproduces (``compiled_rules``). It makes the Python loop's draws, in
+order, and its greedy actions, so a run's numbers are the same (tests/test_compiled_steps.py).
 """
 
 from __future__ import annotations
@@ -139,10 +136,8 @@ def decision_steps(
     pending,
 ):
     """Decisions from ``state`` until an event: (state, return, flags, see :data:`END` …).
-
     ``counters`` (int64, in place): [length, global_step, buffer pos, buffer size, pending
-    count (−1: no batch), logged steps (−1: no log)]; rewards are summed in order, as the loop does.
-    """
+    count (−1: no batch), logged steps (−1: no log)]; rewards are summed in order, as the loop does."""
     w1, b1, w2, b2, w3, b3 = weights
     length, global_step = counters[0], counters[1]
     pos, size, count, logged = counters[2], counters[3], counters[4], counters[5]

@@ -1,17 +1,12 @@
 """NumPy's PCG64 generator inside numba kernels, on the Python generator's own state.
 
-Unboxing an ``np.random.Generator`` in numba costs more than the draws a kernel call
-replaces, so a :class:`Stream` holds two arrays aliasing a ``PCG64``'s C state: ``meta``
-(uint32[4]: the ``pcg64_state`` struct's state pointer, ``has_uint32``, ``uinteger``) and
-``words`` (uint64[4]: ``state`` and ``inc``, low word first). The kernels advance it as
-NumPy's C code does (pcg64.h, distributions.c: ``next_double``, Lemire's bounded integers
-on 32-bit draws), so a kernel's draw is the one the Python ``Generator`` would make.
-
-That layout is NumPy's private business, so :func:`stream` trusts it only after two checks
-(else it returns None, the callers draw through NumPy, and one warning names the version):
-every address lies inside the bit generator object and the words read there equal
-``bits.state`` on a copy set to distinctive values; and the kernels' draws of every kind
-used equal NumPy's on two copies of the generator, with equal final states.
+Unboxing a ``Generator`` in numba costs more than the draws it replaces, so a
+:class:`Stream` holds arrays aliasing a ``PCG64``'s C state (``meta``: the ``pcg64_state``
+struct; ``words``: ``state`` and ``inc``), advanced as NumPy's C code does: a kernel's draw
+is the one the ``Generator`` would make. That layout is NumPy's private business, so
+:func:`stream` trusts it only if every address lies inside the bit generator object, the
+words read there equal ``bits.state`` and the kernels' draws equal NumPy's on copies (else
+None: the callers draw through NumPy, after one warning).
 """
 
 from __future__ import annotations

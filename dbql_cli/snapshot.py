@@ -1,11 +1,9 @@
 """Incremental resume snapshots: a run's cost of saving its state stays bounded as it grows.
 
-``resume/state.pt`` is a small manifest (a pickle) of the state tree with every large
-array replaced by its content-addressed ``BLOCK_BYTES`` blocks in ``resume/chunks/<sha1>``
-and every :class:`AppendOnly` list by its chunks; a save writes only blocks not on disk
-and the items appended since the last save. Any tree of dicts/lists/tuples of arrays,
-CPU tensors or picklable values works. A SIGKILL at any point leaves a valid snapshot:
-new chunks first (each atomically), then the manifest (atomically), only then deletions.
+``resume/state.pt`` is a small manifest (a pickle) of the state tree, large arrays and
+:class:`AppendOnly` lists replaced by content-addressed chunks in ``resume/chunks/``; a
+save writes only new chunks. Ordered writes keep a valid snapshot at any SIGKILL: new
+chunks first, then the manifest (each atomically), only then deletions.
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
-"""The numba kernels of the ``numba`` implementation (``train.backprop=numba``, the default).
-
-The networks are tiny, so a learning step in NumPy or torch is almost all per-call
-overhead; each kernel does one piece of arithmetic in one call: the NumbaLearner's forward,
-backward, Adam and soft update, the agents' acting rules and targets, the curiosity
-modules' updates and rewards. Each equals its reference (torch, ``agents/targets.py``) up
-to float32 rounding (tests/test_nn_kernels.py). ``error_model="numpy"``: IEEE division,
+"""The numba kernels of the ``numba`` implementation (``train.backprop=numba``, the default):
+on tiny networks a NumPy or torch step is mostly per-call overhead, so each kernel does one
+piece of arithmetic in one call, equal to its reference (torch, ``agents/targets.py``) up
+to float32 rounding (tests/test_nn_kernels.py). ``error_model="numpy"``: IEEE division
 without Python's zero check, which keeps the loops vectorizable.
 """
 
@@ -70,10 +67,8 @@ def dp_values(
     nodes, ptr, state_ptr, pair_ptr, out_next, out_prob, out_reward, terminal, features,
     w1, b1, w2, b2, w3, b3, gamma, bonus, dense,
 ):  # fmt: skip
-    """``targets.dp_targets`` on a :func:`dp_tree`: V at depth n, then DP(s, k) = max_a Σ_{s'}
-    p·[r + bonus + γ·DP(s', k − 1)] (terminal s': r) up to depth 0, whose values it returns.
-    ``bonus``: per outcome of ``nodes[:ptr[n]]`` as :func:`outcome_transitions` orders them, or
-    empty; ``dense`` (float64, the model's size) is scratch."""
+    """``targets.dp_targets`` on a :func:`dp_tree`: the values of depth 0. ``bonus``: one per outcome
+    of ``nodes[:ptr[n]]`` in :func:`outcome_transitions`' order, or empty; ``dense`` is scratch."""
     n = ptr.size - 2
     x = np.empty((ptr[n + 1] - ptr[n], features.shape[1]), np.float32)
     for j in range(x.shape[0]):

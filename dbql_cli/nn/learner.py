@@ -1,12 +1,10 @@
 """The learning core: one interface, two implementations (``train.backprop``).
 
-A :class:`Learner` owns an agent's online network θ, its target θ' and Adam. Agents say
-*what* to learn (:class:`Regression` terms, Σ mean((ŷ − y)²)); ``outputs``, ``fit``,
-``soft_update`` (θ' ← θ' + τ·(θ − θ'), spec §3 **fix**), ``resample_noise`` and
-``state_dict`` do the rest. :class:`TorchLearner` is the reference (autograd, any shape);
-:class:`NumbaLearner` the same arithmetic as kernels for two hidden layers, without torch.
-Both keep the parameters as NumPy arrays named as torch's ``state_dict``, so checkpoints
-and snapshots are the same whichever trained them, and either can continue the other's run.
+A :class:`Learner` owns an online network θ, its target θ' and Adam: it fits
+:class:`Regression` terms and soft-updates θ' ← θ' + τ·(θ − θ') (spec §3 **fix**).
+:class:`TorchLearner` is the reference (autograd, any shape), :class:`NumbaLearner` the same
+arithmetic as kernels, without torch. Both name their NumPy parameters as torch's
+``state_dict``, so either can continue the other's run.
 """
 
 from __future__ import annotations
@@ -240,18 +238,12 @@ class Learner:
         """(x, column, y, scale) of all terms, one row per sample: scale = 1/|term|."""
         if any(np.ndim(t.states) != 1 for t in terms):
             raise ValueError("Regression.states must be a 1-D array of state indices")
-        if len(terms) == 1:
-            (states, targets, actions) = terms[0]
-            size = states.size
-            columns = np.zeros(size, np.int64) if actions is None else np.asarray(actions, np.int64)
-            y = np.asarray(targets, dtype=np.float64)
-            return (
-                np.ascontiguousarray(self.observe(states), dtype=np.float32),
-                columns,
-                y,
-                np.full(size, 1.0 / size),
-            )
-        states = np.concatenate([t.states for t in terms]) if len(terms) > 1 else terms[0].states
+        if len(terms) == 1:  # without the concatenations (hot path)
+            states, targets, actions = terms[0]
+            columns = np.zeros(states.size, np.int64) if actions is None else np.asarray(actions, np.int64)
+            x = np.ascontiguousarray(self.observe(states), dtype=np.float32)
+            return x, columns, np.asarray(targets, dtype=np.float64), np.full(states.size, 1.0 / states.size)
+        states = np.concatenate([t.states for t in terms])
         x = np.ascontiguousarray(self.observe(states), dtype=np.float32)
         columns = np.concatenate(
             [
@@ -321,14 +313,11 @@ class NumbaLearner(Learner):
 
     def fit(self, terms: Sequence[Regression]) -> None:
         x, columns, y, scale = self._batch(terms)
+        weights = self.kernel_weights("online")
         if self.noisy:
-            kernels.noisy_gradients(
-                x, columns, y, scale, *self.kernel_weights("online"), *self._eps, *self.adam.grads
-            )
+            kernels.noisy_gradients(x, columns, y, scale, *weights, *self._eps, *self.adam.grads)
         else:
-            kernels.regression_gradients(
-                x, columns, y, scale, *self.kernel_weights("online"), *self.adam.grads
-            )
+            kernels.regression_gradients(x, columns, y, scale, *weights, *self.adam.grads)
         self.adam.apply_gradients()
 
     def soft_update(self, tau: float) -> None:
@@ -358,10 +347,9 @@ class TorchLearner(Learner):
         self._target_params = list(self.modules["target"].parameters())
 
     def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
+        x = self.torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
         with self.torch.no_grad():
-            return self.modules[which](
-                self.torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
-            ).numpy()
+            return self.modules[which](x).numpy()
 
     def fit(self, terms: Sequence[Regression]) -> None:
         torch = self.torch

@@ -1,12 +1,8 @@
-"""The networks of dbql (spec §3): MLPs described by a JSON-able *spec*, their parameters
-float32 arrays named as in torch's ``state_dict`` of :func:`~.modules.build_network` (this
-module needs no torch). With ``spec["noisy"]`` every linear layer is a factorized Gaussian
-noisy layer (Fortunato et al. 2018, §3.2):
-
-    y = (μ_w + σ_w ⊙ ε_w) x + μ_b + σ_b ⊙ ε_b,   ε_w = f(ε_out) ⊗ f(ε_in),  ε_b = f(ε_out),
-
-f(x) = sgn(x)·√|x|. Init as torch's ``nn.Linear``: μ, w, b ~ U(−1/√p, 1/√p) for fan-in p,
-σ = σ0/√p, drawn from a NumPy generator.
+"""The networks (spec §3): MLPs described by a JSON-able *spec*, their float32 parameters
+named as torch's ``state_dict`` (no torch needed). With ``spec["noisy"]`` every layer is
+factorized Gaussian noisy (Fortunato et al. 2018, §3.2): y = (μ_w + σ_w ⊙ ε_w) x + μ_b +
+σ_b ⊙ ε_b, ε_w = f(ε_out) ⊗ f(ε_in), ε_b = f(ε_out), f(x) = sgn(x)·√|x|. Init as torch's
+``nn.Linear``: μ ~ U(−1/√p, 1/√p) for fan-in p, σ = σ0/√p.
 """
 
 from __future__ import annotations
