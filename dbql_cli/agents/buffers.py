@@ -95,10 +95,9 @@ class ReplayBuffer:
 
 
 class PathCache:
-    """The matrix agent's per-state path matrices (thesis Alg. 4 keeps them in the buffer),
-    built by ``build`` and kept while they fit into ``limit_bytes``; a state that does not
-    fit is rebuilt when sampled (``uncached``), so the bound changes speed only. Nothing is
-    evicted; snapshots keep the counters, not the contents."""
+    """The matrix agent's per-state path matrices, built by ``build`` and kept while they fit
+    into ``limit_bytes`` (else rebuilt when sampled, ``uncached``: the bound changes speed
+    only); nothing is evicted, and snapshots keep only the counters."""
 
     def __init__(self, limit_bytes: int, build: Callable[[np.ndarray], Paths]) -> None:
         self.limit_bytes = int(limit_bytes)
@@ -187,10 +186,9 @@ class Window(tuple):
 
 
 class NStepWindow:
-    """The FIFO cache of the Rainbow n-step buffer ("NBuffer", spec §3 item 4): each start
-    state s_t of an episode becomes a :class:`Window` with R_t^n = Σ_{j<k} γ^j r_{t+j+1}
-    over k ≤ n steps, partial at the episode's end. Windows never cross episodes; a
-    time-limit cut is not termination (the window bootstraps)."""
+    """The FIFO cache of the Rainbow n-step buffer ("NBuffer", spec §3 item 4): each s_t of an
+    episode becomes a :class:`Window` over k ≤ n steps, never crossing episodes; a time-limit
+    cut is not termination (the window bootstraps)."""
 
     def __init__(self, n: int, gamma: float) -> None:
         self.n, self.gamma = int(n), float(gamma)

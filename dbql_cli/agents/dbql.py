@@ -1,11 +1,7 @@
-"""Description-based Q-learning (spec §3 agents 2–5): a state-value network V_θ that acts
-through the known transition function (thesis Eq. 2.4),
-
-    a_t = argmax_{a ∈ A(s)} Σ_{s'} T(s, a)(s') · [r + γ · V_θ(s')],   V(terminal) = 0,
-
-and learns by sample updates (``DBQLSample``, Alg. 2: y = r + γ·V_θ'(s'), with n > 1 also
-the NBuffer's n-step windows) or by expected updates (``DBQLExpected``, Alg. 3: the exact
-n-step expected target by dynamic programming).
+"""Description-based Q-learning (spec §3 agents 2–5): V_θ acts through the known transition
+function, a = argmax_a Σ_{s'} T(s, a)(s')·[r + γ·V_θ(s')] (thesis Eq. 2.4, V(terminal) = 0),
+and learns by sample updates (``DBQLSample``, Alg. 2, with n > 1 also the NBuffer's
+windows) or by exact n-step expected updates (``DBQLExpected``, Alg. 3).
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
-"""DQN (spec §3 agent 1): the baseline. Q_θ(s, ·) over all actions, regressed on
-y = r + γ·max_{a' ∈ A(s')} Q_θ'(s', a') (y = r if s' is terminal), the max and action
-selection over the available actions. With ``agent.mask=false`` (MoGym's DQN,
-docs/baselines.md) they run over all |A| actions, and an unavailable one is a decision
-with reward ``env.invalid_action_reward`` that leaves the state unchanged.
-"""
+"""DQN (spec §3 agent 1): Q_θ(s, ·) regressed on y = r + γ·max_{a' ∈ A(s')} Q_θ'(s', a') (r if
+s' is terminal). With ``agent.mask=false`` (MoGym's DQN, docs/baselines.md) the maxes run
+over all |A| actions, an unavailable one costing ``env.invalid_action_reward``."""
 
 from __future__ import annotations
 

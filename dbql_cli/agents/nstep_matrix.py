@@ -1,13 +1,9 @@
 """DBQL_M^n, the matrix agent (spec §3 agent 6, thesis §4.3 and Alg. 4).
 
-For a stored state s the agent knows all paths of length ≤ n (ending early in a terminal)
-as matrices R̂ (probability-weighted discounted rewards), C (leaf weights) and S (leaves),
-and regresses on the largest weighted path return, y = max(R̂ + C ⊙ V_θ'(S)). The max runs
-over paths, not actions: not the Bellman optimality target (thesis Fig. 4.2: DP target 10,
-matrix target 5; with ``agent.weighted=false``, plain path returns, 100). The matrices are
-built in batches (with every state stored since the previous build) into a bounded
-``PathCache``; without a bonus only the paths that can be the max are kept, with one
-(ICM/RND) the steps' bonus is added to R̂ at learning time.
+y = max(R̂ + C ⊙ V_θ'(S)) over the paths of length ≤ n from s (R̂ weighted discounted
+rewards, C leaf weights, S leaves): a max over paths, not actions, so not the Bellman
+target (thesis Fig. 4.2). The matrices are built in batches into a bounded ``PathCache``;
+a bonus (ICM/RND) is added to R̂ per step at learning time.
 """
 
 from __future__ import annotations

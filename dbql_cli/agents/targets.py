@@ -1,7 +1,6 @@
-"""TD targets as pure functions of (states, value function, model) (spec §3), the reference
-ones (``nn/kernels.py`` compiles some): batched through ``model.successors`` and NumPy, V
-evaluated once per batch on the unique states. A terminal successor contributes its
-reward only (V(terminal) = 0); reaching the step limit T is not termination.
+"""The reference TD targets (spec §3), batched through ``model.successors``, V once per batch
+on the unique states; a terminal successor contributes its reward only (V(terminal) = 0),
+and reaching the step limit T is not termination.
 """
 
 from __future__ import annotations
@@ -117,14 +116,9 @@ def enumerate_paths(
 ) -> Paths:
     """Every path of ``n`` decisions from each of ``states`` (ending early in a terminal):
     R̂ = Σ_k γ^k·(Π_{j≤k} p_j)·r_k and C = γ^n·Π_j p_j, or with ``weighted=False`` Σ_k γ^k·r_k
-    and γ^n (C = 0 after a terminal). Level by level, then one stable sort by root, so a
-    root's paths do not depend on the batch.
-
-    ``prune=True`` keeps only paths that can be the max for any V: of the open paths of a
-    root ending in the same state (with the same probability, if weighted) the one with the
-    largest R̂, of those ended in a terminal the best one (not with ``steps``: a changing
-    bonus needs every path). This keeps the enumeration near the DP tree's size.
-    """
+    and γ^n (C = 0 after a terminal); a root's paths do not depend on the batch. ``prune``
+    keeps only paths that can be the max for any V (per root and end state, with the same
+    probability if weighted, the largest R̂; one terminal-ended path), near the DP tree's size."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     if prune and steps:

@@ -1,8 +1,6 @@
-"""The exploration protocol (spec §4): per episode the loop calls ``start_episode`` →
-(``select_action`` → ``observe``)* → ``end_episode``. A technique never looks into an agent:
-it asks for ``agent.greedy_action`` and may, at construction, give the agent an intrinsic
-reward for TD targets (``bonus_fn``) or ask for noisy networks (``noisy``).
-"""
+"""The exploration protocol (spec §4): per episode ``start_episode`` → (``select_action`` →
+``observe``)* → ``end_episode``; a technique asks for ``agent.greedy_action`` and may give
+the agent a TD-target bonus (``bonus_fn``) or ask for noisy networks (``noisy``)."""
 
 from __future__ import annotations
 

@@ -1,17 +1,11 @@
-"""Curiosity modules (spec §4), ICM and RND behind one API, for ``icm``/``rnd`` (a TD-target
-bonus) and Stochastic Go-Explore (archive priorities): ``module.intrinsic(s, a, s')``,
-``module.update(s, a, s')`` (one Adam step). States are indices; their features are scaled
-to [0, 1] by the model's declared ranges (a fixed normalisation: no warm-up, and an
-earlier reward keeps its meaning).
+"""Curiosity modules (spec §4), ICM and RND behind one API (``intrinsic``, ``update``: one
+Adam step), for ``icm``/``rnd`` (a TD-target bonus) and Go-Explore (archive priorities).
+Features are scaled to [0, 1] by the model's declared ranges, a fixed normalisation (an
+earlier reward keeps its meaning); ``normalize`` divides rewards by their running std.
 
 * ICM (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖², loss β·L_F + (1 − β)·L_I; the
-  forward loss's target φ(s') is detached, so the encoder learns from the inverse loss
-  and cannot shrink the forward error by collapsing φ.
+  forward target φ(s') is detached, so the encoder cannot shrink the error by collapsing φ.
 * RND (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖² for a fixed random g; loss r_i/scale.
-
-``torch`` trains them by autograd (the reference), ``numba`` by kernels (``nn/kernels.py``).
-``normalize`` divides rewards by a running standard deviation of the raw rewards of the
-updates' batches (Burda et al.'s reward normalisation without the return filter).
 """
 
 from __future__ import annotations
@@ -169,11 +163,8 @@ class CuriosityModule:
         states = np.asarray(states, dtype=np.int64).reshape(-1)
         if states.size == 0:
             return np.zeros(0, dtype=np.float64)
-        raw = self.raw_intrinsic(
-            states,
-            np.asarray(actions, dtype=np.int64).reshape(-1),
-            np.asarray(next_states, dtype=np.int64).reshape(-1),
-        ).astype(np.float64)
+        actions, next_states = (np.asarray(v, dtype=np.int64).reshape(-1) for v in (actions, next_states))
+        raw = self.raw_intrinsic(states, actions, next_states).astype(np.float64)
         return raw / self.reward_std.std if self.normalize else raw
 
     def intrinsic_one(self, state: int, action: int, next_state: int) -> float:

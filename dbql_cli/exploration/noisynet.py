@@ -1,10 +1,8 @@
-"""``noisynet``: factorized Gaussian noisy layers (Fortunato et al. 2018) instead of ε; a
-decision is the online network's greedy action under its current noise sample, and every
-learning step draws new noise for online and target. ``exploration.resample``:
-``learning_step`` (default) keeps the acting sample between learning steps, as the thesis
-("held constant in between learning", l. 348) and the NoisyNet paper's DQN do, so the
-greedy-action cache serves revisits; ``decision`` draws a new one before every decision.
-Checkpoints, greedy evaluation and ``dbql dsmc`` use the mean weights μ.
+"""``noisynet``: factorized Gaussian noisy layers (Fortunato et al. 2018) instead of ε; every
+learning step draws new noise for online and target. ``exploration.resample=learning_step``
+keeps the acting sample in between, as the thesis (l. 348) and the paper's DQN do (the
+greedy-action cache then serves revisits); ``decision`` draws one per decision. Checkpoints
+and ``dbql dsmc`` use the mean weights μ.
 """
 
 from __future__ import annotations
