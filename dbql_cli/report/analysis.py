@@ -634,33 +634,24 @@ def _configs(rs: RunSet) -> pd.DataFrame:
 
 
 def _thresholds(a: Analysis) -> None:
-    p = a.params
+    r = a.params.reach_fraction
     for env, f in a.configs.groupby("env"):
         env = str(env)
-        best = max(
-            (
-                float(np.max(settled(*a.train[g].mean["episodes"], p.sma_window)[1]))
-                for g in f["group"]
-                if len(a.train[g].mean["episodes"][1])
-            ),
-            default=math.nan,
-        )
-        a.train_threshold[env] = p.reach_fraction * best if best > 0 else None
+        sma = [settled(*a.train[g].mean["episodes"], a.params.sma_window)[1] for g in f["group"]]
+        best = max((float(np.max(y)) for y in sma if len(y)), default=math.nan)
+        a.train_threshold[env] = r * best if best > 0 else None
         opt = a.optimal.get(env, {}).get("grp")
         if opt is not None and opt > 0:
-            a.grp_threshold[env] = (
-                p.reach_fraction * opt,
-                f"{p.reach_fraction:.0%} of the optimal GRP {opt:.4g}",
-            )
+            a.grp_threshold[env] = (r * opt, f"{r:.0%} of the optimal GRP {opt:.4g}")
             continue
-        seen = [
-            float(np.max(a.dsmc[g]["grp"].mean["episodes"][1]))
+        grp = [
+            a.dsmc[g]["grp"].mean.get("episodes", ((), ()))[1]
             for g in f["group"]
-            if "grp" in a.dsmc.get(g, {}) and len(a.dsmc[g]["grp"].mean.get("episodes", ((), ()))[1])
+            if "grp" in a.dsmc.get(g, {})
         ]
-        top = max(seen, default=math.nan)
-        what = f"{p.reach_fraction:.0%} of the best seed-mean GRP {top:.4g} (no optimal rows)"
-        a.grp_threshold[env] = (p.reach_fraction * top, what) if top > 0 else None
+        top = max((float(np.max(y)) for y in grp if len(y)), default=math.nan)
+        what = f"{r:.0%} of the best seed-mean GRP {top:.4g} (no optimal rows)"
+        a.grp_threshold[env] = (r * top, what) if top > 0 else None
 
 
 def analyse(rs: RunSet, params: Params | None = None) -> Analysis:

@@ -128,8 +128,7 @@ def run(args: argparse.Namespace) -> int:
     axes = analysis.AXES if args.x == "both" else (args.x,)
 
     def progress(msg: str) -> None:
-        if not args.quiet:
-            print(f"dbql report: {msg}", file=sys.stderr, flush=True)
+        print(f"dbql report: {msg}", file=sys.stderr, flush=True)
 
     result = build.make_report(
         args.paths,
@@ -141,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         params=params,
         include_incomplete=args.include_incomplete,
         command=_command(args),
-        progress=progress,
+        progress=None if args.quiet else progress,
     )
     print(
         f"{result.html}  ({result.runs} runs, {len(result.skipped)} skipped; "

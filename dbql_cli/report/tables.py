@@ -382,15 +382,5 @@ def write_tables(tables: Sequence[Table], out: Path) -> None:
 
 
 def build_tables(a: Analysis) -> list[Table]:
-    imp, detail = improvement_table(a)
-    runs, skipped = runs_tables(a)
-    return [
-        learning_table(a),
-        dsmc_table(a),
-        imp,
-        detail,
-        *seedstats_tables(a),
-        timers_table(a),
-        runs,
-        skipped,
-    ]
+    tables = [learning_table(a), dsmc_table(a), *improvement_table(a), *seedstats_tables(a), timers_table(a)]
+    return [*tables, *runs_tables(a)]
