@@ -18,10 +18,15 @@ from dbql_cli.errors import DbqlError
 
 
 def _available(name: str) -> None:
-    try:
-        registry.model_text(registry.env_config(name))
-    except DbqlError as exc:
-        pytest.skip(str(exc))
+    """Skip only when the env's model file is not on this machine; any other error of the
+    model (a checksum, a parse error) fails the test."""
+    cfg = registry.env_config(name)
+    if cfg.file is not None:
+        try:
+            registry.find_model_file(cfg)
+        except DbqlError as exc:
+            pytest.skip(str(exc))
+    registry.model_text(cfg)
 
 
 @pytest.mark.parametrize("name", registry.env_names())
