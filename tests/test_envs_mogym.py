@@ -90,11 +90,35 @@ def _ours_by_observation(model, state: int) -> dict[int, dict[tuple, tuple[float
     return result
 
 
+def _memoize_mogym_exploration(monkeypatch, mogym) -> None:
+    """MoGym explores the uncontrolled steps after a destination anew each time (momba's
+    exploration cache is off, dbql_cli/envs/semantics.py), for T(s) and again for the discovery
+    below. ``_explore_successors`` is a function of the engine state's value, so it is memoized
+    by that value as momba's engine sees it (every variable, transient ones too, and every raw
+    location; not dbql's StateKeyer, which the test checks): racetrack_mogym 30 -> 12 s CPU."""
+    translation = mogym.explorer._ctx.explorer._compiled.translation
+    tables = (translation.declarations.globals_table, *translation.declarations.locals_table.values())
+    variables = [d.identifier for table in tables for d in table.values()]
+    instances = list(translation.instance_names.values())
+    explore, memo = generic.GenericExplorer._explore_successors, {}
+
+    def memoized(self, state):
+        raw = state._state
+        key = tuple(repr(raw.get_global_value(v)) for v in variables)
+        key += tuple(raw.get_location_of(i) for i in instances)
+        if key not in memo:
+            memo[key] = explore(self, state)
+        return memo[key]
+
+    monkeypatch.setattr(generic.GenericExplorer, "_explore_successors", memoized)
+
+
 @pytest.mark.parametrize("name", MODELS)
-def test_transitions_equal_mogym_on_random_states(name):
+def test_transitions_equal_mogym_on_random_states(name, monkeypatch):
     """Random exploration driven by MoGym's own explorer: pick a random discovered state,
     compare T(s) and MoGym's sampled step, then discover the successors with MoGym's own collapsing."""
     sem, model, index, mogym = _ours_and_mogym(name)
+    _memoize_mogym_exploration(monkeypatch, mogym)
     mogym_key = StateKeyer(mogym.explorer._ctx.explorer._compiled.translation)
     random.seed(1234)  # momba.gym draws from Python's global `random`
     non_terminal = int((~model.terminal).sum())
