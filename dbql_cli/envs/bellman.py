@@ -43,10 +43,7 @@ def argmax_per_group(values: np.ndarray, group: np.ndarray, num_groups: int) -> 
 
 
 def expected_pair_values(
-    succ: Successors,
-    next_values: np.ndarray,
-    gamma: float,
-    bonus: np.ndarray | None = None,
+    succ: Successors, next_values: np.ndarray, gamma: float, bonus: np.ndarray | None = None
 ) -> np.ndarray:
     """Q(s, a) = Σ_{s'} p·[r + γ·V(s')] for every pair of ``succ``; ``next_values``: V per
     outcome (ignored for terminal ones), ``bonus``: an intrinsic reward per outcome."""

@@ -23,7 +23,7 @@ class LazyModel:
         self.init_probs = np.asarray(probs, dtype=np.float64)
         self._init_cum = np.cumsum(self.init_probs)
         self._init_cum[-1] = 1.0
-        self._expanded: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = {}
+        self._expanded: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
         self.num_actions = sem.num_actions
         self.feature_names = list(sem.feature_names)
         self.action_names = list(sem.action_names)
@@ -42,14 +42,14 @@ class LazyModel:
         """Decision states discovered so far."""
         return len(self._b.raw)
 
-    def _pairs(self, s: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    def _pairs(self, s: int) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """action → (next states, probabilities) of state ``s``, expanded on first use."""
         pairs = self._expanded.get(s)
         if pairs is None:
-            pairs = [
-                (a, np.asarray(nxt, dtype=np.int64), np.asarray(p, dtype=np.float64))
+            pairs = self._expanded[s] = {
+                a: (np.asarray(nxt, dtype=np.int64), np.asarray(p, dtype=np.float64))
                 for a, nxt, p in self._b.expand(s)
-            ]
-            self._expanded[s] = pairs
+            }
         return pairs
 
     def _reward(self, s: int) -> float:
@@ -62,8 +62,7 @@ class LazyModel:
     def masks(self, states: np.ndarray) -> np.ndarray:
         mask = np.zeros((np.size(states), self.num_actions), dtype=bool)
         for i, s in enumerate(np.atleast_1d(states)):
-            for a, _, _ in self._pairs(int(s)):
-                mask[i, a] = True
+            mask[i, list(self._pairs(int(s)))] = True
         return mask
 
     def is_terminal(self, states: np.ndarray) -> np.ndarray:
@@ -82,36 +81,29 @@ class LazyModel:
         states, actions = np.atleast_1d(states), np.atleast_1d(actions)
         u = rng.random(states.shape[0])
         nxt = np.empty(states.shape[0], dtype=np.int64)
-        rew = np.empty(states.shape[0], dtype=np.float32)
         for i, (s, a) in enumerate(zip(states, actions)):
-            for act, succ, prob in self._pairs(int(s)):
-                if act == a:
-                    k = min(int(np.searchsorted(np.cumsum(prob), u[i], side="right")), len(succ) - 1)
-                    nxt[i] = succ[k]
-                    rew[i] = self._reward(int(succ[k]))
-                    break
-            else:
+            pair = self._pairs(int(s)).get(int(a))
+            if pair is None:
                 raise ValueError("step() called with an unavailable action")
-        return nxt, rew
+            succ, prob = pair
+            nxt[i] = succ[min(int(np.searchsorted(np.cumsum(prob), u[i], side="right")), len(succ) - 1)]
+        return nxt, np.asarray([self._reward(int(n)) for n in nxt], dtype=np.float32)
 
     def successors(self, states: np.ndarray) -> Successors:
-        ps, pa, op, on, opr = [], [], [], [], []
-        for i, s in enumerate(np.atleast_1d(states)):
-            for a, succ, prob in self._pairs(int(s)):
-                op.append(np.full(succ.shape[0], len(ps)))
-                ps.append(i)
-                pa.append(a)
-                on.append(succ)
-                opr.append(prob)
-        out_next = np.concatenate(on) if on else np.zeros(0, np.int64)
+        pairs = [
+            (i, a, *out)
+            for i, s in enumerate(np.atleast_1d(states))
+            for a, out in self._pairs(int(s)).items()
+        ]
+        out_next = np.concatenate([p[2] for p in pairs] or [np.zeros(0, np.int64)])
         return Successors(
-            pair_state=np.asarray(ps, dtype=np.int64),
-            pair_action=np.asarray(pa, dtype=np.int64),
-            out_pair=np.concatenate(op) if op else np.zeros(0, np.int64),
+            pair_state=np.asarray([p[0] for p in pairs], dtype=np.int64),
+            pair_action=np.asarray([p[1] for p in pairs], dtype=np.int64),
+            out_pair=np.repeat(np.arange(len(pairs), dtype=np.int64), [p[2].size for p in pairs]),
             out_next=out_next,
-            out_prob=np.concatenate(opr) if opr else np.zeros(0),
+            out_prob=np.concatenate([p[3] for p in pairs] or [np.zeros(0)]),
             out_reward=np.asarray([self._reward(int(n)) for n in out_next], dtype=np.float32),
-            out_terminal=self.is_terminal(out_next) if out_next.size else np.zeros(0, bool),
+            out_terminal=self.is_terminal(out_next),
         )
 
     def transitions(self, state: int) -> dict[int, list[tuple[int, float, float, bool]]]:
@@ -120,5 +112,5 @@ class LazyModel:
                 (int(n), float(p), self._reward(int(n)), bool(self._b.terminal[n]))
                 for n, p in zip(succ, prob)
             ]
-            for a, succ, prob in self._pairs(int(state))
+            for a, (succ, prob) in self._pairs(int(state)).items()
         }

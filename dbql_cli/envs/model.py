@@ -54,11 +54,9 @@ class Semantics:
 
 
 class Successors(NamedTuple):
-    """Outcomes of every available action of a batch of states (flattened CSR).
-
-    ``pair_state[i]`` is the position in the batch of pair ``i``, ``pair_action[i]`` its
-    action; outcome ``j`` belongs to pair ``out_pair[j]`` and leads to ``out_next[j]``.
-    """
+    """Outcomes of every available action of a batch of states: pair ``i`` is action
+    ``pair_action[i]`` of batch position ``pair_state[i]``; outcome ``j`` belongs to pair
+    ``out_pair[j]`` and leads to ``out_next[j]``."""
 
     pair_state: np.ndarray
     pair_action: np.ndarray
@@ -103,8 +101,7 @@ class CompiledModel:
         self.action_mask = self.pair_index >= 0
         # Sampling an outcome of pair p with u ∈ [0, 1): searchsorted(p + u) in this array.
         within = np.cumsum(self.out_prob) - np.repeat(
-            np.concatenate([[0.0], np.cumsum(self.out_prob)])[self.pair_ptr[:-1]],
-            np.diff(self.pair_ptr),
+            np.concatenate([[0.0], np.cumsum(self.out_prob)])[self.pair_ptr[:-1]], np.diff(self.pair_ptr)
         )
         self._cum = self.out_pair.astype(np.float64) + np.minimum(within, 1.0)
         if self.num_outcomes:

@@ -113,10 +113,7 @@ def policy_pairs(model: CompiledModel, actions: np.ndarray) -> np.ndarray:
 
 
 def policy_values(
-    model: CompiledModel,
-    actions: np.ndarray,
-    objective: ObjectiveName = "goal",
-    horizon: int | None = None,
+    model: CompiledModel, actions: np.ndarray, objective: ObjectiveName = "goal", horizon: int | None = None
 ) -> np.ndarray:
     """Exact value of every state under a deterministic policy (one action per state)."""
     rows, cols, probs = chain_of_pairs(model, policy_pairs(model, actions))
