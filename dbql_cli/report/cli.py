@@ -7,8 +7,7 @@ import shlex
 import sys
 
 from ..errors import DbqlError
-
-_KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
+from .order import KINDS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--figures",
         default="all",
         metavar="LIST",
-        help=f"comma-separated figure kinds: {','.join(_KINDS)}, all or none (default: all)",
+        help=f"comma-separated figure kinds: {','.join(KINDS)}, all or none (default: all)",
     )
     p.add_argument(
         "--where",
@@ -78,13 +77,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _kinds(text: str) -> tuple[str, ...]:
     items = [t.strip() for t in text.split(",") if t.strip()]
     if items == ["all"]:
-        return _KINDS
+        return KINDS
     if items == ["none"]:
         return ()
-    bad = [t for t in items if t not in _KINDS]
+    bad = [t for t in items if t not in KINDS]
     if bad or not items:
         what = ", ".join(bad) if bad else repr(text)
-        raise DbqlError(f"--figures: unknown kind {what}; choose from {', '.join(_KINDS)}, all, none")
+        raise DbqlError(f"--figures: unknown kind {what}; choose from {', '.join(KINDS)}, all, none")
     return tuple(items)
 
 

@@ -23,9 +23,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from .analysis import AXES, AXIS_COLUMN, MEASURES, Analysis, envs, families  # noqa: E402
-from .order import THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
+from .order import KINDS, THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
 
-KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
 MAX_LINE_POINTS = 2000
 STYLE = {
     "figure.figsize": (7.0, 4.3),

@@ -1,5 +1,5 @@
-"""The report's fixed orders (legends and tables, timer sections, DSMC methods): a leaf
-module, so that every other module of the report sorts the same way."""
+"""The report's fixed orders (legends and tables, timer sections, DSMC methods, figure
+kinds): a leaf module that imports nothing heavy, so that every module (the cli too) shares them."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ THESIS_GRID = (("dqn", "egreedy"), *(("dbql", e) for e in EXPLORATION_ORDER))
 TIMER_SECTIONS = ("episode", "acting", "learning_step", "target", "backprop", "soft_update", "matrix_build")
 #: Preference order of DSMC methods for the policy's numbers.
 METHOD_ORDER = ("exact", "smc")
+#: The figure kinds of ``--figures``, in report order.
+KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
 
 
 def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
