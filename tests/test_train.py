@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import re
@@ -17,7 +18,9 @@ import torch
 import yaml
 from omegaconf import OmegaConf
 
+from dbql_cli import jobs
 from dbql_cli.cli import main
+from dbql_cli.compose import compose_config, to_config
 from dbql_cli.nn.checkpoint import load_checkpoint
 from dbql_cli.train import COLUMNS, Trainer, is_run_dir
 
@@ -154,9 +157,20 @@ RESUME_CASES = [
 def test_resume_reproduces_the_uninterrupted_run(tmp_path, overrides, total):
     half = total // 2
     common = [*overrides, f"train.checkpoint_every_episodes={max(total // 8, 1)}"]
-    run(*common, f"train.episodes={total}", "hydra.run.dir=whole")
-    run(*common, f"train.episodes={half}", "hydra.run.dir=half")
-    assert main(["run", "--resume", str(tmp_path / "half"), f"train.episodes={total}"]) == 0
+    if "env=gridworld" not in overrides:  # `dbql run` and `dbql run --resume`
+        run(*common, f"train.episodes={total}", "hydra.run.dir=whole")
+        run(*common, f"train.episodes={half}", "hydra.run.dir=half")
+        assert main(["run", "--resume", str(tmp_path / "half"), f"train.episodes={total}"]) == 0
+    else:  # the techniques' state: composed once, each part trained as `dbql run` trains its job
+        _, cfg = compose_config(common)
+        for run_dir, episodes_, resume in (
+            ("whole", total, False),
+            ("half", half, False),
+            ("half", total, True),
+        ):
+            part = copy.deepcopy(cfg)
+            part.train.episodes, part.train.resume = episodes_, resume
+            jobs.train(part, to_config(part), tmp_path / run_dir, "none")
     whole, resumed = episodes(tmp_path / "whole"), episodes(tmp_path / "half")
     assert len(resumed) == total
     pd.testing.assert_frame_equal(whole[REPRODUCIBLE], resumed[REPRODUCIBLE])
@@ -285,7 +299,6 @@ def test_a_run_flushes_subnormals_unless_told_not_to(tmp_path):
     where arithmetic is ~20× slower. train.flush_denormals (default true) flushes them: in
     the numba Adam kernel (the agent's and the curiosity module's), and as the thread's
     FTZ/DAZ flags with train.backprop=torch; false keeps subnormals."""
-    from dbql_cli.compose import compose_config
 
     def trainer(*overrides: str) -> Trainer:
         obj, cfg = compose_config(["env=gridworld", "exploration=icm", "train.progress=none", *overrides])
