@@ -293,9 +293,10 @@ class GoExploreFields:
     return_epsilon: float | None = field(None, UNIT)
     return_weight: float = field(0.01, at_least(0, "a number"))  # priority += w·max(B, 0)
     replay_penalty: float = field(0.0, at_least(0, "a number"))  # priority −= penalty·replays
-    # The thesis literally: entries ending in a terminal state are return targets, and the
-    # return term is the entry's own return (false: the best return reached through it).
-    return_to_terminal: bool = False
+    # true (the thesis): entries ending in a terminal state are return targets, the return
+    # term is the entry's own return; false: they are not, the term is the best return
+    # reached through the entry (docs/goexplore.md measures both).
+    return_to_terminal: bool = True
 
 
 @dataclasses.dataclass

@@ -131,7 +131,7 @@ def _priority(archive: Archive, node: int) -> float:
 
 
 def test_archive_shares_prefixes_and_finds_existing_trajectories():
-    archive = Archive(100)
+    archive = Archive(100, return_to_terminal=False)
     a = archive.add(-1, 7, 0, 8, 0.0, 0.5)
     b = archive.add(a, 7, 1, 9, 0.0, 0.4)
     c = archive.add(b, 7, 2, 10, 100.0, 0.3)
@@ -147,10 +147,10 @@ def test_archive_shares_prefixes_and_finds_existing_trajectories():
 
 
 def test_terminal_entries_are_no_return_targets_but_raise_their_prefixes():
-    """Default: an entry ending in a terminal state has priority 0 (never sampled, evicted
-    first); its return G becomes B of every prefix it passed through that had a lower one.
-    return_to_terminal=true samples it like any entry, with B = its own return, and leaves
-    the prefixes alone (the thesis)."""
+    """return_to_terminal=false: an entry ending in a terminal state has priority 0 (never
+    sampled, evicted first); its return G becomes B of every prefix it passed through that
+    had a lower one. true (the default, the thesis) samples it like any entry, with B = its
+    own return, and leaves the prefixes alone."""
     for literal in (False, True):
         archive = Archive(100, return_to_terminal=literal)
         path = [archive.add(-1, 0, 1, 1, 0.0, 0.2)]
@@ -180,7 +180,9 @@ def test_every_eviction_takes_the_lowest_priority_evictable_leaf():
     the leftmost node of lowest priority among the leaves (no children) other than the
     episode's current node. The victim is the one node whose key changed."""
     capacity = 64
-    archive = Archive(capacity, replay_penalty=0.01)
+    archive = Archive(
+        capacity, replay_penalty=0.01, return_to_terminal=False
+    )  # terminal entries evicted first
     rng = np.random.default_rng(4)
     checked = 0
     for _ in range(800):
@@ -402,7 +404,8 @@ def _recording(sample, into: list[int]):
 
 def test_no_return_goes_to_a_terminal_entry_unless_return_to_terminal():
     """On the chain almost every random walk dies after a step or two: returned to, such an
-    entry ends the episode at once (the thesis's behaviour, kept as an option)."""
+    entry ends the episode at once (the thesis's behaviour, the default); with
+    return_to_terminal=false no return goes there."""
     model = registry.load_model("chain")
     for literal in (False, True):
         ge = _technique(model, return_to_terminal=literal)
@@ -430,7 +433,7 @@ def test_an_archive_of_terminal_entries_only_is_not_sampled():
     from dbql_cli.envs.generators import chain
 
     model = registry.load_model("chain")
-    ge, s0 = _technique(model), int(model.init_states[0])
+    ge, s0 = _technique(model, return_to_terminal=False), int(model.init_states[0])
     wrong = (int(chain.keys()[0]) + 1) % chain.ACTIONS
     dead, reward = model.step_one(s0, wrong, np.random.default_rng(0))
     ge.start_episode(s0)

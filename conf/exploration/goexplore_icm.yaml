@@ -12,7 +12,7 @@ min_size: 50           # explore directly while the archive holds fewer entries
 return_epsilon: null   # probability of a return at episode start; null: the ε-greedy ε
 return_weight: 0.01    # priority = intrinsic + return_weight·max(B, 0) − replay_penalty·replays
 replay_penalty: 0.0
-# false: a trajectory ending in a terminal state is never a return target, and B is the best
-# return reached through an entry (docs/goexplore.md); true: the thesis literally (terminal
-# entries are returned to, B = the entry's own return)
-return_to_terminal: false
+# true (the thesis): an entry ending in a terminal state is a return target like any other,
+# B = the entry's own return; false: it never is, and B is the best return reached through
+# an entry (docs/goexplore.md measures both: no gain from false)
+return_to_terminal: true

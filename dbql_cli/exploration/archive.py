@@ -9,12 +9,12 @@ thesis's "priorities of old entries encountered during an episode are updated").
 
 **Priorities.** p = max(floor, r_i + return_weight · max(B, 0) − replay_penalty · replays),
 with r_i the intrinsic value of the entry's last step when it was last seen or refreshed
-and ``replays`` the returns to it. By default an entry whose last state is terminal is no
-return target (a return to it would end the episode unexplored): its priority is 0, so it
-is never sampled and evicted first, and its return G raises B, the best return reached
-through each of its prefixes (kept when the entry that reached it is evicted), so the
-prefixes of goal trajectories are the ones sampled. With ``return_to_terminal`` (the thesis
-literally) terminal entries are sampled like any other and B is the entry's own return G.
+and ``replays`` the returns to it. With ``return_to_terminal`` (the default, the thesis) B
+is the entry's own return G and terminal entries are sampled like any other. Without it,
+an entry whose last state is terminal is no return target (a return to it ends the episode
+unexplored): its priority is 0, so it is never sampled and evicted first, and its G raises
+B, the best return reached through each of its prefixes (kept when the entry that reached
+it is evicted), so the prefixes of goal trajectories are sampled instead.
 
 **Eviction.** At most ``capacity`` nodes, nodes [0, size) in use. When the archive is
 full, the lowest-priority leaf (the leftmost on ties; a :class:`MinTree` over the leaves)
@@ -231,7 +231,7 @@ class Archive:
         *,
         return_weight: float = 0.01,
         replay_penalty: float = 0.0,
-        return_to_terminal: bool = False,
+        return_to_terminal: bool = True,
         floor: float = PRIORITY_FLOOR,
     ) -> None:
         self.capacity = n = int(capacity)

@@ -8,7 +8,7 @@ trajectory's end, then explore from there.
     derailment:     at the first mismatch (or at step 0 if the episode's random start state
                     is not the entry's s0) the return ends and ε-greedy exploration takes over
     while exploring: after every step the episode's trajectory so far enters the archive
-                    (a terminal one is no return target unless ``return_to_terminal``)
+                    (with ``return_to_terminal=false`` a terminal one is no return target)
     completed return: the entry's priority is refreshed with the current module
 
 Everything else (ε-greedy, the curiosity module's training, its bonus in the TD targets)
