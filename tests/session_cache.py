@@ -174,14 +174,23 @@ def warm_kernels() -> None:
 
 
 def start(what: str) -> subprocess.Popen:
-    """``python tests/session_cache.py what`` in the background (output in the session dir)."""
+    """``python tests/session_cache.py what`` in the background (output in the session dir),
+    on this checkout's dbql_cli: run from tests/, the script would import the installed
+    one, which an editable install of another checkout (a venv shared by clones) puts
+    elsewhere — and warm that checkout's numba cache, and stamp this one's."""
     log = (session_dir() / f"warm-{what}.log").open("w")
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
     return subprocess.Popen(
-        [sys.executable, __file__, what], stdout=log, stderr=subprocess.STDOUT, cwd=session_dir()
-    )
+        [sys.executable, __file__, what], stdout=log, stderr=subprocess.STDOUT, cwd=session_dir(),
+        env=os.environ | {"PYTHONPATH": path},
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
+    import dbql_cli
+
+    # The stamp must not claim a warm cache for kernels compiled from other sources.
+    assert Path(dbql_cli.__file__).resolve().parent == REPO / "dbql_cli", dbql_cli.__file__
     started = time.perf_counter()
     {"kernels": warm_kernels, "models": warm_models}[sys.argv[1]]()
     print(f"{sys.argv[1]}: {time.perf_counter() - started:.1f} s")
