@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from session_cache import compiled_with_index
+from session_cache import INDEXED_MODELS, compiled_with_index
 
 import dbql_cli.envs  # noqa: F401  (registers dbql/... ids)
 from dbql_cli.envs import registry
@@ -32,6 +32,8 @@ def _available(name: str) -> None:
 @pytest.mark.parametrize("name", registry.env_names())
 def test_check_env_passes_for_every_registered_env(name):
     _available(name)
+    if name in INDEXED_MODELS:  # compiled once this session, for the MoGym oracles too
+        compiled_with_index(name)
     gym_id = registry.env_config(name).gym_id
     env = gym.make(gym_id)
     with warnings.catch_warnings():
