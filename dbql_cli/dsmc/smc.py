@@ -96,16 +96,15 @@ def simulate(
     across batches, so results do not depend on ``batch_size``.
     """
     stats = RunStats()
+    stuck = np.zeros(model.num_states, dtype=bool) if stuck is None else stuck
     while stats.n < n:
         m = min(batch_size, n - stats.n)
         states = model.sample_initial(rng, m).astype(np.int64)
         returns = np.zeros(m, dtype=np.float64)
         live = np.flatnonzero(~model.terminal[states])
-        goals = cut = steps = 0
-        if stuck is not None:
-            stopped = stuck[states[live]]
-            cut += int(np.count_nonzero(stopped)) if stuck_is_cut_off else 0
-            live = live[~stopped]
+        stopped = stuck[states[live]]
+        live, goals, steps = live[~stopped], 0, 0
+        cut = int(np.count_nonzero(stopped)) if stuck_is_cut_off else 0
         current = states[live]
         while live.size:
             current, rewards = model.step(current, actions[current], rng)
@@ -116,10 +115,9 @@ def simulate(
             goals += int(np.count_nonzero(terminal & model.goal[current]))
             ended = terminal | (steps >= max_steps)
             cut += int(np.count_nonzero(ended & ~terminal))
-            if stuck is not None:
-                newly = ~ended & stuck[current]
-                cut += int(np.count_nonzero(newly)) if stuck_is_cut_off else 0
-                ended |= newly
+            newly = ~ended & stuck[current]
+            cut += int(np.count_nonzero(newly)) if stuck_is_cut_off else 0
+            ended |= newly
             live, current = live[~ended], current[~ended]
         stats.add(RunStats(m, goals, float(returns.sum()), float(np.dot(returns, returns)), cut))
     return stats
