@@ -347,20 +347,16 @@ def torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-def checkpoint_actions(
-    ckpt: Mapping[str, Any], model: Any, greedy_policy: Callable | None = None
-) -> np.ndarray:
+def checkpoint_actions(ckpt: Mapping[str, Any], model: Any) -> np.ndarray:
     """The greedy action of every decision state in one batched pass, on one torch thread
     (a small MLP: extra intra-op threads mostly wait)."""
-    greedy_policy = greedy_policy or _policy_api()[1]
     with torch_threads(1):
-        return policy_actions(model, greedy_policy(dict(ckpt), model))
+        return policy_actions(model, _policy_api()[1](dict(ckpt), model))
 
 
 def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
     assert task.checkpoint is not None
-    load_checkpoint, greedy_policy = _policy_api()
-    name = task.checkpoint.name
+    name, load_checkpoint = task.checkpoint.name, _policy_api()[0]
     try:
         ckpt = load_checkpoint(task.checkpoint)
     except DbqlError as exc:
@@ -380,7 +376,7 @@ def _checkpoint_rows(task: Task) -> list[dict[str, Any]]:
         )
     started = time.perf_counter()
     try:
-        actions = checkpoint_actions(ckpt, model, greedy_policy)
+        actions = checkpoint_actions(ckpt, model)
     except DbqlError:
         raise
     except Exception as exc:
