@@ -1,10 +1,7 @@
-"""``dbql dsmc``: evaluate every checkpoint of every run, incrementally and in parallel.
-
-One task per checkpoint with (method, horizon) pairs not yet in the run's ``dsmc.csv`` (all
-with ``force``); tasks run in a process pool and the parent, the only writer, merges each
-finished task's rows at once (locked, atomic), so an interrupted evaluation keeps what it
-finished and rows of earlier calls are never dropped (docs/run-directory.md).
-"""
+"""``dbql dsmc``: evaluate every checkpoint of every run, incrementally and in parallel: one task
+per checkpoint with (method, horizon) pairs not yet in its run's ``dsmc.csv`` (all with
+``force``); the parent, the only writer, merges each finished task's rows at once (locked,
+atomic), so an interrupted evaluation keeps what it finished (docs/run-directory.md)."""
 
 from __future__ import annotations
 
@@ -573,13 +570,10 @@ def evaluate_checkpoint(
     *,
     model: Any | None = None,
 ) -> list[dict[str, Any]]:
-    """Evaluate one checkpoint in this process and merge its rows (and missing reference rows)
-    into ``dsmc.csv``: the training loop's ``dsmc.every_checkpoint`` hook.
-
-    ``options=None``: the run's ``dsmc`` section; ``model``: the run's compiled model if the
-    caller has it. Pairs already evaluated are skipped unless ``force``. Returns the new
-    checkpoint rows; raises :class:`DbqlError` with a one-line message.
-    """
+    """The training loop's ``dsmc.every_checkpoint`` hook: evaluate one checkpoint in this process
+    (``options=None``: the run's ``dsmc`` section; ``model``: the run's model, if at hand), merge
+    its new rows and any missing reference rows into ``dsmc.csv`` and return the checkpoint's
+    new rows; errors are one-line :class:`DbqlError`."""
     run_dir, ckpt_path = Path(run_dir), Path(ckpt_path)
     if model is not None and is_run(run_dir):
         _MODELS[_model_key(run_env(run_dir))] = model

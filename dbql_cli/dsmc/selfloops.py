@@ -1,10 +1,7 @@
-"""Policies that pick unavailable actions (dqn with ``agent.mask=false``), evaluated as
-momba.gym steps them: the state stays unchanged, for ever under a deterministic policy.
-:func:`with_self_loops` makes that explicit (each such state gets the chosen action as a
-pair with the single outcome s), so exact evaluation and SMC agree on it unchanged. The
-return is the model's reach-avoid reward; training's ``env.invalid_action_reward`` is not
-part of it (docs/baselines.md).
-"""
+"""Policies that pick unavailable actions (dqn with ``agent.mask=false``), evaluated as momba.gym
+steps them: the state stays, for ever under a deterministic policy, made explicit as a self-loop
+pair so that exact evaluation and SMC agree. The return is the model's reach-avoid reward, not
+training's ``env.invalid_action_reward`` (docs/baselines.md)."""
 
 from __future__ import annotations
 

@@ -87,14 +87,10 @@ def simulate(
     stuck: np.ndarray | None = None,
     stuck_is_cut_off: bool = True,
 ) -> RunStats:
-    """``n`` runs of at most ``max_steps`` decisions each, in batches; runs that enter a
-    ``stuck`` state (:func:`never_terminating`) stop there, as cut off if ``stuck_is_cut_off``
-    (bounded: they would hit the horizon), else as ending without goal or reward (unbounded).
-
-    Only the live runs are stepped (in index order, so that the random draws, and the
-    results, equal those of :class:`~dbql_cli.envs.vector.BatchEnv`); one random stream
-    across batches, so results do not depend on ``batch_size``.
-    """
+    """``n`` runs of at most ``max_steps`` decisions, in batches; a run that enters a ``stuck``
+    state (:func:`never_terminating`) stops there, cut off if ``stuck_is_cut_off`` (bounded),
+    else without goal or reward (unbounded). Only live runs are stepped, in index order: the
+    draws and results of :class:`~dbql_cli.envs.vector.BatchEnv`, whatever ``batch_size``."""
     stats = RunStats()
     stuck = np.zeros(model.num_states, dtype=bool) if stuck is None else stuck
     while stats.n < n:
@@ -145,13 +141,10 @@ def smc(
     batch_size: int = DEFAULT_BATCH_SIZE,
     detect_stuck: bool = True,
 ) -> SmcResult:
-    """GRP and expected return of ``policy`` within ``horizon`` decisions (None: unbounded).
-
-    Fixed mode runs the Okamoto N; sequential mode stops at the first look of
-    :class:`SequentialSchedule` within ±ε. ``detect_stuck`` stops runs that can never
-    terminate (:func:`never_terminating`): bounded, the same results in distribution, only
-    faster; unbounded, they end without goal or reward instead of as capped runs.
-    """
+    """GRP and expected return of ``policy`` within ``horizon`` decisions (None: unbounded):
+    the Okamoto N of runs, or (``sequential``) up to the first look of :class:`SequentialSchedule`
+    within ±ε. ``detect_stuck`` (:func:`never_terminating`): bounded, the same distribution,
+    faster; unbounded, such runs end without goal or reward instead of being capped."""
     started = time.perf_counter()
     check_inputs(model, horizon, "SMC")
     actions = policy_actions(model, policy)

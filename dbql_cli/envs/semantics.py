@@ -1,11 +1,8 @@
-"""MoGym semantics over the momba engine (spec §2), the basis of both backends.
-
-A JANI network becomes a *decision MDP*: the states in which the controlled automaton has a
-choice, or which are terminal; the uncontrolled steps in between are collapsed (their
-nondeterminism resolved uniformly) into one distribution over the next such states. As
-``momba.gym.generic.GenericExplorer``, but states are keyed by value (momba engine states
-hash by identity) and the by-label mode works.
-"""
+"""MoGym semantics over the momba engine (spec §2), the basis of both backends: a JANI network
+as a *decision MDP* over the states where the controlled automaton has a choice (or terminal
+ones), uncontrolled steps between them collapsed (resolved uniformly). As momba.gym's
+``GenericExplorer``, but states keyed by value (engine states hash by identity) and a working
+by-label mode."""
 
 from __future__ import annotations
 
