@@ -69,11 +69,7 @@ def compile_with_index(
     started = time.perf_counter()
     b = ModelBuilder(sem)
     init_states, init_probs = b.initial()
-    state_ptr = [0]
-    pair_action: list[int] = []
-    pair_ptr = [0]
-    out_next: list[int] = []
-    out_prob: list[float] = []
+    state_ptr, pair_ptr, pair_action, out_next, out_prob = [0], [0], [], [], []  # CSR, as in CompiledModel
     s = 0
     while s < len(b.raw):
         for action, nxt, prob in b.expand(s):
