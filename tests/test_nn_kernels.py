@@ -182,8 +182,10 @@ def test_adam_flush_zeroes_subnormal_moments_and_nothing_else() -> None:
     v = rng.random(n).astype(np.float32)
     decaying = rng.random(n) < 0.4  # gradient 0 and moments at the edge of the normal range
     grad[decaying] = 0.0
-    m[decaying] = (tiny * rng.uniform(0.5, 3.0, decaying.sum())).astype(np.float32)
-    v[decaying] = (tiny * rng.uniform(0.5, 3.0, decaying.sum())).astype(np.float32)
+    # normal inputs whose update is subnormal (0.9·m, 0.999·v): a thread with DAZ alone
+    # (subnormal inputs read as 0, seen in a fresh-clone suite) computes the same values
+    m[decaying] = (tiny * rng.uniform(1.0, 1.1, decaying.sum())).astype(np.float32)
+    v[decaying] = (tiny * rng.uniform(1.0, 1.0009, decaying.sum())).astype(np.float32)
     scalars = [np.float32(a) for a in (0.1, 0.999, 0.001, 1e-8, 0.005)]
     runs = {}
     torch.set_flush_denormal(False)  # the kernel's own flush, not the thread's FTZ/DAZ
