@@ -2,12 +2,16 @@
 
 - :func:`compiled_with_index`: an env's compiled model and the map from momba engine
   state keys to its state indices (the oracle tests of tests/test_envs_mogym.py and
-  tests/test_envs_gym.py need it). It is compiled once per session, afresh, whoever asks
-  first (a worker, or the warm-up below); the model goes into the compile cache under the
+  tests/test_envs_gym.py need it). It is compiled once per session, whoever asks first (a
+  worker, or the warm-up below); the model goes into the compile cache under the
   registry's own key, so every other test's ``registry.build`` loads it instead of
   compiling again, and the index into the session's directory. An entry that an earlier
-  session left in the compile cache is compared with the fresh compile (a stale entry
-  fails here, with a message, instead of being used silently).
+  session left in the compile cache is compared with a fresh compile (a stale entry fails
+  here, with a message, instead of being used silently) — unless that very entry (its
+  arrays' digest) was compared already by the same compiler: the same dbql_cli/envs
+  sources, momba, NumPy and Python, model text and env config. Such a check leaves the
+  index beside the compile cache (``test-index/``), and the session loads both
+  (racetrack_mogym alone took 40 s CPU to compile afresh in every session).
 - ``python tests/session_cache.py kernels|models``: the warm-up that conftest.py starts
   in two processes before the workers of a whole-suite run: numba's kernels for every
   agent and exploration technique (a fresh clone has no numba cache, and two workers and
@@ -96,6 +100,53 @@ def _same_model(a: Any, b: Any) -> bool:
     )
 
 
+def _fingerprint(model: Any) -> str:
+    """A digest of what :func:`_same_model` compares."""
+    from dbql_cli.envs.model import ARRAY_FIELDS
+
+    h = hashlib.sha256(
+        repr((model.num_actions, list(model.feature_names), list(model.action_names))).encode()
+    )
+    for f in ARRAY_FIELDS:
+        a = np.ascontiguousarray(getattr(model, f))
+        h.update(f"{f} {a.dtype} {a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _checked_path(cfg: Any) -> Path:
+    """Where the index of ``cfg``'s cache entry goes once that entry has been compared with
+    a fresh compile by this compiler (its sources and dependencies) of this model text."""
+    from importlib.metadata import version
+
+    from dbql_cli.envs import registry
+    from dbql_cli.paths import cache_dir
+
+    h = hashlib.sha256(f"{sys.version} numpy {np.__version__} momba {version('momba')}".encode())
+    for source in sorted((REPO / "dbql_cli" / "envs").rglob("*.py")):
+        h.update(str(source.relative_to(REPO)).encode())
+        h.update(source.read_bytes())
+    h.update(registry.model_text(cfg)[0].encode())
+    h.update(repr(cfg).encode())
+    return cache_dir() / "test-index" / f"{cfg.name}-{h.hexdigest()[:32]}.pkl"
+
+
+def _read_checked(path: Path) -> dict | None:
+    try:
+        with path.open("rb") as f:
+            return pickle.load(f)
+    except Exception:  # absent, or unreadable: compile afresh
+        return None
+
+
+def _write_atomically(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with tmp.open("wb") as f:
+        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+    tmp.replace(path)
+
+
 @functools.cache
 def compiled_with_index(name: str) -> tuple[Any, dict]:
     """(compiled model, engine state key → state index) of env ``name``, compiled this session."""
@@ -119,7 +170,11 @@ def compiled_with_index(name: str) -> tuple[Any, dict]:
 
         with mock.patch.object(compiling, "compile_model", compile_and_index):
             built = registry.build(cfg)  # compiles with compile_and_index unless cached
-        if built.from_cache:  # left by an earlier session: this session compiles afresh
+        checked_path = _checked_path(cfg)
+        checked = _read_checked(checked_path) if built.from_cache else None
+        if checked is not None and checked["model"] == _fingerprint(built.model):
+            model, index = built.model, checked["index"]  # this entry, compared by this compiler
+        elif built.from_cache:  # left by an earlier session: compared with a fresh compile
             model, index = compile_with_index(registry.momba_semantics(cfg), state_limit=cfg.state_limit)
             assert _same_model(model, built.model), (
                 f"{name}: the compile cache entry differs from a fresh compile "
@@ -127,10 +182,9 @@ def compiled_with_index(name: str) -> tuple[Any, dict]:
             )
         else:
             model, index = built.model, fresh["index"]
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        with tmp.open("wb") as f:
-            pickle.dump(index, f, protocol=pickle.HIGHEST_PROTOCOL)
-        tmp.replace(path)
+        if checked is None or checked["model"] != _fingerprint(model):
+            _write_atomically(checked_path, {"model": _fingerprint(model), "index": index})
+        _write_atomically(path, index)
     return model, index
 
 
