@@ -55,25 +55,39 @@ INDEXED_MODELS = [
 ]
 
 #: Runs whose kernels the warm-up compiles: every technique with a value agent and DQN,
-#: the n-step agents, Double DQN, and the torch implementation.
-KERNEL_RUNS = [
-    *(["agent=dbql", f"exploration={e}"] for e in ("egreedy", "noisynet", "icm", "rnd")),
-    *(["agent=dqn", f"exploration={e}"] for e in ("egreedy", "noisynet", "icm", "rnd")),
-    *(
-        [agent, f"exploration={e}", "exploration.min_size=5"]
-        for agent in ("agent=dbql", "agent=dqn")
-        for e in ("goexplore_icm", "goexplore_rnd")
-    ),
-    ["agent=dqn", "agent.mask=false"],
-    ["agent=ddqn"],
-    ["agent=dbql_s"],
-    ["agent=dbql_s", "n=3"],
-    ["agent=dbql_dp", "n=2"],
-    ["agent=dbql_m", "n=2"],
-    ["agent=dbql", "agent.hidden=[64,64,64]"],
-    ["agent=dbql", "train.backprop=torch"],
-    ["agent=dqn", "train.backprop=torch"],
-]
+#: the n-step agents (DBQL_M with the curiosity modules too: strided arrays, the kernels'
+#: second signature), Double DQN, and the torch implementation. The first compiles what
+#: every run shares (the decision loop, the random streams, the value learner: ~30 of
+#: ~65 s CPU on a fresh clone); then two processes share the rest, each technique's runs
+#: in one (Go-Explore after the curiosity module it uses).
+KERNEL_FIRST = ["agent=dbql", "exploration=egreedy"]
+KERNEL_PARTS = (
+    [
+        ["agent=dbql", "exploration=noisynet"],
+        ["agent=dqn", "exploration=egreedy"],
+        ["agent=dqn", "exploration=noisynet"],
+        ["agent=dbql", "exploration=rnd"],
+        ["agent=dqn", "exploration=rnd"],
+        *([a, "exploration=goexplore_rnd", "exploration.min_size=5"] for a in ("agent=dbql", "agent=dqn")),
+        ["agent=dqn", "agent.mask=false"],
+        ["agent=ddqn"],
+        ["agent=dbql_s"],
+        ["agent=dbql_s", "n=3"],
+        ["agent=dbql_dp", "n=2"],
+        ["agent=dbql_m", "n=2"],
+        ["agent=dbql_m", "n=2", "exploration=rnd"],
+    ],
+    [
+        ["agent=dbql", "exploration=icm"],
+        ["agent=dqn", "exploration=icm"],
+        *([a, "exploration=goexplore_icm", "exploration.min_size=5"] for a in ("agent=dbql", "agent=dqn")),
+        ["agent=dbql_m", "n=2", "exploration=icm"],
+        ["agent=dbql", "agent.hidden=[64,64,64]"],
+        ["agent=dbql", "train.backprop=torch"],
+        ["agent=dqn", "train.backprop=torch"],
+    ],
+)
+KERNEL_RUNS = [KERNEL_FIRST, *KERNEL_PARTS[0], *KERNEL_PARTS[1]]
 
 
 def session_dir() -> Path:
@@ -198,12 +212,12 @@ def warm_models() -> None:
 
 
 def kernel_stamp() -> Path:
-    """A file in numba's cache that says the warm-up ran on these kernel sources with this
-    numba (numba keeps its cache beside the modules, or in $NUMBA_CACHE_DIR; like numba's
+    """A file in numba's cache that says the warm-up ran :data:`KERNEL_RUNS` on these kernel
+    sources with this numba (numba keeps its cache beside the modules, or in $NUMBA_CACHE_DIR; like numba's
     own cache, the stamp follows the files that define kernels)."""
     import numba
 
-    h = hashlib.sha256(f"{numba.__version__} {sys.version}".encode())
+    h = hashlib.sha256(f"{numba.__version__} {sys.version} {KERNEL_RUNS}".encode())
     for source in sorted((REPO / "dbql_cli").rglob("*.py")):
         text = source.read_bytes()
         if b"njit" in text:
@@ -213,30 +227,53 @@ def kernel_stamp() -> Path:
     return root / f"dbql-tests-kernels-{h.hexdigest()[:16]}"
 
 
-def warm_kernels() -> None:
+def _train(runs: list[list[str]], tmp: str) -> None:
     from dbql_cli.jobs import train_in_process
 
+    for overrides in runs:
+        train_in_process(
+            ["env=gridworld", "train.episodes=4", "train.checkpoint_every_episodes=1000", *overrides],
+            tempfile.mkdtemp(dir=tmp),
+        )
+
+
+def warm_kernels() -> None:
+    """:data:`KERNEL_FIRST`, then the two :data:`KERNEL_PARTS` at once (the second in a
+    process of its own); the stamp once both are done."""
     stamp = kernel_stamp()
     with tempfile.TemporaryDirectory(prefix="dbql-warm-") as tmp:
-        for i, overrides in enumerate(KERNEL_RUNS):
-            train_in_process(
-                ["env=gridworld", "train.episodes=4", "train.checkpoint_every_episodes=1000", *overrides],
-                Path(tmp) / str(i),
-            )
+        _train([KERNEL_FIRST], tmp)
+        other = subprocess.Popen(
+            [sys.executable, __file__, "kernels-part", "1"], env=os.environ | _pythonpath()
+        )
+        try:
+            _train(KERNEL_PARTS[0], tmp)
+        finally:
+            code = other.wait()
+    assert code == 0, f"the warm-up of the second part of the kernels failed (exit code {code})"
     stamp.parent.mkdir(parents=True, exist_ok=True)
     stamp.touch()
 
 
+def _warm_part() -> None:
+    with tempfile.TemporaryDirectory(prefix="dbql-warm-") as tmp:
+        _train(KERNEL_PARTS[int(sys.argv[2])], tmp)
+
+
+def _pythonpath() -> dict[str, str]:
+    """PYTHONPATH with this checkout first: run from tests/, the script would import the
+    installed dbql_cli, which an editable install of another checkout (a venv shared by
+    clones) puts elsewhere — and warm that checkout's numba cache, and stamp this one's."""
+    return {"PYTHONPATH": os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)}
+
+
 def start(what: str) -> subprocess.Popen:
-    """``python tests/session_cache.py what`` in the background (output in the session dir),
-    on this checkout's dbql_cli: run from tests/, the script would import the installed
-    one, which an editable install of another checkout (a venv shared by clones) puts
-    elsewhere — and warm that checkout's numba cache, and stamp this one's."""
+    """``python tests/session_cache.py what`` in the background (output in the session
+    dir), on this checkout's dbql_cli (:func:`_pythonpath`)."""
     log = (session_dir() / f"warm-{what}.log").open("w")
-    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
     return subprocess.Popen(
         [sys.executable, __file__, what], stdout=log, stderr=subprocess.STDOUT, cwd=session_dir(),
-        env=os.environ | {"PYTHONPATH": path},
+        env=os.environ | _pythonpath(),
     )  # fmt: skip
 
 
@@ -246,5 +283,5 @@ if __name__ == "__main__":
     # The stamp must not claim a warm cache for kernels compiled from other sources.
     assert Path(dbql_cli.__file__).resolve().parent == REPO / "dbql_cli", dbql_cli.__file__
     started = time.perf_counter()
-    {"kernels": warm_kernels, "models": warm_models}[sys.argv[1]]()
+    {"kernels": warm_kernels, "kernels-part": _warm_part, "models": warm_models}[sys.argv[1]]()
     print(f"{sys.argv[1]}: {time.perf_counter() - started:.1f} s")
