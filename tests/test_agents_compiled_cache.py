@@ -14,7 +14,7 @@ import os
 import subprocess
 import sys
 
-JOBS = 3
+JOBS = 2  # as many as the cores of a small machine: both compile at the same time
 
 _JOB = """
 import json, os, sys, time

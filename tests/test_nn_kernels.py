@@ -499,15 +499,16 @@ def test_curiosity_gradients_equal_autograd(env: str, kind: str) -> None:
 @pytest.mark.parametrize("kind", ["icm", "rnd"])
 @pytest.mark.parametrize("env", ["elevators", "blocksworld"])
 def test_curiosity_raw_intrinsic_equals_the_torch_form(env: str, kind: str) -> None:
-    """``icm_raw_intrinsic`` / ``rnd_raw_intrinsic`` on a DP target's transitions (int32
-    actions and successors, as the targets pass them, with repeats) = ``_torch_raw``."""
+    """``icm_raw_intrinsic`` / ``rnd_raw_intrinsic`` on a DP target's transitions (with
+    repeats; int64, as ``intrinsic`` passes every caller's indices: the signature training
+    compiles, not one of this test's own) = ``_torch_raw``."""
     numba_module, torch_module = curiosity_twins(kind, env, 26)
     m, rng = model(env), np.random.default_rng(27)
     succ = m.successors(rng.choice(np.flatnonzero(~m.terminal), size=25))
     s = np.flatnonzero(~m.terminal)[rng.integers(0, 100, succ.out_pair.size)]
-    a, s2 = succ.pair_action[succ.out_pair], succ.out_next
+    a, s2 = (v.astype(np.int64) for v in (succ.pair_action[succ.out_pair], succ.out_next))
     got = numba_module.raw_intrinsic(s, a, s2)
-    want = torch_module.raw_intrinsic(s, a.astype(np.int64), s2)
+    want = torch_module.raw_intrinsic(s, a, s2)
     close(got, want)
     assert np.unique(want).size > 10 and np.all(numba_module._mark == -1)
 
