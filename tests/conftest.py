@@ -1,13 +1,13 @@
 """Test defaults: benchmark models from ../shared/models, a compile cache for tests, and
-what a session shares (session_cache.py): a whole-suite run first warms numba's kernel
-cache (when these sources have not been warmed yet) and compiles the shared models in the
-background, so that the workers do not each compile the same kernels and models."""
+what a session shares (session_cache.py): a whole-suite run warms numba's kernel cache
+(when these sources have not been warmed yet) while the workers collect, and they wait for
+it before their first test; the shared models compile in the background. So the workers
+do not each compile the same kernels and models."""
 
 from __future__ import annotations
 
 import os
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -37,6 +37,9 @@ threadpool_limits(limits=int(os.environ["OPENBLAS_NUM_THREADS"]), user_api="blas
 
 TESTS = Path(__file__).resolve().parent
 _WARMING = pytest.StashKey[dict]()  # warm-up processes by name
+#: Set while this session's kernel warm-up runs: each process that runs tests waits for it
+#: before its first test (an xdist worker collects meanwhile: ~10 s CPU each).
+KERNELS_WARMING = "DBQL_TEST_KERNELS_WARMING"
 
 
 def _whole_suite(config: pytest.Config) -> bool:
@@ -54,24 +57,35 @@ def pytest_configure(config: pytest.Config) -> None:
         return  # an xdist worker: its controller set the session up (the environment says where)
     session_cache.session_dir()  # for the workers and every process they start
     config.stash[_WARMING] = {}
+    os.environ.pop(KERNELS_WARMING, None)
     if _whole_suite(config):
         config.stash[_WARMING]["models"] = session_cache.start("models")
         if not session_cache.kernel_stamp().exists():
             config.stash[_WARMING]["kernels"] = session_cache.start("kernels")
+            os.environ[KERNELS_WARMING] = "1"  # reaches the workers, started after this hook
 
 
-def pytest_sessionstart(session: pytest.Session) -> None:
-    """Before the workers start (xdist starts them after this hook): the kernels warmed."""
-    kernels = session.config.stash.get(_WARMING, {}).get("kernels")
-    if kernels is not None:
-        started = time.perf_counter()
-        code = kernels.wait()
-        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
-        if reporter is not None:
-            reporter.write_line(
-                f"numba kernels compiled for this session in {time.perf_counter() - started:.0f} s"
-                + ("" if code == 0 else f" (warm-up exit code {code}; see the tests' own errors)")
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtestloop(session: pytest.Session) -> None:
+    """Before this process's first test: the kernels warmed (not in an xdist controller,
+    which runs no tests)."""
+    workers = not hasattr(session.config, "workerinput") and session.config.getoption("dist", "no") != "no"
+    if os.environ.get(KERNELS_WARMING) == "1" and not workers and not session.config.option.collectonly:
+        session_cache.wait("kernels")
+
+
+def pytest_terminal_summary(terminalreporter, config: pytest.Config) -> None:
+    kernels = config.stash.get(_WARMING, {}).get("kernels")
+    if kernels is not None and kernels.poll() is not None:
+        record = session_cache.wait("kernels", timeout=0) or {"ok": False, "seconds": float("nan")}
+        terminalreporter.write_line(
+            f"numba kernels compiled for this session in {record['seconds']:.0f} s (while the workers collected)"
+            + (
+                ""
+                if kernels.returncode == 0
+                else f" (warm-up exit code {kernels.returncode}; see the tests' own errors)"
             )
+        )
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

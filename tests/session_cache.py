@@ -13,10 +13,11 @@
   index beside the compile cache (``test-index/``), and the session loads both
   (racetrack_mogym alone took 40 s CPU to compile afresh in every session).
 - ``python tests/session_cache.py kernels|models``: the warm-up that conftest.py starts
-  in two processes before the workers of a whole-suite run: numba's kernels for every
-  agent and exploration technique (a fresh clone has no numba cache, and two workers and
-  their subprocesses would each compile the same kernels at once), and the models the
-  tests share, the slowest to compile first.
+  in two processes when a whole-suite run starts: numba's kernels for every agent and
+  exploration technique (a fresh clone has no numba cache, and two workers and their
+  subprocesses would each compile the same kernels at once; the workers collect
+  meanwhile, and :func:`wait` for it before their first test), and the models the tests
+  share, the slowest to compile first.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import atexit
 import functools
 import hashlib
+import json
 import os
 import pickle
 import shutil
@@ -248,6 +250,9 @@ def warm_kernels() -> None:
         )
         try:
             _train(KERNEL_PARTS[0], tmp)
+        except BaseException:
+            other.terminate()
+            raise
         finally:
             code = other.wait()
     assert code == 0, f"the warm-up of the second part of the kernels failed (exit code {code})"
@@ -269,19 +274,65 @@ def _pythonpath() -> dict[str, str]:
 
 def start(what: str) -> subprocess.Popen:
     """``python tests/session_cache.py what`` in the background (output in the session
-    dir), on this checkout's dbql_cli (:func:`_pythonpath`)."""
+    dir), on this checkout's dbql_cli (:func:`_pythonpath`); :func:`wait` waits for it."""
     log = (session_dir() / f"warm-{what}.log").open("w")
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [sys.executable, __file__, what], stdout=log, stderr=subprocess.STDOUT, cwd=session_dir(),
         env=os.environ | _pythonpath(),
     )  # fmt: skip
+    (session_dir() / f"warm-{what}.pid").write_text(str(proc.pid))
+    return proc
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie has ended: its parent has not reaped it yet)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: whether the pid exists
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+
+def wait(what: str, timeout: float = 1800.0) -> dict | None:
+    """Until this session's warm-up ``what`` has ended (any process of the session may
+    wait): its record ``{"ok": …, "seconds": …}``, or None if it ended without writing one
+    (killed) or did not end within ``timeout`` seconds."""
+    done, pid = session_dir() / f"warm-{what}.done", int((session_dir() / f"warm-{what}.pid").read_text())
+    deadline = time.monotonic() + timeout
+    while True:
+        if done.is_file():
+            return json.loads(done.read_text())
+        if not _running(pid):
+            return json.loads(done.read_text()) if done.is_file() else None
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.1)
 
 
 if __name__ == "__main__":
+    import signal
+
     import dbql_cli
 
-    # The stamp must not claim a warm cache for kernels compiled from other sources.
-    assert Path(dbql_cli.__file__).resolve().parent == REPO / "dbql_cli", dbql_cli.__file__
-    started = time.perf_counter()
-    {"kernels": warm_kernels, "kernels-part": _warm_part, "models": warm_models}[sys.argv[1]]()
-    print(f"{sys.argv[1]}: {time.perf_counter() - started:.1f} s")
+    # Terminated (conftest.py, at the end of a session): the finally blocks still run.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    started, ok = time.perf_counter(), False
+    try:
+        # The stamp must not claim a warm cache for kernels compiled from other sources.
+        assert Path(dbql_cli.__file__).resolve().parent == REPO / "dbql_cli", dbql_cli.__file__
+        {"kernels": warm_kernels, "kernels-part": _warm_part, "models": warm_models}[sys.argv[1]]()
+        ok = True
+    finally:
+        seconds = time.perf_counter() - started
+        if sys.argv[1] != "kernels-part":  # the record :func:`wait` waits for
+            record = session_dir() / f"warm-{sys.argv[1]}.done"
+            tmp = record.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps({"ok": ok, "seconds": seconds}))
+            tmp.replace(record)
+    print(f"{sys.argv[1]}: {seconds:.1f} s")
