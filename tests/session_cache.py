@@ -61,7 +61,7 @@ INDEXED_MODELS = [
 #: second signature), Double DQN, and the torch implementation. The first compiles what
 #: every run shares (the decision loop, the random streams, the value learner: ~30 of
 #: ~65 s CPU on a fresh clone); then two processes share the rest, each technique's runs
-#: in one (Go-Explore after the curiosity module it uses).
+#: in one (Go-Explore after the curiosity module it uses), ~25 s CPU each.
 KERNEL_FIRST = ["agent=dbql", "exploration=egreedy"]
 KERNEL_PARTS = (
     [
@@ -78,15 +78,15 @@ KERNEL_PARTS = (
         ["agent=dbql_dp", "n=2"],
         ["agent=dbql_m", "n=2"],
         ["agent=dbql_m", "n=2", "exploration=rnd"],
+        ["agent=dbql", "train.backprop=torch"],
+        ["agent=dqn", "train.backprop=torch"],
     ],
     [
         ["agent=dbql", "exploration=icm"],
         ["agent=dqn", "exploration=icm"],
         *([a, "exploration=goexplore_icm", "exploration.min_size=5"] for a in ("agent=dbql", "agent=dqn")),
         ["agent=dbql_m", "n=2", "exploration=icm"],
-        ["agent=dbql", "agent.hidden=[64,64,64]"],
-        ["agent=dbql", "train.backprop=torch"],
-        ["agent=dqn", "train.backprop=torch"],
+        ["agent=dbql", "agent.hidden=[64,64,64]"],  # (its learning step on torch)
     ],
 )
 KERNEL_RUNS = [KERNEL_FIRST, *KERNEL_PARTS[0], *KERNEL_PARTS[1]]
