@@ -1,9 +1,6 @@
-"""The training loop's decisions as one compiled kernel (``train.backprop=numba``).
-
-:func:`decision_steps` runs the decisions up to the next event needing Python (a learning
-step, a curiosity update, the episode's end) in one call, for agents and techniques that
-declare the rules it reproduces (``compiled_rules``). It makes the Python loop's draws, in
-order, and its greedy actions, so a run's numbers are the same (tests/test_compiled_steps.py).
+"""The training loop's decisions as one compiled kernel (``train.backprop=numba``,
+docs/internals.md "The compiled decision loop"): :func:`decision_steps` runs the decisions up
+to the next event needing Python, with the Python loop's draws and greedy actions.
 """
 
 from __future__ import annotations

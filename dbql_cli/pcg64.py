@@ -1,12 +1,6 @@
-"""NumPy's PCG64 generator inside numba kernels, on the Python generator's own state.
-
-Unboxing a ``Generator`` in numba costs more than the draws it replaces, so a
-:class:`Stream` holds arrays aliasing a ``PCG64``'s C state (``meta``: the ``pcg64_state``
-struct; ``words``: ``state`` and ``inc``), advanced as NumPy's C code does: a kernel's draw
-is the one the ``Generator`` would make. That layout is NumPy's private business, so
-:func:`stream` trusts it only if every address lies inside the bit generator object, the
-words read there equal ``bits.state`` and the kernels' draws equal NumPy's on copies (else
-None: the callers draw through NumPy, after one warning).
+"""NumPy's PCG64 generator inside numba kernels, on the Python generator's own state: a
+:class:`Stream`'s arrays alias a ``PCG64``'s C state and are advanced as NumPy's C code does,
+trusted only after the checks of docs/internals.md ("PCG64 in kernels"), else None.
 """
 
 from __future__ import annotations

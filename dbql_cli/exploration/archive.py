@@ -1,32 +1,11 @@
-"""The Stochastic Go-Explore archive (thesis Alg. 5; spec §4): trajectories as trie nodes
-in preallocated arrays, sampled ∝ priority from a sum tree.
+"""The Stochastic Go-Explore archive (thesis Alg. 5; spec §4): trajectories as trie nodes in
+preallocated arrays, sampled ∝ priority from a sum tree; priorities, ``return_to_terminal``
+and eviction of the lowest-priority leaf as docs/goexplore.md describes them ("The archive").
 
-**Trie.** An entry is a node (parent, action, state reached, start state s0); its
-trajectory is the path from its depth-1 ancestor. Trajectories that share a prefix share
-its nodes, so an entry costs O(1) memory and "add the trajectory so far" is one node per
-step. Re-walking a stored trajectory finds its nodes and updates their priorities (the
-thesis's "priorities of old entries encountered during an episode are updated").
-
-**Priorities.** p = max(floor, r_i + return_weight · max(B, 0) − replay_penalty · replays),
-with r_i the intrinsic value of the entry's last step when it was last seen or refreshed
-and ``replays`` the returns to it. With ``return_to_terminal`` (the default, the thesis) B
-is the entry's own return G and terminal entries are sampled like any other. Without it,
-an entry whose last state is terminal is no return target (a return to it ends the episode
-unexplored): its priority is 0, so it is never sampled and evicted first, and its G raises
-B, the best return reached through each of its prefixes (kept when the entry that reached
-it is evicted), so the prefixes of goal trajectories are sampled instead.
-
-**Eviction.** At most ``capacity`` nodes, nodes [0, size) in use. When the archive is
-full, the lowest-priority leaf (the leftmost on ties; a :class:`MinTree` over the leaves)
-gives its slot to the new entry: inner nodes are prefixes of other entries, and the
-episode's current node counts its new child first, so it is no leaf then. When every node
-lies on the episode's own path (capacity below the trajectory's length), the step and the
-rest of the episode are not stored (``dropped``).
-
-**Compiled steps.** The steps run as numba kernels over the arrays. The index from
-(parent, s0, action, state) to node is an open-addressing hash table of node numbers
-(linear probing, backward-shift deletion: no tombstones, so probes stay short through
-millions of evictions); a slot's key is read from the node it points to.
+The steps run as numba kernels over the arrays. The index from (parent, s0, action, state)
+to node is an open-addressing hash table of node numbers (linear probing, backward-shift
+deletion: no tombstones, so probes stay short through millions of evictions); a slot's key
+is read from the node it points to.
 """
 
 from __future__ import annotations

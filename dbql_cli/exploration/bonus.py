@@ -1,13 +1,6 @@
-"""ε-greedy plus a curiosity bonus (the shared part of ``icm`` and ``rnd``, spec §4).
-
-Acting is :class:`~.egreedy.EGreedy`'s. The agent gets ``bonus_fn = module.intrinsic`` and
-adds the intrinsic reward of every transition that enters a TD target when it computes the
-target, with the module as it is then (the sampled transition, each (s, a, s') of an
-expectation, each step of an n-step window). The logged return never includes it.
-
-Training: every ``update_every`` observed transitions (default 20, the agents'
-``learn_every``) make one Adam step on them, so each transition trains the module once,
-in the order it was experienced, as in the papers' on-policy rollouts.
+"""ε-greedy plus a curiosity bonus (the shared part of ``icm`` and ``rnd``, spec §4;
+docs/internals.md "icm and rnd"): the agent gets ``bonus_fn = module.intrinsic`` for its TD
+targets; every ``update_every`` observed transitions make one Adam step on them, in order.
 """
 
 from __future__ import annotations

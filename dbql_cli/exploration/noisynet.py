@@ -1,8 +1,5 @@
-"""``noisynet``: factorized Gaussian noisy layers (Fortunato et al. 2018) instead of ε; every
-learning step draws new noise for online and target. ``exploration.resample=learning_step``
-keeps the acting sample in between, as the thesis (l. 348) and the paper's DQN do (the
-greedy-action cache then serves revisits); ``decision`` draws one per decision. Checkpoints
-and ``dbql dsmc`` use the mean weights μ.
+"""``noisynet``: factorized Gaussian noisy layers (Fortunato et al. 2018) instead of ε; what
+``exploration.resample`` resamples when: docs/internals.md ("noisynet").
 """
 
 from __future__ import annotations
