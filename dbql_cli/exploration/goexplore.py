@@ -1,18 +1,6 @@
-"""Stochastic Go-Explore (thesis §5.2–5.3, Alg. 5; spec §4): return to a promising
-trajectory's end, then explore from there.
-
-    episode start:  explore directly with probability 1 − ε (always while the archive
-                    holds fewer than ``min_size`` entries); otherwise sample an entry
-                    ∝ priority and *return*: replay its actions while the state reached
-                    equals the stored one
-    derailment:     at the first mismatch (or at step 0 if the episode's random start state
-                    is not the entry's s0) the return ends and ε-greedy exploration takes over
-    while exploring: after every step the episode's trajectory so far enters the archive
-                    (with ``return_to_terminal=false`` a terminal one is no return target)
-    completed return: the entry's priority is refreshed with the current module
-
-Everything else (ε-greedy, the curiosity module's training, its bonus in the TD targets)
-is the wrapped ``icm``/``rnd`` technique: Go-Explore = that technique + the archive.
+"""Stochastic Go-Explore (thesis §5.2–5.3, Alg. 5; spec §4; docs/goexplore.md): the wrapped
+``icm``/``rnd`` technique (ε-greedy, the curiosity module, its TD-target bonus) + the archive:
+return to a sampled entry at an episode's start, explore from where the return ends.
 """
 
 from __future__ import annotations
@@ -21,8 +9,6 @@ from typing import Any
 
 import numpy as np
 
-from ..config import ExplorationConfig
-from ..timers import Timers
 from .archive import ADD, END, FOLLOW, REFRESH, Archive
 from .base import LOOP_RULES, CompiledPlan, Exploration
 
@@ -38,18 +24,12 @@ class GoExplore(Exploration):
     #: the wrapped technique (``goexplore_<kind>``) → its class, filled in by the package
     inner_classes: dict[str, type[Exploration]] = {}
 
-    def __init__(
-        self,
-        cfg: ExplorationConfig,
-        model: Any,
-        rng: np.random.Generator,
-        timers: Timers | None = None,
-        backprop: str = "numba",
-    ) -> None:
-        super().__init__(cfg, model, rng, timers, backprop)
+    def __init__(self, *args: Any) -> None:
+        super().__init__(*args)
+        cfg = self.cfg
         self.name = str(cfg.name)
         self.kind = self.name.removeprefix("goexplore_")
-        self.inner = self.inner_classes[self.kind](cfg, model, rng, self.timers, backprop)
+        self.inner = self.inner_classes[self.kind](cfg, self.model, self.rng, self.timers, self.backprop)
         # A step waits (``_waiting``) until the technique has scored its intrinsic value: at
         # once with train.backprop=torch, else in one batch at the module's next update or
         # the episode's end (bonus.py), with the module the step saw; so at most a module
