@@ -159,18 +159,8 @@ def smc(
     stats = RunStats()
 
     def estimate_now(delta: float, **kwargs: bool) -> Estimate:
-        s = stats
-        return estimate(
-            s.goals,
-            s.n,
-            s.return_sum,
-            s.return_sq_sum,
-            s.cut_off,
-            delta,
-            p,
-            unknown_cut_off=unknown,
-            **kwargs,
-        )
+        sums = (stats.goals, stats.n, stats.return_sum, stats.return_sq_sum, stats.cut_off)
+        return estimate(*sums, delta, p, unknown_cut_off=unknown, **kwargs)
 
     if not sequential:
         stats = simulate(model, actions, p.fixed_n(), max_steps, rng, batch_size, **sim)
