@@ -9,11 +9,10 @@ import numpy as np
 from ..config import ExplorationConfig
 from ..timers import Timers
 from .base import Exploration
+from .bonus import ICMExploration, RNDExploration
 from .egreedy import EGreedy
 from .goexplore import GoExplore
-from .icm import ICMExploration
 from .noisynet import NoisyNet
-from .rnd import RNDExploration
 
 #: exploration name (conf/exploration/<name>.yaml) → class
 EXPLORATION_CLASSES: dict[str, type[Exploration]] = {

@@ -1,4 +1,4 @@
-"""ε-greedy plus a curiosity bonus (the shared part of ``icm`` and ``rnd``, spec §4;
+"""``icm`` and ``rnd``: ε-greedy plus a curiosity module's bonus (spec §4;
 docs/internals.md "icm and rnd"): the agent gets ``bonus_fn = module.intrinsic`` for its TD
 targets; every ``update_every`` observed transitions make one Adam step on them, in order.
 """
@@ -125,3 +125,15 @@ class CuriosityBonus(EGreedy):
             column[: self._count] = pending[k]
         # Snapshots are taken between episodes, after end_episode logged every pending step.
         self._scored, self._episode_intrinsic = self._count, 0.0
+
+
+class ICMExploration(CuriosityBonus):
+    """``icm``: the Intrinsic Curiosity Module's bonus (Pathak et al. 2017; :class:`~.curiosity.ICM`)."""
+
+    name = "icm"
+
+
+class RNDExploration(CuriosityBonus):
+    """``rnd``: Random Network Distillation's bonus (Burda et al. 2019; :class:`~.curiosity.RND`)."""
+
+    name = "rnd"
