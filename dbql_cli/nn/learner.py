@@ -10,6 +10,7 @@ arithmetic as kernels, without torch. Both name their NumPy parameters as torch'
 from __future__ import annotations
 
 import logging
+import operator
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -168,6 +169,7 @@ class Learner:
     """An online network θ (trained) and its target θ' (soft-updated); see :func:`make_learner`."""
 
     implementation = ""
+    adam_class: type[Trainable]  # the implementation's Adam over the online parameters
 
     def __init__(
         self,
@@ -180,15 +182,12 @@ class Learner:
         self.spec, self.observe, self.rng = spec, observe, rng
         self.noisy = bool(spec.get("noisy"))
         init = init_parameters(spec, rng)
-        self.adam = self._trainable(init, parameter_names(spec), lr)
+        self.adam: Trainable = self.adam_class(init, parameter_names(spec), lr)
         self.online = self.adam.params
         self.target_flat, self.target = flat_views(init, parameter_names(spec))
         self._networks = {"online": self.online, "target": self.target}
         if self.noisy:  # online first, then target: independent samples
             self.resample_noise("online", "target")
-
-    def _trainable(self, params: dict[str, np.ndarray], names: list[str], lr: float) -> Trainable:
-        raise NotImplementedError
 
     @property
     def version(self) -> int:
@@ -238,31 +237,19 @@ class Learner:
         """(x, column, y, scale) of all terms, one row per sample: scale = 1/|term|."""
         if any(np.ndim(t.states) != 1 for t in terms):
             raise ValueError("Regression.states must be a 1-D array of state indices")
-        if len(terms) == 1:  # without the concatenations (hot path)
-            states, targets, actions = terms[0]
-            columns = np.zeros(states.size, np.int64) if actions is None else np.asarray(actions, np.int64)
-            x = np.ascontiguousarray(self.observe(states), dtype=np.float32)
-            return x, columns, np.asarray(targets, dtype=np.float64), np.full(states.size, 1.0 / states.size)
-        states = np.concatenate([t.states for t in terms])
-        x = np.ascontiguousarray(self.observe(states), dtype=np.float32)
-        columns = np.concatenate(
-            [
-                np.zeros(t.states.size, np.int64) if t.actions is None else np.asarray(t.actions, np.int64)
-                for t in terms
-            ]
-        )
-        y = np.concatenate([np.asarray(t.targets, dtype=np.float64) for t in terms])
-        scale = np.concatenate([np.full(t.states.size, 1.0 / t.states.size) for t in terms])
-        return x, columns, y, scale
+        join = np.concatenate if len(terms) > 1 else operator.itemgetter(0)  # one term: no copies (hot path)
+        x = np.ascontiguousarray(self.observe(join([t.states for t in terms])), dtype=np.float32)
+        columns = [np.zeros(t.states.size, np.int64) if t.actions is None else t.actions for t in terms]
+        y = join([np.asarray(t.targets, dtype=np.float64) for t in terms])
+        scale = join([np.full(t.states.size, 1.0 / t.states.size) for t in terms])
+        return x, np.asarray(join(columns), np.int64), y, scale
 
 
 class NumbaLearner(Learner):
     """The ``numba`` implementation: two hidden layers, plain or noisy, through :mod:`.kernels`."""
 
     implementation = "numba"
-
-    def _trainable(self, params: dict[str, np.ndarray], names: list[str], lr: float) -> Trainable:
-        return NumbaAdam(params, names, lr)
+    adam_class = NumbaAdam
 
     @staticmethod
     def supports(spec: dict[str, Any]) -> str | None:
@@ -329,9 +316,7 @@ class TorchLearner(Learner):
     """The ``torch`` implementation: ``nn.Module``s aliasing the parameters; any network shape."""
 
     implementation = "torch"
-
-    def _trainable(self, params: dict[str, np.ndarray], names: list[str], lr: float) -> Trainable:
-        return TorchAdam(params, names, lr)
+    adam_class = TorchAdam
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         import torch
