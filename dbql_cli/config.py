@@ -117,14 +117,12 @@ def allowed_values(full_key: str) -> str | None:
     return None
 
 
+TYPE_PHRASES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}
+
+
 def _type_phrase(annotation: Any) -> str:
     text = str(annotation)
-    for key, phrase in (
-        ("int", "an integer"),
-        ("float", "a number"),
-        ("bool", "true or false"),
-        ("str", "a string"),
-    ):
+    for key, phrase in TYPE_PHRASES.items():
         if re.search(rf"\b{key}\b", text):
             return phrase + (" or null" if "Optional" in text else "")
     return text
