@@ -60,28 +60,21 @@ class Streams:
     """Independent streams from the seed (env, exploration, replay, initial weights), so that
     e.g. greedy decisions do not shift the env's draws; nothing draws from torch's."""
 
+    SAVED = ("env", "explore", "replay")  # ``networks`` is saved by the learner drawing from it
+
     def __init__(self, seed: int) -> None:
         random.seed(seed)
         np.random.seed(seed % 2**32)
-        env, explore, replay, networks = np.random.SeedSequence(seed).spawn(4)
-        self.env = np.random.default_rng(env)
-        self.explore = np.random.default_rng(explore)
-        self.replay = np.random.default_rng(replay)
-        self.networks = np.random.default_rng(networks)
+        streams = np.random.SeedSequence(seed).spawn(4)
+        self.env, self.explore, self.replay, self.networks = map(np.random.default_rng, streams)
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "env": self.env.bit_generator.state,
-            "explore": self.explore.bit_generator.state,
-            "replay": self.replay.bit_generator.state,
-            "python": random.getstate(),
-            "numpy": np.random.get_state(),
-        }
+        generators = {name: getattr(self, name).bit_generator.state for name in self.SAVED}
+        return {**generators, "python": random.getstate(), "numpy": np.random.get_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.env.bit_generator.state = state["env"]
-        self.explore.bit_generator.state = state["explore"]
-        self.replay.bit_generator.state = state["replay"]
+        for name in self.SAVED:
+            getattr(self, name).bit_generator.state = state[name]
         random.setstate(state["python"])
         np.random.set_state(state["numpy"])
 
