@@ -57,11 +57,8 @@ class DbqlEnv(gym.Env):
         if self._compiled:
             return {"action_mask": self._mask[s].copy(), "state": s, "is_goal": self._tables.goal[s]}
         one = np.asarray([s])
-        return {
-            "action_mask": self.model.masks(one)[0].copy(),
-            "state": s,
-            "is_goal": bool(self.model.is_goal(one)[0]),
-        }
+        mask, goal = self.model.masks(one)[0].copy(), bool(self.model.is_goal(one)[0])
+        return {"action_mask": mask, "state": s, "is_goal": goal}
 
     def _obs(self) -> np.ndarray:
         if self._compiled:
@@ -90,13 +87,8 @@ class DbqlEnv(gym.Env):
         self.steps += 1
         p = self._pair_index.item(s, int(action))
         if p < 0:
-            return (
-                self._obs(),
-                self.invalid_action_reward,
-                False,
-                self.steps >= self.max_steps,
-                self._info() | {"invalid_action": True},
-            )
+            info = self._info() | {"invalid_action": True}
+            return self._obs(), self.invalid_action_reward, False, self.steps >= self.max_steps, info
         rng = self._np_random if self._np_random is not None else self.np_random
         u = rng.random()
         lo, hi = pair_ptr[p], pair_ptr[p + 1]
