@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .compile import ModelBuilder
-from .model import Successors
+from .model import CompiledModel, Successors
 from .semantics import MombaSemantics
 
 
@@ -71,9 +71,7 @@ class LazyModel:
     def is_goal(self, states: np.ndarray) -> np.ndarray:
         return np.asarray([self._b.goal[s] for s in np.atleast_1d(states)], dtype=bool)
 
-    def sample_initial(self, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
-        u = rng.random(size if size is not None else 1)
-        return self.init_states[np.searchsorted(self._init_cum, u, side="right")]
+    sample_initial = CompiledModel.sample_initial  # on init_states and _init_cum, as there
 
     def step(
         self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator
