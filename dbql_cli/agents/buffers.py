@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .. import pcg64
-from .targets import Paths
+from .targets import CacheStats, Paths
 
 
 class ReplayBuffer:
@@ -94,7 +94,7 @@ class ReplayBuffer:
             self.data[name][: self.size] = np.asarray(values)
 
 
-class PathCache:
+class PathCache(CacheStats):
     """The matrix agent's per-state path matrices, built by ``build`` and kept while they fit
     into ``limit_bytes`` (else rebuilt when sampled, ``uncached``: the bound changes speed
     only); nothing is evicted, and snapshots keep only the counters."""
@@ -144,11 +144,6 @@ class PathCache:
         if not parts:
             return Paths(ptr, np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
         return Paths(ptr, *columns)
-
-    @property
-    def hit_rate(self) -> float:
-        total = self.hits + self.misses
-        return self.hits / total if total else 0.0
 
     def as_dict(self) -> dict[str, float]:
         """timers.json's ``cache`` entry (docs/run-directory.md)."""
