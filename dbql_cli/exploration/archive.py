@@ -226,6 +226,9 @@ class Archive:
         # node of each key, −1 = empty; a power of two ≥ 2·capacity slots (load ≤ ½)
         self.table = np.full(1 << (2 * n - 1).bit_length(), -1, dtype=np.int32)
         self.counts = np.zeros(3, dtype=np.int64)  # size, evictions, dropped steps
+        self.trees = self.priorities.nodes, self.leaf_priorities.nodes
+        # archive_steps' arguments after the steps: arrays updated in place, fixed settings
+        self._state = (self.ints, self.floats, *self.trees, self.table, self.counts, self.weights)
         # Compile (once per machine) or load the kernels now, not in a training step.
         none = np.zeros(0, dtype=np.int64)
         self.apply(none, none, none, none, none, 0, -1)
@@ -251,21 +254,7 @@ class Archive:
         """:func:`archive_steps` on this archive (sequences of equal length)."""
         steps = [np.asarray(a, dtype=np.int64) for a in (ops, values, next_states)]
         steps += [np.asarray(a, dtype=np.float64) for a in (rewards, intrinsics)]
-        trees = self.priorities.nodes, self.leaf_priorities.nodes
-        return int(
-            archive_steps(
-                *steps,
-                int(start),
-                int(node),
-                self.ints,
-                self.floats,
-                *trees,
-                self.table,
-                self.counts,
-                self.weights,
-                self.return_to_terminal,
-            )  # fmt: skip
-        )
+        return int(archive_steps(*steps, int(start), int(node), *self._state, self.return_to_terminal))
 
     def add(self, parent: int, start: int, action: int, state: int, reward: float, intrinsic: float,
             terminal: bool = False) -> int:  # fmt: skip
@@ -284,8 +273,7 @@ class Archive:
     def replayed(self, node: int) -> None:
         """Count a replay (the optional penalty lowers the priority)."""
         self.replays[node] += 1
-        trees = self.priorities.nodes, self.leaf_priorities.nodes
-        _sync(node, self.ints, self.floats, *trees, self.weights)
+        _sync(node, self.ints, self.floats, *self.trees, self.weights)
 
     def sample(self, rng: np.random.Generator) -> int:
         return int(self.priorities.sample(rng))
@@ -304,14 +292,7 @@ class Archive:
 
     def stats(self) -> dict[str, Any]:
         depth = self.depth[: self.size]
-        arrays = (
-            self.ints,
-            self.floats,
-            self.table,
-            self.counts,
-            self.priorities.nodes,
-            self.leaf_priorities.nodes,
-        )
+        arrays = (self.ints, self.floats, self.table, self.counts, *self.trees)
         return {
             "size": self.size,
             "capacity": self.capacity,
@@ -330,5 +311,4 @@ class Archive:
         if state["ints"].shape != self.ints.shape:
             raise ValueError(f"archive capacity {state['ints'].shape[1]} in the snapshot != {self.capacity}")
         self.ints[:], self.floats[:], self.counts[:] = state["ints"], state["floats"], state["counts"]
-        trees = self.priorities.nodes, self.leaf_priorities.nodes
-        _restore(self.ints, self.floats, *trees, self.table, self.weights, self.size)
+        _restore(self.ints, self.floats, *self.trees, self.table, self.weights, self.size)
