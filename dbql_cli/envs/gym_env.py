@@ -95,13 +95,9 @@ class DbqlEnv(gym.Env):
         o = lo if hi - lo == 1 else min(bisect_right(cum, p + u, lo, hi), hi - 1)
         self.state = s = out_next[o]
         terminated = terminal[s]
-        return (
-            self._features[s].copy(),
-            out_reward[o],
-            terminated,
-            not terminated and self.steps >= self.max_steps,
-            {"action_mask": self._mask[s].copy(), "state": s, "is_goal": goal[s]},
-        )
+        truncated = not terminated and self.steps >= self.max_steps
+        info = {"action_mask": self._mask[s].copy(), "state": s, "is_goal": goal[s]}
+        return self._features[s].copy(), out_reward[o], terminated, truncated, info
 
     def _step_generic(self, action: int):
         if self.state < 0:
