@@ -15,8 +15,6 @@ from omegaconf import MISSING, OmegaConf
 
 from .errors import DbqlError
 
-# -- the env group (spec §2) -----------------------------------------------------------------
-
 
 @dataclasses.dataclass
 class EnvConfig:
@@ -52,9 +50,6 @@ OBSERVATION_MODES = ("global", "local", "all")
 
 class ConfigError(DbqlError, ValueError):
     """An invalid config value (one line: key, value, allowed values)."""
-
-
-# -- declarative range checks ------------------------------------------------------------------
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,9 +121,6 @@ def _type_phrase(annotation: Any) -> str:
         if re.search(rf"\b{key}\b", text):
             return phrase + (" or null" if "Optional" in text else "")
     return text
-
-
-# -- agents (spec §3) -----------------------------------------------------------------------
 
 
 @dataclasses.dataclass
@@ -209,9 +201,6 @@ AGENTS: dict[str, type[AgentConfig]] = {
 ONE_STEP_AGENTS = ("dqn", "ddqn", "dbql")
 
 
-# -- exploration (spec §4) ---------------------------------------------------------------------
-
-
 @dataclasses.dataclass
 class ExplorationConfig:
     name: str = MISSING
@@ -228,9 +217,6 @@ class EGreedyConfig(ExplorationConfig):
     start: float = field(1.0, UNIT)
     end: float = field(0.1, UNIT)
     decay: float = field(0.999, UNIT)
-
-
-# -- noisynet, icm, rnd (issue 8) --
 
 
 #: when the online network's acting noise is resampled: at each learning step (the thesis,
@@ -278,9 +264,6 @@ class RNDConfig(CuriosityConfig):
     scale: float = field(1.0, at_least(0, "a number"))
 
 
-# -- goexplore_icm, goexplore_rnd (issue 8) --
-
-
 @dataclasses.dataclass
 class GoExploreFields:
     """Stochastic Go-Explore's archive (thesis Alg. 5), on top of the icm/rnd settings."""
@@ -320,8 +303,6 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
     "goexplore_rnd": GoExploreRNDConfig,
 }
 
-
-# -- training run (spec §5) --------------------------------------------------------------------
 
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
