@@ -118,20 +118,8 @@ class Pending(NamedTuple):
 
 @njit(cache=True, error_model="numpy")
 def decision_steps(
-    counters,
-    state,
-    ret,
-    epsilon,
-    draw_epsilon,
-    version,
-    limits,
-    draws,
-    model,
-    acting,
-    weights,
-    memory,
-    pending,
-):
+    counters, state, ret, epsilon, draw_epsilon, version, limits, draws, model, acting, weights, memory, pending,
+):  # fmt: skip
     """Decisions from ``state`` until an event: (state, return, flags, see :data:`END` …).
     ``counters`` (int64, in place): [length, global_step, buffer pos, buffer size, pending
     count (−1: no batch), logged steps (−1: no log)]; rewards are summed in order, as the loop does."""
