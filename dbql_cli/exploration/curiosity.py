@@ -1,11 +1,8 @@
-"""Curiosity modules (spec §4), ICM and RND behind one API (``intrinsic``, ``update``: one
-Adam step), for ``icm``/``rnd`` (a TD-target bonus) and Go-Explore (archive priorities).
-Features are scaled to [0, 1] by the model's declared ranges, a fixed normalisation (an
-earlier reward keeps its meaning); ``normalize`` divides rewards by their running std.
-
-* ICM (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖², loss β·L_F + (1 − β)·L_I; the
-  forward target φ(s') is detached, so the encoder cannot shrink the error by collapsing φ.
-* RND (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖² for a fixed random g; loss r_i/scale.
+"""Curiosity modules (spec §4; docs/internals.md "icm and rnd"), ICM and RND behind one API
+(``intrinsic``, ``update``: one Adam step), for ``icm``/``rnd`` (a TD-target bonus) and
+Go-Explore (archive priorities). Features are scaled to [0, 1] by the model's declared ranges,
+a fixed normalisation (an earlier reward keeps its meaning); ``normalize`` divides rewards by
+their running std.
 """
 
 from __future__ import annotations

@@ -8,12 +8,8 @@ bounds; crash and goal states keep the features of the move's start, as there. I
 faster (barto-small: ~3-4 s instead of ~19 s): per-cell features and cell kinds are
 precomputed ``ite`` lookups (plain JANI, which Storm parses) and one uncontrolled step is one
 tick with its check; the locals ``start_x``, ``start_y`` and ``counter`` keep the file's
-state count. ``start: start_cells`` (the spec) starts on the ``s`` cells; ``any_road`` on any
-cell but walls and goals, as the file does (the same 17,209 decision states and values).
-
-Options: ``track`` (a ``.track`` file or a bundled track's name; default barto-small),
-``noise`` (0.1), ``max_speed`` (50), ``start``. Tracks: ``#`` comment lines, a header
-``dim: <rows> <cols>``, then rows of ``x`` wall, ``.`` road, ``s`` start, ``g`` goal.
+state count. Options (``track``, ``noise``, ``max_speed``, ``start``) and the track format:
+docs/models.md; ``#`` lines of a track are comments.
 """
 
 from __future__ import annotations
