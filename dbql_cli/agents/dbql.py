@@ -80,14 +80,9 @@ class DBQLExpected(ValueAgent):
             if self.kernel_target:
                 td_target = self._kernel_targets(states)
             else:
+                value = self.values("target")
                 td_target = dp_targets(
-                    states,
-                    self.values("target"),
-                    self.model,
-                    self.gamma,
-                    self.n,
-                    bonus_fn=self.bonus_fn,
-                    stats=self.cache,
+                    states, value, self.model, self.gamma, self.n, bonus_fn=self.bonus_fn, stats=self.cache
                 )
         return [Regression(states, td_target)]
 
