@@ -150,17 +150,35 @@ def resume_multirun(sweep_dir: Path, extra: list[str]) -> list[str]:
 
 
 @contextlib.contextmanager
-def hydra_mode_known(mode: Any) -> Iterator[None]:
-    """Within this block ``Hydra.get_mode`` returns the plan's ``hydra.mode`` instead of composing
-    the config once more to read it (tests/test_sweeps_compose.py checks they agree)."""
+def hydra_reuses(plan: sweeps.Plan) -> Iterator[None]:
+    """Within this block Hydra reuses the plan's composition instead of composing the config
+    again: ``Hydra.get_mode`` returns the plan's ``hydra.mode``, and a single run's config (the
+    plan's overrides, and the ``hydra.mode=RUN`` Hydra adds) is the plan's, once
+    (tests/test_sweeps_compose.py checks both against Hydra's own)."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra._internal.hydra import Hydra
 
-    original = Hydra.get_mode
+    get_mode, load = Hydra.get_mode, ConfigLoaderImpl.load_configuration
+    mode, n = plan.hydra_mode, len(plan.hydra_overrides)
+    reusable = [] if plan.multirun else [plan.hydra_config]
+
+    def load_configuration(self: Any, config_name: str, overrides: list, run_mode: Any, **kw: Any) -> Any:
+        added = overrides[n:]
+        same = overrides[:n] == plan.hydra_overrides and added in ([], ["hydra.mode=RUN"])
+        if not (reusable and run_mode == RunMode.RUN and same):
+            return load(self, config_name, overrides, run_mode, **kw)
+        cfg = reusable.pop()
+        if added:  # as Hydra applies it
+            cfg.hydra.mode = RunMode.RUN
+            cfg.hydra.overrides.hydra.append(added[0])
+        return cfg
+
     Hydra.get_mode = lambda self, config_name, overrides: mode  # type: ignore[method-assign]
+    ConfigLoaderImpl.load_configuration = load_configuration  # type: ignore[method-assign]
     try:
         yield
     finally:
-        Hydra.get_mode = original  # type: ignore[method-assign]
+        Hydra.get_mode, ConfigLoaderImpl.load_configuration = get_mode, load  # type: ignore[method-assign]
 
 
 def main(argv: list[str]) -> int:
@@ -198,7 +216,7 @@ def main(argv: list[str]) -> int:
             print(sweeps.describe(plan))
             return 0
         sweeps.check_implementations(plan)
-        known_mode = hydra_mode_known(plan.hydra_mode)
+        known_mode = hydra_reuses(plan)
     elif dry_run:
         raise DbqlError("--dry-run cannot be combined with Hydra's flags (" + ", ".join(sorted(flags)) + ")")
     # Hydra re-raises instead of printing multi-line reports; we turn them into one line.

@@ -47,12 +47,18 @@ class Plan:
     sweep_dir: str
     job_overrides: list[list[str]]  # each job's full task overrides, in launch order
     jobs: list[Job]  # composed (basic sweeper: every job; other sweepers: the base config)
-    n_trials: int | None = None  # other sweepers (Optuna): how many trials they will run
-    hydra_mode: Any = None  # the composed hydra.mode (a RunMode, None if the config sets none)
+    n_trials: int | None  # other sweepers (Optuna): how many trials they will run
+    hydra_overrides: list[str]  # what hydra_config was composed of (the non-sweep overrides)
+    hydra_config: DictConfig  # their composition with the hydra node (run_app.hydra_reuses)
 
     @property
     def is_grid(self) -> bool:
         return self.sweeper == BASIC_SWEEPER
+
+    @property
+    def hydra_mode(self) -> Any:
+        """The composed hydra.mode (a RunMode, None if the config sets none)."""
+        return self.hydra_config.hydra.mode
 
 
 def _split(job: list[str], parser: Any) -> tuple[tuple[str, ...], list[Any]]:
@@ -130,7 +136,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     jobs: list[Job] = []
     n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)
     if not compose:
-        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, hcfg.hydra.mode)
+        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, base, hcfg)
     # the composition made for Hydra's settings serves the jobs with the base's group choices
     composed = {_split(base_job, parser)[0]: job_config(hcfg)}
     for num, job in enumerate(job_lists):
@@ -140,7 +146,7 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
         except DbqlError as exc:
             where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
             raise DbqlError(f"{label}{exc}{where}") from None
-    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, hcfg.hydra.mode)
+    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, base, hcfg)
 
 
 def check_implementations(p: Plan) -> None:

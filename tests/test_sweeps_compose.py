@@ -97,22 +97,66 @@ def test_planning_and_bad_input_import_no_training_code():
     ids=lambda a: " ".join(a),
 )
 def test_the_planned_hydra_mode_is_what_hydra_computes(args):
-    """run_app.hydra_mode_known hands Hydra the plan's hydra.mode instead of letting it
+    """run_app.hydra_reuses hands Hydra the plan's hydra.mode instead of letting it
     compose the config once more to read it (Hydra.get_mode): the same value."""
     from hydra._internal.hydra import Hydra
     from hydra._internal.utils import create_config_search_path
     from hydra.core.global_hydra import GlobalHydra
 
     from dbql_cli.paths import CONF_DIR
-    from dbql_cli.run_app import hydra_mode_known
+    from dbql_cli.run_app import hydra_reuses
 
-    planned = sweeps.plan(args, compose=False).hydra_mode
+    plan = sweeps.plan(args, compose=False)
+    planned = plan.hydra_mode
     GlobalHydra.instance().clear()
     try:
         hydra = Hydra.create_main_hydra2("dbql run", create_config_search_path(str(CONF_DIR)))
         assert hydra.get_mode(config_name="config", overrides=list(args)) == planned
-        with hydra_mode_known(planned):
+        with hydra_reuses(plan):
             assert hydra.get_mode(config_name="config", overrides=["agent=no_such_agent"]) == planned
         assert hydra.get_mode(config_name="config", overrides=["agent=no_such_agent"]) is None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["env=gridworld", "agent=dqn", "seed=2", "hydra.run.dir=/tmp/x"],
+        ["agent=dbql_dp", "n=2", "exploration=noisynet", "exploration.sigma0=0.2"],
+        ["env=gridworld", "hydra.mode=RUN"],
+    ],
+    ids=lambda a: " ".join(a),
+)
+def test_hydra_reuses_the_plans_composition_for_a_single_run(args):
+    """run_app.hydra_reuses hands Hydra's single run the plan's config instead of composing it
+    again: what Hydra would compose (with the hydra.mode=RUN it adds when the config sets no
+    mode), once; other compositions are Hydra's own."""
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    from dbql_cli.paths import CONF_DIR
+    from dbql_cli.run_app import hydra_reuses
+
+    plan = sweeps.plan(args, compose=False)
+    overrides = list(args) + (["hydra.mode=RUN"] if plan.hydra_mode is None else [])
+    GlobalHydra.instance().clear()
+    try:
+        hydra = Hydra.create_main_hydra2("dbql run", create_config_search_path(str(CONF_DIR)))
+
+        def composed(overrides: list[str]) -> dict:
+            cfg = hydra.compose_config("config", list(overrides), run_mode=RunMode.RUN)
+            return OmegaConf.to_container(cfg, resolve=False)
+
+        real = composed(overrides)
+        with hydra_reuses(plan):
+            assert hydra.get_mode(config_name="config", overrides=["agent=no_such_agent"]) == plan.hydra_mode
+            assert composed(overrides) == real
+            assert plan.hydra_config.hydra.mode == RunMode.RUN
+            assert composed(overrides) == real  # composed anew: the plan's config is used once
+            assert composed([*args, "seed=5"])["seed"] == 5
+        assert composed(overrides) == real
     finally:
         GlobalHydra.instance().clear()
