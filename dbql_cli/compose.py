@@ -52,8 +52,7 @@ def compose_dict(overrides: list[str], *, hydra_config: bool = False) -> DictCon
 
 
 def job_config(hydra_cfg: DictConfig) -> DictConfig:
-    """``compose_dict(overrides)`` from ``compose_dict(overrides, hydra_config=True)``, without
-    composing again."""
+    """``compose_dict(overrides)`` from its ``hydra_config=True`` composition, without composing again."""
     cfg = copy.deepcopy(hydra_cfg)
     with open_dict(cfg):
         del cfg["hydra"]

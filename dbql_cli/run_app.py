@@ -151,29 +151,26 @@ def resume_multirun(sweep_dir: Path, extra: list[str]) -> list[str]:
 
 @contextlib.contextmanager
 def hydra_reuses(plan: sweeps.Plan) -> Iterator[None]:
-    """Within this block Hydra reuses the plan's composition instead of composing the config
-    again: ``Hydra.get_mode`` returns the plan's ``hydra.mode``, and a single run's config (the
-    plan's overrides, and the ``hydra.mode=RUN`` Hydra adds) is the plan's, once
-    (tests/test_sweeps_compose.py checks both against Hydra's own)."""
+    """Within this block Hydra reuses the plan's composition: ``Hydra.get_mode`` is the plan's
+    ``hydra.mode``, and a single run's config (the plan's overrides and the ``hydra.mode=RUN``
+    Hydra adds) is the plan's, once (tests/test_sweeps_compose.py checks both against Hydra's)."""
     from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra._internal.hydra import Hydra
 
     get_mode, load = Hydra.get_mode, ConfigLoaderImpl.load_configuration
-    mode, n = plan.hydra_mode, len(plan.hydra_overrides)
+    expected = plan.hydra_overrides + (["hydra.mode=RUN"] if plan.hydra_mode is None else [])
     reusable = [] if plan.multirun else [plan.hydra_config]
 
     def load_configuration(self: Any, config_name: str, overrides: list, run_mode: Any, **kw: Any) -> Any:
-        added = overrides[n:]
-        same = overrides[:n] == plan.hydra_overrides and added in ([], ["hydra.mode=RUN"])
-        if not (reusable and run_mode == RunMode.RUN and same):
+        if not (reusable and run_mode == RunMode.RUN and overrides == expected):
             return load(self, config_name, overrides, run_mode, **kw)
         cfg = reusable.pop()
-        if added:  # as Hydra applies it
+        if plan.hydra_mode is None:  # the hydra.mode=RUN Hydra adds, applied as Hydra does
             cfg.hydra.mode = RunMode.RUN
-            cfg.hydra.overrides.hydra.append(added[0])
+            cfg.hydra.overrides.hydra.append("hydra.mode=RUN")
         return cfg
 
-    Hydra.get_mode = lambda self, config_name, overrides: mode  # type: ignore[method-assign]
+    Hydra.get_mode = lambda self, config_name, overrides: plan.hydra_mode  # type: ignore[method-assign]
     ConfigLoaderImpl.load_configuration = load_configuration  # type: ignore[method-assign]
     try:
         yield
@@ -196,16 +193,15 @@ def main(argv: list[str]) -> int:
         else:
             args = resume_overrides(run_dir, rest)
     elif "train.resume=true" in [a.lower() for a in args] and not any(
-        a.startswith("hydra.run.dir=") for a in args
+        a.startswith("hydra.run.dir=") or a in ("-m", "--multirun") for a in args
     ):
-        if not any(a in ("-m", "--multirun") for a in args):
-            found = latest_resumable([a for a in args if not a.startswith("-")])
-            if found is not None:
-                args = resume_overrides(found, args)
-            else:
-                log.warning(
-                    "train.resume=true: no earlier run of this configuration to resume; starting a new one"
-                )
+        found = latest_resumable([a for a in args if not a.startswith("-")])
+        if found is not None:
+            args = resume_overrides(found, args)
+        else:
+            log.warning(
+                "train.resume=true: no earlier run of this configuration to resume; starting a new one"
+            )
     args = agent_file_overrides(args)
     flags = {a for a in args if a.startswith("-")}
     known_mode: contextlib.AbstractContextManager = contextlib.nullcontext()
@@ -221,8 +217,7 @@ def main(argv: list[str]) -> int:
         raise DbqlError("--dry-run cannot be combined with Hydra's flags (" + ", ".join(sorted(flags)) + ")")
     # Hydra re-raises instead of printing multi-line reports; we turn them into one line.
     os.environ["HYDRA_FULL_ERROR"] = "1"
-    saved_argv = sys.argv
-    sys.argv = ["dbql run", *args]
+    saved_argv, sys.argv = sys.argv, ["dbql run", *args]
     _single_run_error.clear()
     try:
         with known_mode:

@@ -82,13 +82,9 @@ class SnapshotStore:
         if isinstance(obj, AppendOnly):
             return self._encode_list(obj.items, path, present, referenced, lists)
         torch = sys.modules.get("torch")  # a tensor exists only if torch was imported
-        if (
-            torch is not None
-            and isinstance(obj, torch.Tensor)
-            and obj.device.type == "cpu"
-            and obj.numel() * obj.element_size() >= MIN_CHUNKED_BYTES
-        ):
-            return self._encode_array(obj.detach().numpy(), present, referenced, tensor=True)
+        if torch is not None and isinstance(obj, torch.Tensor) and obj.device.type == "cpu":
+            if obj.numel() * obj.element_size() >= MIN_CHUNKED_BYTES:
+                return self._encode_array(obj.detach().numpy(), present, referenced, tensor=True)
         if isinstance(obj, np.ndarray) and obj.dtype != object and obj.nbytes >= MIN_CHUNKED_BYTES:
             return self._encode_array(obj, present, referenced, tensor=False)
         return obj

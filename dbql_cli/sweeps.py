@@ -50,15 +50,11 @@ class Plan:
     n_trials: int | None  # other sweepers (Optuna): how many trials they will run
     hydra_overrides: list[str]  # what hydra_config was composed of (the non-sweep overrides)
     hydra_config: DictConfig  # their composition with the hydra node (run_app.hydra_reuses)
+    hydra_mode: Any  # the composed hydra.mode (a RunMode, None if the config sets none)
 
     @property
     def is_grid(self) -> bool:
         return self.sweeper == BASIC_SWEEPER
-
-    @property
-    def hydra_mode(self) -> Any:
-        """The composed hydra.mode (a RunMode, None if the config sets none)."""
-        return self.hydra_config.hydra.mode
 
 
 def _split(job: list[str], parser: Any) -> tuple[tuple[str, ...], list[Any]]:
@@ -136,17 +132,18 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     jobs: list[Job] = []
     n_trials = OmegaConf.select(hcfg, "hydra.sweeper.n_trials", default=None)
     if not compose:
-        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, base, hcfg)
-    # the composition made for Hydra's settings serves the jobs with the base's group choices
-    composed = {_split(base_job, parser)[0]: job_config(hcfg)}
+        return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, base, hcfg, hcfg.hydra.mode)
+    base_cfg = job_config(hcfg)  # the base job's, from the composition made for Hydra's settings
+    composed = {_split(base_job, parser)[0]: base_cfg}
     for num, job in enumerate(job_lists):
         distinct = [o for o in job if o.split("=", 1)[0] in sweep_keys]
         try:
-            jobs.append(Job(num, distinct, to_config(_compose_job(job, composed, parser))))
+            cfg = base_cfg if job == base_job else _compose_job(job, composed, parser)
+            jobs.append(Job(num, distinct, to_config(cfg)))
         except DbqlError as exc:
             where = f" (job {num}: {' '.join(distinct)})" if len(job_lists) > 1 else ""
             raise DbqlError(f"{label}{exc}{where}") from None
-    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, base, hcfg)
+    return Plan(multirun, sweeper, sweep_dir, job_lists, jobs, n_trials, base, hcfg, hcfg.hydra.mode)
 
 
 def check_implementations(p: Plan) -> None:

@@ -325,14 +325,12 @@ class Trainer:
 
     def write_logs(self, status: str) -> None:
         with self.off_the_clock("io"):
-            atomic_write_text(self.run_dir / "episodes.csv", ",".join(COLUMNS) + "\n" + "".join(self.lines))
-            atomic_write_text(
-                self.run_dir / "timers.json",
-                json.dumps(self.timers.as_dict(self.agent.cache.as_dict()), indent=2) + "\n",
-            )
-            atomic_write_text(
-                self.run_dir / "summary.json", json.dumps(self.summary(status), indent=2) + "\n"
-            )
+            for name, text in (
+                ("episodes.csv", ",".join(COLUMNS) + "\n" + "".join(self.lines)),
+                ("timers.json", json.dumps(self.timers.as_dict(self.agent.cache.as_dict()), indent=2) + "\n"),
+                ("summary.json", json.dumps(self.summary(status), indent=2) + "\n"),
+            ):
+                atomic_write_text(self.run_dir / name, text)
         self.last_flush = time.monotonic()
 
     def summary(self, status: str) -> dict[str, Any]:

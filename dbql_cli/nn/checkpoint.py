@@ -70,17 +70,8 @@ def _numpy(value: Any) -> np.ndarray:
 # protocol-2 pickle (tensors as ``_rebuild_tensor_v2`` of persistent storage ids) and each
 # storage's bytes, 64-byte aligned. The pickle is written opcode by opcode: the stdlib
 # pickler would import torch to name its globals.
-_STORAGE_TYPES = {
-    "float32": "FloatStorage",
-    "float64": "DoubleStorage",
-    "float16": "HalfStorage",
-    "int64": "LongStorage",
-    "int32": "IntStorage",
-    "int16": "ShortStorage",
-    "int8": "CharStorage",
-    "uint8": "ByteStorage",
-    "bool": "BoolStorage",
-}
+_DTYPES = "float32 float64 float16 int64 int32 int16 int8 uint8 bool".split()
+_STORAGE_TYPES = dict(zip(_DTYPES, "Float Double Half Long Int Short Char Byte Bool".split()))
 
 
 def torch_file_bytes(obj: Any) -> bytes:
@@ -140,7 +131,7 @@ def _pickle(obj: Any, storages: list[np.ndarray]) -> bytes:
     if isinstance(obj, np.ndarray) and obj.dtype.name in _STORAGE_TYPES:
         array = np.require(obj, obj.dtype.newbyteorder("<"), "C")
         storages.append(array)
-        storage = _global("torch", _STORAGE_TYPES[obj.dtype.name]) + _text(str(len(storages) - 1))
+        storage = _global("torch", _STORAGE_TYPES[obj.dtype.name] + "Storage") + _text(str(len(storages) - 1))
         pid = b"(" + _text("storage") + storage + _text("cpu") + _pickle(array.size, storages) + b"tQ"
         strides = tuple(int(np.prod(array.shape[i + 1 :])) for i in range(array.ndim))
         # _rebuild_tensor_v2(storage, offset 0, shape, strides, requires_grad False, OrderedDict())
