@@ -67,10 +67,11 @@ class Cell:
     agent: str
     exploration: str
     n: int
+    extra: tuple[str, ...] = ()  # a preset cell's own settings, e.g. ("agent.mask=false",)
 
     @property
     def label(self) -> str:
-        return f"{self.env} {self.agent}+{self.exploration} n={self.n}"
+        return " ".join([f"{self.env} {self.agent}+{self.exploration} n={self.n}", *self.extra])
 
 
 def _choices(value: object) -> list[str]:
@@ -92,6 +93,20 @@ def _overrides(path: Path) -> dict[str, str]:
     return out
 
 
+def _settings(path: Path) -> tuple[str, ...]:
+    """A preset fragment's own values besides its defaults, as overrides (``agent.mask=false``)."""
+    data = {k: v for k, v in (yaml.safe_load(path.read_text()) or {}).items() if k != "defaults"}
+    out, todo = [], [("", data)]
+    while todo:
+        prefix, node = todo.pop()
+        for key, value in node.items():
+            if isinstance(value, dict):
+                todo.append((f"{prefix}{key}.", value))
+            else:
+                out.append(f"{prefix}{key}={str(value).lower() if isinstance(value, bool) else value}")
+    return tuple(sorted(out))
+
+
 def _scaled_default(text: str, key: str) -> float | None:
     """The full-scale value of ``key: ${scaled:VALUE,...}`` (or a plain number) in ``text``."""
     m = re.search(rf"^\s*{key}:\s*(?:\$\{{scaled:)?([0-9.eE+-]+)", text, re.MULTILINE)
@@ -110,14 +125,17 @@ def episode_jobs(name: str) -> tuple[dict[Cell, int], int, int]:
     if "+experiment/cell" in params:
         pairs = []
         for cell in _choices(params["+experiment/cell"]):
-            o = _overrides(EXPERIMENTS / "cell" / f"{cell}.yaml")
-            pairs.append((o["agent"], o.get("exploration", base.get("exploration", "egreedy"))))
+            path = EXPERIMENTS / "cell" / f"{cell}.yaml"
+            o = _overrides(path)
+            pairs.append(
+                (o["agent"], o.get("exploration", base.get("exploration", "egreedy")), _settings(path))
+            )
     else:
-        pairs = [(a, base.get("exploration", "egreedy")) for a in _choices(params["agent"])]
+        pairs = [(a, base.get("exploration", "egreedy"), ()) for a in _choices(params["agent"])]
     cells = {
-        Cell(env, agent, exploration, n): seeds
+        Cell(env, agent, exploration, n, extra): seeds
         for env in _choices(params["env"])
-        for agent, exploration in pairs
+        for agent, exploration, extra in pairs
         for n in ns
     }
     every = _scaled_default(text, "checkpoint_every_episodes") or 500
@@ -222,6 +240,7 @@ def measure(cell: Cell, episodes: int) -> Sample:
         f"seed={SEED}",
         f"train.episodes={episodes}",
         f"train.checkpoint_every_episodes={max(1, episodes // 3)}",
+        *cell.extra,
     ]
     with tempfile.TemporaryDirectory() as tmp:
         cpu0 = time.process_time()

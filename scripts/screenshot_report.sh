@@ -12,9 +12,12 @@ browser=$(command -v chromium || command -v chromium-browser || command -v googl
 profile=$(mktemp -d)
 trap 'rm -rf "$profile"' EXIT
 flags=(--headless --no-sandbox --disable-gpu --hide-scrollbars --user-data-dir="$profile")
-# The page records its own image check on <body data-image-check="ok N/N"> once loaded.
-check=$("$browser" "${flags[@]}" --virtual-time-budget=15000 --dump-dom "file://$page" 2>/dev/null |
-    grep -o 'data-image-check="[^"]*"' || true)
-"$browser" "${flags[@]}" --window-size=1280,6000 --screenshot="$shot" "file://$page" 2>/dev/null
-echo "$page: ${check:-no image check result}; screenshot: $shot"
+# The page records its own checks on <body> once loaded, at a 1280 px wide window: every
+# image loaded (data-image-check="ok N/N"), the claims and summary tables fit (data-lead-fits).
+height=${SCREEN_HEIGHT:-6000}
+dom=$("$browser" "${flags[@]}" --window-size=1280,800 --virtual-time-budget=15000 --dump-dom "file://$page" 2>/dev/null || true)
+check=$(grep -o 'data-image-check="[^"]*"' <<<"$dom" || true)
+fits=$(grep -o 'data-lead-fits="[^"]*"' <<<"$dom" || true)
+"$browser" "${flags[@]}" --window-size=1280,"$height" --screenshot="$shot" "file://$page" 2>/dev/null
+echo "$page: ${check:-no image check result}; ${fits:-no width check result}; screenshot: $shot"
 [[ $check == data-image-check=\"ok* ]]

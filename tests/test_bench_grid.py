@@ -8,8 +8,10 @@ from bench.bench_grid import Cell, episode_jobs, registered, timeout_jobs
 
 def test_the_exploration_and_nstep_grids_are_enumerated_from_the_presets():
     cells, episodes, checkpoints = episode_jobs("thesis_exploration")
-    assert sum(cells.values()) == 63 and (episodes, checkpoints) == (100_000, 100)
-    assert Cell("firewire", "dqn", "egreedy", 1) in cells
+    assert sum(cells.values()) == 72 and (episodes, checkpoints) == (100_000, 100)
+    # the thesis's DQN is MoGym's, unmasked; the masked one is an extra cell
+    assert Cell("firewire", "dqn", "egreedy", 1, ("agent.mask=false",)) in cells
+    assert Cell("firewire", "dqn", "egreedy", 1, ("agent.mask=true",)) in cells
     assert Cell("blocksworld", "dbql", "goexplore_rnd", 1) in cells
     assert not any(c.agent == "dqn" and c.exploration != "egreedy" for c in cells)
     cells, episodes, checkpoints = episode_jobs("thesis_nstep_episodes")

@@ -29,7 +29,8 @@ DBQL = [sys.executable, "-m", "dbql_cli.cli"]
 REPRODUCIBLE = [c for c in COLUMNS if c != "wall_time"]
 
 EXPLORATION_ENVS = ["elevators", "firewire", "blocksworld"]
-EXPLORATION_CELLS = [("dqn", "egreedy")] + [
+# (cell name's agent part, exploration); dqn is the thesis's unmasked DQN, dqn_masked our extra cell
+EXPLORATION_CELLS = [("dqn", "egreedy"), ("dqn_masked", "egreedy")] + [
     ("dbql", e) for e in ("egreedy", "noisynet", "icm", "rnd", "goexplore_icm", "goexplore_rnd")
 ]
 NSTEP_CELLS = list(itertools.product(["cdrive", "racetrack"], ["dbql_dp", "dbql_m"], [1, 2, 3], [1, 2, 3]))
@@ -46,7 +47,7 @@ def exists(group: str, name: str) -> bool:
 
 @functools.cache
 def composed(*overrides: str) -> sweeps.Plan:
-    """A preset's plan with every job composed, once per module (composing the 63 jobs of
+    """A preset's plan with every job composed, once per module (composing the 72 jobs of
     thesis_exploration takes seconds; several tests read the same plans)."""
     return sweeps.plan(list(overrides))
 
@@ -64,7 +65,7 @@ def overrides_of(job: list[str]) -> dict[str, str]:
 
 def test_exploration_grid_is_the_thesis_cells_times_seeds():
     plan = sweeps.plan(["+experiment=thesis_exploration"], compose=False)
-    assert plan.multirun and plan.is_grid and len(plan.job_overrides) == 3 * 7 * 3 == 63
+    assert plan.multirun and plan.is_grid and len(plan.job_overrides) == 3 * 8 * 3 == 72
     got = {(o["env"], o["experiment/cell"], int(o["seed"])) for o in map(overrides_of, plan.job_overrides)}
     want = {
         (env, f"{a}_{e}", seed)
@@ -80,13 +81,20 @@ def test_exploration_grid_is_the_thesis_cells_times_seeds():
     else:
         plan = composed("+experiment=thesis_exploration", f"+experiment/cell={','.join(present)}")
     want_cells = [
-        (env, a, e, 1, seed)
+        (env, a.removesuffix("_masked"), e, 1, seed)
         for env in EXPLORATION_ENVS
         for a, e in EXPLORATION_CELLS
         if f"{a}_{e}" in present
         for seed in (1, 2, 3)
     ]
     assert cells(plan) == want_cells
+    # the thesis's DQN is MoGym's: unmasked; the masked DQN is the extra cell beside it
+    masks = {
+        (dict(o.split("=", 1) for o in job.overrides)["+experiment/cell"], job.config.agent.mask)
+        for job in plan.jobs
+        if job.cell[1] == "dqn"
+    }
+    assert masks == {("dqn_egreedy", False), ("dqn_masked_egreedy", True)}
     train = plan.jobs[0].config.train
     assert (train.episodes, train.checkpoint_every_episodes, train.seconds) == (100_000, 1000, None)
 
@@ -153,7 +161,7 @@ def test_a_preset_naming_a_missing_agent_or_technique_fails_in_one_line_before_a
     for preset, group in (("thesis_nstep_episodes", "agent"), ("thesis_exploration", "exploration")):
         names = [name for g, name in missing if g == group]
         if not names:  # everything exists (merged): the whole grid composes
-            assert len(composed(f"+experiment={preset}").jobs) in (36, 63)
+            assert len(composed(f"+experiment={preset}").jobs) in (36, 72)
             continue
         code = main(["run", "-m", f"+experiment={preset}", "experiment.scale=0.001"])
         err = capsys.readouterr().err.strip()

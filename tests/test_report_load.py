@@ -155,17 +155,18 @@ def test_where_filters(tmp_path):
         load.Filter.parse("env")
 
 
-def test_group_by_and_duplicate_seed_note(tmp_path):
+def test_runs_that_share_a_seed_and_differ_in_a_setting_are_two_configurations(tmp_path):
     write_run(tmp_path / "a", [1.0], extra_config={"agent.lr": 0.001})
     write_run(tmp_path / "b", [1.0], extra_config={"agent.lr": 0.01})
+    want = ["dbql · egreedy · n=1 · agent.lr=0.001", "dbql · egreedy · n=1 · agent.lr=0.01"]
+    for group_by in ([], ["agent.lr"]):  # told apart by themselves, as --group-by would
+        rs = load.load([tmp_path], group_by=group_by)
+        assert sorted(rs.runs["variant"]) == want and not any("share a seed" in n for n in rs.notes)
+        assert sorted(rs.episodes["variant"].unique()) == want
+    write_run(tmp_path / "c", [1.0], extra_config={"agent.lr": 0.01})  # a repeat of b
     rs = load.load([tmp_path])
-    assert rs.runs["variant"].nunique() == 1
-    assert any("share a seed" in n and "agent.lr" in n for n in rs.notes)
-    rs = load.load([tmp_path], group_by=["agent.lr"])
-    assert sorted(rs.runs["variant"]) == [
-        "dbql · egreedy · n=1 · agent.lr=0.001",
-        "dbql · egreedy · n=1 · agent.lr=0.01",
-    ]
+    assert sorted(rs.runs["variant"]) == [want[0], want[1], want[1]]
+    assert any("share a seed" in n and "every setting" in n for n in rs.notes)
 
 
 def test_report_directories_are_not_searched(tmp_path):

@@ -1,6 +1,6 @@
 # @package _global_
 # Thesis exploration experiments (RQ 1.1, 1.2): `dbql run -m +experiment=thesis_exploration`
-# 3 envs × 7 cells × 3 seeds = 63 jobs. Line numbers: ../shared/seed/000_83e2c9e983eb91a1.txt
+# 3 envs × 8 cells × 3 seeds = 72 jobs (7 cells of the thesis, plus the masked DQN). Line numbers: ../shared/seed/000_83e2c9e983eb91a1.txt
 #   l. 721 (§6.2): "DBQL agents with different exploration techniques are trained on Elevators,
 #     Firewire and Blocksworld. The exploration techniques are ϵ-greedy, RND, ICM, NoisyNet and
 #     Stochastic Go-Explore in two variants: one with ICM and with RND [...] As a baseline, DQN
@@ -31,6 +31,7 @@ hydra:
   sweeper:
     params:
       env: elevators,firewire,blocksworld
-      # agent + exploration as one choice (conf/experiment/cell/): DQN only with ε-greedy
-      +experiment/cell: dqn_egreedy,dbql_egreedy,dbql_noisynet,dbql_icm,dbql_rnd,dbql_goexplore_icm,dbql_goexplore_rnd
+      # agent + exploration as one choice (conf/experiment/cell/): DQN only with ε-greedy;
+      # dqn_egreedy is the thesis's (MoGym's, unmasked) DQN, dqn_masked_egreedy our extra cell
+      +experiment/cell: dqn_egreedy,dqn_masked_egreedy,dbql_egreedy,dbql_noisynet,dbql_icm,dbql_rnd,dbql_goexplore_icm,dbql_goexplore_rnd
       seed: 1,2,3

@@ -404,6 +404,18 @@ def _above_from(x: np.ndarray, y: np.ndarray, floor: float | None, p: Params) ->
     return is_learned(x, y, floor, p.learned_min_tail), learned_from(x, y, floor)
 
 
+def floor(a: Analysis, env: str, measure: str) -> float:
+    """The bar of "learned" per seed: the uniform random policy's value plus the tie (0 + tie
+    without a random reference)."""
+    rnd = a.random.get(env, {}).get(measure)
+    return (a.params.learned_threshold if rnd is None else rnd) + a.params.tie(measure)
+
+
+def seed_learned(seed: pd.DataFrame, bar: float, p: Params) -> bool:
+    """A seed's DSMC checkpoints stay above ``bar`` on their final stretch (thesis §6.2, per seed)."""
+    return is_learned(seed["episode"].to_numpy(float), seed["value"].to_numpy(float), bar, p.learned_min_tail)
+
+
 def first_all_seeds(seeds: Sequence[pd.DataFrame], axis: str, threshold: float) -> float | None:
     """The first matched checkpoint at which *every* seed is at or above ``threshold``; by
     time, the latest seed's wall time of that checkpoint."""
@@ -465,15 +477,17 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
         if c["group"] in a.train:
             row.update(_train_row(a, a.train[c["group"]], env))
         for measure in MEASURES:
-            cur, learned, above, start = dc.get(measure), None, None, None
+            cur, learned, above, start, seeds_above = dc.get(measure), None, None, None, None
             if cur is not None and "episodes" in cur.mean:
                 x, y = cur.mean["episodes"]
                 learned = is_learned(x, y, p.learned_threshold, p.learned_min_tail)
                 rnd = a.random.get(env, {}).get(measure)
                 above, start = _above_from(x, y, None if rnd is None else rnd + p.tie(measure), p)
+                seeds_above = sum(seed_learned(s, floor(a, env, measure), p) for s in cur.seeds.values())
             row[f"dsmc_{measure}_learned"] = learned
             row[f"dsmc_{measure}_better_than_random"] = above
             row[f"dsmc_{measure}_better_than_random_from_episode"] = start
+            row[f"dsmc_{measure}_seeds_above_random"] = seeds_above
         cur, thr = dc.get("grp"), a.grp_threshold.get(env)
         seeds = list(cur.seeds.values()) if cur is not None else []
         for axis, what in (("episodes", "episodes"), ("time", "seconds")):

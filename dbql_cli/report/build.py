@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..atomic import atomic_write_text
 from ..errors import DbqlError
-from . import analysis, figures, html, load, tables
+from . import analysis, claims, figures, html, load, tables
 
 
 @dataclasses.dataclass
@@ -75,9 +75,12 @@ def make_report(
     include_incomplete: bool = False,
     command: str = "",
     progress: Callable[[str], None] | None = None,
+    claims_file: str | None = None,
 ) -> Result:
-    """Write the report of every run under ``paths``; DbqlError if there is nothing to report."""
+    """Write the report of every run under ``paths`` (with the verdicts of a claims file, a
+    name under conf/claims/ or a path); DbqlError if there is nothing to report."""
     paths = [Path(p) for p in paths]
+    stated = claims.read(claims_file) if claims_file else None  # a bad file fails before any work
     filters = [load.Filter.parse(w) for w in where]
     say = progress or (lambda _msg: None)
     seconds: dict[str, float] = {}
@@ -101,6 +104,8 @@ def make_report(
     figs = figures.make_figures(a, out / "figures", kinds, axes, progress=say)
     lap("figures")
     tabs = tables.build_tables(a)
+    if stated is not None:
+        tabs.insert(0, tables.claims_table(claims.evaluate(a, stated), str(claims_file)))
     tables.write_tables(tabs, out / "tables")
     lap("tables")
     ctx = html.Context(command=command or "dbql report " + " ".join(str(p) for p in paths))

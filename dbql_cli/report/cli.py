@@ -70,6 +70,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also report runs whose summary.json is not 'complete'",
     )
+    p.add_argument(
+        "--claims",
+        metavar="NAME|FILE",
+        help="evaluate a claims file (a name under conf/claims/, e.g. thesis, or a path): a table of "
+        "verdicts at the top of the report and in tables/claims.{csv,md}",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=run)
 
@@ -99,6 +105,7 @@ def _command(args: argparse.Namespace) -> str:
         ("--loess-frac", args.loess_frac, None),
         ("--horizon", args.horizon, None),
         ("--bootstrap-reps", args.bootstrap_reps, 2000),
+        ("--claims", args.claims, None),
     ]
     words = ["dbql", "report", *args.paths]
     for flag, value, default in options:
@@ -140,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         include_incomplete=args.include_incomplete,
         command=_command(args),
         progress=None if args.quiet else progress,
+        claims_file=args.claims,
     )
     print(
         f"{result.html}  ({result.runs} runs, {len(result.skipped)} skipped; "

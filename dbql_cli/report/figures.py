@@ -167,6 +167,19 @@ def _loess_text(a: Analysis) -> str:
     return f"LOESS (frac = {a.params.loess_frac:.3g}, it = {a.params.loess_it})"
 
 
+def plotted(a: Analysis, env: str, dsmc: bool) -> str:
+    """The caption's last sentences: which seeds, and (DSMC figures) which method and horizon."""
+    seeds = sorted({int(s) for s in a.rs.runs.loc[a.rs.runs["env"] == env, "seed"]})
+    mine = a.configs[a.configs["env"] == env]
+    per = "/".join(str(int(k)) for k in sorted(set(mine["seeds"])))
+    text = f" Seeds {', '.join(map(str, seeds))} ({per} per configuration)."
+    if dsmc:
+        methods = {m for g in mine["group"] for cur in a.dsmc.get(g, {}).values() for m in cur.methods}
+        how = ", ".join(sorted(methods)) or "no"
+        text += f" DSMC: {how} evaluation of the greedy policy, horizon H = {a.horizon.get(env)} decisions."
+    return text
+
+
 def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[str, str]) -> Figure | None:
     cfg = ordered_configs(a.configs[a.configs["env"] == env])
     drawn = [(c, a.train[c["group"]]) for c in cfg if axis in a.train.get(c["group"], _NO_CURVES).mean]
@@ -179,7 +192,7 @@ def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[s
     _train_axes(ax, a, axis, f"{env}: training return")
     caption = (
         f"Simple moving average of the last {a.params.sma_window} training returns; thin lines are single "
-        "seeds, thick lines the mean over seeds (where every seed has data)."
+        "seeds, thick lines the mean over seeds (where every seed has data)." + plotted(a, env, False)
     )
     title = f"{env}: training return by {AXIS_LABEL[axis]}"
     return _finish(fig, ax, out, Figure("training", slug("training", env, axis), title, caption, env))
@@ -210,7 +223,7 @@ def dsmc_figure(
         f"Large dots: the mean over seeds of each checkpoint (the data every table uses); small dots: "
         f"single seeds; lines: {_loess_text(a)} through the seed means, for display only; dashed: the "
         f"optimal value (ceiling), dotted: the uniform random policy (floor), both within the same "
-        f"horizon H = {h}."
+        f"horizon H = {h}." + plotted(a, env, True)
     )
     title = f"{env}: DSMC {MEASURE_LABEL[measure]} by {AXIS_LABEL[axis]} (horizon {h})"
     return _finish(fig, ax, out, Figure("dsmc", slug("dsmc", measure, env, axis), title, caption, env))
@@ -241,6 +254,7 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         _train_axes(ax, a, axis, f"{title}: training return by n")
         caption = (
             f"Training return SMA (k = {k}) per n: thin lines single seeds, thick lines the mean over seeds."
+            + plotted(a, env, False)
         )
         what = "training return"
     else:
@@ -256,7 +270,7 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         caption = (
             f"Dots: DSMC {MEASURE_LABEL[measure]} (horizon H = {h}) of the checkpoints, mean over seeds; "
             f"lines: {_loess_text(a)}, for display only; dashed: optimal within H; dotted: the uniform "
-            "random policy within H."
+            "random policy within H." + plotted(a, env, True)
         )
         what = f"DSMC {MEASURE_LABEL[measure]} (H = {h})"
     stem = slug("nstep", env, agent, exploration, *extra, measure, axis)
@@ -295,7 +309,7 @@ def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Fig
     caption = (
         f"Markers: interquartile mean over seeds of the DSMC GRP (H = {h}) at the final checkpoint and at "
         f"the budgets; bars: 95 % stratified-bootstrap percentile intervals ({st.reps} resamples). With "
-        f"{int(f['runs'].min())} runs per configuration the intervals are wide."
+        f"{int(f['runs'].min())} runs per configuration the intervals are wide." + plotted(a, env, True)
     )
     title = f"{env}: IQM of the GRP with stratified-bootstrap intervals (rliable)"
     return _finish(fig, ax, out, Figure("seedstats", slug("iqm", env), title, caption, env))
@@ -322,7 +336,7 @@ def profile_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) ->
     )
     caption = (
         f"For each τ, the share of runs (seeds) whose {what} exceeds τ; bands: 95 % bootstrap intervals "
-        f"({st.reps} resamples). A curve above another is better for every threshold."
+        f"({st.reps} resamples). A curve above another is better for every threshold." + plotted(a, env, True)
     )
     title = f"{env}: performance profile of the final policies (rliable)"
     return _finish(fig, ax, out, Figure("seedstats", slug("profile", env), title, caption, env))
@@ -384,6 +398,7 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     caption = (
         "Mean seconds per call of each timed section (timers.json, in ms), and the share of cache "
         "look-ups that hit; bars are means over seeds, whiskers the range over seeds."
+        + plotted(a, env, False)
     )
     figure = Figure("timers", slug("timers", env), f"{env}: timers by agent and n", caption, env)
     return _finish(fig, axes.flat[0], out, figure, legend=False)

@@ -104,7 +104,7 @@ figure.wide{width:100%}@media (max-width:900px){figure{width:100%}}
 figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.85rem;color:#444;max-width:44rem}
 code{background:#f4f4f4;padding:0 .25rem;border-radius:3px}
-.warn{color:#8a4b00}.files a{margin-right:.6rem}
+.warn{color:#8a4b00}.files a{margin-right:.6rem}summary{cursor:pointer;color:#444}
 """
 
 _CHECK_SCRIPT = """
@@ -113,6 +113,11 @@ window.addEventListener('load', function () {
   var imgs = Array.prototype.slice.call(document.images);
   var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
   document.body.setAttribute('data-image-check', (ok === imgs.length ? 'ok ' : 'broken ') + ok + '/' + imgs.length);
+  // The claims and summary tables must fit the window without horizontal scrolling.
+  var lead = Array.prototype.slice.call(document.querySelectorAll('.lead table'));
+  var wide = lead.filter(function (t) { return t.scrollWidth > t.parentNode.clientWidth + 1; }).length;
+  document.body.setAttribute('data-lead-fits', (wide ? 'no ' : 'yes ') + lead.length + ' tables at '
+    + window.innerWidth + ' px');
 });
 </script>
 """
@@ -137,6 +142,10 @@ def _links(files: Sequence[str]) -> str:
     return '<p class="files">' + "".join(f'<a href="{_e(f)}">{_e(Path(f).name)}</a>' for f in files) + "</p>"
 
 
+#: The tables a reader sees first, above the parameters; the wide ones follow, folded.
+LEAD = ("claims", "summary")
+
+
 class _Page:
     """What both pages show, in their order: the tables of the Tables section (the runs and
     skipped ones have sections of their own; the detail is linked from improvement), the
@@ -145,7 +154,8 @@ class _Page:
     def __init__(self, a: Analysis, figures: Sequence[Figure], tables: Sequence[Table]):
         rs = a.rs
         self.by_name = {t.name: t for t in tables}
-        self.tables = [t for t in tables if t.name not in ("runs", "skipped", "improvement_detail")]
+        self.lead = [t for t in tables if t.name in LEAD]
+        self.tables = [t for t in tables if t.name not in ("runs", "skipped", "improvement_detail", *LEAD)]
         starts = [i == 0 or f.env != figures[i - 1].env for i, f in enumerate(figures)]
         self.figures = [(f.env if start else None, f) for start, f in zip(starts, figures, strict=True)]
         self.runs = [self.by_name["runs"], self.by_name["skipped"]]
@@ -170,19 +180,30 @@ def write_html(
         f"<p>Command: <code>{_e(ctx.command)}</code><br>Created {_e(ctx.created)} by dbql {_e(ctx.version)}. "
         f"Inputs: {', '.join(f'<code>{_e(r)}</code>' for r in rs.roots)}.</p>",
         f"<p>{page.counts} on {envs} env(s); {len(rs.skipped)} skipped{page.excluded}.</p>",
-        "<h2>Parameters and definitions</h2>",
-        _html_table(page.parameters),
     ]
+
+    def table(t: Table, level: str) -> list[str]:
+        shown = _html_table(t.display)
+        if t.name in LEAD:
+            shown = shown.replace('<div class="scroll">', '<div class="scroll lead">', 1)
+        out = [f'<{level} id="table-{_e(t.name)}">{_e(t.title)}</{level}>', shown]
+        out += [f'<p class="note">{_e(t.note)}</p>'] if t.note else []
+        detail = page.by_name["improvement_detail"].files if t.name == "improvement" else []
+        return [*out, _links(t.files + detail)]
+
+    for t in page.lead:
+        parts += table(t, "h2")
+    parts += ["<h2>Parameters and definitions</h2>", _html_table(page.parameters)]
     if rs.notes:
         parts.append(
             '<h2>Notes</h2><ul class="warn">' + "".join(f"<li>{_e(n)}</li>" for n in rs.notes) + "</ul>"
         )
-    parts.append("<h2>Tables</h2>")
+    parts.append(
+        "<h2>Tables</h2><details><summary>All tables (wide; every number is in the CSV files)</summary>"
+    )
     for t in page.tables:
-        parts += [f'<h3 id="table-{_e(t.name)}">{_e(t.title)}</h3>', _html_table(t.display)]
-        parts += [f'<p class="note">{_e(t.note)}</p>'] if t.note else []
-        detail = page.by_name["improvement_detail"].files if t.name == "improvement" else []
-        parts.append(_links(t.files + detail))
+        parts += table(t, "h3")
+    parts.append("</details>")
     parts.append("<h2>Figures</h2>")
     for env, f in page.figures:
         parts += [f"<h3>{_e(env)}</h3>"] if env is not None else []
@@ -214,6 +235,10 @@ def write_markdown(
         "",
         f"{page.counts}; {len(rs.skipped)} skipped{page.excluded}.",
         "",
+    ]
+    for t in page.lead:
+        lines += [f"## {t.title}", "", to_markdown(t.display)] + ([t.note, ""] if t.note else [])
+    lines += [
         "## Parameters and definitions",
         "",
         to_markdown(page.parameters),

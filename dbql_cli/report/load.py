@@ -71,7 +71,7 @@ class Filter:
 
 
 def _same(actual: Any, wanted: str) -> bool:
-    if str(actual) == wanted:
+    if str(actual) == wanted or (isinstance(actual, bool) and str(actual).lower() == wanted.lower()):
         return True
     try:  # n=1 matches 1 and 1.0; lr=5e-3 matches 0.005
         return float(actual) == float(wanted)
@@ -379,28 +379,46 @@ def load(
         except _Skip as exc:
             skipped.append(Skipped(str(run), str(exc)))
     runs = pd.DataFrame(loader.runs)
+    frames = {
+        "episodes": _frame(loader.episodes, KEY_COLUMNS),
+        "dsmc": _frame(loader.dsmc, KEY_COLUMNS),
+        "timers": _frame(loader.timers, KEY_COLUMNS + ["section", "mean"]),
+    }
     if runs.empty:
         runs = pd.DataFrame(columns=KEY_COLUMNS)
     else:
+        _split_settings(runs, frames, loader.notes)
         runs = runs.sort_values(["env", "agent", "exploration", "n", "variant", "seed", "run"])
         runs = runs.reset_index(drop=True)
-        for group, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
-            loader.notes.append(
-                f"{group}: several runs share a seed ({', '.join(rows['run'])}); they are averaged "
-                f"as if they were different seeds. Config keys that differ: "
-                f"{', '.join(_differing(rows['config'].tolist())) or 'none'} (see --group-by)"
-            )
     return RunSet(
         runs=runs,
-        episodes=_frame(loader.episodes, KEY_COLUMNS),
-        dsmc=_frame(loader.dsmc, KEY_COLUMNS),
-        timers=_frame(loader.timers, KEY_COLUMNS + ["section", "mean"]),
+        **frames,
         skipped=sorted(skipped, key=lambda s: s.path),
         notes=loader.notes,
         excluded=loader.excluded,
         roots=roots,
         group_by=list(group_by),
     )
+
+
+def _split_settings(runs: pd.DataFrame, frames: dict[str, pd.DataFrame], notes: list[str]) -> None:
+    """Runs of one configuration that share a seed but differ in a setting (e.g. the masked
+    and the unmasked DQN of thesis_exploration) are two configurations: their variant names
+    the keys that differ, as ``--group-by`` would. Identical repeats are averaged, with a note."""
+    for _, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
+        keys = _differing(rows["config"].tolist())
+        for i, row in rows.iterrows() if keys else ():
+            extra = " · ".join(f"{k}={row['config'].get(k)}" for k in keys)
+            variant, new = f"{row['variant']} · {extra}", f"{row['group']} · {extra}"
+            runs.loc[i, ["variant", "group"]] = [variant, new]
+            for frame in frames.values():
+                if not frame.empty:
+                    frame.loc[frame["run"] == row["run"], ["variant", "group"]] = [variant, new]
+    for group, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
+        notes.append(
+            f"{group}: several runs share a seed ({', '.join(rows['run'])}) and every setting; "
+            "they are averaged as if they were different seeds"
+        )
 
 
 def _differing(configs: list[dict[str, Any]]) -> list[str]:

@@ -144,6 +144,77 @@ def learning_table(a: Analysis) -> Table:
     return Table("learning", "Learning: learned?, thresholds", a.learning, pd.DataFrame(rows), note)
 
 
+def summary_table(a: Analysis) -> Table:
+    """One row per (env, configuration): what a reader wants first."""
+    iqm = a.seedstats.iqm if a.seedstats is not None else pd.DataFrame()
+    final = {(q["env"], q["variant"]): q for _, q in iqm.iterrows() if q["budget"] == "final"}
+    normalised = dict(zip(a.dsmc_table.get("group", []), a.dsmc_table.get("final_grp_normalised", [])))
+    rows, data = [], []
+    for _, r in a.learning.iterrows():
+        q = final.get((r["env"], r["variant"]))
+        learned = r.get("dsmc_grp_seeds_above_random")
+        norm = normalised.get(r["group"])
+        item = {
+            "env": r["env"],
+            "configuration": r["variant"],
+            "seeds": int(r["seeds"]),
+            "learned_seeds": None if _missing(learned) else int(learned),
+            "final_grp_iqm": None if q is None else q["iqm"],
+            "final_grp_iqm_low": None if q is None else q["iqm_low"],
+            "final_grp_iqm_high": None if q is None else q["iqm_high"],
+            "final_grp_random_to_optimal": norm,
+            "episodes_to_grp_threshold": r.get("dsmc_grp_episodes_to_threshold"),
+        }
+        data.append(item)
+        rows.append(
+            {
+                "env": r["env"],
+                "configuration": r["variant"],
+                "learned? (seeds)": "—" if _missing(learned) else f"{int(learned)}/{int(r['seeds'])}",
+                "final GRP, IQM [95 % CI]": "—"
+                if q is None
+                else _interval(q["iqm"], q["iqm_low"], q["iqm_high"], 2),
+                "random → optimal": _num(norm, 2),
+                "episodes to GRP thr.": _num(item["episodes_to_grp_threshold"], 0),
+            }
+        )
+    horizons = ", ".join(f"{env} H = {h}" for env, h in a.horizon.items())
+    note = (
+        "learned? = the seeds whose DSMC GRP checkpoints stay above the uniform random policy's GRP plus "
+        f"{a.params.tie_grp:g} on the last {a.params.learned_min_tail:.0%} of training (thesis §6.2, per seed); "
+        "final GRP = each seed's last checkpoint (exact where evaluated), IQM over seeds with a 95 % "
+        "stratified-bootstrap interval (rliable); random → optimal = (final seed mean − random) / "
+        "(optimal − random); episodes to GRP thr. = the first checkpoint whose seed mean reaches the "
+        f"threshold of the learning table. Horizons: {horizons or '—'}."
+    )
+    return Table("summary", "Summary", pd.DataFrame(data), pd.DataFrame(rows), note)
+
+
+def claims_table(found: pd.DataFrame, file: str) -> Table:
+    """The claims' verdicts (claims.evaluate) for the top of the report."""
+    rows = [
+        {
+            "claim": f"{r['id']} ({r['source'].rsplit(', ', 1)[-1]})",
+            "the thesis says": f"“{r['says']}” → {r['expect']}"
+            + (f"; {r['setting']}" if r["setting"] else ""),
+            "these runs show": r["shows"],
+            "verdict": r["verdict"],
+            "why": r["reason"],
+        }
+        for _, r in found.iterrows()
+    ]
+    counts = found["verdict"].value_counts()
+    tally = ", ".join(
+        f"{counts[v]} {v}" for v in ("reproduced", "contradicted", "inconclusive", "not run") if v in counts
+    )
+    note = (
+        f"Claims file {file} ({tally}); sources: {', '.join(dict.fromkeys(s.rsplit(', ', 1)[0] for s in found['source']))}. "
+        "The rule that decided each verdict is in claims.csv (column rule); the rules are listed in "
+        "docs/results.md."
+    )
+    return Table("claims", "Claims", found, pd.DataFrame(rows), note, latex=False)
+
+
 def dsmc_table(a: Analysis) -> Table:
     rows = []
     for _, r in _with_keys(a, a.dsmc_table).iterrows():
@@ -382,5 +453,12 @@ def write_tables(tables: Sequence[Table], out: Path) -> None:
 
 
 def build_tables(a: Analysis) -> list[Table]:
-    tables = [learning_table(a), dsmc_table(a), *improvement_table(a), *seedstats_tables(a), timers_table(a)]
+    tables = [
+        summary_table(a),
+        learning_table(a),
+        dsmc_table(a),
+        *improvement_table(a),
+        *seedstats_tables(a),
+        timers_table(a),
+    ]
     return [*tables, *runs_tables(a)]
