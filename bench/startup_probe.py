@@ -7,7 +7,9 @@ measures, so it runs the old code as well as the new). It imports nothing of dbq
 ``dbql_cli.cli.main`` runs, so the imports are measured as a user's process pays them.
 
 A daemon thread looks at the main thread's stack every ``INTERVAL`` seconds and labels
-the time since its previous look with the phase the stack is in (:func:`label`):
+the time since its previous look with the phase the stack is in (:func:`label`); a look
+that comes ``LATE`` intervals late (the main thread held the GIL, as numba kernels do)
+gives the time in between to the phase of the previous look:
 
 - ``import <package>``: executing a module body or the import machinery, by the first
   package outside ``dbql_cli`` being imported (``dbql_cli`` when only its own modules are);
@@ -40,6 +42,7 @@ import sys  # noqa: E402
 import threading  # noqa: E402
 
 INTERVAL = 0.002
+LATE = 5  # a look this many intervals late: the main thread held the GIL in between
 
 _THIS = os.path.abspath(__file__)
 _IMPORT_FILES = ("<frozen importlib._bootstrap>", "<frozen importlib._bootstrap_external>")
@@ -135,17 +138,30 @@ def main() -> int:
     main_id = threading.get_ident()
     stop = threading.Event()
 
+    def add(phase: str, start: float, end: float, cpu_start: float, cpu_end: float) -> None:
+        if segments and segments[-1][0] == phase:
+            segments[-1][2], segments[-1][4] = end, cpu_end
+        else:
+            segments.append([phase, start, end, cpu_start, cpu_end])
+
     def sample() -> None:
         last, last_cpu = time.perf_counter() - FIRST_PERF, time.process_time()
+        previous = None
         while not stop.wait(INTERVAL):
             frame = sys._current_frames().get(main_id)
             now, cpu = time.perf_counter() - FIRST_PERF, time.process_time()
             phase = label(frame) if frame is not None else "other"
-            if segments and segments[-1][0] == phase:
-                segments[-1][2], segments[-1][4] = now, cpu
-            else:
-                segments.append([phase, last, now, last_cpu, cpu])
-            last, last_cpu = now, cpu
+            if previous is not None and now - last > LATE * INTERVAL:
+                # The main thread held the GIL since the last look (a compiled kernel does):
+                # that time belongs to the phase it was in then, not to the one it is in now,
+                # which is often a write that released the GIL (issue 19: the episode loop's
+                # kernels had been counted as "file writes").
+                split = now - INTERVAL
+                split_cpu = last_cpu + (cpu - last_cpu) * (split - last) / (now - last)
+                add(previous, last, split, last_cpu, split_cpu)
+                last, last_cpu = split, split_cpu
+            add(phase, last, now, last_cpu, cpu)
+            previous, last, last_cpu = phase, now, cpu
 
     sampler = threading.Thread(target=sample, daemon=True)
     before_sampler = time.perf_counter()
