@@ -22,23 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import DbqlError
-from .common import (
-    add,
-    all_of,
-    any_of,
-    assignments,
-    automaton,
-    bounded,
-    edge,
-    ite,
-    merged_options,
-    noise_option,
-    noisy,
-    not_,
-    op,
-    reach_avoid_mdp,
-    variable,
-)
+from . import common as jani
 
 TRACK_DIR = Path(__file__).resolve().parents[3] / "models" / "tracks"
 DEFAULT_TRACK = "barto-small"
@@ -178,7 +162,9 @@ class _Expr:
         self.track = track
 
     def off_map(self, x: Any, y: Any) -> Any:
-        return any_of(op("<", x, 0), op("≥", x, "WIDTH"), op("<", y, 0), op("≥", y, "HEIGHT"))
+        return jani.any_of(
+            jani.op("<", x, 0), jani.op("≥", x, "WIDTH"), jani.op("<", y, 0), jani.op("≥", y, "HEIGHT")
+        )
 
     def lookup(self, grid: Grid, x: Any, y: Any, default: Any = 0) -> Any:
         """The value of ``grid`` at (x, y), for (x, y) on the map."""
@@ -189,16 +175,16 @@ class _Expr:
                 return found.pop() if found else default
             if y1 - y0 > 1:  # rows first, then the columns of one row
                 mid = (y0 + y1) // 2
-                return ite(op("<", y, mid), tree(y0, mid, x0, x1), tree(mid, y1, x0, x1))
+                return jani.ite(jani.op("<", y, mid), tree(y0, mid, x0, x1), tree(mid, y1, x0, x1))
             mid = (x0 + x1) // 2
-            return ite(op("<", x, mid), tree(y0, y1, x0, mid), tree(y0, y1, mid, x1))
+            return jani.ite(jani.op("<", x, mid), tree(y0, y1, x0, mid), tree(y0, y1, mid, x1))
 
         return tree(0, self.track.height, 0, self.track.width)
 
     def cells_in(self, chars: str, x: Any, y: Any, *, off_map: bool) -> Any:
         """Whether (x, y) is a cell with one of ``chars`` (``off_map`` off the map)."""
         grid = [[c in chars for c in row] for row in self.track.rows]
-        return ite(self.off_map(x, y), off_map, self.lookup(grid, x, y))
+        return jani.ite(self.off_map(x, y), off_map, self.lookup(grid, x, y))
 
     def stops(self, x: Any, y: Any) -> Any:
         """Entering (x, y) ends the episode: off the map, a wall or a goal cell."""
@@ -206,8 +192,8 @@ class _Expr:
 
 
 def _options(options: Mapping[str, Any]) -> dict[str, Any]:
-    opts = merged_options("racetrack", options, DEFAULTS)
-    noise = noise_option("racetrack", opts["noise"])
+    opts = jani.merged_options("racetrack", options, DEFAULTS)
+    noise = jani.noise_option("racetrack", opts["noise"])
     max_speed = opts["max_speed"]
     if isinstance(max_speed, bool) or not isinstance(max_speed, int) or max_speed < 1:
         raise DbqlError(f"racetrack max_speed must be a positive integer, got {max_speed!r}")
@@ -233,73 +219,82 @@ def build_model(
         return [[features[(x, y)][name] if (x, y) in features else None for x in range(W)] for y in range(H)]
 
     # Initially on a free cell, so that the state before the start draw is not "bad".
-    (x0, y0), v_type = starts[0], bounded(-vmax, vmax)
+    (x0, y0), v_type = starts[0], jani.bounded(-vmax, vmax)
     variables = [
-        variable("car_dx", v_type, 0),
-        variable("car_dy", v_type, 0),
-        variable("car_x", bounded(-1, W), x0),
-        variable("car_y", bounded(-1, H), y0),
+        jani.variable("car_dx", v_type, 0),
+        jani.variable("car_dy", v_type, 0),
+        jani.variable("car_x", jani.bounded(-1, W), x0),
+        jani.variable("car_y", jani.bounded(-1, H), y0),
     ]
     bounds = {"goal_dist": (0, W + H + 2), "goal_dist_x": (-W - 1, W + 1), "goal_dist_y": (-H - 1, H + 1)}
-    variables += [variable(name, bounded(*bounds.get(name, (0, dist_max))), 0) for name in feature_names]
+    variables += [
+        jani.variable(name, jani.bounded(*bounds.get(name, (0, dist_max))), 0) for name in feature_names
+    ]
 
     def clamp(v: str, a: int) -> Any:
-        return op("max", op("min", add(v, a), max_speed), -max_speed)
+        return jani.op("max", jani.op("min", jani.add(v, a), max_speed), -max_speed)
 
     def accelerate(ax: int, ay: int) -> dict[str, Any]:
-        applied = assignments({"car_dx": clamp("car_dx", ax), "car_dy": clamp("car_dy", ay)})
+        applied = jani.assignments({"car_dx": clamp("car_dx", ax), "car_dy": clamp("car_dy", ay)})
         # (0, 0) changes nothing whether it fails or not: one outcome
-        destinations = noisy("drive", 0.0 if (ax, ay) == (0, 0) else noise, applied)
-        return edge("drive", destinations, action="accelerate")
+        destinations = jani.noisy("drive", 0.0 if (ax, ay) == (0, 0) else noise, applied)
+        return jani.edge("drive", destinations, action="accelerate")
 
-    car = automaton("car", ["drive"], [accelerate(ax, ay) for ax, ay in ACCELERATIONS])
+    car = jani.automaton("car", ["drive"], [accelerate(ax, ay) for ax, ay in ACCELERATIONS])
 
     # One tick of the move: tick k = counter + 1 of n = max(|dx|, |dy|).
-    n = op("max", {"op": "abs", "exp": "car_dx"}, {"op": "abs", "exp": "car_dy"})
-    tick = add("counter", 1)
+    n = jani.op("max", {"op": "abs", "exp": "car_dx"}, {"op": "abs", "exp": "car_dy"})
+    tick = jani.add("counter", 1)
     # momba evaluates every operand of a guard (no short-circuit): divide by max(n, 1),
     # which equals n whenever a tick happens, so that a stopped car gives no 0/0.
-    safe_n = op("max", n, 1)
+    safe_n = jani.op("max", n, 1)
 
     def along(origin: str, v: str) -> Any:
-        return add(origin, {"op": "floor", "exp": add(op("*", tick, op("/", v, safe_n)), 0.5)})
+        return jani.add(
+            origin, {"op": "floor", "exp": jani.add(jani.op("*", tick, jani.op("/", v, safe_n)), 0.5)}
+        )
 
     nx, ny = along("start_x", "car_dx"), along("start_y", "car_dy")
-    fx, fy = add("start_x", "car_dx"), add("start_y", "car_dy")  # the last tick ends at start + velocity
-    move = assignments({"counter": tick, "car_x": nx, "car_y": ny})
-    arrive = assignments({"counter": tick, "car_x": fx, "car_y": fy})
-    arrive += assignments({name: ex.lookup(grid(name), fx, fy) for name in feature_names})
+    fx, fy = (
+        jani.add("start_x", "car_dx"),
+        jani.add("start_y", "car_dy"),
+    )  # the last tick ends at start + velocity
+    move = jani.assignments({"counter": tick, "car_x": nx, "car_y": ny})
+    arrive = jani.assignments({"counter": tick, "car_x": fx, "car_y": fy})
+    arrive += jani.assignments({name: ex.lookup(grid(name), fx, fy) for name in feature_names})
 
     def place(x: int, y: int) -> dict[str, Any]:
         return {
             "location": "wait_for_car",
-            "probability": {"exp": op("/", 1, len(starts))},
-            "assignments": assignments({"car_x": x, "car_y": y, **features[(x, y)]}),
+            "probability": {"exp": jani.op("/", 1, len(starts))},
+            "assignments": jani.assignments({"car_x": x, "car_y": y, **features[(x, y)]}),
         }
 
     def tick_edge(guard: Any, target: str, assigned: list[Any]) -> dict[str, Any]:
-        return edge("move", [{"location": target, "assignments": assigned}], guard=guard)
+        return jani.edge("move", [{"location": target, "assignments": assigned}], guard=guard)
 
-    started = assignments({"counter": 0, "start_x": "car_x", "start_y": "car_y"})
+    started = jani.assignments({"counter": 0, "start_x": "car_x", "start_y": "car_y"})
     # The move's start and ticks done: terminal states distinct per (start, velocity), as in the MoGym file.
-    ticks = {"start_x": bounded(-1, W), "start_y": bounded(-1, H), "counter": bounded(0, vmax)}
+    ticks = {"start_x": jani.bounded(-1, W), "start_y": jani.bounded(-1, H), "counter": jani.bounded(0, vmax)}
     edges = [
         # The start cell: uniform, as the first (uncontrolled) step.
         {"location": "initial", "destinations": [place(x, y) for x, y in starts]},
-        edge("wait_for_car", [{"location": "move", "assignments": started}], action="accelerate"),
+        jani.edge("wait_for_car", [{"location": "move", "assignments": started}], action="accelerate"),
         # Velocity 0: the car stays, nothing to recompute.
-        tick_edge(op("=", n, 0), "wait_for_car", []),
+        tick_edge(jani.op("=", n, 0), "wait_for_car", []),
         # A tick into a wall, off the map or onto a goal: the episode ends there.
-        tick_edge(all_of(op("<", "counter", n), ex.stops(nx, ny)), "stopped", move),
+        tick_edge(jani.all_of(jani.op("<", "counter", n), ex.stops(nx, ny)), "stopped", move),
         # An intermediate tick on free road.
-        tick_edge(all_of(op("<", tick, n), not_(ex.stops(nx, ny))), "move", move),
+        tick_edge(jani.all_of(jani.op("<", tick, n), jani.not_(ex.stops(nx, ny))), "move", move),
         # The last tick on free road: a new decision state with fresh features.
-        tick_edge(all_of(op("=", tick, n), not_(ex.stops(fx, fy))), "wait_for_car", arrive),
+        tick_edge(jani.all_of(jani.op("=", tick, n), jani.not_(ex.stops(fx, fy))), "wait_for_car", arrive),
     ]
     locations = ["initial", "wait_for_car", "move", "stopped"]
-    environment = automaton("environment", locations, edges, [variable(k, t, 0) for k, t in ticks.items()])
+    environment = jani.automaton(
+        "environment", locations, edges, [jani.variable(k, t, 0) for k, t in ticks.items()]
+    )
 
-    return reach_avoid_mdp(
+    return jani.reach_avoid_mdp(
         f"racetrack {track.name}",
         f"Racetrack on {track.name} ({H}x{W}), noise={noise}, max_speed={max_speed}, start={start}; generated by dbql",
         features=["derived-operators"],
@@ -309,7 +304,7 @@ def build_model(
             {"name": "HEIGHT", "type": "int", "value": H},
         ],
         variables=variables,
-        safe=not_(ex.cells_in("x", "car_x", "car_y", off_map=True)),
+        safe=jani.not_(ex.cells_in("x", "car_x", "car_y", off_map=True)),
         goal=ex.cells_in("g", "car_x", "car_y", off_map=False),
         automata=[car, environment],
         system={
