@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import importlib
 import logging
 import os
 import sys
@@ -15,32 +16,9 @@ from . import __version__
 from .errors import DbqlError
 
 
-def _add_models(sub: argparse._SubParsersAction) -> None:
-    from . import models_cmd
-
-    models_cmd.add_parser(sub)
-
-
-def _add_dsmc(sub: argparse._SubParsersAction) -> None:
-    from .dsmc import cli as dsmc_cli
-
-    dsmc_cli.add_parser(sub)
-
-
-def _add_report(sub: argparse._SubParsersAction) -> None:
-    from .report import cli as report_cli
-
-    report_cli.add_parser(sub)
-
-
-def _add_run(sub: argparse._SubParsersAction) -> None:
-    # `dbql run` goes to its Hydra app before argparse (see main); listed here for --help.
-    sub.add_parser(
-        "run", help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False
-    )
-
-
-COMMANDS = {"models": _add_models, "dsmc": _add_dsmc, "report": _add_report, "run": _add_run}
+#: Each command's module (``add_parser``); `dbql run` goes to its Hydra app before argparse
+#: (see _run) and is listed for --help only.
+COMMANDS = {"models": ".models_cmd", "dsmc": ".dsmc.cli", "report": ".report.cli", "run": None}
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -50,9 +28,15 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"dbql {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, add in COMMANDS.items():
-        if command in (None, name):
-            add(sub)
+    for name, module in COMMANDS.items():
+        if command not in (None, name):
+            continue
+        if module is None:
+            sub.add_parser(
+                name, help="train: dbql run [--resume RUN_DIR] env=… agent=… n=… seed=… [-m]", add_help=False
+            )
+        else:
+            importlib.import_module(module, __package__).add_parser(sub)
     return parser
 
 
