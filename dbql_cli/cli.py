@@ -15,7 +15,6 @@ import threading
 from . import __version__
 from .errors import DbqlError
 
-
 #: Each command's module (``add_parser``); `dbql run` goes to its Hydra app before argparse
 #: (see _run) and is listed for --help only.
 COMMANDS = {"models": ".models_cmd", "dsmc": ".dsmc.cli", "report": ".report.cli", "run": None}

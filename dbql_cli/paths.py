@@ -10,6 +10,11 @@ BUNDLED_MODELS = PROJECT_ROOT / "models"
 CONF_DIR = PROJECT_ROOT / "conf"
 
 
+def is_run_dir(path: Path) -> bool:
+    """A directory is a run iff it holds config.yaml and episodes.csv (run-directory.md)."""
+    return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
+
+
 def cache_dir() -> Path:
     """``$DBQL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dbql``, else ``~/.cache/dbql``."""
     if os.environ.get("DBQL_CACHE_DIR"):

@@ -28,7 +28,7 @@ from . import jobs, sweeps, tuning
 from .atomic import atomic_write_text
 from .compose import compose_dict, explain, merge_overrides, to_config
 from .errors import DbqlError
-from .paths import CONF_DIR
+from .paths import CONF_DIR, is_run_dir
 
 log = logging.getLogger("dbql.run")
 
@@ -87,8 +87,6 @@ def train_run(cfg: DictConfig, obj: schema.Config, run_dir: Path, progress: str)
 
 def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
     """Overrides that continue the run in ``run_dir``: its own, then ``extra``, then resume."""
-    from .train import is_run_dir
-
     if not run_dir.is_dir():
         raise DbqlError(f"cannot resume {run_dir}: no such directory")
     if not is_run_dir(run_dir):

@@ -41,9 +41,6 @@ class Timers:
         """A context manager adding its block's wall time to ``name`` (also when it raises)."""
         return _Section(self, name)
 
-    def means(self) -> dict[str, float]:
-        return {k: self.totals[k] / self.counts[k] for k in self.totals if self.counts[k]}
-
     def as_dict(self, cache: dict[str, Any] | None = None) -> dict[str, Any]:
         """The content of timers.json (docs/run-directory.md)."""
         names = [s for s in SECTIONS if s in self.totals] + sorted(set(self.totals) - set(SECTIONS))

@@ -43,11 +43,6 @@ COLUMNS = tuple(
 SNAPSHOT = Path("resume") / "state.pt"  # the snapshot's manifest (snapshot.py)
 
 
-def is_run_dir(path: Path) -> bool:
-    """A directory is a run iff it holds config.yaml and episodes.csv (run-directory.md)."""
-    return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
-
-
 def format_row(row: tuple) -> str:
     ep, step, ret, length, goal, term, trunc, eps, intr, wall, returned, ret_len, derailed = row
     return (

@@ -21,4 +21,4 @@ def test_sections_count_nested_and_raising_blocks():
     timers.add("acting", 0.5, 10)  # ten calls summed by the caller
     assert timers.counts == {"outer": 1, "inner": 3, "failing": 1, "acting": 10}
     assert timers.totals["outer"] >= timers.totals["inner"] >= 0.003
-    assert timers.means()["acting"] == pytest.approx(0.05)
+    assert timers.as_dict()["means"]["acting"] == pytest.approx(0.05)

@@ -22,7 +22,8 @@ from dbql_cli import jobs
 from dbql_cli.cli import main
 from dbql_cli.compose import compose_config, to_config
 from dbql_cli.nn.checkpoint import load_checkpoint
-from dbql_cli.train import COLUMNS, Trainer, is_run_dir
+from dbql_cli.paths import is_run_dir
+from dbql_cli.train import COLUMNS, Trainer
 
 DBQL = [sys.executable, "-m", "dbql_cli.cli"]
 FAST = ["env=cdrive2", "train.progress=none"]

@@ -31,6 +31,7 @@ from ..atomic import atomic_write_text
 from ..config import EnvConfig
 from ..envs import registry
 from ..errors import DbqlError
+from ..paths import is_run_dir
 from .bounds import Precision
 from .exact import exact, policy_actions
 from .reference import optimal_reference, random_reference
@@ -122,10 +123,6 @@ def parse_horizon(value: Any) -> Horizon:
     return h
 
 
-def is_run(path: Path) -> bool:
-    return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
-
-
 def discover_runs(paths: Sequence[str | Path]) -> list[Path]:
     """Run directories at or below ``paths`` (sorted, no duplicates)."""
     found: set[Path] = set()
@@ -135,7 +132,8 @@ def discover_runs(paths: Sequence[str | Path]) -> list[Path]:
             raise DbqlError(f"{path} does not exist")
         if not path.is_dir():
             raise DbqlError(f"{path} is not a directory (give run directories or a multirun directory)")
-        runs = [path] if is_run(path) else [p.parent for p in path.rglob("config.yaml") if is_run(p.parent)]
+        nested = (p.parent for p in path.rglob("config.yaml"))
+        runs = [path] if is_run_dir(path) else [r for r in nested if is_run_dir(r)]
         if not runs:
             raise DbqlError(f"no runs under {path} (a run directory contains config.yaml and episodes.csv)")
         found.update(r.resolve() for r in runs)
@@ -575,11 +573,11 @@ def evaluate_checkpoint(
     its new rows and any missing reference rows into ``dsmc.csv`` and return the checkpoint's
     new rows; errors are one-line :class:`DbqlError`."""
     run_dir, ckpt_path = Path(run_dir), Path(ckpt_path)
-    if model is not None and is_run(run_dir):
+    if model is not None and is_run_dir(run_dir):
         _MODELS[_model_key(run_env(run_dir))] = model
     if not isinstance(options, DsmcOptions):
         options = DsmcOptions.from_mapping(run_options(run_dir) if options is None else options)
-    if not is_run(run_dir):
+    if not is_run_dir(run_dir):
         raise DbqlError(f"{run_dir} is not a run directory (no config.yaml and episodes.csv)")
     if not ckpt_path.is_file():
         raise DbqlError(f"checkpoint {ckpt_path} does not exist")
