@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +44,7 @@ from .seedstats import iqm, poi_bootstrap, stratified_bootstrap
 CLAIMS_DIR = CONF_DIR / "claims"
 OUTCOMES = ("learns", "does_not_learn", "reaches", "improves_with_n", "better_than", "faster_than")
 VERDICTS = ("reproduced", "contradicted", "inconclusive", "not run")
-_CLAIM_KEYS = {"id", "line", "says", "preset", "setting", "cell", "expect", "seeds", "measure", "axis"}
-_CLAIM_KEYS |= {"threshold"}
+_CLAIM_KEYS = set("id line says preset setting cell expect seeds measure axis threshold".split())
 _CELL_GROUPS = {"env": "env", "agent": "agent", "exploration": "exploration"}
 _SECTIONS = {"env": [EnvConfig], "agent": list(AGENTS.values()), "exploration": list(EXPLORATIONS.values())}
 _SECTIONS |= {"train": [TrainConfig], "dsmc": [DsmcConfig], "experiment": [ExperimentConfig]}
@@ -73,16 +73,19 @@ def _names(group: str) -> list[str]:
     return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
 
 
+def _one_of(where: str, what: str, value: Any, allowed: Sequence[str]) -> None:
+    if value not in allowed:
+        raise DbqlError(f"{where}: unknown {what} {value!r}; allowed: {', '.join(allowed)}")
+
+
 def _check_cell(cell: Any, where: str) -> dict[str, Any]:
     if not isinstance(cell, dict) or not cell:
         raise DbqlError(f"{where}: a cell is a mapping such as {{env: elevators, agent: dbql}}, got {cell!r}")
     for key, value in cell.items():
         values = value if isinstance(value, list) else [value]
         if key in _CELL_GROUPS:
-            known = _names(_CELL_GROUPS[key])
-            bad = [v for v in values if str(v) not in known]
-            if bad:
-                raise DbqlError(f"{where}: unknown {key} {bad[0]!r}; allowed: {', '.join(known)}")
+            for v in values:
+                _one_of(where, key, str(v), _names(_CELL_GROUPS[key]))
         elif key == "n":
             if not all(isinstance(v, int) and v >= 1 for v in values):
                 raise DbqlError(f"{where}: n must be an integer >= 1 or a list of them, got {value!r}")
@@ -100,38 +103,30 @@ def _parse_claim(raw: Any, i: int, source: str, defaults: dict[str, Any]) -> Cla
     if not isinstance(raw, dict):
         raise DbqlError(f"{where}: expected a mapping, got {type(raw).__name__}")
     where = f"claim {raw.get('id', i + 1)}"
-    unknown = sorted(set(raw) - _CLAIM_KEYS)
-    if unknown:
-        raise DbqlError(f"{where}: unknown key {unknown[0]!r}; allowed: {', '.join(sorted(_CLAIM_KEYS))}")
+    for key in sorted(set(raw) - _CLAIM_KEYS)[:1]:
+        _one_of(where, "key", key, sorted(_CLAIM_KEYS))
     for key in ("id", "says", "cell", "expect"):
         if key not in raw:
             raise DbqlError(f"{where}: missing key {key!r}")
     expect = raw["expect"]
-    outcome, argument = (
-        next(iter(expect.items())) if isinstance(expect, dict) and len(expect) == 1 else (expect, None)
-    )
-    if outcome not in OUTCOMES:
-        raise DbqlError(f"{where}: unknown outcome {outcome!r}; allowed: {', '.join(OUTCOMES)}")
+    single = isinstance(expect, dict) and len(expect) == 1
+    outcome, argument = next(iter(expect.items())) if single else (expect, None)
+    _one_of(where, "outcome", outcome, OUTCOMES)
     if outcome == "improves_with_n" and argument not in ("strict", "partial"):
         raise DbqlError(f"{where}: improves_with_n takes strict or partial, got {argument!r}")
     if outcome in ("better_than", "faster_than"):
         argument = _check_cell(argument, f"{where}: {outcome}")
     elif outcome != "improves_with_n" and argument is not None:
         raise DbqlError(f"{where}: {outcome} takes no argument, got {argument!r}")
-    measure = raw.get("measure", defaults.get("measure", "grp"))
-    if measure not in analysis.MEASURES:
-        raise DbqlError(f"{where}: unknown measure {measure!r}; allowed: {', '.join(analysis.MEASURES)}")
-    axis = raw.get("axis", "episodes")
-    if axis not in analysis.AXES:
-        raise DbqlError(f"{where}: unknown axis {axis!r}; allowed: {', '.join(analysis.AXES)}")
+    measure, axis = raw.get("measure", defaults.get("measure", "grp")), raw.get("axis", "episodes")
+    _one_of(where, "measure", measure, analysis.MEASURES)
+    _one_of(where, "axis", axis, analysis.AXES)
     seeds = raw.get("seeds")
     if seeds is not None and not (isinstance(seeds, int) and seeds >= 1):
         raise DbqlError(f"{where}: seeds must be an integer >= 1, got {seeds!r}")
-    preset = raw.get("preset")
-    if preset is not None and preset not in _names("experiment"):
-        raise DbqlError(f"{where}: unknown preset {preset!r}; allowed: {', '.join(_names('experiment'))}")
-    line = raw.get("line")
-    threshold = raw.get("threshold")
+    preset, line, threshold = raw.get("preset"), raw.get("line"), raw.get("threshold")
+    if preset is not None:
+        _one_of(where, "preset", preset, _names("experiment"))
     return Claim(
         id=str(raw["id"]),
         source=f"{source}, l. {line}" if line is not None else source,
@@ -172,9 +167,8 @@ def read(name_or_path: str) -> list[Claim]:
         raise DbqlError(f"claims file {path}: unreadable ({first})") from None
     if not isinstance(data, dict) or not isinstance(data.get("claims"), list) or not data["claims"]:
         raise DbqlError(f"claims file {path}: expected a mapping with a non-empty list 'claims'")
-    unknown = sorted(set(data) - {"source", "measure", "claims"})
-    if unknown:
-        raise DbqlError(f"claims file {path}: unknown key {unknown[0]!r}; allowed: source, measure, claims")
+    for key in sorted(set(data) - {"source", "measure", "claims"})[:1]:
+        _one_of(f"claims file {path}", "key", key, ("source", "measure", "claims"))
     source = str(data.get("source", path.name))
     try:
         claims = [_parse_claim(raw, i, source, data) for i, raw in enumerate(data["claims"])]
@@ -187,13 +181,14 @@ def read(name_or_path: str) -> list[Claim]:
     return claims
 
 
-# -- evaluation ------------------------------------------------------------------------------
-
-
 def cell_label(cell: dict[str, Any]) -> str:
     head = "/".join(str(cell[k]) for k in ("env", "agent", "exploration") if k in cell)
     rest = [f"{k}={v}" for k, v in cell.items() if k not in _CELL_GROUPS]
     return " ".join([head, *rest]) if head else " ".join(rest)
+
+
+def _where(claim: Claim, cell: dict[str, Any]) -> str:
+    return cell_label(cell) + (f" in {claim.preset}" if claim.preset else "")
 
 
 def _groups(a: analysis.Analysis, claim: Claim, cell: dict[str, Any]) -> list[str]:
@@ -227,21 +222,22 @@ class Finding:
     iqm: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
+def _no_threshold() -> Finding:
+    return Finding("inconclusive", "—", "no threshold (give the claim a threshold)", "")
+
+
 def _not_run(what: str) -> Finding:
     return Finding("not run", "—", f"no runs of {what}", "")
 
 
 def _single(a: analysis.Analysis, claim: Claim, cell: dict[str, Any]) -> tuple[list[str], Finding | None]:
     groups = _groups(a, claim, cell)
-    where = cell_label(cell) + (f" in {claim.preset}" if claim.preset else "")
+    where = _where(claim, cell)
     if not groups or not _seeds(a, groups, claim.measure):
         return groups, _not_run(where + " with DSMC results" if groups else where)
     if len(groups) > 1 and not any(isinstance(v, list) for v in cell.values()):
-        names = "; ".join(groups)
-        why = (
-            f"the cell matches {len(groups)} configurations ({names}); name the setting that tells them apart"
-        )
-        return groups, Finding("inconclusive", "—", why, "")
+        why = f"the cell matches {len(groups)} configurations ({'; '.join(groups)}); name the setting"
+        return groups, Finding("inconclusive", "—", why + " that tells them apart", "")
     return groups, None
 
 
@@ -252,9 +248,9 @@ def _per_seed(claim: Claim, a: analysis.Analysis, env: str, seeds: list[pd.DataF
     need = claim.seeds or len(seeds)
     h = f"{m.upper() if m == 'grp' else m} at H = {a.horizon.get(env)}"
     if claim.outcome == "reaches":
-        thr = claim.threshold if claim.threshold is not None else _threshold(a, env, m)
+        thr = _threshold(claim, a, env)
         if thr is None:
-            return Finding("inconclusive", "—", "no threshold (give the claim a threshold)", "")
+            return _no_threshold()
         best = [float(s["value"].max()) for s in seeds]
         support = sum(b >= thr for b in best)
         shows = f"best {h} per seed: {_fmt(best)}; {support}/{len(seeds)} seeds reach {thr:.3g}"
@@ -276,21 +272,16 @@ def _per_seed(claim: Claim, a: analysis.Analysis, env: str, seeds: list[pd.DataF
     above, below = ci[1] > floor, ci[2] <= floor
     agrees, opposes = (above, not above and below) if positive else (not above, above)
     finding = _count_verdict(support, need, len(seeds), agrees, shows, rule, list(finals), ci)
-    if finding.verdict == "contradicted" and not opposes:
-        finding.verdict, finding.reason = (
-            "inconclusive",
-            f"no seed shows it, but the IQM CI spans the floor {floor:.3g}",
-        )
-    if finding.verdict == "reproduced" and not agrees:
-        finding.verdict, finding.reason = (
-            "inconclusive",
-            f"the seeds show it, but the IQM CI spans the floor {floor:.3g}",
-        )
+    shown = {"contradicted": (opposes, "no seed shows it"), "reproduced": (agrees, "the seeds show it")}
+    ci_agrees, what = shown.get(finding.verdict, (True, ""))
+    if not ci_agrees:
+        finding.verdict = "inconclusive"
+        finding.reason = f"{what}, but the IQM CI spans the floor {floor:.3g}"
     return finding
 
 
 def _count_verdict(
-    support: int, need: int, total: int, agrees: bool, shows: str, rule: str, values: list, ci
+    support: int, need: int, total: int, agrees: bool, shows: str, rule: str, values, ci
 ) -> Finding:
     if total < need:
         verdict, reason = "inconclusive", f"only {total} seeds; the claim needs {need}"
@@ -299,14 +290,16 @@ def _count_verdict(
     elif support == 0:
         verdict, reason = "contradicted", f"no seed of {total} shows it"
     else:
-        verdict, reason = (
-            "inconclusive",
-            f"the seeds disagree: {support}/{total} show it, the claim needs {need}",
-        )
+        verdict = "inconclusive"
+        reason = f"the seeds disagree: {support}/{total} show it, the claim needs {need}"
     return Finding(verdict, shows, reason, rule, values, tuple(ci))
 
 
-def _threshold(a: analysis.Analysis, env: str, measure: str) -> float | None:
+def _threshold(claim: Claim, a: analysis.Analysis, env: str) -> float | None:
+    """The claim's threshold, else the report's: the GRP threshold, or a share of the optimal return."""
+    measure = claim.measure
+    if claim.threshold is not None:
+        return claim.threshold
     if measure == "grp":
         thr = a.grp_threshold.get(env)
         return thr[0] if thr else None
@@ -322,9 +315,7 @@ def _improves(claim: Claim, a: analysis.Analysis) -> Finding:
     curves = {n: a.dsmc.get(g, {}).get(claim.measure) for n, g in sorted(by_n.items())}
     curves = {n: c for n, c in curves.items() if c is not None and claim.axis in c.mean}
     if len(curves) < 2:
-        return _not_run(
-            f"two n of {cell_label(claim.cell)}" + (f" in {claim.preset}" if claim.preset else "")
-        )
+        return _not_run(f"two n of {_where(claim, claim.cell)}")
     ns = sorted(curves)
     tie = a.params.tie(claim.measure)
     pairs = [
@@ -365,15 +356,14 @@ def _versus(
         shows = f"{what}: {_fmt(x)} vs {other}: {_fmt(y)}"
         score_x, score_y = x, y
     else:
-        thr = claim.threshold if claim.threshold is not None else _threshold(a, env, m)
+        thr = _threshold(claim, a, env)
         if thr is None:
-            return Finding("inconclusive", "—", "no threshold (give the claim a threshold)", "")
+            return _no_threshold()
         x = np.array([_time_to(s, thr) for s in mine])
         y = np.array([_time_to(s, thr) for s in theirs])
         if np.isinf(x).all() and np.isinf(y).all():
-            return Finding(
-                "inconclusive", f"no seed of either reaches {thr:.3g}", "neither reaches the threshold", ""
-            )
+            shows = f"no seed of either reaches {thr:.3g}"
+            return Finding("inconclusive", shows, "neither reaches the threshold", "")
         shows = f"seconds to {m} ≥ {thr:.3g} per seed: {_fmt(x, 0)} vs {other}: {_fmt(y, 0)}"
         never = 1.0 + float(np.nanmax(np.where(np.isinf(np.r_[x, y]), np.nan, np.r_[x, y])))
         score_x, score_y = -np.where(np.isinf(x), never, x), -np.where(np.isinf(y), never, y)
@@ -412,13 +402,9 @@ def evaluate(a: analysis.Analysis, claims: list[Claim]) -> pd.DataFrame:
     rows = []
     for c in claims:
         f = evaluate_one(a, c)
-        expect = c.outcome + (
-            f": {c.argument if c.outcome == 'improves_with_n' else cell_label(c.argument)}"
-            if c.argument is not None
-            else ""
-        )
-        if c.seeds is not None:
-            expect += f" ({c.seeds} seeds)"
+        other = c.argument if c.outcome == "improves_with_n" or c.argument is None else cell_label(c.argument)
+        expect = c.outcome + ("" if other is None else f": {other}")
+        expect += f" ({c.seeds} seeds)" if c.seeds is not None else ""
         rows.append(
             [c.id, c.source, c.says, c.setting, c.preset or "", cell_label(c.cell), expect, c.measure]
             + [f.verdict, f.reason, f.shows, f.rule, _fmt(f.seed_values, 4), *f.iqm]
