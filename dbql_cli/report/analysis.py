@@ -73,10 +73,7 @@ def learned_from(x: np.ndarray, y: np.ndarray, threshold: float = LEARNED_THRESH
 
 
 def is_learned(
-    x: np.ndarray,
-    y: np.ndarray,
-    threshold: float = LEARNED_THRESHOLD,
-    min_tail: float = LEARNED_MIN_TAIL,
+    x: np.ndarray, y: np.ndarray, threshold: float = LEARNED_THRESHOLD, min_tail: float = LEARNED_MIN_TAIL
 ) -> bool:
     """``y`` stays above ``threshold`` on a final stretch of at least ``min_tail`` of the x-range."""
     x = np.asarray(x, dtype=float)

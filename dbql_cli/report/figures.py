@@ -26,22 +26,10 @@ from .analysis import AXES, AXIS_COLUMN, MEASURES, Analysis, envs, families  # n
 from .order import KINDS, THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
 
 MAX_LINE_POINTS = 2000
-STYLE = {
-    "figure.figsize": (7.0, 4.3),
-    "figure.dpi": 100,
-    "savefig.dpi": 150,
-    "font.size": 10,
-    "axes.titlesize": 11,
-    "axes.labelsize": 10,
-    "axes.grid": True,
-    "grid.alpha": 0.3,
-    "axes.spines.top": False,
-    "axes.spines.right": False,
-    "legend.fontsize": 8,
-    "legend.frameon": False,
-    "lines.linewidth": 1.8,
-    "pdf.fonttype": 3,
-}
+STYLE = {"figure.figsize": (7.0, 4.3), "figure.dpi": 100, "savefig.dpi": 150, "pdf.fonttype": 3}
+STYLE |= {"font.size": 10, "axes.titlesize": 11, "axes.labelsize": 10, "legend.fontsize": 8}
+STYLE |= {"axes.grid": True, "grid.alpha": 0.3, "axes.spines.top": False, "axes.spines.right": False}
+STYLE |= {"legend.frameon": False, "lines.linewidth": 1.8}
 #: Colourblind-safe (Okabe–Ito first), then tab10-like extras: the colours of n > 7.
 PALETTE = tuple(
     "#0072B2 #E69F00 #009E73 #D55E00 #CC79A7 #56B4E9 #F0E442 #000000 "
@@ -54,19 +42,12 @@ SPARE_PALETTE = tuple("#9467BD #8C564B #17BECF #BCBD22 #7F7F7F #FF9896 #98DF8A #
 N_COLOURS = {1: "#0072B2", 2: "#E69F00", 3: "#009E73", 4: "#D55E00", 5: "#CC79A7", 6: "#56B4E9", 7: "#000000"}
 #: The thesis grid's fixed colours (Okabe–Ito, colourblind-safe; black for the DQN baseline).
 THESIS_COLOURS = dict(
-    zip(
-        THESIS_GRID,
-        ("#000000", "#0072B2", "#E69F00", "#009E73", "#D55E00", "#CC79A7", "#56B4E9"),
-        strict=True,
-    )
+    zip(THESIS_GRID, "#000000 #0072B2 #E69F00 #009E73 #D55E00 #CC79A7 #56B4E9".split(), strict=True)
 )
 MEASURE_LABEL = {"return": "expected return", "grp": "goal-reaching probability (GRP)"}
 AXIS_LABEL = {"episodes": "episode", "time": "wall time [s]"}
-TIMER_LABEL = {s: s.replace("_", " ") for s in TIMER_SECTIONS} | {
-    "target": "target computation",
-    "backprop": "backpropagation",
-    "matrix_build": "matrix building",
-}
+TIMER_LABEL = {s: s.replace("_", " ") for s in TIMER_SECTIONS} | {"target": "target computation"}
+TIMER_LABEL |= {"backprop": "backpropagation", "matrix_build": "matrix building"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -259,24 +240,16 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         what = "training return"
     else:
         h = a.horizon.get(env)
-        _dsmc_axes(
-            ax,
-            a,
-            env,
-            measure,
-            axis,
-            f"{title}: DSMC {'GRP' if measure == 'grp' else 'return'} by n, H = {h}",
-        )
+        heading = f"{title}: DSMC {'GRP' if measure == 'grp' else 'return'} by n, H = {h}"
+        _dsmc_axes(ax, a, env, measure, axis, heading)
         caption = (
             f"Dots: DSMC {MEASURE_LABEL[measure]} (horizon H = {h}) of the checkpoints, mean over seeds; "
             f"lines: {_loess_text(a)}, for display only; dashed: optimal within H; dotted: the uniform "
             "random policy within H." + plotted(a, env, True)
         )
         what = f"DSMC {MEASURE_LABEL[measure]} (H = {h})"
-    stem = slug("nstep", env, agent, exploration, *extra, measure, axis)
-    return _finish(
-        fig, ax, out, Figure("nstep", stem, f"{title}: {what} by n and {AXIS_LABEL[axis]}", caption, env)
-    )
+    stem, title = slug("nstep", env, agent, exploration, *extra, measure, axis), f"{title}: {what} by n"
+    return _finish(fig, ax, out, Figure("nstep", stem, f"{title} and {AXIS_LABEL[axis]}", caption, env))
 
 
 def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
@@ -377,9 +350,7 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
                 lo.append(max(0.0, m - float(np.min(vals))))
                 hi.append(max(0.0, float(np.max(vals)) - m))
             if xs:
-                ax.bar(
-                    xs, heights, width=width, color=n_colour(n), label=f"n = {n}", yerr=[lo, hi], capsize=2
-                )
+                ax.bar(xs, heights, width=width, color=n_colour(n), yerr=[lo, hi], capsize=2)
         ax.set_xticks(range(len(fams)))
         ax.set_xticklabels(
             [" · ".join(str(v) for v in k[1:]) for k, _ in fams], rotation=20, ha="right", fontsize=8
@@ -392,9 +363,8 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     handles = [Line2D([0], [0], color=n_colour(n), lw=6) for n in ns]
     fig.suptitle(f"{env}: timers by agent and n (mean over seeds; whiskers: range over seeds)")
     fig.tight_layout(rect=(0, 0, 1, 0.95))
-    fig.legend(
-        handles, [f"n = {n}" for n in ns], loc="upper right", ncol=len(ns), bbox_to_anchor=(1.0, 0.955)
-    )
+    labels = [f"n = {n}" for n in ns]
+    fig.legend(handles, labels, loc="upper right", ncol=len(ns), bbox_to_anchor=(1.0, 0.955))
     caption = (
         "Mean seconds per call of each timed section (timers.json, in ms), and the share of cache "
         "look-ups that hit; bars are means over seeds, whiskers the range over seeds."

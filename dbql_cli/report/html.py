@@ -238,11 +238,7 @@ def write_markdown(
     ]
     for t in page.lead:
         lines += [f"## {t.title}", "", to_markdown(t.display)] + ([t.note, ""] if t.note else [])
-    lines += [
-        "## Parameters and definitions",
-        "",
-        to_markdown(page.parameters),
-    ]
+    lines += ["## Parameters and definitions", "", to_markdown(page.parameters)]
     if rs.notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in rs.notes] + [""]
     lines += ["## Tables", ""]

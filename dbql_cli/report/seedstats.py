@@ -36,11 +36,7 @@ def _interval(stats: np.ndarray, size: float = CONFIDENCE) -> np.ndarray:
 
 
 def stratified_bootstrap(
-    func: Callable[[np.ndarray], float],
-    scores: np.ndarray,
-    reps: int,
-    seed: int,
-    size: float = CONFIDENCE,
+    func: Callable[[np.ndarray], float], scores: np.ndarray, reps: int, seed: int, size: float = CONFIDENCE
 ) -> tuple[float, float, float]:
     """``func`` on ``scores`` (runs × tasks) and its percentile interval, runs resampled
     within each task: (point estimate, low, high)."""
