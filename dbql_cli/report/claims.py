@@ -1,26 +1,7 @@
-"""Claims as data (issue 21): a claims file (``conf/claims/<name>.yaml``) states checkable
-claims — the sentence and its source, the preset and the cell they need, and the expected
-outcome in a small vocabulary — and ``dbql report --claims NAME|PATH`` evaluates each on the
-runs loaded. A cell's series per seed are its DSMC checkpoints of the claim's measure at the
-report's horizon (exact evaluation where a run has it). The verdicts' rules:
-
-- ``learns`` / ``does_not_learn``: a seed learns if its series stays above the floor (the
-  uniform random policy's value plus the tie) on the final stretch (the last
-  ``learned_min_tail`` of its range: the thesis's "stays above", at the end). Reproduced if at
-  least ``seeds`` seeds (default: all) show the claim and the IQM [95 % CI] of the final values
-  lies on the claim's side of the floor; contradicted if no seed shows it and the CI lies on
-  the other side; inconclusive otherwise (the seeds disagree, or the CI spans the floor).
-- ``reaches``: some checkpoint at or above ``threshold`` (default: the report's GRP threshold,
-  90 % of the optimal); the same seed counts, without the CI.
-- ``improves_with_n: strict|partial``: the thesis's §6.3 comparison (``analysis.compare``) of
-  the seed means, each n against the n before it, by episodes or (``axis: time``) wall time.
-  Reproduced if every pair improves at least as claimed, contradicted if none does.
-- ``better_than: CELL`` / ``faster_than: CELL``: the probability of improvement (rliable) of
-  the final values, or of the earlier time to the threshold, with its bootstrap CI: reproduced
-  if the CI lies above ½, contradicted if it lies at or below ½, else inconclusive.
-
-A claim whose cells have no runs is "not run".
-"""
+"""Claims as data (issue 21): ``dbql report --claims NAME|PATH`` reads a claims file
+(``conf/claims/<name>.yaml``: each claim's sentence and source, preset, cell and expected
+outcome) and evaluates each claim on the runs loaded; the file's keys and the verdicts'
+rules: docs/results.md."""
 
 from __future__ import annotations
 
