@@ -1,14 +1,8 @@
 """Curves, classifications and the numbers of the report's tables (spec §7, thesis §6).
 
 The definitions are fixed before any data is seen; the report states them (html.parameters,
-the tables' notes). Verdicts are read from the data (seed-mean SMA, seed means of the DSMC
-checkpoints), never from the display-only LOESS line (issue 11). DSMC numbers use one
-horizon per env (``--horizon``, else the one most rows have), exact evaluation if a run has
-it. Learned? (thesis §6.2): the curve stays above the threshold on a final stretch of at
-least ``LEARNED_MIN_TAIL`` of its range (one lucky last point is not learning); better than
-random: the same above the uniform random policy's value plus the tie, since a random
-policy already scores above 0 on some envs. n-step improvement (thesis §6.3): ``compare``.
-"""
+the tables' notes). Verdicts are read from the data, never from the display-only LOESS line
+(issue 11); a random policy already scores above 0 on some envs, hence "better than random"."""
 
 from __future__ import annotations
 
@@ -25,7 +19,7 @@ from .load import RunSet
 from .order import METHOD_ORDER, TIMER_SECTIONS
 
 LEARNED_THRESHOLD = 0.0
-LEARNED_MIN_TAIL = 0.10
+LEARNED_MIN_TAIL = 0.10  # a final stretch: one lucky last point is not learning
 MIN_SECTION = 0.05
 NOISE_Z = 2.0
 MIN_RUN = 0.01
@@ -536,14 +530,9 @@ def _final_and_best(cur: DsmcCurves) -> tuple[dict[str, float], dict[str, float]
     contain the mean of the true values when every seed's interval holds: union bound)."""
     seeds = list(cur.seeds.values())
     last = {col: [float(s[col].iloc[-1]) for s in seeds] for col in ("value", "low", "high", "episode")}
-    final = {
-        "": float(np.mean(last["value"])),
-        "_low": float(np.mean(last["low"])),
-        "_high": float(np.mean(last["high"])),
-        "_seed_min": min(last["value"]),
-        "_seed_max": max(last["value"]),
-        "_episode": float(np.mean(last["episode"])),
-    }
+    mean = {col: float(np.mean(v)) for col, v in last.items()}
+    final = {"": mean["value"], "_low": mean["low"], "_high": mean["high"], "_seed_min": min(last["value"])}
+    final |= {"_seed_max": max(last["value"]), "_episode": mean["episode"]}
     # Best: the checkpoint (matched across seeds) with the highest seed mean.
     x, v, _ = smoothing.match_checkpoints(seeds, "episode", "value")
     best = {"": math.nan, "_low": math.nan, "_high": math.nan, "_episode": math.nan}
@@ -553,6 +542,9 @@ def _final_and_best(cur: DsmcCurves) -> tuple[dict[str, float], dict[str, float]
         hi = smoothing.match_checkpoints(seeds, "episode", "high")[1][i]
         best = {"": float(v[i]), "_low": float(lo), "_high": float(hi), "_episode": float(x[i])}
     return final, best
+
+
+_COMPARISON_COLUMNS = "verdict better_share worse_share at_end x_from x_to converged_at".split()
 
 
 def _improvement_table(a: Analysis) -> pd.DataFrame:
@@ -565,28 +557,13 @@ def _improvement_table(a: Analysis) -> pd.DataFrame:
         b = base.iloc[0]
         for _, c in fam[fam["n"] > 1].iterrows():
             for measure, axis, (ca, cb), tie, ses, curve in _comparable(a, c["group"], b["group"]):
-                if ca is None or cb is None:
-                    comp = NO_COMPARISON
-                else:
+                comp = NO_COMPARISON
+                if ca is not None and cb is not None:
                     comp = compare(ca, cb, tie, a.params.min_section, se_a=ses[0], se_b=ses[1])
-                rows.append(
-                    {
-                        **{k: c[k] for k in ("env", "agent", "exploration", "n")},
-                        "baseline": b["variant"],
-                        "variant": c["variant"],
-                        "measure": measure,
-                        "timescale": axis,
-                        "verdict": comp.verdict,
-                        "better_share": comp.better,
-                        "worse_share": comp.worse,
-                        "at_end": comp.at_end,
-                        "x_from": comp.x_from,
-                        "x_to": comp.x_to,
-                        "converged_at": comp.converged_at,
-                        "tie": tie,
-                        "curve": curve,
-                    }
-                )
+                row = {k: c[k] for k in ("env", "agent", "exploration", "n")} | {"baseline": b["variant"]}
+                row |= {"variant": c["variant"], "measure": measure, "timescale": axis}
+                row |= dict(zip(_COMPARISON_COLUMNS, dataclasses.astuple(comp), strict=True))
+                rows.append(row | {"tie": tie, "curve": curve})
     return pd.DataFrame(rows)
 
 
