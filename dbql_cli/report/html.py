@@ -59,19 +59,24 @@ def parameters(a: Analysis) -> list[tuple[str, str]]:
         "threshold (training)": f"{p.reach_fraction:.0%} of the best seed-mean SMA of the env: "
         + (train_thr or "none"),
         "threshold (DSMC GRP)": grp_thr or "none",
-        "n-step improvement": f"strict / partial / none (thesis §6.3); equal within {p.tie_return:g} "
-        f"(returns) or {p.tie_grp:g} (GRP); a section counts from {p.min_section:.0%} of the common range",
+        "n-step improvement": "thesis §6.3: strict = the n-step curve is higher at every point until the "
+        "curves converge (a final stretch where they are equal), partial = higher on some section of at "
+        f"least {p.min_section:.0%} of the common range but not strictly, none = otherwise; equal = within "
+        f"{p.tie_return:g} (returns) or {p.tie_grp:g} (GRP)",
         "better than random": "the thesis's learned? test with the uniform random policy's value "
-        "(method=random rows of dsmc.csv: exact, over the available actions) + the tie tolerance as the "
-        "bar, instead of 0",
+        "(method=random rows of dsmc.csv: exact, over the available actions; within the same horizon, "
+        f"training: within the step limit T) + the tie tolerance ({p.tie_grp:g} GRP, {p.tie_return:g} "
+        "return) as the bar, instead of 0",
+        "random → optimal": "(final − random) / (optimal − random): the share of the way from the floor "
+        "(the random policy) to the ceiling (the optimal value), within the same H",
         "stability": f"share of each seed's last k = {p.stable_last_k} checkpoints with GRP at or above the "
         "GRP threshold (mean over seeds, and the lowest seed)",
-        "seed statistics (rliable)": "IQM with 95 % stratified-bootstrap percentile intervals, "
+        "seed statistics (rliable)": "rliable (Agarwal et al., NeurIPS 2021): IQM = interquartile mean "
+        "over runs (rliable.metrics.aggregate_iqm) with 95 % stratified-bootstrap percentile intervals, "
         f"{p.bootstrap_reps} resamples, seed {p.bootstrap_seed}; budgets "
         f"{', '.join(f'{b:.0%}' for b in p.budgets)} of the episodes every configuration of the env "
         "reached, and the final checkpoint; probability of improvement (Mann–Whitney) with an "
-        "independent-samples bootstrap interval. With 3 seeds the intervals are wide, and the IQM of 3 "
-        "runs is their mean",
+        "independent-samples bootstrap interval",
         "DSMC method": "exact evaluation when a run has it, else statistical (smc)",
     }
     for env in a.horizon:

@@ -160,15 +160,12 @@ def compute(a: Any) -> SeedStats:
     return SeedStats(*frames, profiles, reps, seed)
 
 
-def note(stats: SeedStats | None, seeds: Sequence[int] = ()) -> str:
+def note(seeds: Sequence[int] = ()) -> str:
     """What the numbers are, and the warning about few seeds."""
     few = min(seeds) if len(seeds) else 0
     text = (
-        f"rliable (Agarwal et al., NeurIPS 2021): IQM = interquartile mean over runs (rliable.metrics."
-        f"aggregate_iqm), [CI] = {CONFIDENCE:.0%} stratified-bootstrap percentile interval "
-        f"({stats.reps if stats else 0} resamples, seed {stats.seed if stats else 0}); score = DSMC GRP "
-        "of each seed's checkpoint at the report's horizon (final, or the last checkpoint at or before the "
-        "budget)."
+        "IQM and [CI]: rliable, see seed statistics in Parameters and definitions; score = DSMC GRP of each "
+        "seed's checkpoint at the report's horizon (final, or the last checkpoint at or before the budget)."
     )
     if few and few < 10:
         text += (

@@ -87,59 +87,42 @@ def _keys(row: pd.Series, extra: Sequence[str]) -> dict[str, Any]:
 
 
 def learning_table(a: Analysis) -> Table:
-    p = a.params
-    rows = []
-    for _, r in _with_keys(a, a.learning).iterrows():
-        rows.append(
-            {
-                **_keys(r, a.rs.group_by),
-                "seeds": int(r["seeds"]),
-                "episodes": _num(r["episodes"], 0),
-                "time [s]": _num(r["wall_time"], 1),
-                "learned (training)": _yes(r.get("learned")),
-                "from episode": _num(r.get("learned_from_episode"), 0),
-                "seeds learned": f"{int(r.get('seeds_learned', 0))}/{int(r['seeds'])}",
-                "better than random (training)": _yes_from(r, "better_than_random"),
-                "final SMA": _num(r.get("final_sma"), 1),
-                "best SMA": _num(r.get("best_sma"), 1),
-                "episodes to thr.": _num(r.get("episodes_to_threshold"), 0),
-                "seconds to thr.": _num(r.get("seconds_to_threshold"), 1),
-                "DSMC H": a.horizon.get(r["env"], "—"),
-                "learned (DSMC return)": _yes(r.get("dsmc_return_learned")),
-                "learned (DSMC GRP)": _yes(r.get("dsmc_grp_learned")),
-                "better than random (DSMC return)": _yes_from(r, "dsmc_return_better_than_random"),
-                "better than random (DSMC GRP)": _yes_from(r, "dsmc_grp_better_than_random"),
-                "GRP thr.: episodes (mean)": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
-                "GRP thr.: episodes (all seeds)": _num(r.get("dsmc_grp_episodes_to_threshold_all_seeds"), 0),
-                "GRP thr.: seconds (mean)": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
-                f"stable: last {p.stable_last_k} ≥ GRP thr.": _share(
-                    r.get("dsmc_grp_stable_share"), r.get("dsmc_grp_stable_share_min_seed")
-                ),
-            }
-        )
-    thr = "; ".join(
-        f"{env}: training return {_num(v, 1)}" for env, v in a.train_threshold.items() if v is not None
-    )
-    grp = "; ".join(f"{env}: GRP {t[0]:.3g} ({t[1]})" for env, t in a.grp_threshold.items() if t is not None)
-    rnd = "; ".join(
-        f"{env}: GRP {v['grp']:.4g}, return {v['return']:.4g}" for env, v in a.random.items() if v
-    )
+    k = a.params.stable_last_k
+    rows = [
+        {
+            **_keys(r, a.rs.group_by),
+            "seeds": int(r["seeds"]),
+            "episodes": _num(r["episodes"], 0),
+            "time [s]": _num(r["wall_time"], 1),
+            "learned (training)": _yes(r.get("learned")),
+            "from episode": _num(r.get("learned_from_episode"), 0),
+            "seeds learned": f"{int(r.get('seeds_learned', 0))}/{int(r['seeds'])}",
+            "better than random (training)": _yes_from(r, "better_than_random"),
+            "final SMA": _num(r.get("final_sma"), 1),
+            "best SMA": _num(r.get("best_sma"), 1),
+            "episodes to thr.": _num(r.get("episodes_to_threshold"), 0),
+            "seconds to thr.": _num(r.get("seconds_to_threshold"), 1),
+            "DSMC H": a.horizon.get(r["env"], "—"),
+            "learned (DSMC return)": _yes(r.get("dsmc_return_learned")),
+            "learned (DSMC GRP)": _yes(r.get("dsmc_grp_learned")),
+            "better than random (DSMC return)": _yes_from(r, "dsmc_return_better_than_random"),
+            "better than random (DSMC GRP)": _yes_from(r, "dsmc_grp_better_than_random"),
+            "GRP thr.: episodes (mean)": _num(r.get("dsmc_grp_episodes_to_threshold"), 0),
+            "GRP thr.: episodes (all seeds)": _num(r.get("dsmc_grp_episodes_to_threshold_all_seeds"), 0),
+            "GRP thr.: seconds (mean)": _num(r.get("dsmc_grp_seconds_to_threshold"), 1),
+            f"stable: last {k} ≥ GRP thr.": _share(
+                r.get("dsmc_grp_stable_share"), r.get("dsmc_grp_stable_share_min_seed")
+            ),
+        }
+        for _, r in _with_keys(a, a.learning).iterrows()
+    ]
     note = (
-        f"Every verdict is read from the data: the seed-mean training SMA and the seed means of the DSMC "
-        f"checkpoints — never from the LOESS line. Learned (thesis §6.2) = the curve stays above "
-        f"{p.learned_threshold:g} from some point to the end, on at least the last {p.learned_min_tail:.0%} of "
-        f"its range. Better than random = the same with the uniform random policy's value (within the same "
-        f"horizon; training: within the step limit T) plus the tie tolerance ({p.tie_grp:g} GRP, "
-        f"{p.tie_return:g} return) as the bar"
-        + (f" (random policy: {rnd})" if rnd else " (— : no method=random rows in dsmc.csv)")
-        + f". GRP thr.: the first checkpoint at which the seed mean (mean) or every seed (all seeds) reaches "
-        f"the threshold. Stable = the share of each seed's last {p.stable_last_k} checkpoints at or above the "
-        "GRP threshold: mean over seeds (lowest seed). Thresholds (thr.): "
-        f"{thr or 'none (no configuration learned)'}"
-        + (f"; {grp}" if grp else "")
-        + f". Training threshold = {p.reach_fraction:.0%} of the best seed-mean SMA of the env; seconds are "
-        "on the wall-time mean over seeds, which covers the time range every seed has (— : not reached "
-        "there). DSMC columns are within the horizon DSMC H (decisions)."
+        "learned?, better than random (— : no method=random rows in dsmc.csv), the thresholds (thr.) and "
+        "stable: see Parameters and definitions; verdicts are read from the data, never from the LOESS "
+        "line. GRP thr.: the first checkpoint at which the seed mean (mean) or every seed (all seeds) "
+        "reaches the threshold; stable: mean over seeds (lowest seed). Seconds are on the wall-time mean "
+        "over seeds, which covers the time range every seed has (— : not reached there). DSMC columns are "
+        "within the horizon DSMC H (decisions)."
     )
     return Table("learning", "Learning: learned?, thresholds", a.learning, pd.DataFrame(rows), note)
 
@@ -178,14 +161,11 @@ def summary_table(a: Analysis) -> Table:
                 "episodes to GRP thr.": _num(item["episodes_to_grp_threshold"], 0),
             }
         )
-    horizons = ", ".join(f"{env} H = {h}" for env, h in a.horizon.items())
     note = (
-        "learned? = the seeds whose DSMC GRP checkpoints stay above the uniform random policy's GRP plus "
-        f"{a.params.tie_grp:g} on the last {a.params.learned_min_tail:.0%} of training (thesis §6.2, per seed); "
-        "final GRP = each seed's last checkpoint (exact where evaluated), IQM over seeds with a 95 % "
-        "stratified-bootstrap interval (rliable); random → optimal = (final seed mean − random) / "
-        "(optimal − random); episodes to GRP thr. = the first checkpoint whose seed mean reaches the "
-        f"threshold of the learning table. Horizons: {horizons or '—'}."
+        "learned? = the seeds whose own DSMC GRP checkpoints are better than random; final GRP = each "
+        "seed's last checkpoint (exact where evaluated), IQM over seeds [95 % CI]; random → optimal: of the "
+        "final seed mean; episodes to GRP thr. = the first checkpoint whose seed mean reaches the GRP "
+        "threshold. Definitions and horizons H: Parameters and definitions."
     )
     return Table("summary", "Summary", pd.DataFrame(data), pd.DataFrame(rows), note)
 
@@ -245,9 +225,7 @@ def dsmc_table(a: Analysis) -> Table:
         "seeds and [CI] the mean of the seeds' interval bounds (Clopper–Pearson for GRP, Hoeffding for "
         "returns; zero width for exact evaluation), which holds for the seed mean with confidence at least "
         "1 − seeds·δ. Every number is within the horizon H (decisions) of its row; ratios are final / "
-        "optimal within the same H; random = the uniform random policy over the available actions (exact); "
-        "better than random = final > random + tie; (random 0, optimal 1) = (final − random) / (optimal − "
-        "random), the share of the way from the floor to the ceiling."
+        "optimal; better than random = final > random + tie; (random 0, optimal 1) = random → optimal."
     )
     return Table("dsmc", "DSMC: final and best policies", a.dsmc_table, pd.DataFrame(rows), note)
 
@@ -272,25 +250,14 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
         )
         row["curves compared"] = "; ".join(curves)
         rows.append(row)
-    p = a.params
     note = (
-        "Thesis §6.3: strict = the n-step curve is higher at every point until the curves converge "
-        "(a final stretch where they are equal), partial = higher on some section of at least "
-        f"{p.min_section:.0%} of the common range but not strictly, none = otherwise. Curves: seed means of "
-        "the training SMA and the seed means of the DSMC checkpoints (linear in between; never the LOESS "
-        "line, which may drop a phase) — improvement_detail.csv names the curve of every verdict; equal = within "
-        f"{p.tie_return:g} (returns) or {p.tie_grp:g} (GRP). 'at end' compares the last common point."
+        "strict / partial / none: see n-step improvement in Parameters and definitions. Curves: the seed-"
+        "mean training SMA and the seed means of the DSMC checkpoints (linear in between; improvement_detail.csv names the curve of every verdict); 'at end' "
+        "compares the last common point."
     )
     summary = Table("improvement", "n-step improvement over n = 1", imp, pd.DataFrame(rows), note)
-    detail = Table(
-        "improvement_detail",
-        "n-step comparisons in detail",
-        imp,
-        imp,
-        "One row per comparison: shares of the common range where the n-step curve is better/worse.",
-        latex=False,
-    )
-    return summary, detail
+    detail = "One row per comparison: shares of the common range where the n-step curve is better/worse."
+    return summary, Table("improvement_detail", "n-step comparisons in detail", imp, imp, detail, latex=False)
 
 
 def seedstats_tables(a: Analysis) -> list[Table]:
@@ -300,7 +267,7 @@ def seedstats_tables(a: Analysis) -> list[Table]:
     st = a.seedstats
     if st is None or st.iqm.empty:
         return []
-    base = stats_note(st, [int(v) for v in a.configs["seeds"]] if not a.configs.empty else [])
+    base = stats_note([int(v) for v in a.configs["seeds"]] if not a.configs.empty else [])
     rows = []
     for _, f in st.iqm.groupby(["env", "variant"], sort=False):
         row = {k: f.iloc[0][k] for k in ("env", "agent", "exploration")}
@@ -316,12 +283,12 @@ def seedstats_tables(a: Analysis) -> list[Table]:
             "IQM of the DSMC GRP over seeds (rliable), final and at budgets",
             st.iqm,
             pd.DataFrame(rows),
-            base + " Budgets: shares of the episodes every configuration of the env reached.",
+            base,
         )
     ]
-    across = " Across envs: runs × envs, the runs of each env resampled separately (stratified)."
+    across = "Across envs: runs × envs, the runs of each env resampled separately (stratified)."
     poi = (
-        " P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
+        "P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
         "of Y (ties count ½); 0.5 = no difference; an interval containing 0.5 shows none."
     )
     for name, title, data, shown, interval, more in (
@@ -345,7 +312,7 @@ def seedstats_tables(a: Analysis) -> list[Table]:
         if not data.empty:
             disp = data[list(shown)].rename(columns=shown)
             disp[interval[0]] = [_interval(*x) for x in zip(*(data[c] for c in interval[1:]), strict=True)]
-            out.append(Table(name, title, data, disp, base + more))
+            out.append(Table(name, title, data, disp, more.strip()))
     return out
 
 
