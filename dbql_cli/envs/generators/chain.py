@@ -1,14 +1,6 @@
-"""A combination lock: a hard-exploration model for Go-Explore (issue 8).
-
-Positions 0 … L, start 0, goal L. In each position one label, its key (fixed
-pseudo-randomly), advances with probability 1 − ``noise`` (else the agent stays, so replayed
-trajectories derail); any other label ends the episode in ``dead`` (reward: the env's
-``bad_reward``). A random walk reaches position d with probability ~actions^-d. Positions are
-one-hot Booleans ``at_0 … at_L``, so no feature grows along the chain for a value network to
-generalise from, and failing ends the episode instead of resetting to 0, so the DBQL greedy
-step is a coin flip wherever V ≈ 0. Option: ``noise`` (0.05); :func:`build_model` also takes
-the length and the number of actions (``LENGTH``, ``ACTIONS`` for the env).
-"""
+"""A combination lock (positions 0 … L, one advancing key per position, any other label
+ends in ``dead``): a hard-exploration model for Go-Explore (issue 8); why it is built so,
+and its option ``noise``: docs/models.md."""
 
 from __future__ import annotations
 

@@ -1,23 +1,5 @@
-"""The 6x6 gridworld of the thesis (Section 2.6, Figure 2.4) as a JANI model.
-
-One edge per (cell, direction) of the controlled automaton ``agent``, edge ``4 * (y * 6 +
-x) + d`` (d: up, down, left, right): 144 actions by edge, 4 by label (the action-space
-explosion). A move fails with probability ``noise`` (the agent stays); moves into walls or
-off the grid, and all of a wall cell's, have the guard ``false``; goal and hole (``h``,
-bad) cells end the episode. The figure is not in the thesis's text; the layout is ours
-(``y`` grows downwards)::
-
-    . . . x . g
-    . x . x . .
-    . x . . . x
-    . x x x . .
-    . . . x x .
-    s x . . . .
-
-The shortest path has 14 moves: the best P(goal within T) is P[Binomial(T, 1 - noise) ≥ 14].
-Options: ``noise`` (0.1) and ``layout`` (rows of ``x`` wall, ``.`` free, one ``s`` start,
-``g`` goal, ``h`` hole; a list of strings or one string of lines; spaces are ignored).
-"""
+"""The 6x6 gridworld of the thesis (Section 2.6, Figure 2.4) as a JANI model: one edge per
+(cell, direction); its layout, semantics and options (``noise``, ``layout``): docs/models.md."""
 
 from __future__ import annotations
 
