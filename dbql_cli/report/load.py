@@ -216,15 +216,11 @@ def _read_timers(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     if not isinstance(data, dict):
         raise ValueError("timers.json is not an object")
     totals, counts = data.get("totals") or {}, data.get("counts") or {}
+    means = {k: v for k, v in (data.get("means") or {}).items() if isinstance(v, int | float)}
     rows = [
-        {
-            "section": str(k),
-            "mean": float(v),
-            "total": float(totals.get(k, np.nan)),
-            "count": float(counts.get(k, np.nan)),
-        }
-        for k, v in (data.get("means") or {}).items()
-        if isinstance(v, int | float)
+        {"section": str(k), "mean": float(v), "total": float(totals.get(k, np.nan))}
+        | {"count": float(counts.get(k, np.nan))}
+        for k, v in means.items()
     ]
     return rows, data.get("cache") or {}
 
