@@ -163,11 +163,9 @@ class Progress:
         if not left:
             return "?"
         seconds = max(0, int(min(left)))
-        return (
-            f"{seconds // 3600}h{seconds // 60 % 60:02d}m"
-            if seconds >= 3600
-            else f"{seconds // 60}m{seconds % 60:02d}s"
-        )
+        if seconds >= 3600:
+            return f"{seconds // 3600}h{seconds // 60 % 60:02d}m"
+        return f"{seconds // 60}m{seconds % 60:02d}s"
 
     def close(self) -> None:
         if self.mode == "bar":

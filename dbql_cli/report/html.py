@@ -199,17 +199,14 @@ def write_html(
     for t in page.lead:
         parts += table(t, "h2")
     parts += ["<h2>Parameters and definitions</h2>", _html_table(page.parameters)]
-    if rs.notes:
-        parts.append(
-            '<h2>Notes</h2><ul class="warn">' + "".join(f"<li>{_e(n)}</li>" for n in rs.notes) + "</ul>"
-        )
+    notes = "".join(f"<li>{_e(n)}</li>" for n in rs.notes)
+    parts += [f'<h2>Notes</h2><ul class="warn">{notes}</ul>'] if rs.notes else []
     parts.append(
         "<h2>Tables</h2><details><summary>All tables (wide; every number is in the CSV files)</summary>"
     )
     for t in page.tables:
         parts += table(t, "h3")
-    parts.append("</details>")
-    parts.append("<h2>Figures</h2>")
+    parts += ["</details>", "<h2>Figures</h2>"]
     for env, f in page.figures:
         parts += [f"<h3>{_e(env)}</h3>"] if env is not None else []
         data = base64.b64encode((out / f.png).read_bytes()).decode("ascii")
