@@ -43,11 +43,6 @@ COLUMNS = tuple(
 SNAPSHOT = Path("resume") / "state.pt"  # the snapshot's manifest (snapshot.py)
 
 
-def is_run_dir(path: Path) -> bool:
-    """A directory is a run iff it holds config.yaml and episodes.csv (run-directory.md)."""
-    return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
-
-
 def format_row(row: tuple) -> str:
     ep, step, ret, length, goal, term, trunc, eps, intr, wall, returned, ret_len, derailed = row
     return (
@@ -168,11 +163,9 @@ class Progress:
         if not left:
             return "?"
         seconds = max(0, int(min(left)))
-        return (
-            f"{seconds // 3600}h{seconds // 60 % 60:02d}m"
-            if seconds >= 3600
-            else f"{seconds // 60}m{seconds % 60:02d}s"
-        )
+        if seconds >= 3600:
+            return f"{seconds // 3600}h{seconds // 60 % 60:02d}m"
+        return f"{seconds // 60}m{seconds % 60:02d}s"
 
     def close(self) -> None:
         if self.mode == "bar":
