@@ -156,15 +156,26 @@ def test_where_filters(tmp_path):
 
 
 def test_runs_that_share_a_seed_and_differ_in_a_setting_are_two_configurations(tmp_path):
-    write_run(tmp_path / "a", [1.0], extra_config={"agent.lr": 0.001})
-    write_run(tmp_path / "b", [1.0], extra_config={"agent.lr": 0.01})
+    write_run(tmp_path / "lr" / "a", [1.0], extra_config={"agent.lr": 0.001})
+    write_run(tmp_path / "lr" / "b", [1.0], extra_config={"agent.lr": 0.01})
     want = ["dbql · egreedy · n=1 · agent.lr=0.001", "dbql · egreedy · n=1 · agent.lr=0.01"]
     for group_by in ([], ["agent.lr"]):  # told apart by themselves, as --group-by would
-        rs = load.load([tmp_path], group_by=group_by)
+        rs = load.load([tmp_path / "lr"], group_by=group_by)
         assert sorted(rs.runs["variant"]) == want and not any("share a seed" in n for n in rs.notes)
         assert sorted(rs.episodes["variant"].unique()) == want
-    write_run(tmp_path / "c", [1.0], extra_config={"agent.lr": 0.01})  # a repeat of b
-    rs = load.load([tmp_path])
+    other = tmp_path / "presets"  # another preset's runs differ in every budget: named by the preset
+    for name, preset in (("p", "thesis_nstep_episodes"), ("q", "thesis_nstep_timeout")):
+        budget = {
+            "train.episodes": 10 if name == "p" else None,
+            "train.seconds": None if name == "p" else 7.0,
+        }
+        write_run(other / name, [1.0], extra_config={"experiment.name": preset, **budget})
+    assert sorted(load.load([other]).runs["variant"]) == [
+        "dbql · egreedy · n=1 · experiment.name=thesis_nstep_episodes",
+        "dbql · egreedy · n=1 · experiment.name=thesis_nstep_timeout",
+    ]
+    write_run(tmp_path / "lr" / "c", [1.0], extra_config={"agent.lr": 0.01})  # a repeat of b
+    rs = load.load([tmp_path / "lr"])
     assert sorted(rs.runs["variant"]) == [want[0], want[1], want[1]]
     assert any("share a seed" in n and "every setting" in n for n in rs.notes)
 

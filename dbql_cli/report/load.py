@@ -383,7 +383,7 @@ def load(
     if runs.empty:
         runs = pd.DataFrame(columns=KEY_COLUMNS)
     else:
-        _split_settings(runs, frames, loader.notes)
+        _split_settings(runs, frames, group_by, loader.notes)
         runs = runs.sort_values(["env", "agent", "exploration", "n", "variant", "seed", "run"])
         runs = runs.reset_index(drop=True)
     return RunSet(
@@ -397,24 +397,39 @@ def load(
     )
 
 
-def _split_settings(runs: pd.DataFrame, frames: dict[str, pd.DataFrame], notes: list[str]) -> None:
-    """Runs of one configuration that share a seed but differ in a setting (e.g. the masked
-    and the unmasked DQN of thesis_exploration) are two configurations: their variant names
-    the keys that differ, as ``--group-by`` would. Identical repeats are averaged, with a note."""
+def _split_settings(
+    runs: pd.DataFrame, frames: dict[str, pd.DataFrame], group_by: list[str], notes: list[str]
+) -> None:
+    """Runs of one configuration that share a seed but differ in a setting (the masked and
+    the unmasked DQN of thesis_exploration, two presets' runs of one cell) are different
+    configurations: the keys that tell them apart join ``group_by``, as if given by
+    ``--group-by``, and every run is named anew. Identical repeats are averaged, with a note."""
     for _, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
-        keys = _differing(rows["config"].tolist())
-        for i, row in rows.iterrows() if keys else ():
-            extra = " · ".join(f"{k}={row['config'].get(k)}" for k in keys)
-            variant, new = f"{row['variant']} · {extra}", f"{row['group']} · {extra}"
-            runs.loc[i, ["variant", "group"]] = [variant, new]
-            for frame in frames.values():
-                if not frame.empty:
-                    frame.loc[frame["run"] == row["run"], ["variant", "group"]] = [variant, new]
+        configs = rows["config"].tolist()
+        group_by += [k for k in _naming(configs, _differing(configs)) if k not in group_by]
+    for i, row in runs.iterrows():
+        extra = tuple((k, row["config"].get(k)) for k in group_by)
+        variant = variant_label(row["agent"], row["exploration"], row["n"], extra)
+        runs.loc[i, ["variant", "group"]] = [variant, f"{row['env']} · {variant}"]
+    names = runs.set_index("run")[["variant", "group"]]
+    for frame in frames.values():
+        if not frame.empty:
+            frame[["variant", "group"]] = names.loc[frame["run"]].to_numpy()
     for group, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
         notes.append(
             f"{group}: several runs share a seed ({', '.join(rows['run'])}) and every setting; "
             "they are averaged as if they were different seeds"
         )
+
+
+def _naming(configs: list[dict[str, Any]], keys: list[str]) -> list[str]:
+    """The one key that tells the configurations apart as all ``keys`` do (the preset's name
+    first: a preset's runs differ from another's in every budget), else all of them."""
+    distinct = len({tuple(repr(c.get(k)) for k in keys) for c in configs})
+    for key in sorted(keys, key=lambda k: (k != "experiment.name", k)):
+        if len({repr(c.get(key)) for c in configs}) == distinct:
+            return [key]
+    return keys
 
 
 def _differing(configs: list[dict[str, Any]]) -> list[str]:
