@@ -12,11 +12,11 @@ $(BIN)/python:
 
 install: $(BIN)/python
 	# The CPU build of PyTorch first: a bare `torch` requirement can pull a CUDA build of GBs.
-	# --no-compile: Python compiles what it imports; byte-compiling all of torch and Ray at
-	# install time took 85 s of a fresh clone's set-up.
-	$(BIN)/pip install --quiet --no-compile torch==2.13.0
+	# Byte-compiled at install (pip's default): with PYTHONDONTWRITEBYTECODE set, as on these
+	# machines, `--no-compile` made every test process compile torch and numba anew.
+	$(BIN)/pip install --quiet torch==2.13.0
 	# The cluster launchers' extras too, so that CI tests submitit and Ray (tests/test_launchers.py).
-	$(BIN)/pip install --quiet --no-compile -e '.[test,slurm,ray]'
+	$(BIN)/pip install --quiet -e '.[test,slurm,ray]'
 	# Benchmark models: downloaded where the network allows (found on DBQL_MODEL_PATH otherwise).
 	-$(BIN)/dbql models fetch || echo "dbql: could not download every benchmark model; using DBQL_MODEL_PATH=$(DBQL_MODEL_PATH)"
 
