@@ -114,6 +114,8 @@ def test_a_synthetic_sweep_gives_exactly_the_known_verdicts(sweep, tmp_path):
     assert "matches 2 configurations" in found.loc["dqn-ambiguous", "reason"]
     assert "final GRP at H = 100 per seed: 1.00, 1.00, 1.00" in found.loc["dqn-does-not-learn", "shows"]
     assert found.loc["dp-improves", "shows"].startswith("n=2 vs n=1: strict")
+    order = pd.read_csv(out / "tables" / "claims.csv")["verdict"].tolist()
+    assert order.index("not run") == len(order) - 2  # the claims decided first, not run last
     assert (out / "tables" / "claims.md").is_file()
     page = (out / "report.html").read_text()
     # the claims first, then the summary, then everything else

@@ -171,7 +171,9 @@ def summary_table(a: Analysis) -> Table:
 
 
 def claims_table(found: pd.DataFrame, file: str) -> Table:
-    """The claims' verdicts (claims.evaluate) for the top of the report."""
+    """The claims' verdicts (claims.evaluate) for the top of the report: the claims these runs
+    decide first, in the file's order, then those they do not (not run)."""
+    found = found.sort_values("verdict", key=lambda v: v.eq("not run"), kind="stable").reset_index(drop=True)
     rows = [
         {
             "claim": f"{r['id']} ({r['source'].rsplit(', ', 1)[-1]})",
