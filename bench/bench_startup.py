@@ -38,6 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.common import project_path
+
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = Path(__file__).resolve().parent / "startup_probe.py"
 BASELINE_REF = "v0.1.0"
@@ -119,7 +121,7 @@ def baseline_tree(baseline: str | None, tmp: Path) -> tuple[Path | None, str]:
         rev = subprocess.run(
             ["git", "-C", str(path), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
         ).stdout.strip()
-        return path, f"{path}{f' ({rev})' if rev else ''}"
+        return path, f"{project_path(path)}{f' ({rev})' if rev else ''}"
     out = tmp / "baseline"
     out.mkdir()
     archive = subprocess.run(

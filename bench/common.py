@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 
@@ -24,6 +26,15 @@ class Timing:
     @property
     def ms_per_step(self) -> float:
         return 1000.0 * self.seconds / self.steps if self.steps else float("nan")
+
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+def project_path(path: str | Path) -> str:
+    """``path`` relative to the project (``../old``), as docs/benchmarks.md names it: the
+    file is committed, and a machine's absolute paths mean nothing elsewhere."""
+    return os.path.relpath(Path(path).expanduser().resolve(), PROJECT_ROOT)
 
 
 def error_text(exc: BaseException) -> str:

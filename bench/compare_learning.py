@@ -2,9 +2,9 @@
 3 seeds, for issue 19's "learning is unchanged in substance" (the new default must land
 within the old code's seed range).
 
-    python -m bench.compare_learning --tree /work/old --out /tmp/learn_old
-    python -m bench.compare_learning --tree . --out /tmp/learn_new
-    python -m bench.compare_learning --table /tmp/learn_old /tmp/learn_new
+    python -m bench.compare_learning --tree ../old --out ../learn_old
+    python -m bench.compare_learning --tree . --out ../learn_new
+    python -m bench.compare_learning --table ../learn_old ../learn_new
 
 Each cell is trained by ``dbql run`` of that tree (``PYTHONPATH=TREE``) and its last
 checkpoint evaluated by ``dbql dsmc --method exact --horizon 100``.

@@ -30,6 +30,8 @@ import time
 import traceback
 from pathlib import Path
 
+from bench.common import project_path
+
 BENCH_DIR = Path(__file__).resolve().parent
 PROJECT_ROOT = BENCH_DIR.parent
 DEFAULT_OUTPUT = PROJECT_ROOT / "docs" / "benchmarks.md"
@@ -167,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from dbql_cli.atomic import atomic_write_text
 
-    command = " ".join(["python -m bench.run", *argv])
+    words = [project_path(a) if argv[i - 1 : i] == ["--baseline"] else a for i, a in enumerate(argv)]
+    command = " ".join(["python -m bench.run", *words])
     m = machine()
     sections = parse_sections(args.output.read_text(encoding="utf-8")) if args.output.is_file() else {}
     failed: list[str] = []

@@ -66,3 +66,13 @@ def test_the_probe_labels_a_real_dbql_process(tmp_path):
     assert "training (episodes)" not in totals and "import torch" not in totals  # a dry run trains nothing
     sampled = sum(totals.values())
     assert 0.9 < sampled / (record["main_returned"] - record["first_line"]) <= 1.0
+
+
+def test_a_baseline_tree_is_named_relative_to_the_project(tmp_path):
+    # docs/benchmarks.md is committed: no machine's absolute path goes into it
+    tree = tmp_path / "old"
+    (tree / "dbql_cli").mkdir(parents=True)
+    (tree / "dbql_cli" / "cli.py").write_text("")
+    path, label = bench_startup.baseline_tree(str(tree), tmp_path)
+    assert path == tree.resolve()
+    assert label == os.path.relpath(tree.resolve(), REPO) and not label.startswith("/")
