@@ -95,21 +95,11 @@ def check(obj: Any, prefix: str) -> None:
 
 def allowed_values(full_key: str) -> str | None:
     """The allowed-values phrase of a dotted key (for type errors found by OmegaConf)."""
-    head, _, rest = full_key.partition(".")
-    groups: dict[str, list[type]] = {
-        "agent": list(AGENTS.values()),
-        "exploration": list(EXPLORATIONS.values()),
-        "train": [TrainConfig],
-        "env": [EnvConfig],
-        "experiment": [ExperimentConfig],
-    }
-    classes, name = (groups.get(head, []), rest) if rest else ([Config], head)
-    for cls in classes:
-        for f in dataclasses.fields(cls):
-            if f.name == name:
-                rule = f.metadata.get("rule")
-                return rule.allowed if rule else _type_phrase(f.type)
-    return None
+    f = schema_field(full_key)
+    if f is None:
+        return None
+    rule = f.metadata.get("rule")
+    return rule.allowed if rule else _type_phrase(f.type)
 
 
 TYPE_PHRASES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}
@@ -390,6 +380,24 @@ class Config:
         if self.agent.name in ONE_STEP_AGENTS and self.n != 1:
             alt = " (use agent=dbql_dp for n-step expected updates)" if self.agent.name == "dbql" else ""
             raise ConfigError(f"invalid value n={self.n} for agent={self.agent.name}; allowed: 1{alt}")
+
+
+#: Each section's schemas (agent, exploration: every choice's), for keys such as ``agent.mask``.
+SECTIONS: dict[str, list[type]] = {
+    "env": [EnvConfig],
+    "agent": list(AGENTS.values()),
+    "exploration": list(EXPLORATIONS.values()),
+    "train": [TrainConfig],
+    "dsmc": [DsmcConfig],
+    "experiment": [ExperimentConfig],
+}
+
+
+def schema_field(full_key: str) -> dataclasses.Field | None:
+    """The schema field of a dotted key (``agent.mask``: any agent's; ``seed``: the root's), or None."""
+    head, _, rest = full_key.partition(".")
+    classes, name = (SECTIONS.get(head, []), rest) if rest else ([Config], head)
+    return next((f for cls in classes for f in dataclasses.fields(cls) if f.name == name), None)
 
 
 def scaled(value: Any, scale: Any) -> int | float:

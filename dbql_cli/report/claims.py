@@ -15,20 +15,18 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from ..config import AGENTS, EXPLORATIONS, DsmcConfig, EnvConfig, ExperimentConfig, TrainConfig
+from ..config import SECTIONS, schema_field
 from ..errors import DbqlError
 from ..paths import CONF_DIR
 from . import analysis
 from .load import Filter
-from .seedstats import iqm, poi_bootstrap, stratified_bootstrap
+from .seedstats import iqm, poi_bootstrap, scores, stratified_bootstrap
 
 CLAIMS_DIR = CONF_DIR / "claims"
 OUTCOMES = ("learns", "does_not_learn", "reaches", "improves_with_n", "better_than", "faster_than")
 VERDICTS = ("reproduced", "contradicted", "inconclusive", "not run")
 _CLAIM_KEYS = set("id line says preset setting cell expect seeds measure axis threshold".split())
 _CELL_GROUPS = {"env": "env", "agent": "agent", "exploration": "exploration"}
-_SECTIONS = {"env": [EnvConfig], "agent": list(AGENTS.values()), "exploration": list(EXPLORATIONS.values())}
-_SECTIONS |= {"train": [TrainConfig], "dsmc": [DsmcConfig], "experiment": [ExperimentConfig]}
 _STRENGTH = {"strict": 2, "partial": 1, "none": 0, "n/a": -1}
 
 
@@ -71,10 +69,8 @@ def _check_cell(cell: Any, where: str) -> dict[str, Any]:
             if not all(isinstance(v, int) and v >= 1 for v in values):
                 raise DbqlError(f"{where}: n must be an integer >= 1 or a list of them, got {value!r}")
         else:
-            section, _, name = str(key).partition(".")
-            fields = {f.name for cls in _SECTIONS.get(section, []) for f in dataclasses.fields(cls)}
-            if name not in fields:
-                allowed = ", ".join([*_CELL_GROUPS, "n", *(f"{s}.<key>" for s in _SECTIONS)])
+            if "." not in str(key) or schema_field(str(key)) is None:
+                allowed = ", ".join([*_CELL_GROUPS, "n", *(f"{s}.<key>" for s in SECTIONS)])
                 raise DbqlError(f"{where}: unknown cell key {key!r}; allowed: {allowed}")
     return dict(cell)
 
@@ -189,6 +185,10 @@ def _seeds(a: analysis.Analysis, groups: list[str], measure: str) -> list[pd.Dat
     return [s for g in groups if measure in a.dsmc.get(g, {}) for s in a.dsmc[g][measure].seeds.values()]
 
 
+def _measure(measure: str) -> str:
+    return "GRP" if measure == "grp" else measure
+
+
 def _fmt(values: Any, digits: int = 2) -> str:
     return ", ".join("never" if math.isinf(v) else f"{v:.{digits}f}" for v in values)
 
@@ -224,10 +224,10 @@ def _single(a: analysis.Analysis, claim: Claim, cell: dict[str, Any]) -> tuple[l
 
 def _per_seed(claim: Claim, a: analysis.Analysis, env: str, seeds: list[pd.DataFrame]) -> Finding:
     p, m = a.params, claim.measure
-    finals = np.round([float(s["value"].iloc[-1]) for s in seeds], 9)
+    finals = scores(seeds)
     ci = stratified_bootstrap(iqm, finals, p.bootstrap_reps, p.bootstrap_seed)
     need = claim.seeds or len(seeds)
-    h = f"{m.upper() if m == 'grp' else m} at H = {a.horizon.get(env)}"
+    h = f"{_measure(m)} at H = {a.horizon.get(env)}"
     if claim.outcome == "reaches":
         thr = _threshold(claim, a, env)
         if thr is None:
@@ -306,7 +306,7 @@ def _improves(claim: Claim, a: analysis.Analysis) -> Finding:
     need = _STRENGTH[claim.argument]
     met = [_STRENGTH[c.verdict] >= need for _, _, c in pairs]
     shows = "; ".join(f"n={hi} vs n={lo}: {c.verdict} ({c.at_end} at end)" for hi, lo, c in pairs)
-    shows += f" (seed means of the {claim.measure.upper() if claim.measure == 'grp' else claim.measure} checkpoints, by {claim.axis})"
+    shows += f" (seed means of the {_measure(claim.measure)} checkpoints, by {claim.axis})"
     rule = (
         f"improves_with_n: {claim.argument}: each n against the n before it (thesis §6.3, equal within "
         f"{tie:g}); reproduced if every pair is at least {claim.argument}, contradicted if none is"
@@ -331,9 +331,8 @@ def _versus(
     p, m = a.params, claim.measure
     other = cell_label(claim.argument)
     if claim.outcome == "better_than":
-        x = np.round([float(s["value"].iloc[-1]) for s in mine], 9)
-        y = np.round([float(s["value"].iloc[-1]) for s in theirs], 9)
-        what = f"final {m.upper() if m == 'grp' else m} at H = {a.horizon.get(env)}"
+        x, y = scores(mine), scores(theirs)
+        what = f"final {_measure(m)} at H = {a.horizon.get(env)}"
         shows = f"{what}: {_fmt(x)} vs {other}: {_fmt(y)}"
         score_x, score_y = x, y
     else:

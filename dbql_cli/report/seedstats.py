@@ -110,6 +110,12 @@ def _value_at(seed: pd.DataFrame, episode: float | None) -> float:
     return float(f["value"].iloc[-1]) if len(f) else math.nan
 
 
+def scores(seeds: Sequence[pd.DataFrame], episode: float | None = None) -> np.ndarray:
+    """Each seed's score at ``episode`` (None: its final checkpoint), rounded to
+    ``SCORE_DECIMALS`` (float noise of exact evaluation is not a difference)."""
+    return np.round(np.array([_value_at(s, episode) for s in seeds], dtype=float), SCORE_DECIMALS)
+
+
 def compute(a: Any) -> SeedStats:
     """IQM, probability of improvement and performance profiles of an ``Analysis``."""
     p = a.params
@@ -130,7 +136,7 @@ def compute(a: Any) -> SeedStats:
         for c in cfgs:
             seeds = list(a.dsmc[c["group"]]["grp"].seeds.values())
             for label, episode in [("final", None), *budgets]:
-                v = np.round(np.array([_value_at(s, episode) for s in seeds]), SCORE_DECIMALS)
+                v = scores(seeds, episode)
                 v = v[~np.isnan(v)]
                 if not len(v):
                     continue
