@@ -287,9 +287,8 @@ class _Loader:
         if not all(f.matches(flat) for f in self.where):
             self.excluded += 1
             return None
-        variant = variant_label(agent, exploration, n, tuple((k, flat.get(k)) for k in self.group_by))
         keys = {"env": str(env), "agent": str(agent), "exploration": str(exploration), "n": n, "seed": seed}
-        return {**keys, "variant": variant, "group": f"{env} · {variant}"}, flat
+        return {**keys, **_names(keys, flat, self.group_by)}, flat
 
     def read(self, run: Path, rel: str) -> None:
         """Add one run; raises _Skip if it cannot be reported."""
@@ -404,22 +403,29 @@ def _split_settings(
     the unmasked DQN of thesis_exploration, two presets' runs of one cell) are different
     configurations: the keys that tell them apart join ``group_by``, as if given by
     ``--group-by``, and every run is named anew. Identical repeats are averaged, with a note."""
+    given = len(group_by)
     for _, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
         configs = rows["config"].tolist()
         group_by += [k for k in _naming(configs, _differing(configs)) if k not in group_by]
-    for i, row in runs.iterrows():
-        extra = tuple((k, row["config"].get(k)) for k in group_by)
-        variant = variant_label(row["agent"], row["exploration"], row["n"], extra)
-        runs.loc[i, ["variant", "group"]] = [variant, f"{row['env']} · {variant}"]
-    names = runs.set_index("run")[["variant", "group"]]
-    for frame in frames.values():
-        if not frame.empty:
-            frame[["variant", "group"]] = names.loc[frame["run"]].to_numpy()
+    if len(group_by) > given:  # name every run anew, as the loader would have with these keys
+        for i, row in runs.iterrows():
+            runs.loc[i, ["variant", "group"]] = list(_names(row, row["config"], group_by).values())
+        names = runs.set_index("run")[["variant", "group"]]
+        for frame in frames.values():
+            if not frame.empty:
+                frame[["variant", "group"]] = names.loc[frame["run"]].to_numpy()
     for group, rows in runs[runs.duplicated(["group", "seed"], keep=False)].groupby("group"):
         notes.append(
             f"{group}: several runs share a seed ({', '.join(rows['run'])}) and every setting; "
             "they are averaged as if they were different seeds"
         )
+
+
+def _names(keys: Any, flat: dict[str, Any], group_by: Sequence[str]) -> dict[str, str]:
+    """A run's ``variant`` (``dbql_dp · egreedy · n=3`` and the ``group_by`` values) and ``group``."""
+    extra = tuple((k, flat.get(k)) for k in group_by)
+    variant = variant_label(keys["agent"], keys["exploration"], keys["n"], extra)
+    return {"variant": variant, "group": f"{keys['env']} · {variant}"}
 
 
 def _naming(configs: list[dict[str, Any]], keys: list[str]) -> list[str]:
