@@ -24,6 +24,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .agents import Agent, build_agent
+from .agents.base import DIAGNOSTICS
 from .atomic import atomic_write_text
 from .compiled_steps import LEARN, PYTHON, UPDATE, CompiledSteps
 from .config import Config
@@ -36,18 +37,25 @@ from .timers import Timers
 
 log = logging.getLogger("dbql.train")
 
-COLUMNS = tuple(
-    "episode global_step return length goal terminated truncated epsilon intrinsic_reward wall_time"
-    " returned return_length derailed".split()
+COLUMNS = (
+    tuple(
+        "episode global_step return length goal terminated truncated epsilon intrinsic_reward wall_time"
+        " returned return_length derailed".split()
+    )
+    + DIAGNOSTICS
 )
+#: the values of columns that rows of older snapshots lack (Go-Explore's, the diagnostics)
+_MISSING = (False, 0, False) + (math.nan,) * (len(DIAGNOSTICS) - 1) + (0,)
 SNAPSHOT = Path("resume") / "state.pt"  # the snapshot's manifest (snapshot.py)
 
 
 def format_row(row: tuple) -> str:
-    ep, step, ret, length, goal, term, trunc, eps, intr, wall, returned, ret_len, derailed = row
+    ep, step, ret, length, goal, term, trunc, eps, intr, wall, returned, ret_len, derailed = row[:13]
+    *diagnostics, fill = row[13:]
+    learned = ",".join("" if math.isnan(v) else f"{v:.6g}" for v in diagnostics)  # empty: no learning step
     return (
         f"{ep},{step},{ret:.10g},{length},{goal:d},{term:d},{trunc:d},{eps:.6g},{intr:.6g},{wall:.3f},"
-        f"{returned:d},{ret_len},{derailed:d}\n"
+        f"{returned:d},{ret_len},{derailed:d},{learned},{fill}\n"
     )
 
 
@@ -410,8 +418,8 @@ class Trainer:
         self.streams.load_state_dict(snap["streams"])
         self.timers.load_state_dict(snap["timers"])
         self.decisions = [int(v) for v in snap.get("decisions", (0, 0))]
-        # Rows of snapshots from before the Go-Explore columns get their zeros.
-        self.rows = [tuple(r) + (False, 0, False)[: len(COLUMNS) - len(r)] for r in snap["rows"]]
+        # Rows of snapshots from before the Go-Explore or diagnostics columns get their defaults.
+        self.rows = [tuple(r) + _MISSING[len(r) + len(_MISSING) - len(COLUMNS) :] for r in snap["rows"]]
         self.lines = [format_row(r) for r in self.rows]
         self.episode, self.global_step = int(snap["episode"]), int(snap["global_step"])
         self.wall_offset = self.last_checkpoint_wall = float(snap["wall_time"])
@@ -486,7 +494,7 @@ class Trainer:
         truncated = not terminated and length >= T
         stats = exploration.episode_stats()  # returned, return_length, derailed
         row = (self.episode, self.global_step, ret, length, env.is_goal(s), terminated, truncated, epsilon)
-        return (*row, intrinsic, self.wall(), *stats)
+        return (*row, intrinsic, self.wall(), *stats, *agent.episode_diagnostics())
 
     def show_progress(self, force: bool = False) -> None:
         row, sma = self.rows[-1], float(np.mean([r[2] for r in self.rows[-100:]]))

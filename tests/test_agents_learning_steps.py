@@ -393,3 +393,55 @@ def test_greedy_cache_is_dropped_when_weights_or_noise_change(model, name, backp
     noisy.resample_noise()
     noisy.greedy_action(s + 1)
     assert s not in noisy.greedy_cache
+
+
+@pytest.mark.parametrize("name", ["dbql", "dqn"])
+@backprops
+def test_learning_diagnostics_are_the_steps_loss_error_value_and_gradient(model, name, backprop):
+    """FitStats against torch autograd on the same batch: loss, mean |TD|, mean V / max Q, the
+    gradient's norm; the episode's means, and NaN for an episode without a learning step."""
+    agent = agent_with_data(model, name, backprop=backprop)
+    reference = build_network(agent.spec)
+    reference.load_state_dict(state_dict_tensors(agent.learner.parameters("online")))
+    terms = agent.regressions()
+    stats = agent.learner.fit(terms)
+    (term,) = terms
+    out = reference(torch.from_numpy(agent.features_of(term.states)))
+    column = 0 if term.actions is None else torch.from_numpy(term.actions)
+    prediction = out[torch.arange(term.states.size), column]
+    y = torch.from_numpy(np.asarray(term.targets, dtype=np.float32))
+    loss = ((prediction - y) ** 2).mean()
+    loss.backward()
+    prediction = prediction.detach()
+    norm = torch.linalg.vector_norm(torch.cat([p.grad.reshape(-1) for p in reference.parameters()]))
+    assert stats.loss == pytest.approx(loss.item(), rel=1e-4)
+    assert stats.td_error == pytest.approx(float((prediction - y).abs().mean()), rel=1e-4)
+    assert stats.value == pytest.approx(float(out.max(dim=1).values.mean()), rel=1e-4, abs=1e-6)
+    assert stats.target == pytest.approx(float(term.targets.mean()))
+    assert stats.grad_norm == pytest.approx(float(norm), rel=1e-4)
+
+    assert np.isnan(agent.episode_diagnostics()[:-1]).all()  # no step through learn() yet
+    agent.learn()
+    agent.learn()
+    loss_, td, value, extrinsic, intrinsic, grad, fill = agent.episode_diagnostics()
+    assert intrinsic == 0.0 and np.isfinite([loss_, td, value, extrinsic, grad]).all()
+    assert fill == len(agent.buffer) == 200
+    assert np.isnan(agent.episode_diagnostics()[:-1]).all()  # reset for the next episode
+
+
+@backprops
+def test_the_intrinsic_part_of_the_target_is_the_mean_bonus_it_scored(model, backprop):
+    """With a bonus of 0.5 per transition, target_intrinsic is 0.5 and the extrinsic part is
+    the rest of the mean target."""
+    cfg = AGENTS["dbql_s"](gamma=GAMMA, batch_size=16)
+    bonus = lambda s, a, s2: np.full(np.size(s), 0.5)  # noqa: E731
+    agent = build_agent(cfg, model, 1, np.random.default_rng(0), bonus_fn=bonus, backprop=backprop)
+    agent.buffer.load_state_dict(agent_with_data(model, "dbql_s", backprop=backprop).buffer.state_dict())
+    agent.learn()
+    _, _, _, extrinsic, intrinsic, _, _ = agent.episode_diagnostics()
+    assert intrinsic == 0.5
+    agent.rng = np.random.default_rng(5)
+    (term,) = agent.regressions()
+    agent.rng = np.random.default_rng(5)
+    agent.learn()
+    assert agent.episode_diagnostics()[3] == pytest.approx(term.targets.mean() - 0.5)

@@ -65,13 +65,28 @@ def test_every_figure_exists_and_is_a_valid_image(report):
             for m in ("train", "return", "grp")
             for x in ("episodes", "time")
         ]
-        + ["iqm-gridworld", "profile-gridworld", "timers-gridworld"]
+        + ["iqm-gridworld", "profile-gridworld", "timers-gridworld", "diagnostics-gridworld"]
     )
     for png in pngs:
         with Image.open(png) as im:
             im.verify()
         pdf = png.with_suffix(".pdf").read_bytes()
         assert pdf.startswith(b"%PDF-") and b"%%EOF" in pdf[-64:]
+
+
+def test_episodes_csv_holds_the_learning_diagnostics(root):
+    """The columns the diagnostics figure plots (report/order.py) are the ones training writes;
+    dbql's buffer holds a state per decision, and an episode with a learning step has them all."""
+    from dbql_cli.agents.base import DIAGNOSTICS
+    from dbql_cli.report.order import DIAGNOSTIC_PANELS
+
+    assert tuple(DIAGNOSTIC_PANELS) == DIAGNOSTICS
+    f = pd.read_csv(root / "runs" / "dbql-n1-seed1" / "episodes.csv")
+    assert list(f.columns[-len(DIAGNOSTICS) :]) == list(DIAGNOSTICS)
+    assert (f["buffer_fill"] == f["global_step"]).all()
+    learned = f["loss"].notna()
+    assert learned.sum() > 50 and f.loc[learned, list(DIAGNOSTICS)].notna().all().all()
+    assert (f.loc[learned, "target_intrinsic"] == 0).all() and (f.loc[learned, "grad_norm"] > 0).all()
 
 
 def test_tables_parse_and_hold_every_configuration(report):
@@ -99,7 +114,7 @@ def test_report_html_references_everything(report):
     page = (report / "report.html").read_text()
     for png in (report / "figures").glob("*.png"):
         assert f'data-file="figures/{png.name}"' in page and f'href="figures/{png.stem}.pdf"' in page
-    assert len(re.findall(r'<img src="data:image/png;base64,', page)) == 15
+    assert len(re.findall(r'<img src="data:image/png;base64,', page)) == 16
     for table in (report / "tables").iterdir():
         assert f"tables/{table.name}" in page
     assert "H = 100 decisions" in page and "dbql report " in page

@@ -3,6 +3,7 @@ greedy-action cache and the resume state; agents add a buffer, a target and an a
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -16,6 +17,18 @@ from ..timers import Timers
 from .targets import BonusFn, CacheStats
 
 __all__ = ["Agent", "CompiledActing", "Regression"]
+
+#: episodes.csv's learning diagnostics (docs/run-directory.md): means over the episode's
+#: learning steps (NaN without one), then the replay buffer's entries at its end
+DIAGNOSTICS = (
+    "loss",
+    "td_error",
+    "value",
+    "target_extrinsic",
+    "target_intrinsic",
+    "grad_norm",
+    "buffer_fill",
+)
 
 #: the methods whose behaviour the compiled decision loop (compiled_steps.py) reproduces
 LOOP_RULES = ("greedy_action", "compute_greedy_action", "action_mask", "remember", "can_learn")
@@ -63,7 +76,11 @@ class Agent:
         self.name = cfg.name
         self.gamma = float(cfg.gamma)
         self.timers = timers or Timers()
-        self.bonus_fn = bonus_fn  # intrinsic reward of (s, a, s') for TD targets (ICM/RND)
+        # intrinsic reward of (s, a, s') for TD targets (ICM/RND), its mean per learning step recorded
+        self.bonus_fn = None if bonus_fn is None else self._recording(bonus_fn)
+        self._bonus = [0.0, 0]  # the learning step's bonus sum and count
+        self._diagnostics = [0.0] * (len(DIAGNOSTICS) - 1)  # summed over the episode's learning steps
+        self._learning_steps = 0
         self.cache = CacheStats()
         out = 1 if self.kind == "value" else model.num_actions
         self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy, sigma0)
@@ -151,11 +168,36 @@ class Agent:
         with self.timers.section("learning_step"):
             if learner.noisy:
                 learner.resample_noise("online", "target")
+            self._bonus[:] = 0.0, 0
             terms = self.regressions()
             with self.timers.section("backprop"):
-                learner.fit(terms)
+                stats = learner.fit(terms)
             with self.timers.section("soft_update"):
                 learner.soft_update(self.cfg.tau)
+        total, count = self._bonus
+        intrinsic = total / count if count else 0.0
+        step = (stats.loss, stats.td_error, stats.value, stats.target - intrinsic, intrinsic, stats.grad_norm)
+        self._diagnostics = [total + value for total, value in zip(self._diagnostics, step)]
+        self._learning_steps += 1
+
+    def _recording(self, bonus_fn: BonusFn) -> BonusFn:
+        def bonus(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+            values = bonus_fn(states, actions, next_states)
+            self._bonus[0] += float(np.sum(values))
+            self._bonus[1] += np.size(values)
+            return values
+
+        return bonus
+
+    def episode_diagnostics(self) -> tuple[float, ...]:
+        """The :data:`DIAGNOSTICS` of the episode just run; starts the next episode's."""
+        steps = self._learning_steps
+        # math.nan itself, so that rows compare equal (tuples compare items by identity first)
+        means = (
+            [total / steps for total in self._diagnostics] if steps else [math.nan] * len(self._diagnostics)
+        )
+        self._diagnostics, self._learning_steps = [0.0] * len(means), 0
+        return (*means, len(self.buffer))
 
     def values(self, which: str = "online") -> Callable[[np.ndarray], np.ndarray]:
         """V of a value network on state indices (float64), for the reference targets."""

@@ -149,24 +149,34 @@ def mlp_forward(x, w1, b1, w2, b2, w3, b3):
 
 @njit(cache=True, error_model="numpy")
 def regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3):
-    """dL/dθ of L = Σ_i scale_i·(out[i, columns_i] − y_i)² into the gradient views (overwritten)."""
+    """dL/dθ of L = Σ_i scale_i·(out[i, columns_i] − y_i)² into the gradient views (overwritten);
+    returns the learning diagnostics (loss, mean |error|, mean row max of ``out``, mean y)."""
     n = x.shape[0]
     h1, h2, out = _three_layer(x, w1, b1, w2, b2, w3, b3)
     d = np.zeros_like(out)
+    loss = abs_error = value = target = 0.0
     for i in range(n):
         c = columns[i]
         d[i, c] = np.float32(2.0 * scale[i]) * (out[i, c] - np.float32(y[i]))
+        error = np.float64(out[i, c]) - y[i]
+        loss += scale[i] * error * error
+        abs_error += abs(error)
+        value += np.float64(out[i].max())
+        target += y[i]
     _three_layer_backward(x, h1, h2, d, w2, w3, dw1, db1, dw2, db2, dw3, db3)
+    return loss, abs_error / n, value / n, target / n
 
 
 @njit(cache=True, error_model="numpy")
 def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_root, step_size, flush):
     """θ ← θ − step_size · m / (√v + eps_root) after m ← m + (1−β1)(g − m), v ← β2·v + (1−β2)·g²,
     in float32. ``flush``: subnormal moments become 0 (a mostly-zero gradient's moment decays
-    through the subnormals, where every operation is much slower)."""
+    through the subnormals, where every operation is much slower). Returns ‖grad‖₂."""
     tiny = np.float32(1.1754944e-38)
+    squares = 0.0
     for i in range(theta.size):
         g = grad[i]
+        squares += np.float64(g) * g
         mi = m[i] + (g - m[i]) * one_minus_beta1
         vi = v[i] * beta2 + (g * g) * one_minus_beta2
         if flush:
@@ -177,6 +187,7 @@ def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_
         m[i] = mi
         v[i] = vi
         theta[i] -= (mi / (np.sqrt(vi) + eps_root)) * step_size
+    return np.sqrt(squares)
 
 
 @njit(cache=True, fastmath={"contract"})
@@ -471,10 +482,11 @@ def noisy_gradients(
     """:func:`regression_gradients` of three noisy layers under their current noise sample."""
     dw1, dw2, dw3 = np.empty_like(w1), np.empty_like(w2), np.empty_like(w3)
     db1, db2, db3 = np.empty_like(b1), np.empty_like(b2), np.empty_like(b3)
-    regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3)
+    stats = regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1, dw2, db2, dw3, db3)
     _noisy_layer_gradients(dw1, db1, e_in1, e_out1, d_mu1, d_mu_b1, d_sigma1, d_sigma_b1)
     _noisy_layer_gradients(dw2, db2, e_in2, e_out2, d_mu2, d_mu_b2, d_sigma2, d_sigma_b2)
     _noisy_layer_gradients(dw3, db3, e_in3, e_out3, d_mu3, d_mu_b3, d_sigma3, d_sigma_b3)
+    return stats
 
 
 @njit(cache=True, error_model="numpy")

@@ -34,6 +34,26 @@ class Regression(NamedTuple):
     actions: np.ndarray | None = None
 
 
+class FitStats(NamedTuple):
+    """One learning step's diagnostics (``episodes.csv``, docs/run-directory.md), before its step."""
+
+    loss: float  # Σ over terms of mean((ŷ − y)²)
+    td_error: float  # mean |y − ŷ| over the batch rows
+    value: float  # mean V(s) (Q networks: max_a Q(s, ·)) of the batch rows
+    target: float  # mean y
+    grad_norm: float  # ‖∇θ loss‖₂ over the trained parameters
+
+    @classmethod
+    def of(
+        cls, out: np.ndarray, columns: np.ndarray, y: np.ndarray, scale: np.ndarray, grad_norm: float
+    ) -> FitStats:
+        error = out[np.arange(columns.size), columns] - y
+        loss = float(np.dot(scale, error * error))
+        return cls(
+            loss, float(np.abs(error).mean()), float(out.max(axis=1).mean()), float(y.mean()), grad_norm
+        )
+
+
 def flat_views(
     arrays: dict[str, np.ndarray], names: Sequence[str]
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -97,17 +117,18 @@ class NumbaAdam(Trainable):
             self.grads.append(self.grad[start : start + size].reshape(params[n].shape))
             start += size
 
-    def apply_gradients(self) -> None:
-        """One Adam step with the gradients in :attr:`grads`."""
+    def apply_gradients(self) -> float:
+        """One Adam step with the gradients in :attr:`grads`; returns their norm."""
         self.steps += 1
         (beta1, beta2), t = BETAS, self.steps
         root = (1.0 - beta2**t) ** 0.5
         f32 = np.float32
-        kernels.adam_update(
+        norm = kernels.adam_update(
             self.theta, self.grad, self.m, self.v,
             f32(1.0 - beta1), f32(beta2), f32(1.0 - beta2), f32(EPS * root), f32(self.lr * root / (1.0 - beta1**t)), self.flush,
         )  # fmt: skip
         self.changed()
+        return norm
 
     def adam_state(self) -> dict[str, Any]:
         return {"step": self.steps, "exp_avg": self.m.copy(), "exp_avg_sq": self.v.copy()}
@@ -129,13 +150,19 @@ class TorchAdam(Trainable):
         self.tensors = {n: torch.nn.Parameter(torch.from_numpy(self.params[n])) for n in self.trained}
         self.optimizer = torch.optim.Adam(list(self.tensors.values()), lr=self.lr)
 
-    def minimize(self, loss: Any) -> None:
-        """One Adam step on the torch scalar ``loss`` (built from :attr:`tensors`)."""
+    def minimize(self, loss: Any) -> float:
+        """One Adam step on the torch scalar ``loss`` (built from :attr:`tensors`); returns the
+        gradient's norm."""
+        import torch
+
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        grads = [p.grad for p in self.tensors.values() if p.grad is not None]
+        norm = float(torch.linalg.vector_norm(torch.cat([g.reshape(-1) for g in grads]))) if grads else 0.0
         self.optimizer.step()
         self.steps += 1
         self.changed()
+        return norm
 
     def adam_state(self) -> dict[str, Any]:
         state = [self.optimizer.state.get(p, {}) for p in self.tensors.values()]
@@ -206,7 +233,8 @@ class Learner:
     def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
         raise NotImplementedError
 
-    def fit(self, terms: Sequence[Regression]) -> None:
+    def fit(self, terms: Sequence[Regression]) -> FitStats:
+        """One Adam step on the sum of ``terms``; returns the step's diagnostics."""
         raise NotImplementedError
 
     def soft_update(self, tau: float) -> None:
@@ -298,14 +326,14 @@ class NumbaLearner(Learner):
     def outputs(self, x: np.ndarray, which: str = "online") -> np.ndarray:
         return kernels.mlp_forward(np.ascontiguousarray(x, dtype=np.float32), *self.kernel_weights(which))
 
-    def fit(self, terms: Sequence[Regression]) -> None:
+    def fit(self, terms: Sequence[Regression]) -> FitStats:
         x, columns, y, scale = self._batch(terms)
         weights = self.kernel_weights("online")
         if self.noisy:
-            kernels.noisy_gradients(x, columns, y, scale, *weights, *self._eps, *self.adam.grads)
+            stats = kernels.noisy_gradients(x, columns, y, scale, *weights, *self._eps, *self.adam.grads)
         else:
-            kernels.regression_gradients(x, columns, y, scale, *weights, *self.adam.grads)
-        self.adam.apply_gradients()
+            stats = kernels.regression_gradients(x, columns, y, scale, *weights, *self.adam.grads)
+        return FitStats(*stats, self.adam.apply_gradients())
 
     def soft_update(self, tau: float) -> None:
         kernels.soft_update(self.target_flat, self.adam.theta, np.float32(tau))
@@ -336,14 +364,14 @@ class TorchLearner(Learner):
         with self.torch.no_grad():
             return self.modules[which](x).numpy()
 
-    def fit(self, terms: Sequence[Regression]) -> None:
+    def fit(self, terms: Sequence[Regression]) -> FitStats:
         torch = self.torch
         x, columns, y, scale = self._batch(terms)
         out = self.modules["online"](torch.from_numpy(x))
         prediction = out.gather(1, torch.from_numpy(columns).unsqueeze(1)).squeeze(1)
         error = prediction - torch.from_numpy(y.astype(np.float32))
         loss = (torch.from_numpy(scale.astype(np.float32)) * error * error).sum()
-        self.adam.minimize(loss)
+        return FitStats.of(out.detach().numpy(), columns, y, scale, self.adam.minimize(loss))
 
     def soft_update(self, tau: float) -> None:
         with self.torch.no_grad():

@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from .analysis import AXES, AXIS_COLUMN, MEASURES, Analysis, envs, families  # noqa: E402
-from .order import KINDS, THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
+from .order import DIAGNOSTIC_PANELS, KINDS, THESIS_GRID, TIMER_SECTIONS, ordered_configs  # noqa: E402
 
 MAX_LINE_POINTS = 2000
 STYLE = {"figure.figsize": (7.0, 4.3), "figure.dpi": 100, "savefig.dpi": 150, "pdf.fonttype": 3}
@@ -374,6 +374,50 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     return _finish(fig, axes.flat[0], out, figure, legend=False)
 
 
+def diagnostics_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
+    """One panel per learning diagnostic (episodes.csv): per seed, the mean of the last k
+    episodes that had a learning step, by episode; one colour per configuration."""
+    frame = a.rs.episodes[a.rs.episodes["env"] == env]
+    panels = [c for c in DIAGNOSTIC_PANELS if c in frame.columns and frame[c].notna().any()]
+    if not panels:
+        return None
+    k = a.params.sma_window
+    cols = 3 if len(panels) > 4 else 2
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(11.0, 2.6 * rows + 0.8), squeeze=False)
+    for c in ordered_configs(a.configs[a.configs["env"] == env]):
+        runs = frame[frame["group"] == c["group"]]
+        for i, (_, f) in enumerate(runs.groupby("seed", sort=True)):
+            x = f["episode"].to_numpy(float)
+            for ax, column in zip(axes.flat, panels):
+                y = f[column] if column == "buffer_fill" else f[column].rolling(k, min_periods=1).mean()
+                y = y.to_numpy(float)
+                label = c["variant"] if i == 0 else None
+                ax.plot(*_thin(x, y), color=colours[c["variant"]], lw=0.8, alpha=0.8, label=label)
+    for ax, column in zip(axes.flat, panels):
+        ax.set_title(DIAGNOSTIC_PANELS[column], fontsize=9)
+        ax.set_xlabel(AXIS_LABEL["episodes"], fontsize=8)
+        if column in ("loss", "grad_norm", "td_error") and (frame[column] > 0).any():
+            ax.set_yscale("log")
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(handles)), bbox_to_anchor=(0.5, -0.02))
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    caption = (
+        f"Learning diagnostics from episodes.csv: each line is one seed, the mean over the last {k} "
+        "episodes of the episode's mean over its learning steps (the buffer: its entries at the "
+        "episode's end); loss, |TD error| and gradient norm on a log scale. The target's intrinsic "
+        "part is the mean bonus of the transitions its targets scored, the extrinsic part the rest "
+        "(docs/run-directory.md)." + plotted(a, env, False)
+    )
+    figure = Figure("diagnostics", slug("diagnostics", env), f"{env}: learning diagnostics", caption, env)
+    fig.savefig(out / f"{figure.stem}.png", bbox_inches="tight")
+    fig.savefig(out / f"{figure.stem}.pdf", bbox_inches="tight")
+    plt.close(fig)
+    return figure
+
+
 def _tasks(
     a: Analysis, kinds: Sequence[str], axes: Sequence[str], out: Path
 ) -> list[tuple[str, Callable, tuple]]:
@@ -398,6 +442,8 @@ def _tasks(
             tasks.append((f"profile {env}", profile_figure, (env, out, colours)))
         if "timers" in kinds:
             tasks.append((f"timers {env}", timers_figure, (env, out)))
+        if "diagnostics" in kinds:
+            tasks.append((f"diagnostics {env}", diagnostics_figure, (env, out, colours)))
     return tasks
 
 

@@ -210,7 +210,7 @@ def write_html(
     for env, f in page.figures:
         parts += [f"<h3>{_e(env)}</h3>"] if env is not None else []
         data = base64.b64encode((out / f.png).read_bytes()).decode("ascii")
-        wide = ' class="wide"' if f.kind == "timers" else ""
+        wide = ' class="wide"' if f.kind in ("timers", "diagnostics") else ""
         parts.append(
             f'<figure id="{_e(f.stem)}"{wide}><img src="data:image/png;base64,{data}" alt="{_e(f.title)}" '
             f'data-file="{_e(f.png)}"><figcaption><b>{_e(f.title)}.</b> {_e(f.caption)} '

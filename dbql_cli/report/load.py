@@ -20,6 +20,7 @@ import pandas as pd
 import yaml
 
 from ..errors import DbqlError
+from .order import DIAGNOSTIC_PANELS
 
 #: Written into every report directory so that discovery never mistakes one for runs.
 REPORT_MARKER = ".dbql-report"
@@ -27,6 +28,7 @@ KEY_COLUMNS = ["run", "env", "agent", "exploration", "n", "seed", "variant", "gr
 #: Directories below a run that are never runs themselves.
 _NOT_RUNS = {"checkpoints", "resume", ".hydra", "__pycache__", ".git", ".venv"}
 _EPISODE_COLUMNS = ["episode", "global_step", "return", "length", "goal", "epsilon", "wall_time"]
+_EPISODE_COLUMNS += list(DIAGNOSTIC_PANELS)  # where the run has them (from 0.3)
 _DSMC_REQUIRED = ["episode", "method", "horizon", "grp", "return"]
 _DSMC_OPTIONAL = (
     "checkpoint global_step wall_time grp_low grp_high return_low return_high n_runs cut_off eps delta"

@@ -15,7 +15,18 @@ TIMER_SECTIONS = ("episode", "acting", "learning_step", "target", "backprop", "s
 #: Preference order of DSMC methods for the policy's numbers.
 METHOD_ORDER = ("exact", "smc")
 #: The figure kinds of ``--figures``, in report order.
-KINDS = ("training", "dsmc", "nstep", "seedstats", "timers")
+KINDS = ("training", "dsmc", "nstep", "seedstats", "timers", "diagnostics")
+#: episodes.csv's learning diagnostics that the diagnostics figure plots, with their labels
+#: (agents/base.py DIAGNOSTICS writes them; a test keeps the two equal)
+DIAGNOSTIC_PANELS = {
+    "loss": "loss",
+    "td_error": "mean |TD error|",
+    "value": "mean predicted V / max Q",
+    "target_extrinsic": "mean target: extrinsic part",
+    "target_intrinsic": "mean target: intrinsic part",
+    "grad_norm": "gradient norm",
+    "buffer_fill": "replay buffer entries",
+}
 
 
 def _order(seq: Sequence[str], value: str) -> tuple[int, str]:
