@@ -16,38 +16,6 @@ from omegaconf import MISSING, OmegaConf
 from .errors import DbqlError
 
 
-@dataclasses.dataclass
-class EnvConfig:
-    """A JANI model + reach-avoid property + semantics options (spec §2)."""
-
-    name: str = MISSING
-    file: str | None = None  # a JANI file: a name on the model search path, or a path
-    generator: str | None = None  # instead of a file: "racetrack", "gridworld"
-    track: str | None = None  # racetrack generator: ASCII track file
-    noise: float | None = None  # generators: probability that a move/acceleration fails
-    start: str | None = None  # racetrack generator: "start_cells" or "any_road"
-    url: str | None = None  # download source of `file` (checked by sha256)
-    sha256: str | None = None
-    property: str | None = None  # None: the model's only property
-    automaton: str | None = None  # controlled automaton; None: the only one
-    parameters: dict[str, Any] = dataclasses.field(default_factory=dict)
-    actions: str = "edge"  # edge | label
-    observations: str = "global"  # global | local | all
-    goal_reward: float = 100.0
-    bad_reward: float = -20.0
-    # of an unavailable action (dqn with agent.mask=false; momba.gym's default is -100)
-    invalid_action_reward: float = -100.0
-    max_steps: int = 100  # T: decisions per episode before truncation
-    backend: str = "auto"  # auto | compiled | onthefly
-    state_limit: int = 5_000_000  # auto: compile up to this many decision states
-    gym_id: str | None = None
-
-
-BACKENDS = ("auto", "compiled", "onthefly")
-ACTION_MODES = ("edge", "label")
-OBSERVATION_MODES = ("global", "local", "all")
-
-
 class ConfigError(DbqlError, ValueError):
     """An invalid config value (one line: key, value, allowed values)."""
 
@@ -102,7 +70,13 @@ def allowed_values(full_key: str) -> str | None:
     return rule.allowed if rule else _type_phrase(f.type)
 
 
-TYPE_PHRASES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}
+TYPE_PHRASES = {
+    "dict": "a mapping",
+    "int": "an integer",
+    "float": "a number",
+    "bool": "true or false",
+    "str": "a string",
+}
 
 
 def _type_phrase(annotation: Any) -> str:
@@ -113,20 +87,57 @@ def _type_phrase(annotation: Any) -> str:
     return text
 
 
+BACKENDS = ("auto", "compiled", "onthefly")
+ACTION_MODES = ("edge", "label")
+OBSERVATION_MODES = ("global", "local", "all")
+
+
+@dataclasses.dataclass
+class EnvConfig:
+    """A JANI model + reach-avoid property + semantics options (spec §2); ranges checked by
+    ``envs.registry.validate``."""
+
+    name: str = MISSING  # the env's name (run directories, reports)
+    file: str | None = None  # a JANI file: a name on the model search path, or a path
+    generator: str | None = None  # instead of a file: "racetrack", "gridworld"
+    track: str | None = None  # racetrack generator: ASCII track file
+    # generators: probability that a move/acceleration fails
+    noise: float | None = field(None, Rule(lambda v: 0.0 <= v < 1.0, "a number in [0, 1)"))
+    start: str | None = None  # racetrack generator: "start_cells" or "any_road"
+    url: str | None = None  # download source of `file` (checked by sha256)
+    sha256: str | None = None  # SHA-256 of the downloaded `file`
+    property: str | None = None  # None: the model's only property
+    automaton: str | None = None  # controlled automaton; None: the only one
+    # values of the model's undefined constants, e.g. {delay: 3, deadline: 800}
+    parameters: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # one action per edge of the controlled automaton (MoGym's) or per label
+    actions: str = field("edge", one_of(*ACTION_MODES))
+    observations: str = field("global", one_of(*OBSERVATION_MODES))  # which variables are observed
+    goal_reward: float = 100.0  # reward on reaching the goal
+    bad_reward: float = -20.0  # reward on any other terminal state
+    # of an unavailable action (dqn with agent.mask=false; momba.gym's default is -100)
+    invalid_action_reward: float = -100.0
+    max_steps: int = field(100, at_least(1))  # T: decisions per episode before truncation
+    # compiled arrays or the momba engine on the fly; auto: compiled up to state_limit
+    backend: str = field("auto", one_of(*BACKENDS))
+    state_limit: int = field(5_000_000, at_least(1))  # auto: compile up to this many decision states
+    gym_id: str | None = None  # registers gymnasium.make(gym_id) for this env
+
+
 @dataclasses.dataclass
 class AgentConfig:
     """Hyperparameters shared by all agents; defaults from the thesis §9.1 (``conf/agent/*.yaml``
     state only what differs from here)."""
 
-    name: str = MISSING
-    gamma: float = field(0.99, UNIT)
-    lr: float = field(0.005, POSITIVE)
+    name: str = MISSING  # the agent (the agent group's option)
+    gamma: float = field(0.99, UNIT)  # discount factor γ
+    lr: float = field(0.005, POSITIVE)  # Adam's learning rate
     tau: float = field(0.005, UNIT_OPEN)  # soft update θ' ← τθ + (1−τ)θ'
     learn_every: int = field(20, at_least(1))  # C: environment steps between learning steps
-    buffer_capacity: int = field(1_000_000, at_least(1))
-    batch_size: int = field(25, at_least(1))
+    buffer_capacity: int = field(1_000_000, at_least(1))  # replay buffer size (transitions)
+    batch_size: int = field(25, at_least(1))  # transitions per learning step
     learning_starts: int = field(0, at_least(0))  # steps before the first learning step
-    hidden: list[int] = field([64, 64], at_least(1))
+    hidden: list[int] = field([64, 64], at_least(1))  # widths of the network's hidden layers
 
     def __post_init__(self) -> None:
         check(self, "agent")
@@ -137,7 +148,7 @@ class DQNConfig(AgentConfig):
     """``mask=false``: MoGym's DQN over all |A| actions, not the available ones (docs/baselines.md)."""
 
     name: str = "dqn"
-    mask: bool = True
+    mask: bool = True  # false: act and bootstrap over all |A| actions (MoGym's DQN)
 
 
 @dataclasses.dataclass
@@ -175,7 +186,8 @@ class DBQLMConfig(AgentConfig):
     (overestimates); ``cache_mb`` bounds the path cache."""
 
     name: str = "dbql_m"
-    weighted: bool = True
+    weighted: bool = True  # false: plain path returns (overestimates)
+    # bound of the path cache in MB
     cache_mb: float = field(512.0, Rule(lambda v: v >= 0, "a number >= 0 (0: no cache)"))
 
 
@@ -193,7 +205,7 @@ ONE_STEP_AGENTS = ("dqn", "ddqn", "dbql")
 
 @dataclasses.dataclass
 class ExplorationConfig:
-    name: str = MISSING
+    name: str = MISSING  # the technique (the exploration group's option)
 
     def __post_init__(self) -> None:
         check(self, "exploration")
@@ -204,9 +216,9 @@ class EGreedyConfig(ExplorationConfig):
     """ε-greedy, ε multiplied by ``decay`` after every episode down to ``end``."""
 
     name: str = "egreedy"
-    start: float = field(1.0, UNIT)
-    end: float = field(0.1, UNIT)
-    decay: float = field(0.999, UNIT)
+    start: float = field(1.0, UNIT)  # ε of the first episode
+    end: float = field(0.1, UNIT)  # the lowest ε
+    decay: float = field(0.999, UNIT)  # ε's factor per episode
 
 
 #: when the online network's acting noise is resampled: at each learning step (the thesis,
@@ -221,7 +233,8 @@ class NoisyNetConfig(ExplorationConfig):
     paper (many implementations use 0.1)."""
 
     name: str = "noisynet"
-    sigma0: float = field(0.5, POSITIVE)
+    sigma0: float = field(0.5, POSITIVE)  # initial noise scale σ0 (σ = σ0/√fan-in)
+    # when the acting noise is resampled: at each learning step or before every decision
     resample: str = field("learning_step", one_of(*NOISE_RESAMPLING))
 
 
@@ -230,7 +243,7 @@ class CuriosityConfig(EGreedyConfig):
     """ε-greedy acting plus a curiosity bonus in every TD target (ICM, RND). The module is
     trained with one Adam step on each ``update_every`` consecutive observed transitions."""
 
-    lr: float = field(0.005, POSITIVE)
+    lr: float = field(0.005, POSITIVE)  # the module's Adam learning rate
     hidden: int = field(64, at_least(1))  # width of the module's hidden layers
     feature_dim: int = field(32, at_least(1))  # ICM: size of φ(s); RND: output size
     update_every: int = field(20, at_least(1))  # transitions per update (one batch)
@@ -242,7 +255,7 @@ class ICMConfig(CuriosityConfig):
     """Intrinsic Curiosity Module (Pathak et al. 2017): r_i = η/2·‖φ̂(s') − φ(s')‖²."""
 
     name: str = "icm"
-    eta: float = field(1.0, POSITIVE)
+    eta: float = field(1.0, POSITIVE)  # reward scale η
     beta: float = field(0.25, UNIT)  # loss = β·L_forward + (1 − β)·L_inverse
 
 
@@ -251,7 +264,7 @@ class RNDConfig(CuriosityConfig):
     """Random Network Distillation (Burda et al. 2019): r_i = scale·‖ĝ(s') − g(s')‖²."""
 
     name: str = "rnd"
-    scale: float = field(1.0, at_least(0, "a number"))
+    scale: float = field(1.0, at_least(0, "a number"))  # reward scale
 
 
 @dataclasses.dataclass
@@ -296,7 +309,6 @@ EXPLORATIONS: dict[str, type[ExplorationConfig]] = {
 
 OBJECTIVES = ("sma100_return", "sma100_goal", "mean_return")
 PROGRESS_MODES = ("auto", "bar", "log", "none")
-#: the learner's implementation (nn/learner.py): numba kernels where they apply, or torch
 BACKPROP_MODES = ("numba", "torch")
 
 
@@ -305,19 +317,21 @@ class TrainConfig:
     """Budgets (the run stops at the first one reached, at an episode's end), checkpoint
     cadence, logging and the objective returned to sweepers."""
 
-    episodes: int | None = field(10_000, at_least(1))
-    steps: int | None = field(None, at_least(1))
-    seconds: float | None = field(None, POSITIVE)
-    max_episode_steps: int = field("${env.max_steps}", at_least(1))  # T
-    checkpoint_every_episodes: int | None = field(500, at_least(1))
-    checkpoint_every_seconds: float | None = field(None, POSITIVE)
-    resume: bool = False
+    episodes: int | None = field(10_000, at_least(1))  # budget: training episodes
+    steps: int | None = field(None, at_least(1))  # budget: environment steps
+    seconds: float | None = field(None, POSITIVE)  # budget: wall-clock seconds of training
+    max_episode_steps: int = field("${env.max_steps}", at_least(1))  # T: decisions per episode
+    checkpoint_every_episodes: int | None = field(500, at_least(1))  # a checkpoint every k episodes
+    checkpoint_every_seconds: float | None = field(None, POSITIVE)  # a checkpoint every s seconds
+    resume: bool = False  # continue the run in its directory (set by `dbql run --resume`)
+    # the value returned to sweepers: mean return or goal rate of the last 100 episodes, or mean return
     objective: str = field("sma100_return", one_of(*OBJECTIVES))
-    progress: str = field("auto", one_of(*PROGRESS_MODES))
-    log_every_seconds: float = field(30.0, POSITIVE)
+    progress: str = field("auto", one_of(*PROGRESS_MODES))  # auto: a bar on a terminal, else log lines
+    log_every_seconds: float = field(30.0, POSITIVE)  # seconds between progress log lines
     flush_every_seconds: float = field(2.0, POSITIVE)  # episodes.csv / timers.json rewrites
     # torch's and BLAS's threads: jobs run one per core, and these tiny products gain nothing
     torch_threads: int = field(1, at_least(1))
+    # the learner's implementation (nn/learner.py): numba kernels where they apply, or torch
     backprop: str = field("numba", one_of(*BACKPROP_MODES))
     compiled_loop: bool = True  # the decisions between learning steps as one kernel where possible
     # float32 subnormals to zero (Adam's moments; torch: FTZ/DAZ): a mostly-zero gradient's
@@ -338,14 +352,15 @@ class DsmcConfig:
     """With ``every_checkpoint``: evaluate each checkpoint during training (for sweeps),
     with these options (the defaults of ``dbql dsmc``; its own flags apply to later calls)."""
 
-    every_checkpoint: bool = False
-    method: str = field("both", one_of("exact", "smc", "both"))
-    eps_grp: float = field(0.01, POSITIVE)
-    eps_return: float | None = field(1.0, POSITIVE)
+    every_checkpoint: bool = False  # true: evaluate each checkpoint during training
+    method: str = field("both", one_of("exact", "smc", "both"))  # exact, statistical (smc) or both
+    eps_grp: float = field(0.01, POSITIVE)  # smc: half-width ε of the goal probability's interval
+    eps_return: float | None = field(1.0, POSITIVE)  # smc: half-width ε of the return's interval
+    # smc: error probability δ of the intervals
     delta: float = field(0.05, Rule(lambda v: 0.0 < v < 1.0, "a number in (0, 1)"))
     horizons: list[Any] | None = None  # ints or "inf"; None: the step limit T and unbounded
-    sequential: bool = False
-    seed: int = field(0, at_least(0))
+    sequential: bool = False  # smc: stop early once the intervals are within ±ε
+    seed: int = field(0, at_least(0))  # smc: seed of the sampled runs
 
     def __post_init__(self) -> None:
         check(self, "dsmc")
@@ -356,9 +371,9 @@ class ExperimentConfig:
     """A preset of ``conf/experiment/`` (docs/reproduce.md): ``scale`` multiplies its budgets
     (:func:`scaled`); with ``allow_mixed`` its cells may run a part on different implementations."""
 
-    name: str | None = None
-    scale: float = field(1.0, POSITIVE)
-    allow_mixed: bool = False
+    name: str | None = None  # the preset's name (set by the preset)
+    scale: float = field(1.0, POSITIVE)  # multiplies the preset's budgets (0.05: a 5 % smoke run)
+    allow_mixed: bool = False  # true: a cell may run a part on a different implementation
 
     def __post_init__(self) -> None:
         check(self, "experiment")
@@ -366,14 +381,14 @@ class ExperimentConfig:
 
 @dataclasses.dataclass
 class Config:
-    env: EnvConfig = MISSING
-    agent: AgentConfig = MISSING
-    exploration: ExplorationConfig = MISSING
-    n: int = field(1, at_least(1))
-    seed: int = field(1, at_least(0))
-    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
-    dsmc: DsmcConfig = dataclasses.field(default_factory=DsmcConfig)
-    experiment: ExperimentConfig = dataclasses.field(default_factory=ExperimentConfig)
+    env: EnvConfig = MISSING  # the model (group env)
+    agent: AgentConfig = MISSING  # the learner (group agent)
+    exploration: ExplorationConfig = MISSING  # the exploration technique (group exploration)
+    n: int = field(1, at_least(1))  # n-step parameter (dbql_dp, dbql_s, dbql_m); dqn, ddqn, dbql: 1
+    seed: int = field(1, at_least(0))  # seeds Python, NumPy, torch and the env
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)  # budgets, checkpoints, logging
+    dsmc: DsmcConfig = dataclasses.field(default_factory=DsmcConfig)  # evaluation during training
+    experiment: ExperimentConfig = dataclasses.field(default_factory=ExperimentConfig)  # the preset's knobs
 
     def __post_init__(self) -> None:
         check(self, "")

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from ..atomic import atomic_write_bytes
-from ..config import ACTION_MODES, BACKENDS, OBSERVATION_MODES, EnvConfig
+from ..config import EnvConfig, check
 from ..errors import DbqlError
 from ..paths import CONF_DIR, cache_dir, model_search_path
 from . import cache
@@ -56,26 +56,9 @@ def env_config(name_or_file: str, **overrides: Any) -> EnvConfig:
 def validate(cfg: EnvConfig | DictConfig) -> EnvConfig:
     if isinstance(cfg, DictConfig):
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(EnvConfig), cfg))
-    checks = [
-        *(
-            (getattr(cfg, key) in allowed, f"env.{key}={getattr(cfg, key)!r}; allowed: {', '.join(allowed)}")
-            for key, allowed in (
-                ("actions", ACTION_MODES),
-                ("observations", OBSERVATION_MODES),
-                ("backend", BACKENDS),
-            )
-        ),
-        (cfg.max_steps >= 1, f"env.max_steps={cfg.max_steps}; must be >= 1"),
-        (cfg.state_limit >= 1, f"env.state_limit={cfg.state_limit}; must be >= 1"),
-        (
-            (cfg.file is None) != (cfg.generator is None),
-            f"env {cfg.name!r} must set exactly one of env.file and env.generator",
-        ),
-        (cfg.noise is None or 0.0 <= cfg.noise < 1.0, f"env.noise={cfg.noise}; must be in [0, 1)"),
-    ]
-    for ok, msg in checks:
-        if not ok:
-            raise DbqlError(f"invalid value {msg}")
+    check(cfg, "env")  # the ranges of EnvConfig's fields (modes, max_steps, state_limit, noise)
+    if (cfg.file is None) == (cfg.generator is None):
+        raise DbqlError(f"invalid value env {cfg.name!r} must set exactly one of env.file and env.generator")
     return cfg
 
 
