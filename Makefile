@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 # Benchmark models: CI and tests point the model search path at ../shared/models.
 export DBQL_MODEL_PATH ?= $(CURDIR)/../shared/models
 
-.PHONY: install run test lint format bench clean
+.PHONY: install run test lint format docs bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -16,7 +16,7 @@ install: $(BIN)/python
 	# machines, `--no-compile` made every test process compile torch and numba anew.
 	$(BIN)/pip install --quiet torch==2.13.0
 	# The cluster launchers' extras too, so that CI tests submitit and Ray (tests/test_launchers.py).
-	$(BIN)/pip install --quiet -e '.[test,slurm,ray]'
+	$(BIN)/pip install --quiet -e '.[test,slurm,ray,docs]'
 	# Benchmark models: downloaded where the network allows (found on DBQL_MODEL_PATH otherwise).
 	-$(BIN)/dbql models fetch || echo "dbql: could not download every benchmark model; using DBQL_MODEL_PATH=$(DBQL_MODEL_PATH)"
 
@@ -29,16 +29,20 @@ test: install
 
 # Style, and the layers of dbql_cli (import-linter: the contracts in pyproject.toml).
 lint:
-	$(BIN)/ruff check dbql_cli tests bench
-	$(BIN)/ruff format --check dbql_cli tests bench
+	$(BIN)/ruff check dbql_cli tests bench docs/hooks
+	$(BIN)/ruff format --check dbql_cli tests bench docs/hooks
 	$(BIN)/lint-imports --no-cache --no-logo
 
 format:
-	$(BIN)/ruff format dbql_cli tests bench
-	$(BIN)/ruff check --fix dbql_cli tests bench
+	$(BIN)/ruff format dbql_cli tests bench docs/hooks
+	$(BIN)/ruff check --fix dbql_cli tests bench docs/hooks
+
+# The documentation site (mkdocs.yml) into site/; --strict: a broken link or a missing page fails.
+docs:
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
 bench: install
 	$(BIN)/python -m bench.run
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache site
