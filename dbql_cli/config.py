@@ -201,6 +201,7 @@ AGENTS: dict[str, type[AgentConfig]] = {
 }
 #: Agents that only have a 1-step form.
 ONE_STEP_AGENTS = ("dqn", "ddqn", "dbql")
+VALUE_AGENTS = ("dbql_s", "dbql", "dbql_dp", "dbql_m")  # V(s) networks (exploration.separate_values)
 
 
 @dataclasses.dataclass
@@ -248,6 +249,9 @@ class CuriosityConfig(EGreedyConfig):
     feature_dim: int = field(32, at_least(1))  # ICM: size of φ(s); RND: output size
     update_every: int = field(20, at_least(1))  # transitions per update (one batch)
     normalize: bool = False  # divide rewards by their running standard deviation
+    # true: an intrinsic value network beside the extrinsic one, each with its own targets;
+    # training acts on their sum, checkpoints and evaluation on the extrinsic value (value agents)
+    separate_values: bool = False
 
 
 @dataclasses.dataclass
@@ -395,6 +399,11 @@ class Config:
         if self.agent.name in ONE_STEP_AGENTS and self.n != 1:
             alt = " (use agent=dbql_dp for n-step expected updates)" if self.agent.name == "dbql" else ""
             raise ConfigError(f"invalid value n={self.n} for agent={self.agent.name}; allowed: 1{alt}")
+        if getattr(self.exploration, "separate_values", False) and self.agent.name not in VALUE_AGENTS:
+            raise ConfigError(
+                f"exploration.separate_values=true needs a value agent, not agent={self.agent.name}; "
+                f"allowed: {', '.join(VALUE_AGENTS)}"
+            )
 
 
 #: Each section's schemas (agent, exploration: every choice's), for keys such as ``agent.mask``.

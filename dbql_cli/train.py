@@ -249,6 +249,7 @@ class Trainer:
             bonus_fn=self.exploration.bonus_fn,
             backprop=cfg.train.backprop,
             net_rng=self.streams.networks,
+            separate_values=getattr(cfg.exploration, "separate_values", False),
         )
         self.compiled_steps: CompiledSteps | None = None
         self.decisions = [0, 0]  # made by the compiled loop, by the Python loop
@@ -259,6 +260,7 @@ class Trainer:
             )  # fmt: skip
         for adam in (
             self.agent.learner.adam,
+            getattr(self.agent.intrinsic, "adam", None),
             getattr(getattr(self.exploration, "module", None), "adam", None),
         ):
             if adam is not None and hasattr(adam, "flush"):

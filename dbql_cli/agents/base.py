@@ -34,6 +34,15 @@ DIAGNOSTICS = (
 LOOP_RULES = ("greedy_action", "compute_greedy_action", "action_mask", "remember", "can_learn")
 
 
+class Head(NamedTuple):
+    """What a learning step's TD targets are computed with: one head, or with
+    ``exploration.separate_values`` the extrinsic and the intrinsic head in turn."""
+
+    learner: Learner  # its target network bootstraps, its online network is fitted
+    bonus_fn: BonusFn | None  # the intrinsic reward entering the targets
+    extrinsic: bool  # the environment's rewards enter the targets
+
+
 class CompiledActing(NamedTuple):
     """What the compiled decision loop needs to act like the agent (:meth:`Agent.compiled_acting`)."""
 
@@ -71,6 +80,7 @@ class Agent:
         bonus_fn: BonusFn | None = None,
         backprop: str = "numba",
         net_rng: np.random.Generator | None = None,
+        separate_values: bool = False,
     ) -> None:
         self.cfg, self.model, self.n, self.rng = cfg, model, int(n), rng
         self.name = cfg.name
@@ -88,6 +98,19 @@ class Agent:
         self.learner: Learner = make_learner(
             self.spec, self.features_of, lr=cfg.lr, rng=net_rng, implementation=backprop
         )
+        # exploration.separate_values: an intrinsic value network beside the extrinsic one
+        # (self.learner, which checkpoints and evaluation use); training acts on their sum
+        self.intrinsic: Learner | None = None
+        self.heads = [Head(self.learner, self.bonus_fn, True)]
+        if separate_values:
+            if self.kind != "value" or self.bonus_fn is None:
+                raise ValueError("separate_values needs a value agent and an intrinsic reward")
+            rng_i = np.random.default_rng(int(net_rng.integers(2**63)))
+            self.intrinsic = make_learner(
+                self.spec, self.features_of, lr=cfg.lr, rng=rng_i, implementation=backprop
+            )
+            self.heads = [Head(self.learner, None, True), Head(self.intrinsic, self.bonus_fn, False)]
+        self.head = self.heads[0]
         # numba learner on a compiled model: acting and targets as kernels on this input table
         self.kernel_features = None
         if self.learner.implementation == "numba" and isinstance(model, CompiledModel):
@@ -162,21 +185,29 @@ class Agent:
         return len(self.buffer) >= self.cfg.batch_size and global_step >= self.cfg.learning_starts
 
     def learn(self) -> None:
-        """One learning step: TD targets, an Adam step, the soft target update; noisy networks
-        first draw new noise for online and target (one sample per minibatch)."""
-        learner = self.learner
+        """One learning step: TD targets, an Adam step, the soft target update, per head;
+        noisy networks first draw new noise for online and target (one sample per minibatch)."""
         with self.timers.section("learning_step"):
-            if learner.noisy:
-                learner.resample_noise("online", "target")
+            if self.learner.noisy:
+                self.learner.resample_noise("online", "target")
             self._bonus[:] = 0.0, 0
-            terms = self.regressions()
-            with self.timers.section("backprop"):
-                stats = learner.fit(terms)
-            with self.timers.section("soft_update"):
-                learner.soft_update(self.cfg.tau)
-        total, count = self._bonus
-        intrinsic = total / count if count else 0.0
-        step = (stats.loss, stats.td_error, stats.value, stats.target - intrinsic, intrinsic, stats.grad_norm)
+            fitted = []
+            for head in self.heads:
+                self.head = head
+                terms = self.regressions()
+                with self.timers.section("backprop"):
+                    fitted.append(head.learner.fit(terms))
+                with self.timers.section("soft_update"):
+                    head.learner.soft_update(self.cfg.tau)
+            self.head = self.heads[0]
+        stats = fitted[0]  # the extrinsic head's (the one evaluation uses)
+        if len(fitted) > 1:
+            extrinsic, intrinsic = stats.target, fitted[1].target
+        else:
+            total, count = self._bonus
+            intrinsic = total / count if count else 0.0
+            extrinsic = stats.target - intrinsic
+        step = (stats.loss, stats.td_error, stats.value, extrinsic, intrinsic, stats.grad_norm)
         self._diagnostics = [total + value for total, value in zip(self._diagnostics, step)]
         self._learning_steps += 1
 
@@ -200,17 +231,27 @@ class Agent:
         return (*means, len(self.buffer))
 
     def values(self, which: str = "online") -> Callable[[np.ndarray], np.ndarray]:
-        """V of a value network on state indices (float64), for the reference targets."""
+        """V of a value network on state indices (float64), for the reference targets: the
+        current head's network (``target``), or the value that acting follows (``online``:
+        with separate values the sum of both heads')."""
+        learners = (
+            [self.head.learner]
+            if which == "target" or self.intrinsic is None
+            else [self.learner, self.intrinsic]
+        )
 
         def value(states: np.ndarray) -> np.ndarray:
             if states.size == 0:
                 return np.zeros(0)
-            return self.learner.outputs(self.features_of(states), which)[:, 0].astype(np.float64)
+            x = self.features_of(states)
+            return sum(learner.outputs(x, which)[:, 0].astype(np.float64) for learner in learners)
 
         return value
 
     def state_dict(self) -> dict[str, Any]:
+        extra = {} if self.intrinsic is None else {"intrinsic_learner": self.intrinsic.state_dict()}
         return {
+            **extra,
             "learner": self.learner.state_dict(),
             "buffer": self.buffer.state_dict(),
             "cache": {"hits": self.cache.hits, "misses": self.cache.misses},
@@ -218,5 +259,7 @@ class Agent:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.learner.load_state_dict(state["learner"])
+        if self.intrinsic is not None:
+            self.intrinsic.load_state_dict(state["intrinsic_learner"])
         self.buffer.load_state_dict(state["buffer"])
         self.cache = CacheStats(**state["cache"])

@@ -262,9 +262,12 @@ class NStepBuffer(ReplayBuffer):
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def returns(self, batch: dict[str, np.ndarray], bonus_fn: Any = None) -> np.ndarray:
-        """R_t^n of a sampled batch, with ``bonus_fn(s, a, s')`` added to every real step."""
-        rewards = batch["step_reward"]
+    def returns(
+        self, batch: dict[str, np.ndarray], bonus_fn: Any = None, extrinsic: bool = True
+    ) -> np.ndarray:
+        """R_t^n of a sampled batch, with ``bonus_fn(s, a, s')`` added to every real step;
+        ``extrinsic=False``: of the bonus alone."""
+        rewards = batch["step_reward"] if extrinsic else np.zeros_like(batch["step_reward"])
         if bonus_fn is not None:
             valid = np.arange(self.n) < batch["k"][:, None]  # padding gets no bonus
             rewards = rewards.copy()

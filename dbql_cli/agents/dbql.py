@@ -21,7 +21,7 @@ class ValueAgent(Agent):
     kind = "value"
 
     def compute_greedy_action(self, state: int) -> int:
-        if self.kernel_features is not None:
+        if self.kernel_features is not None and self.intrinsic is None:
             m = self.model
             return kernels.greedy_action(
                 state, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next, m.out_prob, m.out_reward, m.terminal,
@@ -32,12 +32,12 @@ class ValueAgent(Agent):
     def implementations(self) -> dict[str, str]:
         return {
             **super().implementations(),
-            "acting": "numba" if self.kernel_features is not None else "reference",
+            "acting": "numba" if self.kernel_features is not None and self.intrinsic is None else "reference",
         }
 
     def compiled_acting(self) -> CompiledActing | None:
-        if self.kernel_features is None or not self._loop_rules_declared():
-            return None
+        if self.kernel_features is None or self.intrinsic is not None or not self._loop_rules_declared():
+            return None  # (the kernel acts through one network)
         return CompiledActing(
             True, True, lambda: self.learner.kernel_weights("online"), self.kernel_features, self.gamma
         )
@@ -58,6 +58,7 @@ class DBQLExpected(ValueAgent):
             self._mark = np.full(m.num_states, -1, dtype=np.int64)
             self._scratch = np.zeros(m.num_states)
             self._no_bonus = np.zeros(0)
+            self._no_reward = np.zeros_like(m.out_reward)  # the intrinsic head's (separate values)
             nodes, ptr, _, _ = self._tree(none)  # compile or load the kernels now
             self._values(nodes, ptr, self._no_bonus)
             kernels.outcome_transitions(none, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
@@ -81,9 +82,11 @@ class DBQLExpected(ValueAgent):
                 td_target = self._kernel_targets(states)
             else:
                 value = self.values("target")
+                head = self.head
                 td_target = dp_targets(
-                    states, value, self.model, self.gamma, self.n, bonus_fn=self.bonus_fn, stats=self.cache
-                )
+                    states, value, self.model, self.gamma, self.n,
+                    bonus_fn=head.bonus_fn, stats=self.cache, extrinsic=head.extrinsic,
+                )  # fmt: skip
         return [Regression(states, td_target)]
 
     def _kernel_targets(self, states: np.ndarray) -> np.ndarray:
@@ -91,10 +94,10 @@ class DBQLExpected(ValueAgent):
         m = self.model
         nodes, ptr, root_inv, lookups = self._tree(states)
         bonus = self._no_bonus
-        if self.bonus_fn is not None:
+        if self.head.bonus_fn is not None:
             inner = nodes[: ptr[self.n]]
             s, a, s2 = kernels.outcome_transitions(inner, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)
-            bonus = np.asarray(self.bonus_fn(s, a, s2), dtype=np.float64)
+            bonus = np.asarray(self.head.bonus_fn(s, a, s2), dtype=np.float64)
         self.cache.hits += lookups - nodes.size
         self.cache.misses += nodes.size
         return self._values(nodes, ptr, bonus)[root_inv]
@@ -104,10 +107,11 @@ class DBQLExpected(ValueAgent):
         return kernels.dp_tree(states, self.n, m.state_ptr, m.pair_ptr, m.out_next, m.terminal, self._mark)
 
     def _values(self, nodes: np.ndarray, ptr: np.ndarray, bonus: np.ndarray) -> np.ndarray:
-        m = self.model
+        m, head = self.model, self.head
         return kernels.dp_values(
-            nodes, ptr, m.state_ptr, m.pair_ptr, m.out_next, m.out_prob, m.out_reward, m.terminal,
-            self.kernel_features, *self.learner.kernel_weights("target"), self.gamma, bonus, self._scratch,
+            nodes, ptr, m.state_ptr, m.pair_ptr, m.out_next, m.out_prob,
+            m.out_reward if head.extrinsic else self._no_reward, m.terminal,
+            self.kernel_features, *head.learner.kernel_weights("target"), self.gamma, bonus, self._scratch,
         )  # fmt: skip
 
 
@@ -143,9 +147,10 @@ class DBQLSample(ValueAgent):
     def regressions(self) -> list[Regression]:
         batch = self.buffer.sample(self.cfg.batch_size, self.rng)
         with self.timers.section("target"):
-            rewards = batch["reward"]
-            if self.bonus_fn is not None:
-                rewards = rewards + self.bonus_fn(batch["state"], batch["action"], batch["next_state"])
+            head = self.head
+            rewards = batch["reward"] if head.extrinsic else np.zeros(batch["reward"].size)
+            if head.bonus_fn is not None:
+                rewards = rewards + head.bonus_fn(batch["state"], batch["action"], batch["next_state"])
             y1 = sample_targets(
                 rewards, batch["next_state"], batch["done"], self.values("target"), self.gamma
             )
@@ -154,7 +159,7 @@ class DBQLSample(ValueAgent):
             nbatch = self.nbuffer.sample(self.cfg.batch_size, self.rng)
             with self.timers.section("target"):
                 done = nbatch["discount"] == 0.0
-                ret = self.nbuffer.returns(nbatch, self.bonus_fn)
+                ret = self.nbuffer.returns(nbatch, head.bonus_fn, extrinsic=head.extrinsic)
                 yn = sample_targets(
                     ret, nbatch["last_state"], done, self.values("target"), nbatch["discount"]
                 )

@@ -58,12 +58,15 @@ class DBQLMatrix(DBQLExpected):
             if self.paths.builds != builds:
                 self._built_at = self.buffer.cursor()[0]
         with self.timers.section("target"):
-            bonus = path_bonus(paths, self.bonus_fn) if self.bonus_fn is not None else None
+            head = self.head
+            bonus = path_bonus(paths, head.bonus_fn) if head.bonus_fn is not None else None
+            if not head.extrinsic:  # the intrinsic head (separate values): the bonus alone
+                paths = paths._replace(ret=np.zeros(paths.ret.size))
             if self.kernel_target:
                 ret = paths.ret if bonus is None else paths.ret + bonus
                 td_target = kernels.path_values(
                     paths.ptr, ret, paths.coef, paths.leaf, self.kernel_features,
-                    *self.learner.kernel_weights("target"), self._mark, self._uniq,
+                    *head.learner.kernel_weights("target"), self._mark, self._uniq,
                 )  # fmt: skip
             else:
                 td_target = matrix_targets(paths, self.values("target"), bonus=bonus)

@@ -50,10 +50,11 @@ def dp_targets(
     *,
     bonus_fn: BonusFn | None = None,
     stats: CacheStats | None = None,
+    extrinsic: bool = True,
 ) -> np.ndarray:
     """Exact n-step expected target (thesis Alg. 3 with the spec's **fix** R + γ·V):
     DP(s, k) = max_a Σ_{s'} T(s,a)(s')·[r + γ·DP(s', k−1)], DP(s', 0) = V(s'), terminal s'
-    contributing r. Level by level: one ``successors`` call per depth on its unique states,
+    contributing r (``extrinsic=False``: r is the bonus alone). Level by level: one ``successors`` call per depth on its unique states,
     V once on the unique leaves, then the backup; each (state, depth) is computed once."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
@@ -63,6 +64,8 @@ def dp_targets(
     levels: list[tuple[np.ndarray, Successors, np.ndarray, np.ndarray | None]] = []
     for _ in range(n):
         succ = model.successors(frontier)
+        if not extrinsic:
+            succ = succ._replace(out_reward=np.zeros(succ.out_reward.size))
         live = ~succ.out_terminal
         nxt, child_inv = np.unique(succ.out_next[live], return_inverse=True)
         inv = np.zeros(succ.out_next.size, dtype=np.int64)
