@@ -21,26 +21,44 @@ class ValueAgent(Agent):
     kind = "value"
 
     def compute_greedy_action(self, state: int) -> int:
-        if self.kernel_features is not None and self.intrinsic is None:
+        if self.kernel_features is not None:
             m = self.model
             return kernels.greedy_action(
                 state, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next, m.out_prob, m.out_reward, m.terminal,
-                self.kernel_features, *self.learner.kernel_weights("online"), self.gamma,
+                self.kernel_features, *self.acting_weights(), self.gamma,
             )  # fmt: skip
         return int(greedy_actions(np.asarray([state]), self.values("online"), self.model, self.gamma)[0])
+
+    def acting_weights(self) -> list[np.ndarray]:
+        """Kernel weights of the value that acting follows: the online network, or with separate
+        values one network that computes V_E + V_I (the two side by side: hidden layers
+        concatenated, the second block-diagonal, the outputs summed)."""
+        if self.intrinsic is None:
+            return self.learner.kernel_weights("online")
+        version = (self.learner.version, self.intrinsic.version)
+        if getattr(self, "_joint_version", None) != version:
+            (w1, b1, w2, b2, w3, b3), (v1, c1, v2, c2, v3, c3) = (
+                learner.kernel_weights("online") for learner in (self.learner, self.intrinsic)
+            )
+            hidden = np.zeros((w2.shape[0] + v2.shape[0], w2.shape[1] + v2.shape[1]), np.float32)
+            hidden[: w2.shape[0], : w2.shape[1]], hidden[w2.shape[0] :, w2.shape[1] :] = w2, v2
+            self._joint = [
+                np.concatenate([w1, v1]), np.concatenate([b1, c1]), hidden, np.concatenate([b2, c2]),
+                np.ascontiguousarray(np.concatenate([w3, v3], axis=1)), b3 + c3,
+            ]  # fmt: skip
+            self._joint_version = version
+        return self._joint
 
     def implementations(self) -> dict[str, str]:
         return {
             **super().implementations(),
-            "acting": "numba" if self.kernel_features is not None and self.intrinsic is None else "reference",
+            "acting": "numba" if self.kernel_features is not None else "reference",
         }
 
     def compiled_acting(self) -> CompiledActing | None:
-        if self.kernel_features is None or self.intrinsic is not None or not self._loop_rules_declared():
-            return None  # (the kernel acts through one network)
-        return CompiledActing(
-            True, True, lambda: self.learner.kernel_weights("online"), self.kernel_features, self.gamma
-        )
+        if self.kernel_features is None or not self._loop_rules_declared():
+            return None
+        return CompiledActing(True, True, self.acting_weights, self.kernel_features, self.gamma)
 
 
 class DBQLExpected(ValueAgent):
