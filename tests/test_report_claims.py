@@ -125,6 +125,11 @@ def test_a_synthetic_sweep_gives_exactly_the_known_verdicts(sweep, tmp_path):
     assert masked["learned_seeds"].tolist() == [0]
     icm = summary[summary["configuration"].str.startswith("dbql · icm")]
     assert icm["learned_seeds"].tolist() == [2]
+    # the stability table: per seed the final GRP and the share of the last 20 % (2 of 10
+    # checkpoints) at or above 90 % of the optimal GRP
+    stability = pd.read_csv(out / "tables" / "stability.md", sep="|", skiprows=2, skipinitialspace=True)
+    row = stability[stability.iloc[:, 2].str.strip() == "dbql · icm · n=1"].iloc[0]
+    assert row.iloc[3].strip() == "1.000 / 1.000 / 0.000" and row.iloc[4].strip() == "1.00 / 1.00 / 0.00"
 
 
 def test_the_thesis_claims_file_reads_and_covers_the_issue(sweep):

@@ -424,8 +424,9 @@ def _split_settings(
 
 
 def _names(keys: Any, flat: dict[str, Any], group_by: Sequence[str]) -> dict[str, str]:
-    """A run's ``variant`` (``dbql_dp · egreedy · n=3`` and the ``group_by`` values) and ``group``."""
-    extra = tuple((k, flat.get(k)) for k in group_by)
+    """A run's ``variant`` (``dbql_dp · egreedy · n=3`` and the ``group_by`` values it has) and
+    ``group``; a key the run's config lacks (``agent.mask`` of a dbql run) is left out."""
+    extra = tuple((k, flat[k]) for k in group_by if flat.get(k) is not None)
     variant = variant_label(keys["agent"], keys["exploration"], keys["n"], extra)
     return {"variant": variant, "group": f"{keys['env']} · {variant}"}
 

@@ -9,11 +9,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from ..atomic import atomic_write_text
-from .analysis import Analysis
-from .order import TIMER_SECTIONS
+from .analysis import Analysis, envs
+from .order import TIMER_SECTIONS, ordered_configs
+from .seedstats import scores
 
 
 @dataclasses.dataclass
@@ -421,10 +423,50 @@ def write_tables(tables: Sequence[Table], out: Path) -> None:
             atomic_write_text(out / f"{t.name}.tex", to_latex(t.display, t.title))
 
 
+#: the share of a seed's checkpoints, counted from its end, that the stability table reads
+LAST_SHARE = 0.2
+
+
+def stability_table(a: Analysis) -> Table:
+    """Per (env, configuration): each seed's final GRP and the share of its last 20 % of
+    checkpoints at or above the GRP threshold: does a learned policy stay, or come and go?"""
+    rows, data = [], []
+    for c in (c for env in envs(a) for c in ordered_configs(a.configs[a.configs["env"] == env])):
+        cur, thr = a.dsmc.get(c["group"], {}).get("grp"), a.grp_threshold.get(c["env"])
+        if cur is None or not cur.seeds:
+            continue
+        seeds = [cur.seeds[s] for s in sorted(cur.seeds)]
+        finals = scores(seeds)
+        tails = [s["value"].to_numpy(float)[-max(1, math.ceil(LAST_SHARE * len(s))) :] for s in seeds]
+        shares = [float(np.mean(t >= thr[0])) if thr else math.nan for t in tails]
+        data.append(
+            {"env": c["env"], "configuration": c["variant"], "seeds": ",".join(map(str, sorted(cur.seeds)))}
+            | {"final_grp": finals.tolist(), "stable_share": shares, "threshold": thr[0] if thr else None}
+        )
+        rows.append(
+            {
+                "env": c["env"],
+                "configuration": c["variant"],
+                "final GRP per seed": " / ".join(_num(v, 3) for v in finals),
+                f"share ≥ thr., last {LAST_SHARE:.0%}": " / ".join(_num(v, 2) for v in shares),
+                "mean share": _num(float(np.mean(shares)), 2),
+            }
+        )
+    note = (
+        f"Per seed (in seed order): the final checkpoint's GRP and the share of its last {LAST_SHARE:.0%} "
+        "of checkpoints whose GRP is at or above the GRP threshold (Parameters and definitions); a "
+        "policy that comes and goes has a high best GRP but a low share."
+    )
+    return Table(
+        "stability", "Stability of the learned policies", pd.DataFrame(data), pd.DataFrame(rows), note
+    )
+
+
 def build_tables(a: Analysis) -> list[Table]:
     tables = [
         summary_table(a),
         learning_table(a),
+        stability_table(a),
         dsmc_table(a),
         *improvement_table(a),
         *seedstats_tables(a),
