@@ -416,7 +416,7 @@ def test_learning_diagnostics_are_the_steps_loss_error_value_and_gradient(model,
     norm = torch.linalg.vector_norm(torch.cat([p.grad.reshape(-1) for p in reference.parameters()]))
     assert stats.loss == pytest.approx(loss.item(), rel=1e-4)
     assert stats.td_error == pytest.approx(float((prediction - y).abs().mean()), rel=1e-4)
-    assert stats.value == pytest.approx(float(out.max(dim=1).values.mean()), rel=1e-4, abs=1e-6)
+    assert stats.value == pytest.approx(float(out.detach().max(dim=1).values.mean()), rel=1e-4, abs=1e-6)
     assert stats.target == pytest.approx(float(term.targets.mean()))
     assert stats.grad_norm == pytest.approx(float(norm), rel=1e-4)
 
