@@ -15,8 +15,9 @@ install: $(BIN)/python
 	# Byte-compiled at install (pip's default): with PYTHONDONTWRITEBYTECODE set, as on these
 	# machines, `--no-compile` made every test process compile torch and numba anew.
 	$(BIN)/pip install --quiet torch==2.13.0
-	# The cluster launchers' extras too, so that CI tests submitit and Ray (tests/test_launchers.py).
-	$(BIN)/pip install --quiet -e '.[test,slurm,ray]'
+	# The cluster launchers' extras too, so that CI tests submitit and Ray (tests/test_launchers.py),
+	# and MLflow (tests/test_logger.py starts an mlflow server).
+	$(BIN)/pip install --quiet -e '.[test,slurm,ray,mlflow]'
 	# Benchmark models: downloaded where the network allows (found on DBQL_MODEL_PATH otherwise).
 	-$(BIN)/dbql models fetch || echo "dbql: could not download every benchmark model; using DBQL_MODEL_PATH=$(DBQL_MODEL_PATH)"
 

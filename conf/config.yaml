@@ -4,6 +4,7 @@ defaults:
   - env: racetrack
   - agent: dbql
   - exploration: egreedy
+  - logger: [csv]          # several: logger=[csv,tensorboard] or [csv,mlflow] (docs/tracking.md)
   - _self_
 
 n: 1        # n-step parameter (dbql_dp, dbql_s, dbql_m); dqn and dbql are 1-step

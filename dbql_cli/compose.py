@@ -95,10 +95,13 @@ def _option_name(cls: type, group: str) -> str:
 
 def explain(exc: BaseException) -> str:
     """One line for Hydra's and OmegaConf's errors: what is wrong, and what is allowed."""
-    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file and exc.options is not None:
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file:
         group, _, option = exc.missing_cfg_file.rpartition("/")
-        options = sorted(o for o in exc.options if not o.startswith("schema"))
-        return f"unknown {group} {option!r}; allowed: {', '.join(options)}"
+        known = exc.options  # None for an option of a list (logger=[csv,x]): the group's files
+        known = known if known is not None else [p.stem for p in (CONF_DIR / group).glob("*.yaml")]
+        options = sorted(o for o in known if not o.startswith("schema"))
+        if options:
+            return f"unknown {group} {option!r}; allowed: {', '.join(options)}"
     inner: BaseException | None = exc
     while inner is not None:  # raised by our resolvers (e.g. experiment.scale), wrapped by OmegaConf
         if isinstance(inner, DbqlError):

@@ -352,6 +352,22 @@ class DsmcConfig:
 
 
 @dataclasses.dataclass
+class LoggerConfig:
+    """Trackers (``logger=[csv,tensorboard]``, docs/tracking.md), each option of ``conf/logger/``
+    setting its own flag; the CSV/JSON files of the run directory are always written."""
+
+    csv: bool = True
+    tensorboard: bool = False  # event files in <run dir>/tb/
+    mlflow: bool = False  # one MLflow run per dbql run (the ``mlflow`` extra)
+    tracking_uri: str | None = None  # MLflow server or store; None: mlruns/ beside outputs/
+    experiment: str | None = None  # MLflow experiment; None: the multirun's directory, or "dbql"
+    flush_every_seconds: float = field(5.0, POSITIVE)  # MLflow: metrics are sent in batches
+
+    def __post_init__(self) -> None:
+        check(self, "logger")
+
+
+@dataclasses.dataclass
 class ExperimentConfig:
     """A preset of ``conf/experiment/`` (docs/reproduce.md): ``scale`` multiplies its budgets
     (:func:`scaled`); with ``allow_mixed`` its cells may run a part on different implementations."""
@@ -374,6 +390,7 @@ class Config:
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
     dsmc: DsmcConfig = dataclasses.field(default_factory=DsmcConfig)
     experiment: ExperimentConfig = dataclasses.field(default_factory=ExperimentConfig)
+    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
 
     def __post_init__(self) -> None:
         check(self, "")
@@ -390,6 +407,7 @@ SECTIONS: dict[str, list[type]] = {
     "train": [TrainConfig],
     "dsmc": [DsmcConfig],
     "experiment": [ExperimentConfig],
+    "logger": [LoggerConfig],
 }
 
 

@@ -30,6 +30,7 @@ from .config import Config
 from .envs import registry
 from .errors import DbqlError
 from .exploration import Exploration, build_exploration
+from .logger import Trackers
 from .nn.checkpoint import checkpoint_name, make_checkpoint, save_checkpoint
 from .snapshot import AppendOnly, SnapshotStore
 from .timers import Timers
@@ -271,6 +272,7 @@ class Trainer:
         self.checkpoints: list[str] = []
         self.snapshots = SnapshotStore(self.run_dir / SNAPSHOT.parent, SNAPSHOT.name)
         self._off_clock_depth = 0
+        self.trackers = Trackers()  # logger=[...]: opened by run()
         t = cfg.train
         self.progress = Progress(
             progress or t.progress,
@@ -384,16 +386,16 @@ class Trainer:
             )
         self.last_checkpoint_wall = wall
         if self.cfg.dsmc.every_checkpoint:
-            self.evaluate(self.run_dir / "checkpoints" / name)
+            self.trackers.dsmc(self.evaluate(self.run_dir / "checkpoints" / name))
 
-    def evaluate(self, ckpt_path: Path) -> None:
+    def evaluate(self, ckpt_path: Path) -> list[dict[str, Any]]:
         """DSMC of a fresh checkpoint (``dsmc.every_checkpoint``), off the clock."""
         from .dsmc.runner import evaluate_checkpoint
 
         with self.off_the_clock("dsmc"):
             self.write_logs("running")  # dsmc reads the run directory
             options = dataclasses.asdict(self.cfg.dsmc)
-            evaluate_checkpoint(self.run_dir, ckpt_path, options, model=self.model)
+            return evaluate_checkpoint(self.run_dir, ckpt_path, options, model=self.model)
 
     def resume(self) -> bool:
         """Continue from the resume snapshot if there is one; False for a fresh run."""
@@ -510,6 +512,9 @@ class Trainer:
         self.started = time.perf_counter()
         self.progress.origin = (self.wall_offset, self.episode, self.global_step)
         self.write_logs("running")
+        self.trackers = Trackers.open(
+            self.cfg, self.run_dir, columns=COLUMNS, history=self.rows, clock=self.off_the_clock
+        )
         status = "complete"
         try:
             with graceful_stop() as stop:
@@ -517,6 +522,7 @@ class Trainer:
                     row = self.run_episode()
                     self.rows.append(row)
                     self.lines.append(format_row(row))
+                    self.trackers.episode(row)
                     if self.checkpoint_due():
                         self.checkpoint()
                         self.write_logs("running")
@@ -529,6 +535,7 @@ class Trainer:
         except KeyboardInterrupt:
             self.progress.close()
             self.write_logs("interrupted")  # rows so far; resume continues from the last checkpoint
+            self.trackers.close("interrupted")
             raise
         if self.rows and (not self.checkpoints or self.checkpoints[-1] != checkpoint_name(self.episode)):
             self.checkpoint()
@@ -536,6 +543,7 @@ class Trainer:
             self.show_progress(force=True)
         self.progress.close()
         self.write_logs(status)
+        self.trackers.close(status)
         summary = self.summary(status)
         if status == "interrupted":
             log.warning(

@@ -499,6 +499,7 @@ def run_dsmc(
             report(msg)
 
     tasks: list[Task] = []
+    new_rows: dict[Path, list[dict[str, Any]]] = {}  # each run's checkpoint rows, for its trackers
     for run_dir in runs:
         try:
             run_tasks, skipped = plan(run_dir, fixed or options_for(run_dir, overrides))
@@ -531,6 +532,8 @@ def run_dsmc(
                 return fail(f"{run_dir}: cannot write {CSV_NAME}: {exc}")
         summary.rows += len(result.rows) * (1 + len(t.also))
         summary.evaluated += t.checkpoint is not None
+        if t.checkpoint is not None:
+            new_rows.setdefault(t.run_dir, []).extend(result.rows)
 
     with _progress(progress, len(tasks)) as advance:
         if jobs <= 1:
@@ -543,6 +546,9 @@ def run_dsmc(
                 for fut in cf.as_completed([pool.submit(evaluate_task, t) for t in tasks]):
                     handle(fut.result())
                     advance()
+    from ..logger import attach  # logger=[tensorboard|mlflow]: the results go to the run's trackers
+
+    attach(new_rows, dsmc=new_rows)
     return summary
 
 

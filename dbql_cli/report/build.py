@@ -27,6 +27,7 @@ class Result:
     runs: int
     skipped: list[load.Skipped]
     seconds: dict[str, float]  # wall time per stage: load, analyse, figures, tables, pages
+    run_dirs: list[Path] = dataclasses.field(default_factory=list)  # the runs reported
 
 
 def default_out(paths: Sequence[Path]) -> Path:
@@ -112,4 +113,4 @@ def make_report(
     page = html.write_html(a, figs, tabs, out, ctx)
     md = html.write_markdown(a, figs, tabs, out, ctx)
     lap("pages")
-    return Result(out, page, md, figs, tabs, len(rs.runs), rs.skipped, seconds)
+    return Result(out, page, md, figs, tabs, len(rs.runs), rs.skipped, seconds, rs.dirs)

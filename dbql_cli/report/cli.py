@@ -149,6 +149,9 @@ def run(args: argparse.Namespace) -> int:
         progress=None if args.quiet else progress,
         claims_file=args.claims,
     )
+    from ..logger import attach  # logger=mlflow: the report becomes an artifact of each run
+
+    attach(result.run_dirs, report=result.out)
     print(
         f"{result.html}  ({result.runs} runs, {len(result.skipped)} skipped; "
         f"{len(result.figures)} figures, {len([t for t in result.tables if t.latex])} tables)"

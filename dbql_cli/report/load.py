@@ -92,6 +92,7 @@ class RunSet:
     excluded: int
     roots: list[Path]
     group_by: list[str]
+    dirs: list[Path] = dataclasses.field(default_factory=list)  # the runs' directories
 
     @property
     def empty(self) -> bool:
@@ -258,6 +259,7 @@ class _Loader:
     def __init__(self, where: Sequence[Filter], group_by: Sequence[str], include_incomplete: bool):
         self.where, self.group_by, self.include_incomplete = where, group_by, include_incomplete
         self.runs: list[dict[str, Any]] = []
+        self.dirs: list[Path] = []  # the run directories of ``runs``
         self.episodes: list[pd.DataFrame] = []
         self.dsmc: list[pd.DataFrame] = []
         self.timers: list[pd.DataFrame] = []
@@ -346,6 +348,7 @@ class _Loader:
             except (OSError, ValueError, TypeError) as exc:
                 self.notes.append(f"{rel}: timers.json ignored ({_first_line(exc)})")
         self.runs.append(row)
+        self.dirs.append(run)
 
 
 def _frame(parts: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
@@ -393,6 +396,7 @@ def load(
         excluded=loader.excluded,
         roots=roots,
         group_by=list(group_by),
+        dirs=loader.dirs,
     )
 
 

@@ -1,0 +1,2 @@
+# episodes.csv, timers.json, summary.json (always written; the run directory's contract)
+csv: true

@@ -1,0 +1,2 @@
+# TensorBoard event files in <run dir>/tb/ (docs/tracking.md)
+tensorboard: true
