@@ -362,6 +362,8 @@ class LoggerConfig:
     tracking_uri: str | None = None  # MLflow server or store; None: mlruns/ beside outputs/
     experiment: str | None = None  # MLflow experiment; None: the multirun's directory, or "dbql"
     flush_every_seconds: float = field(5.0, POSITIVE)  # MLflow: metrics are sent in batches
+    background: bool = True  # trackers write from a child process (fork), not the training loop
+    every_episodes: int = field(1, at_least(1))  # log every k-th episode (SMA-100 over all of them)
 
     def __post_init__(self) -> None:
         check(self, "logger")

@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import multiprocessing as mp
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -97,31 +98,55 @@ class Trackers:
         self.metrics = [(i, f"train/{c}") for i, c in enumerate(columns) if c not in BOOKKEEPING]
         self.ret = list(columns).index("return") if "return" in columns else None
         self.window: deque[float] = deque((float(r[self.ret]) for r in history[-100:]), maxlen=100)
+        self.every = 1  # logger.every_episodes
 
     def __bool__(self) -> bool:
         return bool(self.trackers)
 
     @classmethod
     def open(
-        cls, cfg: Config | Mapping[str, Any], run_dir: Path, attach: bool = False, **kw: Any
+        cls,
+        cfg: Config | Mapping[str, Any],
+        run_dir: Path,
+        attach: bool = False,
+        background: bool | None = None,
+        **kw: Any,
     ) -> Trackers:
-        """The trackers ``cfg.logger`` chooses for ``run_dir`` (``attach``: a finished run's)."""
+        """The trackers ``cfg.logger`` chooses for ``run_dir`` (``attach``: a finished run's;
+        ``background``: in a child process, by default ``logger.background`` where fork exists)."""
         c = dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg)
         chosen = c.get("logger") or {}
         self = cls(**kw)
-        for name in TRACKERS:
-            if chosen.get(name):
-                with self.clock("tracking"):
-                    self._call(None, _build, name, Path(run_dir), c, attach)
+        self.every = int(chosen.get("every_episodes") or 1)
+        names = [name for name in TRACKERS if chosen.get(name)]
+        if background is None:
+            background = chosen.get("background", True) and "fork" in mp.get_all_start_methods()
+        with self.clock("tracking_setup"):  # imports, connections (once per run)
+            if names and background and not attach:
+                from .background import Background
+
+                self._call(
+                    None,
+                    Background,
+                    "+".join(names),
+                    c,
+                    Path(run_dir),
+                    kw.get("columns", ()),
+                    kw.get("history", ()),
+                )
+            else:
+                for name in names:
+                    self._call(None, _build, name, name, Path(run_dir), c, attach)
         return self
 
     def _call(self, tracker: Tracker | None, fn: Callable, *args: Any) -> None:
+        """``fn(*args)`` (``tracker`` None: build one, named by the first argument)."""
+        name, args = (args[0], args[1:]) if tracker is None else (tracker.name, args)
         try:
             result = fn(*args)
             if tracker is None:
                 self.trackers.append(result)
         except Exception as exc:  # server down, disk full, missing package: warn once, go on
-            name = args[0] if tracker is None else tracker.name
             text = " ".join(str(exc).split())[:300] or type(exc).__name__
             log.warning("logger=%s failed, the run goes on without it: %s", name, text)
             if tracker is not None:
@@ -139,9 +164,14 @@ class Trackers:
         """One episodes.csv row: its numeric columns (NaN and empty cells left out) and SMA-100."""
         if not self.trackers:
             return
-        metrics = {tag: float(row[i]) for i, tag in self.metrics if _finite(row[i])}
+        if self.trackers[0].name == "background":  # the child process does the rest
+            return self._each("row", row)
         if self.ret is not None:
             self.window.append(float(row[self.ret]))
+        if int(row[0]) % self.every:
+            return
+        metrics = {tag: float(row[i]) for i, tag in self.metrics if _finite(row[i])}
+        if self.window:
             metrics["train/sma100_return"] = sum(self.window) / len(self.window)
         self._each("log", int(row[0]), metrics)
 
