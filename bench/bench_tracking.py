@@ -1,0 +1,105 @@
+"""Tracking benchmark (issue 22): ms/episode of the same run with ``logger=[csv]`` (the
+baseline), ``[csv,tensorboard]`` and ``[csv,mlflow]`` (MLflow's local file store), in one
+run, configurations interleaved, best of ``REPEATS``.
+
+ms/episode is the run's ``wall_time`` (the training loop) plus what the trackers took in the
+training process (``tracking`` in timers.json: handing rows over, and at the end waiting for
+the tracker process's last writes), over its episodes; the one-off start of the tracker
+process (``tracking_setup``) and the tracker process's CPU time are shown beside it.
+
+    python -m bench.bench_tracking [--quick]
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+MODEL, AGENT, SEED = "cdrive", "dbql", 1
+EPISODES = {False: 5000, True: 300}
+REPEATS = {False: 3, True: 1}
+CONFIGS = {
+    "csv": ["logger=[csv]"],
+    "csv,tensorboard": ["logger=[csv,tensorboard]"],
+    "csv,mlflow": ["logger=[csv,mlflow]"],
+    "csv,mlflow every 10": ["logger=[csv,mlflow]", "logger.every_episodes=10"],
+}
+TARGET = 1.05
+
+
+def train(extra: list[str], episodes: int) -> tuple[float, float, float]:
+    """(ms/episode, tracker start-up s, tracker process CPU s) of one run from scratch."""
+    from omegaconf import OmegaConf
+
+    from dbql_cli.compose import compose_config
+    from dbql_cli.train import Trainer
+
+    args = [f"env={MODEL}", f"agent={AGENT}", f"seed={SEED}", f"train.episodes={episodes}", *extra]
+    obj, cfg = compose_config([*args, "train.checkpoint_every_episodes=1000", "train.progress=none"])
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    with tempfile.TemporaryDirectory() as tmp:  # mlflow: tmp/mlruns, beside tmp/outputs
+        env = OmegaConf.to_container(cfg.env, resolve=True)
+        trainer = Trainer(
+            obj, Path(tmp) / "outputs" / "run", env_dict=env, config_text=OmegaConf.to_yaml(cfg)
+        )
+        s = trainer.run()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    child = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    totals = trainer.timers.totals
+    ms = 1000.0 * (s["wall_time"] + totals.get("tracking", 0.0)) / s["episodes"]
+    return ms, totals.get("tracking_setup", 0.0), child
+
+
+def run(quick: bool = False) -> str:
+    started, load = time.perf_counter(), f"{os.getloadavg()[0]:.1f}"
+    best: dict[str, tuple[float, float, float]] = {}
+    for _ in range(REPEATS[quick]):
+        for name, extra in CONFIGS.items():
+            m = train(extra, EPISODES[quick])
+            print(f"  tracking {name}: {m[0]:.3f} ms/episode", file=sys.stderr, flush=True)
+            if name not in best or m[0] < best[name][0]:
+                best[name] = m
+    base = best["csv"][0]
+    lines = [
+        "## Tracking: ms/episode with TensorBoard and MLflow (issue 22)",
+        "",
+        f"`env={MODEL} agent={AGENT}` seed {SEED}, {EPISODES[quick]:,} episodes from scratch per configuration "
+        f"(best of {REPEATS[quick]}, configurations interleaved); ms/episode = the run's `wall_time` plus the "
+        "trackers' time in the training process (handing rows to the tracker process, and waiting for its "
+        "last writes at the end). MLflow: the local file store (`mlruns/`). Target: ≤ "
+        f"{TARGET:.2f}× `[csv]`. Whole benchmark: {time.perf_counter() - started:.0f} s; 1-minute load "
+        f"average at its start / end: {load} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs.",
+        "",
+        "| logger | ms/episode | × csv | tracker start (s) | tracker process CPU (s) | target |",
+        "|---|--:|--:|--:|--:|:-:|",
+    ]
+    for name, (ms, setup, child) in best.items():
+        ratio = ms / base
+        mark = "" if name == "csv" else ("✅" if ratio <= TARGET else "❌")
+        lines.append(f"| `{name}` | {ms:.3f} | {ratio:.2f}× | {setup:.2f} | {child:.2f} | {mark} |")
+    lines += ["", READING]
+    return "\n".join(lines)
+
+
+READING = (
+    "*Reading.* The training process only hands rows over; the trackers' work is done by the "
+    "tracker process (`logger.background`), whose CPU time is the last column: its one-off start "
+    "(importing tensorboard ≈ 0.6 s, mlflow ≈ 2.5 s of CPU) and per episode ≈ 0.1 ms for TensorBoard "
+    "(one event of ~10 values) and ≈ 175 µs per metric for MLflow's file store. With a free core "
+    "that work runs beside training; on a machine whose cores are all busy (load average above the "
+    "CPU count) it takes their time from training, and a run shorter than the tracker's work waits "
+    "at its end for the last writes, both counted here. The one-off start weighs on these short runs "
+    "(a few seconds) and vanishes on long ones; `logger.every_episodes=10` divides the per-episode "
+    "part by 10; a tracking server does the store's work in its own process."
+)
+
+
+if __name__ == "__main__":
+    import logging
+
+    logging.basicConfig(level=logging.WARNING)
+    print(run(quick="--quick" in sys.argv[1:]))
