@@ -371,6 +371,24 @@ class DsmcConfig:
 
 
 @dataclasses.dataclass
+class LoggerConfig:
+    """Trackers (``logger=[csv,tensorboard]``, docs/tracking.md), each option of ``conf/logger/``
+    setting its own flag; the CSV/JSON files of the run directory are always written."""
+
+    csv: bool = True  # episodes.csv, timers.json, summary.json (always written; the flag is informative)
+    tensorboard: bool = False  # event files in <run dir>/tb/
+    mlflow: bool = False  # one MLflow run per dbql run (the ``mlflow`` extra)
+    tracking_uri: str | None = None  # MLflow server or store; None: mlruns/ beside outputs/
+    experiment: str | None = None  # MLflow experiment; None: the multirun's directory, or "dbql"
+    flush_every_seconds: float = field(5.0, POSITIVE)  # MLflow: metrics are sent in batches
+    background: bool = True  # trackers write from a child process (fork), not the training loop
+    every_episodes: int = field(1, at_least(1))  # log every k-th episode (SMA-100 over all of them)
+
+    def __post_init__(self) -> None:
+        check(self, "logger")
+
+
+@dataclasses.dataclass
 class ExperimentConfig:
     """A preset of ``conf/experiment/`` (docs/reproduce.md): ``scale`` multiplies its budgets
     (:func:`scaled`); with ``allow_mixed`` its cells may run a part on different implementations."""
@@ -393,6 +411,9 @@ class Config:
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)  # budgets, checkpoints, logging
     dsmc: DsmcConfig = dataclasses.field(default_factory=DsmcConfig)  # evaluation during training
     experiment: ExperimentConfig = dataclasses.field(default_factory=ExperimentConfig)  # the preset's knobs
+    logger: LoggerConfig = dataclasses.field(
+        default_factory=LoggerConfig
+    )  # trackers beside the CSV/JSON files (group logger)
 
     def __post_init__(self) -> None:
         check(self, "")
@@ -414,6 +435,7 @@ SECTIONS: dict[str, list[type]] = {
     "train": [TrainConfig],
     "dsmc": [DsmcConfig],
     "experiment": [ExperimentConfig],
+    "logger": [LoggerConfig],
 }
 
 
