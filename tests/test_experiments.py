@@ -276,7 +276,7 @@ def test_presets_end_to_end_at_a_tiny_scale(tmp_path, capsys):
             for kind in ("training", "dsmc-return", "dsmc-grp")
             for x in ("episodes", "time")
         ]
-        + [f"{kind}-cdrive" for kind in ("iqm", "profile", "timers")]
+        + [f"{kind}-cdrive" for kind in ("iqm", "profile", "timers", "diagnostics")]
     )
 
 

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -227,10 +228,7 @@ def test_wall_time_does_not_grow_with_the_checkpoint_frequency(tmp_path, monkeyp
     assert often["io_seconds"] >= FakeClock.WRITE * (often_clock.writes - 3)  # the last summary flush
     timers = json.loads((tmp_path / "often" / "timers.json").read_text())
     assert timers["totals"]["io"] >= FakeClock.WRITE * 40
-    walls = [
-        float(line.rsplit(",", 1)[1])
-        for line in (tmp_path / "often" / "episodes.csv").read_text().split()[1:]
-    ]
+    walls = pd.read_csv(tmp_path / "often" / "episodes.csv")["wall_time"].to_numpy()
     assert max(np.diff(walls)) < FakeClock.WRITE  # no episode's time includes a checkpoint
 
 

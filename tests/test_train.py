@@ -19,6 +19,7 @@ import yaml
 from omegaconf import OmegaConf
 
 from dbql_cli import jobs
+from dbql_cli.agents.base import DIAGNOSTICS
 from dbql_cli.cli import main
 from dbql_cli.compose import compose_config, to_config
 from dbql_cli.nn.checkpoint import load_checkpoint
@@ -245,7 +246,8 @@ def test_sigkill_leaves_valid_files_and_resume_recovers(tmp_path):
     assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
 
     df = episodes(killed)  # parseable, complete rows only
-    assert list(df.columns) == list(COLUMNS) and df.notna().all().all()
+    learned = list(DIAGNOSTICS[:-1])  # empty for an episode without a learning step
+    assert list(df.columns) == list(COLUMNS) and df.drop(columns=learned).notna().all().all()
     assert df["episode"].tolist() == list(range(1, len(df) + 1))
     for ckpt in (killed / "checkpoints").iterdir():
         assert load_checkpoint(ckpt)["episode"] == int(ckpt.stem.split("_")[1])
