@@ -19,8 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-MODEL, AGENT, SEED = "cdrive", "dbql", 1
-EPISODES = {False: 5000, True: 300}
+AGENT, SEED = "dbql", 1
+#: (model, episodes of a full run): cdrive's episodes are among the shortest of every model
+#: (the worst case for a per-episode cost), elevators' are the thesis's exploration cell's
+MODELS = {False: (("cdrive", 5000), ("elevators", 1500)), True: (("cdrive", 300),)}
 REPEATS = {False: 3, True: 1}
 CONFIGS = {
     "csv": ["logger=[csv]"],
@@ -31,14 +33,14 @@ CONFIGS = {
 TARGET = 1.05
 
 
-def train(extra: list[str], episodes: int) -> tuple[float, float, float]:
+def train(model: str, extra: list[str], episodes: int) -> tuple[float, float, float]:
     """(ms/episode, tracker start-up s, tracker process CPU s) of one run from scratch."""
     from omegaconf import OmegaConf
 
     from dbql_cli.compose import compose_config
     from dbql_cli.train import Trainer
 
-    args = [f"env={MODEL}", f"agent={AGENT}", f"seed={SEED}", f"train.episodes={episodes}", *extra]
+    args = [f"env={model}", f"agent={AGENT}", f"seed={SEED}", f"train.episodes={episodes}", *extra]
     obj, cfg = compose_config([*args, "train.checkpoint_every_episodes=1000", "train.progress=none"])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tempfile.TemporaryDirectory() as tmp:  # mlflow: tmp/mlruns, beside tmp/outputs
@@ -56,31 +58,32 @@ def train(extra: list[str], episodes: int) -> tuple[float, float, float]:
 
 def run(quick: bool = False) -> str:
     started, load = time.perf_counter(), f"{os.getloadavg()[0]:.1f}"
-    best: dict[str, tuple[float, float, float]] = {}
-    for _ in range(REPEATS[quick]):
-        for name, extra in CONFIGS.items():
-            m = train(extra, EPISODES[quick])
-            print(f"  tracking {name}: {m[0]:.3f} ms/episode", file=sys.stderr, flush=True)
-            if name not in best or m[0] < best[name][0]:
-                best[name] = m
-    base = best["csv"][0]
+    best: dict[tuple[str, str], tuple[float, float, float]] = {}
+    for model, episodes in MODELS[quick]:
+        for _ in range(REPEATS[quick]):
+            for name, extra in CONFIGS.items():
+                m = train(model, extra, episodes)
+                print(f"  tracking {model} {name}: {m[0]:.3f} ms/episode", file=sys.stderr, flush=True)
+                if (model, name) not in best or m[0] < best[model, name][0]:
+                    best[model, name] = m
+    runs = ", ".join(f"{m} {e:,} episodes" for m, e in MODELS[quick])
     lines = [
         "## Tracking: ms/episode with TensorBoard and MLflow (issue 22)",
         "",
-        f"`env={MODEL} agent={AGENT}` seed {SEED}, {EPISODES[quick]:,} episodes from scratch per configuration "
-        f"(best of {REPEATS[quick]}, configurations interleaved); ms/episode = the run's `wall_time` plus the "
+        f"`agent={AGENT}` seed {SEED}, from scratch per configuration ({runs}; "
+        f"best of {REPEATS[quick]}, configurations interleaved); ms/episode = the run's `wall_time` plus the "
         "trackers' time in the training process (handing rows to the tracker process, and waiting for its "
         "last writes at the end). MLflow: the local file store (`mlruns/`). Target: ≤ "
         f"{TARGET:.2f}× `[csv]`. Whole benchmark: {time.perf_counter() - started:.0f} s; 1-minute load "
         f"average at its start / end: {load} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs.",
         "",
-        "| logger | ms/episode | × csv | tracker start (s) | tracker process CPU (s) | target |",
-        "|---|--:|--:|--:|--:|:-:|",
+        "| env | logger | ms/episode | × csv | tracker start (s) | tracker process CPU (s) | target |",
+        "|---|---|--:|--:|--:|--:|:-:|",
     ]
-    for name, (ms, setup, child) in best.items():
-        ratio = ms / base
+    for (model, name), (ms, setup, child) in best.items():
+        ratio = ms / best[model, "csv"][0]
         mark = "" if name == "csv" else ("✅" if ratio <= TARGET else "❌")
-        lines.append(f"| `{name}` | {ms:.3f} | {ratio:.2f}× | {setup:.2f} | {child:.2f} | {mark} |")
+        lines.append(f"| {model} | `{name}` | {ms:.3f} | {ratio:.2f}× | {setup:.2f} | {child:.2f} | {mark} |")
     lines += ["", READING]
     return "\n".join(lines)
 
