@@ -402,7 +402,8 @@ def diagnostics_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(handles)), bbox_to_anchor=(0.5, -0.02))
+    ncol = max(1, min(4, len(handles), 110 // max(len(label) for label in labels)))  # fit the width
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, bbox_to_anchor=(0.5, -0.02))
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     caption = (
         f"Learning diagnostics from episodes.csv: each line is one seed, the mean over the last {k} "
