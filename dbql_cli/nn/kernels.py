@@ -171,12 +171,10 @@ def regression_gradients(x, columns, y, scale, w1, b1, w2, b2, w3, b3, dw1, db1,
 def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_root, step_size, flush):
     """θ ← θ − step_size · m / (√v + eps_root) after m ← m + (1−β1)(g − m), v ← β2·v + (1−β2)·g²,
     in float32. ``flush``: subnormal moments become 0 (a mostly-zero gradient's moment decays
-    through the subnormals, where every operation is much slower). Returns ‖grad‖₂."""
+    through the subnormals, where every operation is much slower)."""
     tiny = np.float32(1.1754944e-38)
-    squares = 0.0
     for i in range(theta.size):
         g = grad[i]
-        squares += np.float64(g) * g
         mi = m[i] + (g - m[i]) * one_minus_beta1
         vi = v[i] * beta2 + (g * g) * one_minus_beta2
         if flush:
@@ -187,7 +185,6 @@ def adam_update(theta, grad, m, v, one_minus_beta1, beta2, one_minus_beta2, eps_
         m[i] = mi
         v[i] = vi
         theta[i] -= (mi / (np.sqrt(vi) + eps_root)) * step_size
-    return np.sqrt(squares)
 
 
 @njit(cache=True, fastmath={"contract"})

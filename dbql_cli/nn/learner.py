@@ -123,7 +123,10 @@ class NumbaAdam(Trainable):
         (beta1, beta2), t = BETAS, self.steps
         root = (1.0 - beta2**t) ** 0.5
         f32 = np.float32
-        norm = kernels.adam_update(
+        # the gradient's norm for the diagnostics: BLAS, as a reduction in adam_update's loop
+        # would keep LLVM from vectorizing it (measured: +75 % backprop time on DQN)
+        norm = float(np.sqrt(np.dot(self.grad, self.grad)))
+        kernels.adam_update(
             self.theta, self.grad, self.m, self.v,
             f32(1.0 - beta1), f32(beta2), f32(1.0 - beta2), f32(EPS * root), f32(self.lr * root / (1.0 - beta1**t)), self.flush,
         )  # fmt: skip
