@@ -139,7 +139,9 @@ def test_mlflow_multirun_dsmc_and_report_against_a_server(tmp_path, mlflow_serve
     from mlflow.tracking import MlflowClient
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server)
-    args = [*TINY, "seed=1,2", "logger=[csv,mlflow]", f"logger.tracking_uri={mlflow_server}"]
+    # 40 episodes a job: every metric of every episode goes to the server (the test's cost)
+    args = [*TINY, "train.episodes=40", "train.checkpoint_every_episodes=20", "seed=1,2"]
+    args += ["logger=[csv,mlflow]", f"logger.tracking_uri={mlflow_server}"]
     run("-m", *args, "logger.flush_every_seconds=0.2")
     (sweep,) = tmp_path.glob("outputs/multirun/*/*")
     jobs = sorted(p.parent for p in sweep.glob("*/episodes.csv"))
@@ -170,12 +172,12 @@ def test_mlflow_multirun_dsmc_and_report_against_a_server(tmp_path, mlflow_serve
         history = sorted(
             (m.step, m.value) for m in client.get_metric_history(ids["run_id"], "dsmc/grp/exact/h20")
         )
-        assert [s for s, _ in history] == [60, 120] == list(rows.episode)
+        assert [s for s, _ in history] == [20, 40] == list(rows.episode)
         assert [v for _, v in history] == pytest.approx(list(rows.grp), rel=1e-12)
         artifacts = {a.path for a in client.list_artifacts(ids["run_id"])}
         assert {"config.yaml", "summary.json", "checkpoints", "report"} <= artifacts
         assert [a.path for a in client.list_artifacts(ids["run_id"], "checkpoints")] == [
-            "checkpoints/ckpt_0000120.pt"
+            "checkpoints/ckpt_0000040.pt"
         ]
         assert "report/report.html" in {a.path for a in client.list_artifacts(ids["run_id"], "report")}
         local = client.download_artifacts(ids["run_id"], "config.yaml", str(tmp_path))
