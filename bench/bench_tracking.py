@@ -22,7 +22,7 @@ from pathlib import Path
 AGENT, SEED = "dbql", 1
 #: (model, episodes of a full run): cdrive's episodes are among the shortest of every model
 #: (the worst case for a per-episode cost), elevators' are the thesis's exploration cell's
-MODELS = {False: (("cdrive", 5000), ("elevators", 1500)), True: (("cdrive", 300),)}
+MODELS = {False: (("cdrive", 5000), ("elevators", 5000)), True: (("cdrive", 300),)}
 REPEATS = {False: 3, True: 1}
 CONFIGS = {
     "csv": ["logger=[csv]"],
