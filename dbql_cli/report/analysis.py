@@ -423,8 +423,13 @@ def stability(seeds: Sequence[pd.DataFrame], threshold: float | None, k: int) ->
     above ``threshold``; NaN without a threshold."""
     if threshold is None or not seeds:
         return math.nan, math.nan
-    shares = [float(np.mean(s["value"].to_numpy(float)[-k:] >= threshold)) for s in seeds if len(s)]
+    shares = [tail_share(s, threshold, k) for s in seeds if len(s)]
     return (float(np.mean(shares)), float(np.min(shares))) if shares else (math.nan, math.nan)
+
+
+def tail_share(seed: pd.DataFrame, threshold: float, k: int) -> float:
+    """The share of a seed's last ``k`` checkpoints whose value is at or above ``threshold``."""
+    return float(np.mean(seed["value"].to_numpy(float)[-k:] >= threshold))
 
 
 _CONFIG_COLS = ["env", "agent", "exploration", "n", "variant", "group", "seeds", "episodes", "wall_time"]

@@ -375,8 +375,9 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
 
 
 def diagnostics_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Figure | None:
-    """One panel per learning diagnostic (episodes.csv): per seed, the mean of the last k
-    episodes that had a learning step, by episode; one colour per configuration."""
+    """One panel per learning diagnostic (episodes.csv): per seed, the mean of its values over
+    the last k episodes (those without a learning step have none), by episode; one colour
+    per configuration."""
     frame = a.rs.episodes[a.rs.episodes["env"] == env]
     panels = [c for c in DIAGNOSTIC_PANELS if c in frame.columns and frame[c].notna().any()]
     if not panels:
@@ -413,10 +414,7 @@ def diagnostics_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]
         "(docs/run-directory.md)." + plotted(a, env, False)
     )
     figure = Figure("diagnostics", slug("diagnostics", env), f"{env}: learning diagnostics", caption, env)
-    fig.savefig(out / f"{figure.stem}.png", bbox_inches="tight")
-    fig.savefig(out / f"{figure.stem}.pdf", bbox_inches="tight")
-    plt.close(fig)
-    return figure
+    return _finish(fig, axes.flat[0], out, figure, legend=False)
 
 
 def _tasks(

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..atomic import atomic_write_text
-from .analysis import Analysis, envs
+from .analysis import Analysis, envs, tail_share
 from .order import TIMER_SECTIONS, ordered_configs
 from .seedstats import scores
 
@@ -437,8 +437,9 @@ def stability_table(a: Analysis) -> Table:
             continue
         seeds = [cur.seeds[s] for s in sorted(cur.seeds)]
         finals = scores(seeds)
-        tails = [s["value"].to_numpy(float)[-max(1, math.ceil(LAST_SHARE * len(s))) :] for s in seeds]
-        shares = [float(np.mean(t >= thr[0])) if thr else math.nan for t in tails]
+        shares = [
+            tail_share(s, thr[0], max(1, math.ceil(LAST_SHARE * len(s)))) if thr else math.nan for s in seeds
+        ]
         data.append(
             {"env": c["env"], "configuration": c["variant"], "seeds": ",".join(map(str, sorted(cur.seeds)))}
             | {"final_grp": finals.tolist(), "stable_share": shares, "threshold": thr[0] if thr else None}
