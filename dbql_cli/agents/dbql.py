@@ -76,7 +76,8 @@ class DBQLExpected(ValueAgent):
             self._mark = np.full(m.num_states, -1, dtype=np.int64)
             self._scratch = np.zeros(m.num_states)
             self._no_bonus = np.zeros(0)
-            self._no_reward = np.zeros_like(m.out_reward)  # the intrinsic head's (separate values)
+            if self.intrinsic is not None:  # the intrinsic head's rewards (separate values)
+                self._no_reward = np.zeros_like(m.out_reward)
             nodes, ptr, _, _ = self._tree(none)  # compile or load the kernels now
             self._values(nodes, ptr, self._no_bonus)
             kernels.outcome_transitions(none, m.state_ptr, m.pair_ptr, m.pair_action, m.out_next)

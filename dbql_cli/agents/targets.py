@@ -54,8 +54,9 @@ def dp_targets(
 ) -> np.ndarray:
     """Exact n-step expected target (thesis Alg. 3 with the spec's **fix** R + γ·V):
     DP(s, k) = max_a Σ_{s'} T(s,a)(s')·[r + γ·DP(s', k−1)], DP(s', 0) = V(s'), terminal s'
-    contributing r (``extrinsic=False``: r is the bonus alone). Level by level: one ``successors`` call per depth on its unique states,
-    V once on the unique leaves, then the backup; each (state, depth) is computed once."""
+    contributing r (``extrinsic=False``: r is the bonus alone). Level by level: one
+    ``successors`` call per depth on its unique states, V once on the unique leaves, then the
+    backup; each (state, depth) is computed once."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     states = np.asarray(states, dtype=np.int64)
