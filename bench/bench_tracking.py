@@ -21,13 +21,15 @@ from pathlib import Path
 
 AGENT, SEED = "dbql", 1
 #: (model, episodes of a full run): cdrive's episodes are among the shortest of every model
-#: (the worst case for a per-episode cost), elevators' are the thesis's exploration cell's
-MODELS = {False: (("cdrive", 5000), ("elevators", 5000)), True: (("cdrive", 300),)}
+#: (the worst case for a per-episode cost), elevators' are the thesis's exploration cell's;
+#: runs of 10-20 s, so that the tracker process's one-off start (mlflow: ~2.5 s of CPU) weighs
+#: as on a run of the presets (10,000-100,000 episodes) rather than dominating
+MODELS = {False: (("cdrive", 20000), ("elevators", 10000)), True: (("cdrive", 300),)}
 REPEATS = {False: 3, True: 1}
 CONFIGS = {
     "csv": ["logger=[csv]"],
     "csv,tensorboard": ["logger=[csv,tensorboard]"],
-    "csv,mlflow": ["logger=[csv,mlflow]"],
+    "csv,mlflow": ["logger=[csv,mlflow]"],  # MLflow's default: every 100th episode
     "csv,mlflow every 10": ["logger=[csv,mlflow]", "logger.every_episodes=10"],
 }
 TARGET = 1.05
@@ -73,7 +75,8 @@ def run(quick: bool = False) -> str:
         f"`agent={AGENT}` seed {SEED}, from scratch per configuration ({runs}; "
         f"best of {REPEATS[quick]}, configurations interleaved); ms/episode = the run's `wall_time` plus the "
         "trackers' time in the training process (handing rows to the tracker process, and waiting for its "
-        "last writes at the end). MLflow: the local file store (`mlruns/`). Target: ≤ "
+        "last writes at the end). MLflow: the local file store (`mlruns/`), every 100th episode (its "
+        "default) and every 10th. Target: ≤ "
         f"{TARGET:.2f}× `[csv]`. Whole benchmark: {time.perf_counter() - started:.0f} s; 1-minute load "
         f"average at its start / end: {load} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs.",
         "",
@@ -92,12 +95,12 @@ READING = (
     "*Reading.* The training process only hands rows over; the trackers' work is done by the "
     "tracker process (`logger.background`), whose CPU time is the last column: its one-off start "
     "(importing tensorboard ≈ 0.6 s, mlflow ≈ 2.5 s of CPU) and per episode ≈ 0.1 ms for TensorBoard "
-    "(one event of ~10 values) and ≈ 175 µs per metric for MLflow's file store. With a free core "
-    "that work runs beside training; on a machine whose cores are all busy (load average above the "
-    "CPU count) it takes their time from training, and a run shorter than the tracker's work waits "
-    "at its end for the last writes, both counted here. The one-off start weighs on these short runs "
-    "(a few seconds) and vanishes on long ones; `logger.every_episodes=10` divides the per-episode "
-    "part by 10; a tracking server does the store's work in its own process."
+    "(one event of ~20 values) and ≈ 0.2 ms per metric value for MLflow's file store (≈ 4 ms for "
+    "an episode's ~20 values: more than the episode), which is why MLflow logs every 100th episode "
+    "by default (episodes.csv, attached at the end, has them all). With a free core that work runs "
+    "beside training; on a machine whose cores are all busy (load average above the CPU count) it "
+    "takes their time from training, and a run shorter than the tracker's work waits at its end for "
+    "the last writes, both counted here. A tracking server does the store's work in its own process."
 )
 
 

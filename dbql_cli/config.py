@@ -382,7 +382,8 @@ class LoggerConfig:
     experiment: str | None = None  # MLflow experiment; None: the multirun's directory, or "dbql"
     flush_every_seconds: float = field(5.0, POSITIVE)  # MLflow: metrics are sent in batches
     background: bool = True  # trackers write from a child process (fork), not the training loop
-    every_episodes: int = field(1, at_least(1))  # log every k-th episode (SMA-100 over all of them)
+    # log every k-th episode (SMA-100 over all of them); None: TensorBoard 1, MLflow 100
+    every_episodes: int | None = field(None, at_least(1))
 
     def __post_init__(self) -> None:
         check(self, "logger")

@@ -41,13 +41,14 @@ def episodes(run_dir: Path) -> pd.DataFrame:
     return pd.read_csv(run_dir / "episodes.csv")
 
 
-def expected_metrics(run_dir: Path) -> dict[str, pd.Series]:
-    """What a tracker must hold: every metric column, and the SMA-100 of the return, by episode."""
+def expected_metrics(run_dir: Path, every: int = 1) -> dict[str, pd.Series]:
+    """What a tracker must hold: every metric column, and the SMA-100 of the return (over every
+    episode), at every ``every``-th episode."""
     df = episodes(run_dir).set_index("episode")
     # (a cell without a value, a diagnostic of an episode without a learning step, is not logged)
     out = {f"train/{c}": df[c].astype(float).dropna() for c in METRICS}
     out["train/sma100_return"] = df["return"].rolling(100, min_periods=1).mean()
-    return out
+    return {tag: values[values.index % every == 0] for tag, values in out.items()}
 
 
 def checkpoint_rows(run_dir: Path) -> pd.DataFrame:
@@ -58,7 +59,7 @@ def checkpoint_rows(run_dir: Path) -> pd.DataFrame:
 def test_tensorboard_round_trip_and_the_same_episodes(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    run(*TINY, "dsmc.every_checkpoint=true", "logger=[csv,tensorboard]", "hydra.run.dir=tb")
+    run(*TINY, "dsmc.every_checkpoint=true", "logger=[csv,tensorboard,mlflow]", "hydra.run.dir=tb")
     run(*TINY, "dsmc.every_checkpoint=true", "hydra.run.dir=plain")
     # Logging does not change results: the same episodes (wall_time is measured time).
     with_tb, plain = (episodes(tmp_path / d).drop(columns="wall_time") for d in ("tb", "plain"))
@@ -82,6 +83,21 @@ def test_tensorboard_round_trip_and_the_same_episodes(tmp_path):
             assert [e.step for e in events] == [60, 120] == list(mine.episode)
             assert [e.value for e in events] == pytest.approx(list(mine[measure]), rel=1e-6)
     assert "_hparams_/session_start_info" in ea.Tags()["tensors"]  # the composed config
+
+    # The same run's MLflow store (mlruns/ in the working directory) has every 100th episode,
+    # MLflow's own default, while TensorBoard had every one; episodes.csv is attached whole.
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient((tmp_path / "mlruns").as_uri())
+    run_id = json.loads((tmp_path / "tb" / "mlflow.json").read_text())["run_id"]
+    expected = expected_metrics(tmp_path / "tb", every=100)
+    assert list(expected["train/return"].index) == [100]
+    for tag, values in expected.items():
+        history = sorted((m.step, m.value) for m in client.get_metric_history(run_id, tag))
+        assert [s for s, _ in history] == list(values.index), tag
+        assert [v for _, v in history] == pytest.approx(list(values), rel=1e-5, abs=1e-6), tag
+    local = client.download_artifacts(run_id, "episodes.csv", str(tmp_path / "dl"))
+    assert Path(local).read_text() == (tmp_path / "tb" / "episodes.csv").read_text()
 
 
 def test_an_unknown_logger_is_one_line(capsys):
@@ -139,9 +155,9 @@ def test_mlflow_multirun_dsmc_and_report_against_a_server(tmp_path, mlflow_serve
     from mlflow.tracking import MlflowClient
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server)
-    # 40 episodes a job: every metric of every episode goes to the server (the test's cost)
+    # 40 episodes a job, every 4th to the server (logger.every_episodes over MLflow's default 100)
     args = [*TINY, "train.episodes=40", "train.checkpoint_every_episodes=20", "seed=1,2"]
-    args += ["logger=[csv,mlflow]", f"logger.tracking_uri={mlflow_server}"]
+    args += ["logger=[csv,mlflow]", f"logger.tracking_uri={mlflow_server}", "logger.every_episodes=4"]
     run("-m", *args, "logger.flush_every_seconds=0.2")
     (sweep,) = tmp_path.glob("outputs/multirun/*/*")
     jobs = sorted(p.parent for p in sweep.glob("*/episodes.csv"))
@@ -162,7 +178,7 @@ def test_mlflow_multirun_dsmc_and_report_against_a_server(tmp_path, mlflow_serve
         assert {k: found[f"tags.{k}"] for k in ("env", "agent", "exploration", "n", "seed")} == {
             "env": "cdrive2", "agent": "dbql", "exploration": "egreedy", "n": "1", "seed": str(config["seed"])
         }  # fmt: skip
-        for tag, values in expected_metrics(job).items():
+        for tag, values in expected_metrics(job, every=4).items():
             history = sorted((m.step, m.value) for m in client.get_metric_history(ids["run_id"], tag))
             assert [s for s, _ in history] == list(values.index), tag
             assert [v for _, v in history] == pytest.approx(list(values), rel=1e-5, abs=1e-9), (
@@ -175,7 +191,7 @@ def test_mlflow_multirun_dsmc_and_report_against_a_server(tmp_path, mlflow_serve
         assert [s for s, _ in history] == [20, 40] == list(rows.episode)
         assert [v for _, v in history] == pytest.approx(list(rows.grp), rel=1e-12)
         artifacts = {a.path for a in client.list_artifacts(ids["run_id"])}
-        assert {"config.yaml", "summary.json", "checkpoints", "report"} <= artifacts
+        assert {"config.yaml", "summary.json", "episodes.csv", "checkpoints", "report"} <= artifacts
         assert [a.path for a in client.list_artifacts(ids["run_id"], "checkpoints")] == [
             "checkpoints/ckpt_0000040.pt"
         ]

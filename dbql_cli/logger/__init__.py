@@ -32,6 +32,8 @@ class Tracker:
     """The common interface: metrics by step, DSMC rows, files, close."""
 
     name = "tracker"
+    #: log every k-th episode unless ``logger.every_episodes`` says otherwise
+    every_episodes = 1
 
     def log(self, step: int, metrics: Mapping[str, float]) -> None:
         raise NotImplementedError
@@ -98,7 +100,6 @@ class Trackers:
         self.metrics = [(i, f"train/{c}") for i, c in enumerate(columns) if c not in BOOKKEEPING]
         self.ret = list(columns).index("return") if "return" in columns else None
         self.window: deque[float] = deque((float(r[self.ret]) for r in history[-100:]), maxlen=100)
-        self.every = 1  # logger.every_episodes
 
     def __bool__(self) -> bool:
         return bool(self.trackers)
@@ -117,7 +118,6 @@ class Trackers:
         c = dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg)
         chosen = c.get("logger") or {}
         self = cls(**kw)
-        self.every = int(chosen.get("every_episodes") or 1)
         names = [name for name in TRACKERS if chosen.get(name)]
         if background is None:
             background = chosen.get("background", True) and "fork" in mp.get_all_start_methods()
@@ -137,6 +137,9 @@ class Trackers:
             else:
                 for name in names:
                     self._call(None, _build, name, name, Path(run_dir), c, attach)
+        if chosen.get("every_episodes"):
+            for t in self.trackers:
+                t.every_episodes = int(chosen["every_episodes"])
         return self
 
     def _call(self, tracker: Tracker | None, fn: Callable, *args: Any) -> None:
@@ -168,12 +171,15 @@ class Trackers:
             return self._each("row", row)
         if self.ret is not None:
             self.window.append(float(row[self.ret]))
-        if int(row[0]) % self.every:
+        due = [t for t in self.trackers if int(row[0]) % t.every_episodes == 0]
+        if not due:
             return
         metrics = {tag: float(row[i]) for i, tag in self.metrics if _finite(row[i])}
         if self.window:
             metrics["train/sma100_return"] = sum(self.window) / len(self.window)
-        self._each("log", int(row[0]), metrics)
+        with self.clock("tracking"):
+            for t in due:
+                self._call(t, t.log, int(row[0]), metrics)
 
     def dsmc(self, rows: Sequence[Mapping[str, Any]]) -> None:
         self._each("dsmc", rows)

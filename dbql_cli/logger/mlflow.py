@@ -1,7 +1,7 @@
 """``logger=mlflow``: one MLflow run per dbql run (the ``mlflow`` extra), named in the run
 directory's ``mlflow.json``, where ``dbql dsmc`` and ``dbql report`` find it again. Params:
 the composed config, flattened; metrics in batches (``logger.flush_every_seconds``); at the
-end config.yaml, summary.json and the final checkpoint as artifacts."""
+end config.yaml, summary.json, episodes.csv and the final checkpoint as artifacts."""
 
 from __future__ import annotations
 
@@ -50,6 +50,10 @@ def _client(uri: str) -> Any:
 
 class MlflowTracker(Tracker):
     name = "mlflow"
+    # The file store and the sqlite store take ~0.2 ms of CPU per metric value, ~4 ms an
+    # episode: more than an episode of most models. Every 100th episode (episodes.csv, attached
+    # at the end, has them all) keeps the tracker process's work at a few % of training's.
+    every_episodes = 100
 
     def __init__(self, run_dir: Path, cfg: Mapping[str, Any], attach: bool = False) -> None:
         for key, value in HTTP_DEFAULTS.items():
@@ -112,7 +116,7 @@ class MlflowTracker(Tracker):
         self.flush()
         if status in ("complete", "interrupted"):  # training's end (dsmc/report: "attached")
             ckpts = sorted((self.run_dir / "checkpoints").glob("ckpt_*.pt"))
-            self.artifacts([self.run_dir / "config.yaml", self.run_dir / "summary.json"])
+            self.artifacts([self.run_dir / f for f in ("config.yaml", "summary.json", "episodes.csv")])
             self.artifacts(ckpts[-1:], "checkpoints")
         if status in STATUS:
             self.client.set_terminated(self.run_id, STATUS[status])
