@@ -56,7 +56,7 @@ def checkpoint_rows(run_dir: Path) -> pd.DataFrame:
     return rows[rows.checkpoint.notna()]
 
 
-def test_tensorboard_round_trip_and_the_same_episodes(tmp_path):
+def test_tensorboard_round_trip_and_the_same_episodes(tmp_path, monkeypatch):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run(*TINY, "dsmc.every_checkpoint=true", "logger=[csv,tensorboard,mlflow]", "hydra.run.dir=tb")
@@ -88,6 +88,7 @@ def test_tensorboard_round_trip_and_the_same_episodes(tmp_path):
     # MLflow's own default, while TensorBoard had every one; episodes.csv is attached whole.
     from mlflow.tracking import MlflowClient
 
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")
     client = MlflowClient((tmp_path / "mlruns").as_uri())
     run_id = json.loads((tmp_path / "tb" / "mlflow.json").read_text())["run_id"]
     expected = expected_metrics(tmp_path / "tb", every=100)
@@ -98,6 +99,27 @@ def test_tensorboard_round_trip_and_the_same_episodes(tmp_path):
         assert [v for _, v in history] == pytest.approx(list(values), rel=1e-5, abs=1e-6), tag
     local = client.download_artifacts(run_id, "episodes.csv", str(tmp_path / "dl"))
     assert Path(local).read_text() == (tmp_path / "tb" / "episodes.csv").read_text()
+
+
+def test_a_resumed_run_continues_its_mlflow_run(tmp_path, monkeypatch):
+    """`dbql run --resume` attaches to the run of mlflow.json: one MLflow run, whose metrics
+    go on where the first part stopped (the SMA-100 over both parts), FINISHED at the end."""
+    from mlflow.tracking import MlflowClient
+
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")  # for this test's client (dbql sets its own)
+    args = [*TINY, "logger=[csv,mlflow]", "logger.every_episodes=10", "train.episodes=60"]
+    run(*args, "hydra.run.dir=r")
+    first = json.loads((tmp_path / "r" / "mlflow.json").read_text())
+    assert main(["run", "--resume", str(tmp_path / "r"), "train.episodes=120"]) == 0
+    assert json.loads((tmp_path / "r" / "mlflow.json").read_text()) == first
+    client = MlflowClient((tmp_path / "mlruns").as_uri())
+    (only,) = client.search_runs([first["experiment_id"]])
+    assert only.info.run_id == first["run_id"] and only.info.status == "FINISHED"
+    for tag, values in expected_metrics(tmp_path / "r", every=10).items():
+        history = sorted((m.step, m.value) for m in client.get_metric_history(first["run_id"], tag))
+        assert [s for s, _ in history] == list(values.index), tag
+        assert [v for _, v in history] == pytest.approx(list(values), rel=1e-5, abs=1e-6), tag
+    assert list(expected_metrics(tmp_path / "r", every=10)["train/return"].index) == list(range(10, 121, 10))
 
 
 def test_an_unknown_logger_is_one_line(capsys):
