@@ -1,6 +1,7 @@
 """Multiruns through Hydra's launchers: joblib (the local default), submitit (Slurm's
 launcher, tested through ``submitit_local``) and Ray (a local instance). Each must give
-the same run directories as joblib, file for file, and the same returns.
+the same run directories as joblib, file for file, and the same returns; the TensorBoard
+tracker's child process (forked by each job) writes them under every launcher.
 
 The cluster launchers are optional installs (``pip install -e '.[slurm]'`` / ``'.[ray]'``;
 ``make install`` installs both, so CI runs these tests).
@@ -19,7 +20,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SWEEP = [
     "env=cdrive2", "agent=dbql", "seed=1,2", "train.episodes=20", "train.checkpoint_every_episodes=10",
-    "train.progress=none",
+    "train.progress=none", "logger=[csv,tensorboard]",
 ]  # fmt: skip
 
 
@@ -39,7 +40,8 @@ def _layout(sweep: Path) -> dict[str, set[str]]:
     jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
     return {
         job.name: {
-            str(p.relative_to(job))
+            # (an event file's name holds its time, host and process)
+            "tb/events" if p.parent.name == "tb" else str(p.relative_to(job))
             for p in job.rglob("*")
             if p.is_file() and "resume" not in p.relative_to(job).parts
         }
@@ -49,7 +51,16 @@ def _layout(sweep: Path) -> dict[str, set[str]]:
 
 
 def _returns(sweep: Path) -> dict[str, list[float]]:
-    return {job: pd.read_csv(sweep / job / "episodes.csv")["return"].tolist() for job in _layout(sweep)}
+    """Each job's returns, from episodes.csv, checked against its TensorBoard events."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = {}
+    for job in _layout(sweep):
+        out[job] = pd.read_csv(sweep / job / "episodes.csv")["return"].tolist()
+        events = EventAccumulator(str(sweep / job / "tb"), size_guidance={"scalars": 0})
+        events.Reload()
+        assert [e.value for e in events.Scalars("train/return")] == pytest.approx(out[job])
+    return out
 
 
 @pytest.fixture(scope="module")
