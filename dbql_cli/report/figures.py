@@ -1,7 +1,6 @@
-"""The report's figures (matplotlib, Agg), each as PNG and PDF; kinds (``--figures``):
-training, dsmc, nstep (one colour per n), seedstats (rliable IQM, performance profile) and
-timers. Colours are fixed per configuration (``variant_colours``) and per n (``N_COLOURS``);
-lines are thinned to ``MAX_LINE_POINTS`` points (the tables use all)."""
+"""The report's figures (matplotlib, Agg), each as PNG and PDF, of the kinds ``order.KINDS``.
+Colours are fixed per configuration (``variant_colours``) and per n (``N_COLOURS``); lines
+are thinned to ``MAX_LINE_POINTS`` points (the tables use all)."""
 
 from __future__ import annotations
 
@@ -11,7 +10,6 @@ import multiprocessing as mp
 import os
 import re
 import sys
-import types
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -69,10 +67,6 @@ class Figure:
         return f"figures/{self.stem}.pdf"
 
 
-#: An empty TrainCurves / DsmcCurves stand-in: no axis has a curve.
-_NO_CURVES = types.SimpleNamespace(mean={}, smooth={})
-
-
 def n_colour(n: int) -> str:
     return N_COLOURS.get(int(n), PALETTE[(int(n) - 1) % len(PALETTE)])
 
@@ -115,6 +109,15 @@ def _finish(fig, ax, out: Path, figure: Figure, legend: bool = True) -> Figure:
     fig.savefig(out / f"{figure.stem}.pdf", bbox_inches="tight")
     plt.close(fig)
     return figure
+
+
+def _drawn(a: Analysis, rows: Sequence, measure: str, axis: str) -> list[tuple]:
+    """(config, curves) of the ``rows`` with a curve on ``axis``: training ("train") or DSMC ``measure``."""
+    curves = [
+        (c, a.train.get(c["group"]) if measure == "train" else a.dsmc.get(c["group"], {}).get(measure))
+        for c in rows
+    ]
+    return [(c, cur) for c, cur in curves if cur is not None and axis in cur.mean]
 
 
 def _train_lines(ax, tc, axis: str, colour: str, label: str, alpha: float) -> None:
@@ -162,8 +165,7 @@ def plotted(a: Analysis, env: str, dsmc: bool) -> str:
 
 
 def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[str, str]) -> Figure | None:
-    cfg = ordered_configs(a.configs[a.configs["env"] == env])
-    drawn = [(c, a.train[c["group"]]) for c in cfg if axis in a.train.get(c["group"], _NO_CURVES).mean]
+    drawn = _drawn(a, ordered_configs(a.configs[a.configs["env"] == env]), "train", axis)
     if not drawn:
         return None
     fig, ax = plt.subplots()
@@ -182,9 +184,7 @@ def training_figure(a: Analysis, env: str, axis: str, out: Path, colours: dict[s
 def dsmc_figure(
     a: Analysis, env: str, measure: str, axis: str, out: Path, colours: dict[str, str]
 ) -> Figure | None:
-    cfg = ordered_configs(a.configs[a.configs["env"] == env])
-    drawn = [(c, a.dsmc.get(c["group"], {}).get(measure, _NO_CURVES)) for c in cfg]
-    drawn = [(c, cur) for c, cur in drawn if axis in cur.smooth]
+    drawn = _drawn(a, ordered_configs(a.configs[a.configs["env"] == env]), measure, axis)
     if not drawn:
         return None
     fig, ax = plt.subplots()
@@ -213,24 +213,14 @@ def dsmc_figure(
 def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Path) -> Figure | None:
     env, agent, exploration = key[0], key[1], key[2]
     extra = [f"{k}={v}" for k, v in zip(a.rs.group_by, key[3:], strict=False)]
-    if measure == "train":
-        drawn = [(c, a.train.get(c["group"], _NO_CURVES)) for _, c in fam.iterrows()]
-        drawn = [(c, tc) for c, tc in drawn if axis in tc.mean]
-    else:
-        drawn = [(c, a.dsmc.get(c["group"], {}).get(measure, _NO_CURVES)) for _, c in fam.iterrows()]
-        drawn = [(c, cur) for c, cur in drawn if axis in cur.smooth]
+    drawn = _drawn(a, [c for _, c in fam.iterrows()], measure, axis)
     if not drawn:
         return None
     fig, ax = plt.subplots()
-    for c, cur in drawn:
-        colour = n_colour(c["n"])
-        if measure == "train":
-            _train_lines(ax, cur, axis, colour, f"n = {c['n']} (mean of {c['seeds']} seeds)", 0.3)
-        else:
-            ax.scatter(*cur.mean[axis], s=14, color=colour, alpha=0.55, linewidths=0)
-            ax.plot(*cur.smooth[axis], color=colour, lw=2.0, label=f"n = {c['n']} (LOESS of the seed means)")
     title = " · ".join([env, agent, exploration, *extra])
     if measure == "train":
+        for c, tc in drawn:
+            _train_lines(ax, tc, axis, n_colour(c["n"]), f"n = {c['n']} (mean of {c['seeds']} seeds)", 0.3)
         k = a.params.sma_window
         _train_axes(ax, a, axis, f"{title}: training return by n")
         caption = (
@@ -239,6 +229,10 @@ def nstep_figure(a: Analysis, key: tuple, fam, measure: str, axis: str, out: Pat
         )
         what = "training return"
     else:
+        for c, cur in drawn:
+            colour = n_colour(c["n"])
+            ax.scatter(*cur.mean[axis], s=14, color=colour, alpha=0.55, linewidths=0)
+            ax.plot(*cur.smooth[axis], color=colour, lw=2.0, label=f"n = {c['n']} (LOESS of the seed means)")
         h = a.horizon.get(env)
         heading = f"{title}: DSMC {'GRP' if measure == 'grp' else 'return'} by n, H = {h}"
         _dsmc_axes(ax, a, env, measure, axis, heading)
@@ -263,6 +257,7 @@ def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Fig
     height = 0.8 / max(1, len(labels))
     markers = ("o", "s", "^", "D", "v")
     for j, label in enumerate(labels):
+        ax.plot([], [], marker=markers[j % len(markers)], color="0.3", ls="none", label=label)
         for i, v in enumerate(variants):
             r = f[(f["variant"] == v) & (f["budget"] == label)]
             if r.empty:
@@ -271,10 +266,7 @@ def iqm_figure(a: Analysis, env: str, out: Path, colours: dict[str, str]) -> Fig
             y = i + (j - (len(labels) - 1) / 2) * height
             ax.plot([r["iqm_low"], r["iqm_high"]], [y, y], color=colours.get(v, "0.3"), lw=5, alpha=0.45)
             ax.plot([r["iqm"]], [y], marker=markers[j % len(markers)], color=colours.get(v, "0.3"), ms=6)
-    for j, label in enumerate(labels):
-        ax.plot([], [], marker=markers[j % len(markers)], color="0.3", ls="none", label=label)
-    ax.set_yticks(range(len(variants)))
-    ax.set_yticklabels(variants, fontsize=8)
+    ax.set_yticks(range(len(variants)), variants, fontsize=8)
     ax.invert_yaxis()
     ax.set_xlim(-0.03, 1.03)
     h = a.horizon.get(env)
@@ -329,6 +321,7 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.1 * rows), squeeze=False)
     width = 0.8 / max(1, len(ns))
+    names = [" · ".join(str(v) for v in k[1:]) for k, _ in fams]
     for ax, panel in zip(axes.flat, panels, strict=False):
         for j, n in enumerate(ns):
             heights, lo, hi, xs = [], [], [], []
@@ -351,10 +344,7 @@ def timers_figure(a: Analysis, env: str, out: Path) -> Figure | None:
                 hi.append(max(0.0, float(np.max(vals)) - m))
             if xs:
                 ax.bar(xs, heights, width=width, color=n_colour(n), yerr=[lo, hi], capsize=2)
-        ax.set_xticks(range(len(fams)))
-        ax.set_xticklabels(
-            [" · ".join(str(v) for v in k[1:]) for k, _ in fams], rotation=20, ha="right", fontsize=8
-        )
+        ax.set_xticks(range(len(fams)), names, rotation=20, ha="right", fontsize=8)
         ax.set_title(TIMER_LABEL.get(panel, "cache hit rate (v-buffer)"))
         ax.set_ylabel("hit rate [%]" if panel == "cache" else "mean time [ms]")
         ax.grid(axis="x", visible=False)
@@ -469,10 +459,7 @@ def _draw(index: int) -> tuple[Figure | None, str | None]:
 
 def default_jobs() -> int:
     """Worker processes for figures: the CPUs this process may use, at most 4."""
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cpus = os.cpu_count() or 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return max(1, min(4, cpus))
 
 
