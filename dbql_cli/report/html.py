@@ -132,7 +132,7 @@ def _e(text: object) -> str:
     return html.escape(str(text), quote=True)
 
 
-def _html_table(df: pd.DataFrame) -> str:
+def _html_table(df: pd.DataFrame, div: str = "scroll") -> str:
     if df.empty:
         return "<p><em>(none)</em></p>"
     head = "".join(f"<th>{_e(c)}</th>" for c in df.columns)
@@ -140,7 +140,7 @@ def _html_table(df: pd.DataFrame) -> str:
         "<tr>" + "".join(f"<td>{_e('—' if pd.isna(v) else v)}</td>" for v in row) + "</tr>"
         for row in df.itertuples(index=False)
     )
-    return f'<div class="scroll"><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>'
+    return f'<div class="{div}"><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>'
 
 
 def _links(files: Sequence[str]) -> str:
@@ -188,9 +188,7 @@ def write_html(
     ]
 
     def table(t: Table, level: str) -> list[str]:
-        shown = _html_table(t.display)
-        if t.name in LEAD:
-            shown = shown.replace('<div class="scroll">', '<div class="scroll lead">', 1)
+        shown = _html_table(t.display, "scroll lead" if t.name in LEAD else "scroll")
         out = [f'<{level} id="table-{_e(t.name)}">{_e(t.title)}</{level}>', shown]
         out += [f'<p class="note">{_e(t.note)}</p>'] if t.note else []
         detail = page.by_name["improvement_detail"].files if t.name == "improvement" else []
@@ -239,14 +237,13 @@ def write_markdown(
         "",
     ]
     for t in page.lead:
-        lines += [f"## {t.title}", "", to_markdown(t.display)] + ([t.note, ""] if t.note else [])
+        lines.append(t.markdown("##"))
     lines += ["## Parameters and definitions", "", to_markdown(page.parameters)]
     if rs.notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in rs.notes] + [""]
     lines += ["## Tables", ""]
     for t in page.tables:
-        lines += [f"### {t.title}", "", to_markdown(t.display)] + ([t.note, ""] if t.note else [])
-        lines += ["Files: " + ", ".join(f"[{Path(f).name}]({f})" for f in t.files), ""]
+        lines += [t.markdown(), "Files: " + ", ".join(f"[{Path(f).name}]({f})" for f in t.files), ""]
     lines += ["## Figures", ""]
     for env, f in page.figures:
         lines += [f"### {env}", ""] if env is not None else []

@@ -15,6 +15,7 @@ import pandas as pd
 from ..atomic import atomic_write_text
 from .analysis import Analysis, envs, tail_share
 from .order import TIMER_SECTIONS, ordered_configs
+from .seedstats import note as stats_note
 from .seedstats import scores
 
 
@@ -33,6 +34,11 @@ class Table:
     def files(self) -> list[str]:
         exts = ["csv", "md"] + (["tex"] if self.latex else [])
         return [f"tables/{self.name}.{e}" for e in exts]
+
+    def markdown(self, level: str = "###") -> str:
+        """The title as a heading of ``level``, the table and the note."""
+        note = f"\n{self.note}\n" if self.note else ""
+        return f"{level} {self.title}\n\n{to_markdown(self.display)}{note}"
 
 
 def _missing(v: Any) -> bool:
@@ -200,30 +206,29 @@ def claims_table(found: pd.DataFrame, file: str) -> Table:
 
 
 def dsmc_table(a: Analysis) -> Table:
-    rows = []
-    for _, r in _with_keys(a, a.dsmc_table).iterrows():
-        rows.append(
-            {
-                **_keys(r, a.rs.group_by),
-                "H": r["horizon"],
-                "method": r["method"],
-                "checkpoints": int(r["checkpoints"]),
-                "final GRP [CI]": _ci(r, "final_grp", 3),
-                "best GRP [CI]": _ci(r, "best_grp", 3),
-                "best at ep.": _num(r.get("best_grp_episode"), 0),
-                "GRP / optimal": _num(r.get("final_grp_ratio"), 3),
-                "random GRP": _num(r.get("random_grp"), 4),
-                "GRP better than random": _yes(r.get("final_grp_better_than_random")),
-                "GRP (random 0, optimal 1)": _num(r.get("final_grp_normalised"), 3),
-                "final return [CI]": _ci(r, "final_return", 1),
-                "best return [CI]": _ci(r, "best_return", 1),
-                "return / optimal": _num(r.get("final_return_ratio"), 3),
-                "random return": _num(r.get("random_return"), 2),
-                "return better than random": _yes(r.get("final_return_better_than_random")),
-                "optimal GRP": _num(r.get("optimal_grp"), 4),
-                "optimal return": _num(r.get("optimal_return"), 2),
-            }
-        )
+    rows = [
+        {
+            **_keys(r, a.rs.group_by),
+            "H": r["horizon"],
+            "method": r["method"],
+            "checkpoints": int(r["checkpoints"]),
+            "final GRP [CI]": _ci(r, "final_grp", 3),
+            "best GRP [CI]": _ci(r, "best_grp", 3),
+            "best at ep.": _num(r.get("best_grp_episode"), 0),
+            "GRP / optimal": _num(r.get("final_grp_ratio"), 3),
+            "random GRP": _num(r.get("random_grp"), 4),
+            "GRP better than random": _yes(r.get("final_grp_better_than_random")),
+            "GRP (random 0, optimal 1)": _num(r.get("final_grp_normalised"), 3),
+            "final return [CI]": _ci(r, "final_return", 1),
+            "best return [CI]": _ci(r, "best_return", 1),
+            "return / optimal": _num(r.get("final_return_ratio"), 3),
+            "random return": _num(r.get("random_return"), 2),
+            "return better than random": _yes(r.get("final_return_better_than_random")),
+            "optimal GRP": _num(r.get("optimal_grp"), 4),
+            "optimal return": _num(r.get("optimal_return"), 2),
+        }
+        for _, r in _with_keys(a, a.dsmc_table).iterrows()
+    ]
     note = (
         "Final = the last checkpoint, best = the checkpoint with the highest mean; values are means over "
         "seeds and [CI] the mean of the seeds' interval bounds (Clopper–Pearson for GRP, Hoeffding for "
@@ -266,8 +271,6 @@ def improvement_table(a: Analysis) -> tuple[Table, Table]:
 
 def seedstats_tables(a: Analysis) -> list[Table]:
     """rliable: IQM with stratified-bootstrap CIs, across envs, probability of improvement."""
-    from .seedstats import note as stats_note
-
     st = a.seedstats
     if st is None or st.iqm.empty:
         return []
@@ -281,42 +284,33 @@ def seedstats_tables(a: Analysis) -> list[Table]:
             for _, r in f.iterrows()
         }
         rows.append(row)
-    out = [
-        Table(
-            "seedstats_iqm",
-            "IQM of the DSMC GRP over seeds (rliable), final and at budgets",
-            st.iqm,
-            pd.DataFrame(rows),
-            base,
-        )
-    ]
-    across = "Across envs: runs × envs, the runs of each env resampled separately (stratified)."
-    poi = (
-        "P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
-        "of Y (ties count ½); 0.5 = no difference; an interval containing 0.5 shows none."
-    )
-    for name, title, data, shown, interval, more in (
-        (
-            "seedstats_overall",
-            "IQM across envs (final GRP as a share of the optimal GRP)",
-            st.overall,
-            {"variant": "configuration", "envs": "envs", "runs": "runs per env"},
-            ("IQM of GRP / optimal [CI]", "iqm_normalised", "iqm_low", "iqm_high"),
-            across,
-        ),
-        (
-            "seedstats_poi",
-            "Probability of improvement (rliable), final GRP",
-            st.poi,
-            {"env": "env", "x": "X", "y": "Y"},
-            ("P(X > Y) [CI]", "p_x_better", "p_low", "p_high"),
-            poi,
-        ),
-    ):
+    title = "IQM of the DSMC GRP over seeds (rliable), final and at budgets"
+    out = [Table("seedstats_iqm", title, st.iqm, pd.DataFrame(rows), base)]
+
+    def interval_table(name: str, title: str, data: pd.DataFrame, shown: dict, interval: tuple, note: str):
+        """``data``'s ``shown`` columns, renamed, and ``interval[0]``: point [low, high] of the others."""
         if not data.empty:
             disp = data[list(shown)].rename(columns=shown)
             disp[interval[0]] = [_interval(*x) for x in zip(*(data[c] for c in interval[1:]), strict=True)]
-            out.append(Table(name, title, data, disp, more.strip()))
+            out.append(Table(name, title, data, disp, note))
+
+    interval_table(
+        "seedstats_overall",
+        "IQM across envs (final GRP as a share of the optimal GRP)",
+        st.overall,
+        {"variant": "configuration", "envs": "envs", "runs": "runs per env"},
+        ("IQM of GRP / optimal [CI]", "iqm_normalised", "iqm_low", "iqm_high"),
+        "Across envs: runs × envs, the runs of each env resampled separately (stratified).",
+    )
+    interval_table(
+        "seedstats_poi",
+        "Probability of improvement (rliable), final GRP",
+        st.poi,
+        {"env": "env", "x": "X", "y": "Y"},
+        ("P(X > Y) [CI]", "p_x_better", "p_low", "p_high"),
+        "P(X > Y) = the chance that a random run of X has a higher final GRP than a random run "
+        "of Y (ties count ½); 0.5 = no difference; an interval containing 0.5 shows none.",
+    )
     return out
 
 
@@ -347,9 +341,7 @@ _RUN_COLUMNS = "run env agent exploration n seed status episodes wall_time dsmc_
 def runs_tables(a: Analysis) -> tuple[Table, Table]:
     r = a.rs.runs
     data = r[_RUN_COLUMNS].copy() if not r.empty else pd.DataFrame(columns=_RUN_COLUMNS)
-    disp = data.copy()
-    if not disp.empty:
-        disp["wall_time"] = disp["wall_time"].map(lambda v: _num(v, 1))
+    disp = data.assign(wall_time=data["wall_time"].map(lambda v: _num(v, 1)))
     skipped = pd.DataFrame([dataclasses.asdict(s) for s in a.rs.skipped], columns=["path", "reason"])
     return (
         Table("runs", "Runs included", data, disp, latex=False),
@@ -417,8 +409,7 @@ def write_tables(tables: Sequence[Table], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for t in tables:
         atomic_write_text(out / f"{t.name}.csv", t.data.to_csv(index=False))
-        md = f"### {t.title}\n\n{to_markdown(t.display)}" + (f"\n{t.note}\n" if t.note else "")
-        atomic_write_text(out / f"{t.name}.md", md)
+        atomic_write_text(out / f"{t.name}.md", t.markdown())
         if t.latex:
             atomic_write_text(out / f"{t.name}.tex", to_latex(t.display, t.title))
 
@@ -464,7 +455,7 @@ def stability_table(a: Analysis) -> Table:
 
 
 def build_tables(a: Analysis) -> list[Table]:
-    tables = [
+    return [
         summary_table(a),
         learning_table(a),
         stability_table(a),
@@ -472,5 +463,5 @@ def build_tables(a: Analysis) -> list[Table]:
         *improvement_table(a),
         *seedstats_tables(a),
         timers_table(a),
+        *runs_tables(a),
     ]
-    return [*tables, *runs_tables(a)]
