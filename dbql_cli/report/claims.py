@@ -19,12 +19,11 @@ from ..config import SECTIONS, schema_field
 from ..errors import DbqlError
 from ..paths import CONF_DIR
 from . import analysis
-from .load import Filter
+from .load import Filter, first_line
 from .seedstats import iqm, poi_bootstrap, scores, stratified_bootstrap
 
 CLAIMS_DIR = CONF_DIR / "claims"
 OUTCOMES = ("learns", "does_not_learn", "reaches", "improves_with_n", "better_than", "faster_than")
-VERDICTS = ("reproduced", "contradicted", "inconclusive", "not run")
 _CLAIM_KEYS = set("id line says preset setting cell expect seeds measure axis threshold".split())
 _CELL_GROUPS = {"env": "env", "agent": "agent", "exploration": "exploration"}
 _STRENGTH = {"strict": 2, "partial": 1, "none": 0, "n/a": -1}
@@ -76,9 +75,8 @@ def _check_cell(cell: Any, where: str) -> dict[str, Any]:
 
 
 def _parse_claim(raw: Any, i: int, source: str, defaults: dict[str, Any]) -> Claim:
-    where = f"claim {i + 1}"
     if not isinstance(raw, dict):
-        raise DbqlError(f"{where}: expected a mapping, got {type(raw).__name__}")
+        raise DbqlError(f"claim {i + 1}: expected a mapping, got {type(raw).__name__}")
     where = f"claim {raw.get('id', i + 1)}"
     for key in sorted(set(raw) - _CLAIM_KEYS)[:1]:
         _one_of(where, "key", key, sorted(_CLAIM_KEYS))
@@ -140,8 +138,7 @@ def read(name_or_path: str) -> list[Claim]:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DbqlError(f"claims file {path}: unreadable ({first})") from None
+        raise DbqlError(f"claims file {path}: unreadable ({first_line(exc)})") from None
     if not isinstance(data, dict) or not isinstance(data.get("claims"), list) or not data["claims"]:
         raise DbqlError(f"claims file {path}: expected a mapping with a non-empty list 'claims'")
     for key in sorted(set(data) - {"source", "measure", "claims"})[:1]:
@@ -236,7 +233,7 @@ def _per_seed(claim: Claim, a: analysis.Analysis, env: str, seeds: list[pd.DataF
         support = sum(b >= thr for b in best)
         shows = f"best {h} per seed: {_fmt(best)}; {support}/{len(seeds)} seeds reach {thr:.3g}"
         rule = f"reaches: some checkpoint ≥ {thr:.3g}; reproduced if ≥ {need} seeds do, contradicted if none"
-        return _count_verdict(support, need, len(seeds), True, shows, rule, list(best), ci)
+        return _count_verdict(support, need, len(seeds), shows, rule, list(best), ci)
     floor = analysis.floor(a, env, m)
     learned = [analysis.seed_learned(s, floor, p) for s in seeds]
     positive = claim.outcome == "learns"
@@ -252,7 +249,7 @@ def _per_seed(claim: Claim, a: analysis.Analysis, env: str, seeds: list[pd.DataF
     )
     above, below = ci[1] > floor, ci[2] <= floor
     agrees, opposes = (above, not above and below) if positive else (not above, above)
-    finding = _count_verdict(support, need, len(seeds), agrees, shows, rule, list(finals), ci)
+    finding = _count_verdict(support, need, len(seeds), shows, rule, list(finals), ci)
     shown = {"contradicted": (opposes, "no seed shows it"), "reproduced": (agrees, "the seeds show it")}
     ci_agrees, what = shown.get(finding.verdict, (True, ""))
     if not ci_agrees:
@@ -261,9 +258,7 @@ def _per_seed(claim: Claim, a: analysis.Analysis, env: str, seeds: list[pd.DataF
     return finding
 
 
-def _count_verdict(
-    support: int, need: int, total: int, agrees: bool, shows: str, rule: str, values, ci
-) -> Finding:
+def _count_verdict(support: int, need: int, total: int, shows: str, rule: str, values, ci) -> Finding:
     if total < need:
         verdict, reason = "inconclusive", f"only {total} seeds; the claim needs {need}"
     elif support >= need:
@@ -289,12 +284,10 @@ def _threshold(claim: Claim, a: analysis.Analysis, env: str) -> float | None:
 
 
 def _improves(claim: Claim, a: analysis.Analysis) -> Finding:
-    by_n: dict[int, str] = {}
-    for g in _groups(a, claim, claim.cell):
-        row = a.configs.loc[a.configs["group"] == g].iloc[0]
-        by_n.setdefault(int(row["n"]), g)
-    curves = {n: a.dsmc.get(g, {}).get(claim.measure) for n, g in sorted(by_n.items())}
-    curves = {n: c for n, c in curves.items() if c is not None and claim.axis in c.mean}
+    # the first configuration of each n (configs and groups are both in the runs' order)
+    first = a.configs[a.configs["group"].isin(_groups(a, claim, claim.cell))].drop_duplicates("n")
+    found = {int(c["n"]): a.dsmc.get(c["group"], {}).get(claim.measure) for _, c in first.iterrows()}
+    curves = {n: found[n] for n in sorted(found) if found[n] is not None and claim.axis in found[n].mean}
     if len(curves) < 2:
         return _not_run(f"two n of {_where(claim, claim.cell)}")
     ns = sorted(curves)
@@ -321,8 +314,8 @@ def _improves(claim: Claim, a: analysis.Analysis) -> Finding:
 
 
 def _time_to(seed: pd.DataFrame, thr: float) -> float:
-    hits = seed.loc[seed["value"] >= thr, "wall_time"]
-    return float(hits.iloc[0]) if len(hits) else math.inf
+    t = analysis.first_reach(seed["wall_time"], seed["value"], thr)
+    return math.inf if t is None else t
 
 
 def _versus(

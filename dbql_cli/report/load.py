@@ -11,7 +11,7 @@ import dataclasses
 import json
 import math
 import os
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -172,9 +172,7 @@ def _csv_with(path: Path, required: Sequence[str]) -> list[str]:
 def _read_episodes(path: Path) -> tuple[pd.DataFrame, int]:
     """The episode rows with a numeric episode and return, sorted; and how many were dropped."""
     cols = [c for c in _EPISODE_COLUMNS if c in _csv_with(path, ["episode", "return"])]
-    df = pd.read_csv(path, usecols=cols)
-    for c in cols:
-        df[c] = pd.to_numeric(df[c], errors="coerce")
+    df = pd.read_csv(path, usecols=cols).apply(pd.to_numeric, errors="coerce")
     total = len(df)
     # A row with NaN anywhere that matters is unusable: SMA and means must not see NaN.
     need = [c for c in ("episode", "return", "wall_time") if c in df.columns]
@@ -197,12 +195,9 @@ def _horizon_label(value: Any) -> str:
 def _read_dsmc(path: Path) -> tuple[pd.DataFrame, int]:
     _csv_with(path, _DSMC_REQUIRED)
     df = pd.read_csv(path, dtype={"method": str, "horizon": str, "checkpoint": str})
+    df = df.reindex(columns=[*df.columns, *(c for c in _DSMC_OPTIONAL if c not in df.columns)])
     for c in ["episode", "grp", "return"] + [c for c in _DSMC_OPTIONAL if c != "checkpoint"]:
-        if c in df.columns:
-            df[c] = pd.to_numeric(df[c], errors="coerce")
-    for c in _DSMC_OPTIONAL:
-        if c not in df.columns:
-            df[c] = np.nan
+        df[c] = pd.to_numeric(df[c], errors="coerce")
     total = len(df)
     df = df.dropna(subset=["grp", "return", "method", "horizon"])
     df["method"] = df["method"].str.strip().str.lower()
@@ -238,11 +233,6 @@ def _read_summary(run: Path) -> tuple[str, str]:
     return str(summary.get("status", "unknown")), " ".join(f"{part}={impl}" for part, impl in parts.items())
 
 
-def variant_label(agent: str, exploration: str, n: int, extra: Iterable[tuple[str, Any]] = ()) -> str:
-    """The curve name used in legends and tables: ``dbql_dp · egreedy · n=3``."""
-    return " · ".join([str(agent), str(exploration), f"n={n}"] + [f"{k}={v}" for k, v in extra])
-
-
 class _Skip(Exception):
     """A run that cannot be reported (the message is the reason)."""
 
@@ -252,7 +242,7 @@ def _unreadable(name: str, errors: tuple[type[BaseException], ...] = _UNREADABLE
     try:
         yield
     except errors as exc:
-        raise _Skip(f"unreadable {name} ({_first_line(exc)})") from exc
+        raise _Skip(f"unreadable {name} ({first_line(exc)})") from exc
 
 
 class _Loader:
@@ -336,7 +326,7 @@ class _Loader:
                 policy = ~dsmc["method"].isin(["optimal", "random"])
                 row["dsmc_checkpoints"] = int(dsmc.loc[policy, "episode"].nunique())
             except _UNREADABLE as exc:
-                self.notes.append(f"{rel}: dsmc.csv ignored ({_first_line(exc)})")
+                self.notes.append(f"{rel}: dsmc.csv ignored ({first_line(exc)})")
         else:
             self.notes.append(f"{rel}: no dsmc.csv (not evaluated yet: dbql dsmc {run})")
         if (run / "timers.json").is_file():
@@ -348,7 +338,7 @@ class _Loader:
                 if isinstance(cache.get("hit_rate"), int | float) and looked_up:
                     row["cache_hit_rate"] = float(cache["hit_rate"])
             except (OSError, ValueError, TypeError) as exc:
-                self.notes.append(f"{rel}: timers.json ignored ({_first_line(exc)})")
+                self.notes.append(f"{rel}: timers.json ignored ({first_line(exc)})")
         self.runs.append(row)
         self.dirs.append(run)
 
@@ -428,10 +418,11 @@ def _split_settings(
 
 
 def _names(keys: Any, flat: dict[str, Any], group_by: Sequence[str]) -> dict[str, str]:
-    """A run's ``variant`` (``dbql_dp · egreedy · n=3`` and the ``group_by`` values it has) and
-    ``group``; a key the run's config lacks (``agent.mask`` of a dbql run) is left out."""
-    extra = tuple((k, flat[k]) for k in group_by if flat.get(k) is not None)
-    variant = variant_label(keys["agent"], keys["exploration"], keys["n"], extra)
+    """A run's ``variant``, the curve name of legends and tables (``dbql_dp · egreedy · n=3`` and the
+    ``group_by`` values it has), and ``group``; a key the run's config lacks (``agent.mask`` of a
+    dbql run) is left out."""
+    extra = [f"{k}={flat[k]}" for k in group_by if flat.get(k) is not None]
+    variant = " · ".join([str(keys["agent"]), str(keys["exploration"]), f"n={keys['n']}", *extra])
     return {"variant": variant, "group": f"{keys['env']} · {variant}"}
 
 
@@ -450,6 +441,6 @@ def _differing(configs: list[dict[str, Any]]) -> list[str]:
     return [k for k in keys if len({repr(c.get(k)) for c in configs}) > 1][:8]
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
