@@ -244,10 +244,9 @@ def _train_curves(rs: RunSet, p: Params) -> dict[str, TrainCurves]:
         seeds: dict[int, SeedTrain] = {}
         for seed, f in frame.groupby("seed", sort=True):
             wt = f["wall_time"].to_numpy(float) if has_time else None
-            if wt is not None and np.isnan(wt).any():
-                wt = None  # this run's episodes.csv has no wall_time column
-            if wt is not None and not np.all(np.diff(wt) >= 0):
-                wt = np.maximum.accumulate(wt)  # a resumed run's clock must not go back
+            if wt is not None:
+                # NaN: this run's episodes.csv has no wall_time column; a resumed run's clock must not go back
+                wt = None if np.isnan(wt).any() else np.maximum.accumulate(wt)
             r = f["return"].to_numpy(float)
             seeds[int(seed)] = SeedTrain(
                 f["episode"].to_numpy(float),
@@ -388,11 +387,11 @@ def _time_of_episode(tc: TrainCurves, episode: float) -> float:
     return max(times, default=-math.inf)
 
 
-def _above_from(x: np.ndarray, y: np.ndarray, floor: float | None, p: Params) -> tuple[Any, Any]:
-    """(is the curve above ``floor`` on its final stretch?, from which x) — None without a floor."""
+def _above_from(x: np.ndarray, y: np.ndarray, floor: float | None, tie: float, p: Params) -> tuple[Any, Any]:
+    """(is the curve above ``floor + tie`` on its final stretch?, from which x) — None without a floor."""
     if floor is None or not len(x):
         return None, None
-    return is_learned(x, y, floor, p.learned_min_tail), learned_from(x, y, floor)
+    return is_learned(x, y, floor + tie, p.learned_min_tail), learned_from(x, y, floor + tie)
 
 
 def floor(a: Analysis, env: str, measure: str) -> float:
@@ -421,9 +420,7 @@ def first_all_seeds(seeds: Sequence[pd.DataFrame], axis: str, threshold: float) 
 def stability(seeds: Sequence[pd.DataFrame], threshold: float | None, k: int) -> tuple[float, float]:
     """(mean over seeds, lowest seed) of the share of a seed's last ``k`` checkpoints at or
     above ``threshold``; NaN without a threshold."""
-    if threshold is None or not seeds:
-        return math.nan, math.nan
-    shares = [tail_share(s, threshold, k) for s in seeds if len(s)]
+    shares = [tail_share(s, threshold, k) for s in seeds if len(s)] if threshold is not None else []
     return (float(np.mean(shares)), float(np.min(shares))) if shares else (math.nan, math.nan)
 
 
@@ -449,9 +446,8 @@ def _train_row(a: Analysis, tc: TrainCurves, env: str) -> dict[str, Any]:
         ),
         "train_random_return": floor,
     }
-    row["better_than_random"], row["better_than_random_from_episode"] = _above_from(
-        x, y, None if floor is None else floor + p.tie_return, p
-    )
+    above = _above_from(x, y, floor, p.tie_return, p)
+    row["better_than_random"], row["better_than_random_from_episode"] = above
     row["final_sma"] = float(y[-1]) if len(y) else math.nan
     row["best_sma"] = float(np.max(sy)) if len(sy) else math.nan
     row["episodes_to_threshold"] = first_reach(sx, sy, thr) if thr is not None and len(sx) else None
@@ -477,8 +473,7 @@ def _learning_table(a: Analysis) -> pd.DataFrame:
             if cur is not None and "episodes" in cur.mean:
                 x, y = cur.mean["episodes"]
                 learned = is_learned(x, y, p.learned_threshold, p.learned_min_tail)
-                rnd = a.random.get(env, {}).get(measure)
-                above, start = _above_from(x, y, None if rnd is None else rnd + p.tie(measure), p)
+                above, start = _above_from(x, y, a.random.get(env, {}).get(measure), p.tie(measure), p)
                 seeds_above = sum(seed_learned(s, floor(a, env, measure), p) for s in cur.seeds.values())
             row[f"dsmc_{measure}_learned"] = learned
             row[f"dsmc_{measure}_better_than_random"] = above
@@ -540,13 +535,11 @@ def _final_and_best(cur: DsmcCurves) -> tuple[dict[str, float], dict[str, float]
     final |= {"_seed_max": max(last["value"]), "_episode": mean["episode"]}
     # Best: the checkpoint (matched across seeds) with the highest seed mean.
     x, v, _ = smoothing.match_checkpoints(seeds, "episode", "value")
-    best = {"": math.nan, "_low": math.nan, "_high": math.nan, "_episode": math.nan}
-    if len(v):
-        i = int(np.argmax(v))
-        lo = smoothing.match_checkpoints(seeds, "episode", "low")[1][i]
-        hi = smoothing.match_checkpoints(seeds, "episode", "high")[1][i]
-        best = {"": float(v[i]), "_low": float(lo), "_high": float(hi), "_episode": float(x[i])}
-    return final, best
+    if not len(v):
+        return final, dict.fromkeys(["", "_low", "_high", "_episode"], math.nan)
+    i = int(np.argmax(v))
+    best = {f"_{c}": float(smoothing.match_checkpoints(seeds, "episode", c)[1][i]) for c in ("low", "high")}
+    return final, {"": float(v[i]), **best, "_episode": float(x[i])}
 
 
 _COMPARISON_COLUMNS = "verdict better_share worse_share at_end x_from x_to converged_at".split()
