@@ -1,10 +1,8 @@
 """rliable's statistics over seeds (Agarwal et al., NeurIPS 2021; issue 11) on the DSMC GRP
 of each seed's checkpoint: IQM with stratified-bootstrap intervals (per env at the final
 checkpoint and at budgets, across envs on GRP / optimal), probability of improvement and
-performance profiles. Scores are rounded to 1e-9 (float noise of exact evaluation is not
-a difference). The bootstrap is done here as rliable's ``StratifiedBootstrap`` does it:
-rliable 1.2.0's bootstrap classes need an ``arch`` that does not import with pandas 3.
-The bootstrap seed is fixed, so a report is reproducible."""
+performance profiles. The bootstrap is done here as rliable's ``StratifiedBootstrap`` does
+it (rliable 1.2.0's needs an ``arch`` that does not import with pandas 3), with a fixed seed."""
 
 from __future__ import annotations
 
@@ -40,9 +38,7 @@ def stratified_bootstrap(
 ) -> tuple[float, float, float]:
     """``func`` on ``scores`` (runs × tasks) and its percentile interval, runs resampled
     within each task: (point estimate, low, high)."""
-    x = np.asarray(scores, dtype=float)
-    if x.ndim == 1:
-        x = x[:, None]
+    x = np.asarray(scores, dtype=float).reshape(len(scores), -1)
     runs, tasks = x.shape
     idx = np.random.default_rng(seed).integers(0, runs, size=(reps, runs, tasks))
     resampled = x[idx, np.arange(tasks)[None, None, :]]  # (reps, runs, tasks)
@@ -99,7 +95,6 @@ class SeedStats:
     poi: pd.DataFrame  # per env × pair of configurations
     profiles: dict[str, list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]]  # env -> (variant, y, lo, hi)
     reps: int
-    seed: int
 
 
 def _value_at(seed: pd.DataFrame, episode: float | None) -> float:
@@ -163,7 +158,7 @@ def compute(a: Any) -> SeedStats:
         pd.DataFrame(r, columns=cols)
         for r, cols in ((rows, IQM_COLUMNS), (overall_rows, OVERALL_COLUMNS), (poi_rows, POI_COLUMNS))
     ]
-    return SeedStats(*frames, profiles, reps, seed)
+    return SeedStats(*frames, profiles, reps)
 
 
 def note(seeds: Sequence[int] = ()) -> str:

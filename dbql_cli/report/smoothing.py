@@ -1,9 +1,6 @@
 """Smoothing and means over seeds (spec §7, thesis §6.1.2), with defaults fixed before any
-data was seen. The LOESS line is for display only; ``it = 0`` because robust LOESS erased
-phases that only part of a window shows (seed means 0, 0, 0, 1/3, 2/3, 1 became 1 from the
-first checkpoint), ``frac = 1/4`` keeps a phase of a few checkpoints. Means over seeds are
-taken only where *every* seed has data, so a mean never changes which seeds it is of.
-"""
+data was seen (why LOESS has it = 0 and frac = 1/4: html.parameters). Means over seeds are
+taken only where *every* seed has data, so a mean never changes which seeds it is of."""
 
 from __future__ import annotations
 
@@ -80,10 +77,8 @@ def seed_mean_by_episode(curves: Curves) -> tuple[np.ndarray, np.ndarray]:
     common = np.unique(functools.reduce(np.intersect1d, (x for x, _ in curves)))
     if common.size == 0:
         return np.empty(0), np.empty(0)
-    stack = []
-    for x, y in curves:
-        s = pd.Series(np.asarray(y, dtype=float), index=np.asarray(x))
-        stack.append(s[~s.index.duplicated(keep="last")].reindex(common).to_numpy())
+    series = (pd.Series(np.asarray(y, dtype=float), index=np.asarray(x)) for x, y in curves)
+    stack = [s[~s.index.duplicated(keep="last")].reindex(common).to_numpy() for s in series]
     return common.astype(float), np.mean(np.vstack(stack), axis=0)
 
 
