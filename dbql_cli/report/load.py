@@ -172,7 +172,9 @@ def _csv_with(path: Path, required: Sequence[str]) -> list[str]:
 def _read_episodes(path: Path) -> tuple[pd.DataFrame, int]:
     """The episode rows with a numeric episode and return, sorted; and how many were dropped."""
     cols = [c for c in _EPISODE_COLUMNS if c in _csv_with(path, ["episode", "return"])]
-    df = pd.read_csv(path, usecols=cols).apply(pd.to_numeric, errors="coerce")
+    df = pd.read_csv(path, usecols=cols)
+    for c in cols:
+        df[c] = pd.to_numeric(df[c], errors="coerce")
     total = len(df)
     # A row with NaN anywhere that matters is unusable: SMA and means must not see NaN.
     need = [c for c in ("episode", "return", "wall_time") if c in df.columns]
