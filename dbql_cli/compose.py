@@ -7,13 +7,13 @@ from __future__ import annotations
 import copy
 import dataclasses
 import re
+from pathlib import Path
 
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException, ValidationError
 
 from . import config as schema
-from .config import EnvConfig
 from .envs import registry
 from .errors import DbqlError
 from .paths import CONF_DIR
@@ -22,6 +22,8 @@ from .paths import CONF_DIR
 MULTIRUN_FILE = "multirun.yaml"
 
 schema.register()
+#: Sections whose keys an unknown key's error lists (other sections: the top-level keys).
+_HINTED = ("agent", "exploration", "train", "env", "experiment")
 
 
 def to_config(cfg: DictConfig) -> schema.Config:
@@ -76,16 +78,21 @@ def merge_overrides(saved: list[str], extra: list[str]) -> list[str]:
     return [o for o in saved if override_key(o) not in keys] + extra
 
 
-def _group_keys(head: str) -> list[str]:
-    classes: dict[str, list[type]] = {
-        "agent": list(schema.AGENTS.values()),
-        "exploration": list(schema.EXPLORATIONS.values()),
-        "train": [schema.TrainConfig],
-        "env": [EnvConfig],
-        "experiment": [schema.ExperimentConfig],
-        "": [schema.Config],
-    }
-    return sorted({f.name for cls in classes.get(head, []) for f in dataclasses.fields(cls)})
+def quoted(path: Path | str) -> str:
+    """``path`` as a quoted value of a Hydra override."""
+    return "'" + str(path).replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def relaunch(
+    sweep_dir: Path, saved: DictConfig, extra: list[str], drop: tuple[str, ...], *tail: str
+) -> list[str]:
+    """``dbql run -m`` arguments that relaunch the multirun recorded in ``saved`` (its
+    ``multirun.yaml``) into ``sweep_dir``: its overrides but those starting with ``drop``,
+    ``extra`` on top (:func:`merge_overrides`), then ``tail``."""
+    hydra, task = (
+        [o for o in map(str, saved.hydra.overrides[k]) if not o.startswith(drop)] for k in ("hydra", "task")
+    )
+    return ["-m", *hydra, *merge_overrides(task, extra), f"hydra.sweep.dir={quoted(sweep_dir)}", *tail]
 
 
 def _option_name(cls: type, group: str) -> str:
@@ -117,7 +124,8 @@ def explain(exc: BaseException) -> str:
         match = re.search(r"Could not override '([^']+)'", str(exc))
         key = match.group(1) if match else str(getattr(cause, "full_key", "") or "")
         head = key.rpartition(".")[0]
-        known = _group_keys(head if head in ("agent", "exploration", "train", "env", "experiment") else "")
+        classes = schema.SECTIONS[head] if head in _HINTED else [schema.Config]
+        known = sorted({f.name for cls in classes for f in dataclasses.fields(cls)})
         where = f"keys of {head}" if head else "top-level keys"
         chosen = getattr(cause, "object_type", None)  # the selected option's schema, e.g. NoisyNetConfig
         if head in ("agent", "exploration") and dataclasses.is_dataclass(chosen):

@@ -26,7 +26,7 @@ from omegaconf.errors import OmegaConfBaseException
 from . import config as schema
 from . import jobs, sweeps, tuning
 from .atomic import atomic_write_text
-from .compose import compose_dict, explain, merge_overrides, to_config
+from .compose import compose_dict, explain, merge_overrides, quoted, to_config
 from .errors import DbqlError
 from .paths import CONF_DIR, is_run_dir
 
@@ -103,8 +103,7 @@ def resume_overrides(run_dir: Path, extra: list[str]) -> list[str]:
     saved = [o for o in saved if not o.startswith(("hydra.run.dir=", "train.resume="))]
     if any(o in ("-m", "--multirun") for o in extra):
         raise DbqlError("--resume continues one run; it cannot be combined with -m")
-    quoted = str(run_dir).replace("\\", "\\\\").replace("'", "\\'")
-    return merge_overrides(saved, extra) + [f"hydra.run.dir='{quoted}'", "train.resume=true"]
+    return merge_overrides(saved, extra) + [f"hydra.run.dir={quoted(run_dir)}", "train.resume=true"]
 
 
 def agent_file_overrides(args: list[str]) -> list[str]:

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from . import config as schema
-from .compose import MULTIRUN_FILE, compose_dict, explain, job_config, merge_overrides, to_config
+from .compose import MULTIRUN_FILE, compose_dict, explain, job_config, relaunch, to_config
 from .errors import DbqlError
 
 log = logging.getLogger("dbql.run")
@@ -230,13 +230,4 @@ def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> li
             f"cannot resume {sweep_dir}: only grid multiruns and Optuna studies can be resumed as a whole"
         )
     drop = ("hydra.sweep.dir=", "hydra.mode=", "train.resume=")
-    task = [o for o in map(str, saved.hydra.overrides.task) if not o.startswith(drop)]
-    hydra_overrides = [o for o in map(str, saved.hydra.overrides.hydra) if not o.startswith(drop)]
-    quoted = str(sweep_dir).replace("\\", "\\\\").replace("'", "\\'")
-    return [
-        "-m",
-        *hydra_overrides,
-        *merge_overrides(task, extra),
-        f"hydra.sweep.dir='{quoted}'",
-        "train.resume=true",
-    ]
+    return relaunch(sweep_dir, saved, extra, drop, "train.resume=true")

@@ -13,7 +13,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from .atomic import atomic_write_text
-from .compose import MULTIRUN_FILE, merge_overrides
+from .compose import MULTIRUN_FILE, relaunch
 from .errors import DbqlError
 
 log = logging.getLogger("dbql.run")
@@ -108,18 +108,15 @@ def resume_overrides(sweep_dir: Path, saved: DictConfig, extra: list[str]) -> li
     jobs = [int(p.name) for p in sweep_dir.iterdir() if p.is_dir() and p.name.isdigit()]
     offset = max(jobs, default=-1) + 1
     drop = ("hydra.sweep.dir=", "hydra.mode=", "hydra.sweeper.n_trials=", "hydra.sweeper.storage=")
-    task = [str(o) for o in saved.hydra.overrides.task]
-    hydra_overrides = [o for o in map(str, saved.hydra.overrides.hydra) if not o.startswith(drop)]
-    quoted = str(sweep_dir).replace("\\", "\\\\").replace("'", "\\'")
     log.warning(
         "%s: %d of %d trials complete; running the %d missing", sweep_dir, done, done + missing, missing
     )
-    return [
-        "-m",
-        *hydra_overrides,
-        *merge_overrides(task, extra),
-        f"hydra.sweep.dir='{quoted}'",
+    return relaunch(
+        sweep_dir,
+        saved,
+        extra,
+        drop,
         f"hydra.sweeper.storage='{storage}'",
         f"hydra.sweeper.n_trials={missing}",
         f"hydra.sweep.subdir='${{offset:${{hydra.job.num}},{offset}}}'",  # new dirs after the old
-    ]
+    )

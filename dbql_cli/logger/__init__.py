@@ -71,10 +71,6 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def run_config(run_dir: Path) -> dict[str, Any]:
-    return yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) or {}
-
-
 def _build(name: str, run_dir: Path, cfg: Mapping[str, Any], attach: bool) -> Tracker:
     if name == "tensorboard":
         from .tensorboard import TensorBoardTracker
@@ -116,7 +112,7 @@ class Trackers:
         """The trackers ``cfg.logger`` chooses for ``run_dir`` (``attach``: a finished run's;
         ``background``: in a child process, by default ``logger.background`` where fork exists)."""
         c = dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg)
-        chosen = c.get("logger") or {}
+        chosen, run_dir = c.get("logger") or {}, Path(run_dir)
         self = cls(**kw)
         names = [name for name in TRACKERS if chosen.get(name)]
         if background is None:
@@ -125,18 +121,11 @@ class Trackers:
             if names and background and not attach:
                 from .background import Background
 
-                self._call(
-                    None,
-                    Background,
-                    "+".join(names),
-                    c,
-                    Path(run_dir),
-                    kw.get("columns", ()),
-                    kw.get("history", ()),
-                )
+                args = (c, run_dir, kw.get("columns", ()), kw.get("history", ()))
+                self._call(None, Background, "+".join(names), *args)
             else:
                 for name in names:
-                    self._call(None, _build, name, name, Path(run_dir), c, attach)
+                    self._call(None, _build, name, name, run_dir, c, attach)
         if chosen.get("every_episodes"):
             for t in self.trackers:
                 t.every_episodes = int(chosen["every_episodes"])
@@ -198,7 +187,7 @@ def attach(
     """``dbql dsmc`` / ``dbql report``: add results to the trackers that trained each run."""
     for run_dir in run_dirs:
         try:
-            cfg = run_config(run_dir)
+            cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) or {}
         except (OSError, yaml.YAMLError):
             continue
         if not any((cfg.get("logger") or {}).get(n) for n in TRACKERS):
