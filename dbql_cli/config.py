@@ -412,9 +412,8 @@ class Config:
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)  # budgets, checkpoints, logging
     dsmc: DsmcConfig = dataclasses.field(default_factory=DsmcConfig)  # evaluation during training
     experiment: ExperimentConfig = dataclasses.field(default_factory=ExperimentConfig)  # the preset's knobs
-    logger: LoggerConfig = dataclasses.field(
-        default_factory=LoggerConfig
-    )  # trackers beside the CSV/JSON files (group logger)
+    # trackers beside the CSV/JSON files (group logger)
+    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
 
     def __post_init__(self) -> None:
         check(self, "")

@@ -54,47 +54,45 @@ class SnapshotStore:
         """Replace the snapshot by ``state``, writing only chunks not already on disk."""
         self.last_written = 0
         self.chunks.mkdir(parents=True, exist_ok=True)
-        present = {p.name for p in self.chunks.iterdir() if not p.name.startswith(".")}
-        referenced: set[str] = set()
-        lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
-        tree = self._encode(state, (), present, referenced, lists)
+        # During a save: the chunks on disk, those the new manifest names, its lists.
+        self._present = {p.name for p in self.chunks.iterdir() if not p.name.startswith(".")}
+        self._referenced: set[str] = set()
+        self._new_lists: dict[tuple, tuple[int, list[tuple[str, int]]]] = {}
+        tree = self._encode(state, ())
         # pickle, not torch.save: a numba run never imports torch (2 s of its start-up)
         atomic_write_bytes(self.manifest, pickle.dumps({"format": FORMAT, "state": tree}, protocol=4))
-        self._lists = lists
-        for name in present - referenced:  # only now: the old manifest no longer needs them
+        self._lists = self._new_lists
+        for name in self._present - self._referenced:  # only now: the old manifest no longer needs them
             (self.chunks / name).unlink(missing_ok=True)
 
-    def _write_chunk(self, data: bytes | memoryview, present: set[str], referenced: set[str]) -> str:
+    def _write_chunk(self, data: bytes | memoryview) -> str:
         name = hashlib.sha1(data).hexdigest()
-        if name not in present:
+        if name not in self._present:
             atomic_write_bytes(self.chunks / name, bytes(data))
-            present.add(name)
+            self._present.add(name)
             self.last_written += len(data)
-        referenced.add(name)
+        self._referenced.add(name)
         return name
 
-    def _encode(self, obj: Any, path: tuple, present: set[str], referenced: set[str], lists: dict) -> Any:
+    def _encode(self, obj: Any, path: tuple) -> Any:
         if isinstance(obj, dict):
-            return {k: self._encode(v, (*path, k), present, referenced, lists) for k, v in obj.items()}
+            return {k: self._encode(v, (*path, k)) for k, v in obj.items()}
         if isinstance(obj, (list, tuple)) and type(obj) in (list, tuple):
-            items = [self._encode(v, (*path, i), present, referenced, lists) for i, v in enumerate(obj)]
+            items = [self._encode(v, (*path, i)) for i, v in enumerate(obj)]
             return items if isinstance(obj, list) else tuple(items)
         if isinstance(obj, AppendOnly):
-            return self._encode_list(obj.items, path, present, referenced, lists)
+            return self._encode_list(obj.items, path)
         torch = sys.modules.get("torch")  # a tensor exists only if torch was imported
         if torch is not None and isinstance(obj, torch.Tensor) and obj.device.type == "cpu":
             if obj.numel() * obj.element_size() >= MIN_CHUNKED_BYTES:
-                return self._encode_array(obj.detach().numpy(), present, referenced, tensor=True)
+                return self._encode_array(obj.detach().numpy(), tensor=True)
         if isinstance(obj, np.ndarray) and obj.dtype != object and obj.nbytes >= MIN_CHUNKED_BYTES:
-            return self._encode_array(obj, present, referenced, tensor=False)
+            return self._encode_array(obj, tensor=False)
         return obj
 
-    def _encode_array(self, array: np.ndarray, present: set[str], referenced: set[str], tensor: bool) -> dict:
+    def _encode_array(self, array: np.ndarray, tensor: bool) -> dict:
         flat = memoryview(np.ascontiguousarray(array).reshape(-1).view(np.uint8))
-        blocks = [
-            self._write_chunk(flat[i : i + BLOCK_BYTES], present, referenced)
-            for i in range(0, len(flat), BLOCK_BYTES)
-        ]
+        blocks = [self._write_chunk(flat[i : i + BLOCK_BYTES]) for i in range(0, len(flat), BLOCK_BYTES)]
         return {
             _REF: "array",
             "dtype": array.dtype.str,
@@ -103,19 +101,16 @@ class SnapshotStore:
             "tensor": tensor,
         }
 
-    def _encode_list(
-        self, items: list, path: tuple, present: set[str], referenced: set[str], lists: dict
-    ) -> dict:
+    def _encode_list(self, items: list, path: tuple) -> dict:
         length, chunks = self._lists.get(path, (0, []))
         if len(items) < length:  # not appended to after all: start over
             length, chunks = 0, []
         chunks = list(chunks)
         if len(items) > length:
             data = pickle.dumps(list(items[length:]), protocol=4)
-            chunks.append((self._write_chunk(data, present, referenced), len(items) - length))
-        for name, _ in chunks:
-            referenced.add(name)
-        lists[path] = (len(items), chunks)
+            chunks.append((self._write_chunk(data), len(items) - length))
+        self._referenced.update(name for name, _ in chunks)
+        self._new_lists[path] = (len(items), chunks)
         return {_REF: "list", "chunks": chunks}
 
     def load(self) -> dict[str, Any]:

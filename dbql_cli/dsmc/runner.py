@@ -574,10 +574,9 @@ def evaluate_checkpoint(
     *,
     model: Any | None = None,
 ) -> list[dict[str, Any]]:
-    """The training loop's ``dsmc.every_checkpoint`` hook: evaluate one checkpoint in this process
-    (``options=None``: the run's ``dsmc`` section; ``model``: the run's model, if at hand), merge
-    its new rows and any missing reference rows into ``dsmc.csv`` and return the checkpoint's
-    new rows; errors are one-line :class:`DbqlError`."""
+    """``dsmc.every_checkpoint``: evaluate one checkpoint in this process (``options=None``: the
+    run's ``dsmc`` section; ``model``: the run's, if at hand), merge its rows and any missing
+    reference rows into ``dsmc.csv`` and return the checkpoint's rows (errors: DbqlError)."""
     run_dir, ckpt_path = Path(run_dir), Path(ckpt_path)
     if model is not None and is_run_dir(run_dir):
         _MODELS[_model_key(run_env(run_dir))] = model

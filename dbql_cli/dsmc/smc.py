@@ -69,11 +69,8 @@ class RunStats:
     cut_off: int = 0
 
     def add(self, other: RunStats) -> None:
-        self.n += other.n
-        self.goals += other.goals
-        self.return_sum += other.return_sum
-        self.return_sq_sum += other.return_sq_sum
-        self.cut_off += other.cut_off
+        for f in dataclasses.fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
 
 def simulate(
