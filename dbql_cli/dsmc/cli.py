@@ -78,16 +78,9 @@ _UNSET = object()
 
 def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
     """The options given explicitly on the command line (they override each run's config)."""
-    given = {
-        "method": args.method,
-        "eps_grp": args.eps_grp,
-        "delta": args.delta,
-        "horizons": None if args.horizon is None else [h for hs in args.horizon for h in hs],
-        "sequential": args.sequential,
-        "seed": args.seed,
-        "jobs": args.jobs,
-        "force": args.force or None,
-    }
+    given = {k: getattr(args, k) for k in ("method", "eps_grp", "delta", "sequential", "seed", "jobs")}
+    given["horizons"] = None if args.horizon is None else [h for hs in args.horizon for h in hs]
+    given["force"] = args.force or None
     out = {k: v for k, v in given.items() if v is not None}
     if args.eps_return is not _UNSET:
         out["eps_return"] = args.eps_return

@@ -28,7 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from ..atomic import atomic_write_text
-from ..config import EnvConfig
+from ..config import DsmcConfig, EnvConfig
 from ..envs import registry
 from ..errors import DbqlError
 from ..paths import is_run_dir
@@ -56,23 +56,19 @@ Horizon = int | None  # None: unbounded
 
 
 @dataclasses.dataclass
-class DsmcOptions:
-    """What to evaluate and how precisely (also the ``dsmc`` section of a run's config)."""
+class DsmcOptions(DsmcConfig):
+    """What to evaluate and how precisely: a run's ``dsmc`` section and the call's options."""
 
-    method: str = "both"  # exact | smc | both
-    eps_grp: float = 0.01
-    eps_return: float | None = 1.0  # None: N from the GRP ε alone
-    delta: float = 0.05
-    horizons: list[Horizon] | None = None  # None: the run's step limit T and unbounded
-    sequential: bool = False
     force: bool = False
     jobs: int | None = None  # None: all cores
-    seed: int = 0
     max_run_length: int = DEFAULT_MAX_RUN_LENGTH  # cap of unbounded SMC runs
+
+    def __post_init__(self) -> None:
+        """No :func:`~dbql_cli.config.check`: :meth:`validated`'s errors name the flags."""
 
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any] | DictConfig | None) -> DsmcOptions:
-        """From a config section; unknown keys (e.g. ``every_checkpoint``) are ignored."""
+        """From a config section; unknown keys are ignored."""
         if isinstance(m, DictConfig):
             m = OmegaConf.to_container(m, resolve=True)
         known = {f.name for f in dataclasses.fields(cls)}
