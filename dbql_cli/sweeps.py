@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from . import config as schema
-from .compose import MULTIRUN_FILE, compose_dict, explain, job_config, relaunch, to_config
+from .compose import MULTIRUN_FILE, compose_dict, explain, job_config, override_key, relaunch, to_config
 from .errors import DbqlError
 
 log = logging.getLogger("dbql.run")
@@ -91,7 +91,7 @@ def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], pa
 
 def _is_hydra(override: str) -> bool:
     """An override of Hydra's own settings, except the one that changes what a job composes."""
-    key = override.split("=", 1)[0].lstrip("+~")
+    key = override_key(override)
     return (key == "hydra" or key.startswith(("hydra.", "hydra/"))) and key != "hydra.searchpath"
 
 

@@ -14,10 +14,11 @@ from ..envs.model import CompiledModel
 from ..envs.optimal import initial_value, policy_values
 from ..errors import DbqlError
 
+#: One action per state, or a batched function of state indices.
+Policy = np.ndarray | Callable[[np.ndarray], np.ndarray]
 
-def policy_actions(
-    model: CompiledModel, policy: np.ndarray | Callable[[np.ndarray], np.ndarray]
-) -> np.ndarray:
+
+def policy_actions(model: CompiledModel, policy: Policy) -> np.ndarray:
     """One action per state (-1 for terminal states): an array, or a batched function called
     once on all non-terminal states."""
     if not callable(policy):

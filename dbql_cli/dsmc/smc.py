@@ -7,7 +7,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
 
 import numpy as np
 
@@ -15,10 +14,8 @@ from ..envs.model import CompiledModel
 from ..envs.optimal import chain_of_pairs, policy_pairs, reaching
 from ..errors import DbqlError
 from .bounds import Estimate, Precision, SequentialSchedule, estimate, narrow_enough
-from .exact import check_inputs, policy_actions
+from .exact import Policy, check_inputs, policy_actions
 from .selfloops import invalid_choices
-
-Policy = np.ndarray | Callable[[np.ndarray], np.ndarray]
 
 # Unbounded SMC needs *some* end: runs are capped here and the cap is reported (cut_off).
 DEFAULT_MAX_RUN_LENGTH = 10_000
