@@ -99,6 +99,17 @@ def test_all_nan_run_is_skipped(tmp_path):
     assert rs.empty and rs.skipped[0].reason == "episodes.csv has no complete episode rows"
 
 
+def test_a_header_only_episodes_csv_is_skipped(tmp_path):
+    """A run killed before its first episode: the header alone (every column text-typed)."""
+    run = write_run(tmp_path / "r", [1.0])
+    header = (run / "episodes.csv").read_text().splitlines()[0]
+    (run / "episodes.csv").write_text(header + "\n")
+    write_run(tmp_path / "ok", [1.0, 2.0], seed=2)
+    rs = load.load([tmp_path])
+    assert [s.reason for s in rs.skipped] == ["episodes.csv has no complete episode rows"]
+    assert sorted(rs.episodes["seed"].unique()) == [2]
+
+
 def test_missing_dsmc_is_a_note_not_a_skip(tmp_path):
     write_run(tmp_path / "r", [1.0])
     rs = load.load([tmp_path])
