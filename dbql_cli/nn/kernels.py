@@ -12,15 +12,20 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
+def _two_layer(x, w1, b1, w2, b2):
+    """(hidden, output) of a Linear–ReLU–Linear network."""
+    h = np.dot(x, w1.T)
+    h += b1
+    h = np.maximum(h, np.float32(0.0))
+    out = np.dot(h, w2.T)
+    out += b2
+    return h, out
+
+
+@njit(cache=True, error_model="numpy")
 def _three_layer(x, w1, b1, w2, b2, w3, b3):
-    h1 = np.dot(x, w1.T)
-    h1 += b1
-    h1 = np.maximum(h1, np.float32(0.0))
-    h2 = np.dot(h1, w2.T)
-    h2 += b2
-    h2 = np.maximum(h2, np.float32(0.0))
-    out = np.dot(h2, w3.T)
-    out += b3
+    h1 = np.maximum(np.dot(x, w1.T) + b1, np.float32(0.0))
+    h2, out = _two_layer(h1, w2, b2, w3, b3)
     return h1, h2, out
 
 
@@ -31,16 +36,8 @@ def dp_tree(roots, n, state_ptr, pair_ptr, out_next, terminal, mark):
     in depth 0, and a memoizing recursion's lookups. ``mark`` (−1s) is scratch, left as found."""
     nodes = np.empty(max(16, 2 * roots.size), np.int64)
     ptr = np.zeros(n + 2, np.int64)
-    root_inv = np.empty(roots.size, np.int64)
+    k, root_inv = _distinct(roots, mark, nodes)
     lookups = roots.size
-    k = 0
-    for i in range(roots.size):
-        s = roots[i]
-        if mark[s] < 0:
-            mark[s] = k
-            nodes[k] = s
-            k += 1
-        root_inv[i] = mark[s]
     for depth in range(n + 1):
         ptr[depth + 1] = k
         for j in range(ptr[depth], k):
@@ -70,12 +67,8 @@ def dp_values(
     """``targets.dp_targets`` on a :func:`dp_tree`: the values of depth 0. ``bonus``: one per outcome
     of ``nodes[:ptr[n]]`` in :func:`outcome_transitions`' order, or empty; ``dense`` is scratch."""
     n = ptr.size - 2
-    x = np.empty((ptr[n + 1] - ptr[n], features.shape[1]), np.float32)
-    for j in range(x.shape[0]):
-        x[j] = features[nodes[ptr[n] + j]]
-    _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
-    for j in range(x.shape[0]):
-        dense[nodes[ptr[n] + j]] = v[j, 0]
+    leaves = nodes[ptr[n] : ptr[n + 1]]
+    dense[leaves] = _three_layer(features[leaves], w1, b1, w2, b2, w3, b3)[2][:, 0]
     starts = np.zeros(n + 1, np.int64)  # the bonus of depth k starts at starts[k]
     for depth in range(n):
         starts[depth + 1] = starts[depth]
@@ -205,10 +198,7 @@ def greedy_action(
     if p0 == p1:
         return -1
     o0, o1 = pair_ptr[p0], pair_ptr[p1]
-    x = np.empty((o1 - o0, features.shape[1]), np.float32)
-    for o in range(o0, o1):
-        x[o - o0] = features[out_next[o]]
-    _, _, v = _three_layer(x, w1, b1, w2, b2, w3, b3)
+    _, _, v = _three_layer(features[out_next[o0:o1]], w1, b1, w2, b2, w3, b3)
     best, action = -np.inf, -1
     for p in range(p0, p1):
         q = 0.0
@@ -221,16 +211,6 @@ def greedy_action(
 
 
 # -- the curiosity modules' networks (Linear, ReLU, Linear) ----------------------------------
-
-
-@njit(cache=True, error_model="numpy")
-def _two_layer(x, w1, b1, w2, b2):
-    h = np.dot(x, w1.T)
-    h += b1
-    h = np.maximum(h, np.float32(0.0))
-    out = np.dot(h, w2.T)
-    out += b2
-    return h, out
 
 
 @njit(cache=True, error_model="numpy")
@@ -283,10 +263,7 @@ def icm_gradients(
     predicted = np.dot(h_f, f_w2.T)
     predicted += f_b2
     error = predicted - phi_both[n:]
-    raw = np.empty(n, np.float32)
-    half_eta = np.float32(0.5 * eta)
-    for i in range(n):
-        raw[i] = half_eta * _squared_norm(error, i)
+    raw = _scaled_norms(error, np.float32(0.5 * eta))
     error *= np.float32(beta / n)
     df_w2[:] = np.dot(error.T, h_f)
     _column_sums(error, df_b2)
@@ -308,17 +285,20 @@ def icm_gradients(
 
 
 @njit(cache=True, error_model="numpy")
-def _squared_norm(a, i):
-    """``(a[i] * a[i]).sum()`` without the temporary row: float32, summed in order."""
-    total = np.float32(0.0)
-    for j in range(a.shape[1]):
-        total += a[i, j] * a[i, j]
-    return total
+def _scaled_norms(a, scale):
+    """``scale · (a[i] * a[i]).sum()`` per row, without temporary rows: float32, summed in order."""
+    out = np.empty(a.shape[0], np.float32)
+    for i in range(out.size):
+        total = np.float32(0.0)
+        for j in range(a.shape[1]):
+            total += a[i, j] * a[i, j]
+        out[i] = scale * total
+    return out
 
 
 @njit(cache=True, error_model="numpy")
 def _squared_distance(a, i, b, r):
-    """``((a[i] − b[r]) ** 2).sum()`` as :func:`_squared_norm` of the difference row."""
+    """``((a[i] − b[r]) ** 2).sum()`` as :func:`_scaled_norms` sums a row."""
     total = np.float32(0.0)
     for j in range(a.shape[1]):
         e = a[i, j] - b[r, j]
@@ -326,24 +306,29 @@ def _squared_distance(a, i, b, r):
     return total
 
 
-@njit(cache=True, error_model="numpy")
-def _distinct_rows(states, table, mark, uniq):
-    """(the rows of the distinct ``states``, each input's row among them); ``mark`` (−1s) and
-    ``uniq`` are scratch of the model's size, left as found."""
+@njit(cache=True)
+def _distinct(states, mark, out):
+    """(count, each input's position): the first occurrences of ``states`` written to ``out``
+    and marked in ``mark`` (−1: unseen) with their position."""
     u = 0
     slot = np.empty(states.size, np.int64)
     for i in range(states.size):
         s = states[i]
         if mark[s] < 0:
             mark[s] = u
-            uniq[u] = s
+            out[u] = s
             u += 1
         slot[i] = mark[s]
-    x = np.empty((u, table.shape[1]), np.float32)
-    for j in range(u):
-        x[j] = table[uniq[j]]
-        mark[uniq[j]] = -1
-    return x, slot
+    return u, slot
+
+
+@njit(cache=True, error_model="numpy")
+def _distinct_rows(states, table, mark, uniq):
+    """(the rows of the distinct ``states``, each input's row among them); ``mark`` (−1s) and
+    ``uniq`` are scratch of the model's size, left as found."""
+    u, slot = _distinct(states, mark, uniq)
+    mark[uniq[:u]] = -1
+    return table[uniq[:u]], slot
 
 
 @njit(cache=True, error_model="numpy")
@@ -380,15 +365,10 @@ def rnd_gradients(
 ):  # fmt: skip
     """dL/dθ of mean ‖predictor(s') − target(s')‖² into the predictor's gradient views; returns
     the raw rewards scale·‖predictor − target‖²."""
-    n = x.shape[0]
     h1, h2, error = _three_layer(x, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3)
-    _, _, target = _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)
-    error -= target
-    raw = np.empty(n, np.float32)
-    scale32 = np.float32(scale)
-    for i in range(n):
-        raw[i] = scale32 * _squared_norm(error, i)
-    error *= np.float32(2.0 / n)
+    error -= _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)[2]
+    raw = _scaled_norms(error, np.float32(scale))
+    error *= np.float32(2.0 / x.shape[0])
     _three_layer_backward(x, h1, h2, error, p_w2, p_w3, dw1, db1, dw2, db2, dw3, db3)
     return raw
 
@@ -398,20 +378,10 @@ def rnd_raw_intrinsic(
     next_states, table, mark, uniq, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3, scale
 ):  # fmt: skip
     """``RND.raw_intrinsic``: scale·‖predictor(s') − target(s')‖², once per distinct s'."""
-    n = next_states.size
     x, slot = _distinct_rows(next_states, table, mark, uniq)
-    u = x.shape[0]
     _, _, error = _three_layer(x, p_w1, p_b1, p_w2, p_b2, p_w3, p_b3)
-    _, _, target = _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)
-    error -= target
-    scale32 = np.float32(scale)
-    per_state = np.empty(u, np.float32)
-    for j in range(u):
-        per_state[j] = scale32 * _squared_norm(error, j)
-    raw = np.empty(n, np.float32)
-    for i in range(n):
-        raw[i] = per_state[slot[i]]
-    return raw
+    error -= _three_layer(x, t_w1, t_b1, t_w2, t_b2, t_w3, t_b3)[2]
+    return _scaled_norms(error, np.float32(scale))[slot]
 
 
 # -- DQN ----------------------------------------------------------------------------------
@@ -421,10 +391,7 @@ def rnd_raw_intrinsic(
 def q_targets(rewards, next_states, done, features, action_mask, masked, w1, b1, w2, b2, w3, b3, gamma):
     """``targets.dqn_targets``: r + γ·max_{a' (available)} Q_θ'(s', a'); r after termination."""
     n = next_states.size
-    x = np.empty((n, features.shape[1]), np.float32)
-    for i in range(n):
-        x[i] = features[next_states[i]]
-    _, _, q = _three_layer(x, w1, b1, w2, b2, w3, b3)
+    _, _, q = _three_layer(features[next_states], w1, b1, w2, b2, w3, b3)
     y = np.empty(n)
     for i in range(n):
         best = -np.inf

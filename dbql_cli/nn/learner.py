@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import kernels
-from .networks import NOISE_BUFFERS, init_parameters, layer_names, parameter_names, resample_noise
+from .networks import NOISE_BUFFERS, init_parameters, layer_names, parameter_names, resample_noise, views
 
 log = logging.getLogger("dbql.nn")
 
@@ -60,11 +60,8 @@ def flat_views(
     """One flat float32 array of ``arrays[names]`` and a copy of ``arrays`` whose ``names`` are
     views of it (so Adam and the soft update take one pass)."""
     flat = np.concatenate([arrays[n].ravel() for n in names]).astype(np.float32)
-    out, start = {k: v.copy() for k, v in arrays.items()}, 0
-    for n in names:
-        size = arrays[n].size
-        out[n] = flat[start : start + size].reshape(arrays[n].shape)
-        start += size
+    out = {k: v.copy() for k, v in arrays.items()}
+    out.update(zip(names, views(flat, [arrays[n].shape for n in names])))
     return flat, out
 
 
@@ -111,11 +108,7 @@ class NumbaAdam(Trainable):
         self.grad = np.zeros_like(self.theta)
         self.m, self.v = np.zeros_like(self.theta), np.zeros_like(self.theta)
         self.flush = True  # train.flush_denormals (see kernels.adam_update)
-        self.grads, start = [], 0
-        for n in self.trained:
-            size = params[n].size
-            self.grads.append(self.grad[start : start + size].reshape(params[n].shape))
-            start += size
+        self.grads = views(self.grad, [params[n].shape for n in self.trained])
 
     def apply_gradients(self) -> float:
         """One Adam step with the gradients in :attr:`grads`; returns their norm."""
@@ -182,15 +175,11 @@ class TorchAdam(Trainable):
         import torch
 
         self.steps = int(state["step"])
-        start = 0
-        for p in self.tensors.values():
-            size = p.numel()
-            piece = {
-                k: torch.from_numpy(np.array(state[k][start : start + size])).view_as(p)
-                for k in ("exp_avg", "exp_avg_sq")
-            }
+        shapes = [tuple(p.shape) for p in self.tensors.values()]
+        pieces = {k: views(np.array(state[k]), shapes) for k in ("exp_avg", "exp_avg_sq")}
+        for i, p in enumerate(self.tensors.values()):
+            piece = {k: torch.from_numpy(pieces[k][i]) for k in pieces}
             self.optimizer.state[p] = {"step": torch.tensor(float(self.steps)), **piece}
-            start += size
         if self.steps == 0:
             self.optimizer.state.clear()
 
@@ -382,21 +371,14 @@ class TorchLearner(Learner):
                 target.lerp_(online, tau)
 
 
-def make_learner(
-    spec: dict[str, Any],
-    observe: Callable[[np.ndarray], np.ndarray],
-    *,
-    lr: float,
-    rng: np.random.Generator,
-    implementation: str = "numba",
-) -> Learner:
-    """The learner of ``implementation``; ``numba`` falls back to ``torch`` (with a warning) where
-    the kernels do not cover ``spec``."""
+def make_learner(spec: dict[str, Any], *args: Any, implementation: str = "numba", **kwargs: Any) -> Learner:
+    """The learner of ``implementation`` (the other arguments are :class:`Learner`'s); ``numba``
+    falls back to ``torch`` (with a warning) where the kernels do not cover ``spec``."""
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"learner implementation {implementation!r}; allowed: {', '.join(IMPLEMENTATIONS)}")
     if implementation == "numba":
         reason = NumbaLearner.supports(spec)
         if reason is None:
-            return NumbaLearner(spec, observe, lr=lr, rng=rng)
+            return NumbaLearner(spec, *args, **kwargs)
         log.warning("train.backprop=numba does not cover %s: the learning step runs on torch", reason)
-    return TorchLearner(spec, observe, lr=lr, rng=rng)
+    return TorchLearner(spec, *args, **kwargs)

@@ -82,22 +82,23 @@ def resample_noise(params: dict[str, np.ndarray], rng: np.random.Generator) -> N
     if not buffers:
         return
     x = rng.standard_normal(sum(b.size for b in buffers), dtype=np.float32)
-    x = np.sign(x) * np.sqrt(np.abs(x))
-    start = 0
-    for buffer in buffers:
-        buffer[:] = x[start : start + buffer.size]
-        start += buffer.size
+    for buffer, values in zip(buffers, views(np.sign(x) * np.sqrt(np.abs(x)), [b.shape for b in buffers])):
+        buffer[:] = values
+
+
+def views(flat: np.ndarray, shapes: Sequence[tuple[int, ...]]) -> list[np.ndarray]:
+    """Consecutive views of ``flat`` with ``shapes``."""
+    ends = np.cumsum([int(np.prod(shape)) for shape in shapes])
+    return [part.reshape(shape) for part, shape in zip(np.split(flat, ends[:-1]), shapes)]
 
 
 def mean_parameters(spec: dict[str, Any], params: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The plain MLP of a noisy network's mean weights μ (``params`` if plain)."""
     if not spec.get("noisy"):
         return params
-    out = {}
-    for layer in layer_names(spec):
-        out[f"{layer}.weight"] = params[f"{layer}.weight_mu"]
-        out[f"{layer}.bias"] = params[f"{layer}.bias_mu"]
-    return out
+    return {
+        f"{layer}.{p}": params[f"{layer}.{p}_mu"] for layer in layer_names(spec) for p in ("weight", "bias")
+    }
 
 
 def plain_spec(spec: dict[str, Any]) -> dict[str, Any]:
