@@ -3,6 +3,7 @@ greedy-action cache and the resume state; agents add a buffer, a target and an a
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -95,9 +96,10 @@ class Agent:
         out = 1 if self.kind == "value" else model.num_actions
         self.spec = network_spec(self.kind, model.num_features, out, cfg.hidden, noisy, sigma0)
         net_rng = net_rng if net_rng is not None else np.random.default_rng(int(rng.integers(2**63)))
-        self.learner: Learner = make_learner(
-            self.spec, self.features_of, lr=cfg.lr, rng=net_rng, implementation=backprop
+        learner = functools.partial(
+            make_learner, self.spec, self.features_of, lr=cfg.lr, implementation=backprop
         )
+        self.learner: Learner = learner(rng=net_rng)
         # exploration.separate_values: an intrinsic value network beside the extrinsic one
         # (self.learner, which checkpoints and evaluation use); training acts on their sum
         self.intrinsic: Learner | None = None
@@ -105,10 +107,7 @@ class Agent:
         if separate_values:
             if self.kind != "value" or self.bonus_fn is None:
                 raise ValueError("separate_values needs a value agent and an intrinsic reward")
-            rng_i = np.random.default_rng(int(net_rng.integers(2**63)))
-            self.intrinsic = make_learner(
-                self.spec, self.features_of, lr=cfg.lr, rng=rng_i, implementation=backprop
-            )
+            self.intrinsic = learner(rng=np.random.default_rng(int(net_rng.integers(2**63))))
             self.heads = [Head(self.learner, None, True), Head(self.intrinsic, self.bonus_fn, False)]
         self.head = self.heads[0]
         # numba learner on a compiled model: acting and targets as kernels on this input table
@@ -224,9 +223,7 @@ class Agent:
         """The :data:`DIAGNOSTICS` of the episode just run; starts the next episode's."""
         steps = self._learning_steps
         # math.nan itself, so that rows compare equal (tuples compare items by identity first)
-        means = (
-            [total / steps for total in self._diagnostics] if steps else [math.nan] * len(self._diagnostics)
-        )
+        means = [total / steps if steps else math.nan for total in self._diagnostics]
         self._diagnostics, self._learning_steps = [0.0] * len(means), 0
         return (*means, len(self.buffer))
 
@@ -234,11 +231,8 @@ class Agent:
         """V of a value network on state indices (float64), for the reference targets: the
         current head's network (``target``), or the value that acting follows (``online``:
         with separate values the sum of both heads')."""
-        learners = (
-            [self.head.learner]
-            if which == "target" or self.intrinsic is None
-            else [self.learner, self.intrinsic]
-        )
+        both = which == "online" and self.intrinsic is not None
+        learners = [self.learner, self.intrinsic] if both else [self.head.learner]
 
         def value(states: np.ndarray) -> np.ndarray:
             if states.size == 0:

@@ -112,13 +112,12 @@ class PathCache(CacheStats):
     def get(self, states: np.ndarray, prefetch: Callable[[], Iterable[int]] | None = None) -> Paths:
         """The paths of every state of the batch, in batch order. A build also builds the states
         ``prefetch()`` names while the cache has room (one enumeration, not one per step)."""
-        states = np.asarray(states, dtype=np.int64)
         entries = self.entries
-        keys = states.tolist()
+        keys = np.asarray(states, dtype=np.int64).tolist()
         missing = {s for s in keys if s not in entries}
-        cached_before = sum(1 for s in keys if s in entries)
-        self.hits += cached_before
-        self.misses += len(keys) - cached_before
+        misses = sum(s in missing for s in keys)
+        self.hits += len(keys) - misses
+        self.misses += misses
         fresh: dict[int, tuple[np.ndarray, ...]] = {}
         if missing:
             if prefetch and self.bytes < self.limit_bytes:
@@ -140,10 +139,9 @@ class PathCache(CacheStats):
         parts = [entries[s] if s in entries else fresh[s] for s in keys]
         lengths = np.fromiter((p[0].size for p in parts), dtype=np.int64, count=len(parts))
         ptr = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-        columns = [np.concatenate(col) if parts else np.zeros(0) for col in zip(*parts)]
         if not parts:
             return Paths(ptr, np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.int64))
-        return Paths(ptr, *columns)
+        return Paths(ptr, *(np.concatenate(column) for column in zip(*parts)))
 
     def as_dict(self) -> dict[str, float]:
         """timers.json's ``cache`` entry (docs/run-directory.md)."""

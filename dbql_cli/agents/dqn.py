@@ -46,8 +46,6 @@ class DQN(Agent):
                 state, self.kernel_features, self.model.action_mask, self.masked, *weights
             )
         q = self.q_values(np.asarray([state]))[0]
-        if not self.masked:
-            return int(np.argmax(q))
         return int(np.argmax(np.where(self.action_mask(state), q, -np.inf)))
 
     def remember(self, state: int, action: int, reward: float, next_state: int, terminated: bool) -> None:

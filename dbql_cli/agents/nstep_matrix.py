@@ -59,17 +59,17 @@ class DBQLMatrix(DBQLExpected):
                 self._built_at = self.buffer.cursor()[0]
         with self.timers.section("target"):
             head = self.head
-            bonus = path_bonus(paths, head.bonus_fn) if head.bonus_fn is not None else None
-            if not head.extrinsic:  # the intrinsic head (separate values): the bonus alone
-                paths = paths._replace(ret=np.zeros(paths.ret.size))
+            # R̂, or for the intrinsic head (separate values) 0, plus each path's bonus
+            ret = paths.ret if head.extrinsic else np.zeros(paths.ret.size)
+            if head.bonus_fn is not None:
+                ret = ret + path_bonus(paths, head.bonus_fn)
             if self.kernel_target:
-                ret = paths.ret if bonus is None else paths.ret + bonus
                 td_target = kernels.path_values(
                     paths.ptr, ret, paths.coef, paths.leaf, self.kernel_features,
                     *head.learner.kernel_weights("target"), self._mark, self._uniq,
                 )  # fmt: skip
             else:
-                td_target = matrix_targets(paths, self.values("target"), bonus=bonus)
+                td_target = matrix_targets(paths._replace(ret=ret), self.values("target"))
         return [Regression(states, td_target)]
 
     def state_dict(self) -> dict[str, Any]:

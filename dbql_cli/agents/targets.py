@@ -172,14 +172,10 @@ def enumerate_paths(
     if not steps:
         return paths
     stacked = []
-    for c, cols in enumerate(step_cols):
-        fill = 0.0 if c == 3 else -1
-        open_part = np.stack(cols, axis=1)
-        ended = [_pad(d[3 + c], n, fill) for d in done]
-        stacked.append(np.concatenate([open_part, *ended])[order])
-    return paths._replace(
-        step_state=stacked[0], step_action=stacked[1], step_next=stacked[2], step_weight=stacked[3]
-    )
+    for c, cols in enumerate(step_cols):  # ended paths padded with −1 (transitions), 0 (weights)
+        ended = [_pad(d[3 + c], n, 0.0 if c == 3 else -1) for d in done]
+        stacked.append(np.concatenate([np.stack(cols, axis=1), *ended])[order])
+    return Paths(*paths[:4], *stacked)
 
 
 def _pad(columns: np.ndarray, n: int, fill: float) -> np.ndarray:
@@ -260,11 +256,8 @@ def dqn_targets(
     ``masked=False``: the max over all actions."""
     next_states = np.asarray(next_states, dtype=np.int64)
     q = q_fn(next_states)
-    if not masked:
-        best = q.max(axis=1)
-        live = ~np.asarray(done, dtype=bool)
-        return np.asarray(rewards, dtype=np.float64) + gamma * np.where(live, best, 0.0)
-    mask = model.masks(next_states)
-    best = np.where(mask, q, -np.inf).max(axis=1, initial=-np.inf)
-    live = ~np.asarray(done, dtype=bool) & np.isfinite(best)
+    if masked:
+        q = np.where(model.masks(next_states), q, -np.inf)
+    best = q.max(axis=1, initial=-np.inf)
+    live = ~np.asarray(done, dtype=bool) & (best > -np.inf)  # no available action: as terminal
     return np.asarray(rewards, dtype=np.float64) + gamma * np.where(live, best, 0.0)
