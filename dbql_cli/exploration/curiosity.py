@@ -21,6 +21,10 @@ CURIOSITY_KINDS = ("icm", "rnd")
 _RECENT_LIMIT = 4096
 
 
+def _indices(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    return tuple(np.asarray(a, dtype=np.int64).reshape(-1) for a in arrays)
+
+
 class RunningStd:
     """Running variance of a stream of scalars (Welford / Chan's parallel update)."""
 
@@ -51,7 +55,11 @@ class RunningStd:
 
 
 class CuriosityModule:
-    """The shared API of ICM and RND (see the module docstring)."""
+    """The shared API of ICM and RND (see the module docstring). A subclass defines
+    ``network_specs(in_features)``; for the kernels ``_kernel_raw(states, actions, next_states,
+    table, mark, uniq)`` (raw rewards of transitions as rows of ``table``) and
+    ``_kernel_gradients(x, actions, x_next)`` (into ``adam.grads``, returning the raw rewards);
+    for torch the differentiable ``_torch_raw(x, actions, x_next)`` and ``loss``."""
 
     kind = "curiosity"
     #: the networks Adam trains
@@ -96,28 +104,9 @@ class CuriosityModule:
             self.raw_intrinsic(zero, zero, zero)
             self._kernel_gradients(x, zero, x)
 
-    def network_specs(self, in_features: int) -> dict[str, dict[str, Any]]:
-        raise NotImplementedError
-
     def weights(self, net: str) -> list[np.ndarray]:
         """(w1, b1, w2, b2, …) of a network, for the kernels."""
         return [self.params[f"{net}.{p}"] for p in parameter_names(self.specs[net])]
-
-    def _kernel_raw(self, states, actions, next_states, table, mark, uniq) -> np.ndarray:
-        """Raw rewards of transitions given as rows of ``table`` (the ``numba`` form)."""
-        raise NotImplementedError
-
-    def _kernel_gradients(self, x: np.ndarray, actions: np.ndarray, x_next: np.ndarray) -> np.ndarray:
-        """Gradients of the loss into ``adam.grads``; returns the batch's raw rewards."""
-        raise NotImplementedError
-
-    def _torch_raw(self, x: Any, actions: Any, x_next: Any) -> Any:
-        """Raw rewards of a batch of scaled features (the ``torch`` form, differentiable)."""
-        raise NotImplementedError
-
-    def loss(self, x: Any, actions: Any, x_next: Any) -> Any:
-        """The torch loss of a batch (``torch`` implementation)."""
-        raise NotImplementedError
 
     def network(self, net: str) -> dict[str, np.ndarray]:
         """One network's parameters, named as its torch module's ``state_dict``."""
@@ -157,10 +146,9 @@ class CuriosityModule:
 
     def intrinsic(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
         """Intrinsic reward of each transition (s, a, s') under the current module (no grad)."""
-        states = np.asarray(states, dtype=np.int64).reshape(-1)
+        states, actions, next_states = _indices(states, actions, next_states)
         if states.size == 0:
             return np.zeros(0, dtype=np.float64)
-        actions, next_states = (np.asarray(v, dtype=np.int64).reshape(-1) for v in (actions, next_states))
         raw = self.raw_intrinsic(states, actions, next_states).astype(np.float64)
         return raw / self.reward_std.std if self.normalize else raw
 
@@ -179,12 +167,10 @@ class CuriosityModule:
     def update(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray | None:
         """One Adam step on the batch (and the reward statistics); with ``backprop=numba`` returns
         the batch's :meth:`intrinsic` from just before the step, else None."""
-        states = np.asarray(states, dtype=np.int64).reshape(-1)
+        states, actions, next_states = _indices(states, actions, next_states)
         if states.size == 0:
             return np.zeros(0, dtype=np.float64) if self.backprop == "numba" else None
         self._recent.clear()  # the weights change
-        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
-        next_states = np.asarray(next_states, dtype=np.int64).reshape(-1)
         x, x_next = self.features(states), self.features(next_states)
         if self.backprop == "numba":
             raw = self._kernel_gradients(x, actions, x_next).astype(np.float64)

@@ -24,8 +24,8 @@ class GoExplore(Exploration):
     #: the wrapped technique (``goexplore_<kind>``) → its class, filled in by the package
     inner_classes: dict[str, type[Exploration]] = {}
 
-    def __init__(self, *args: Any) -> None:
-        super().__init__(*args)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
         cfg = self.cfg
         self.name = str(cfg.name)
         self.kind = self.name.removeprefix("goexplore_")
