@@ -90,6 +90,8 @@ class CompiledModel:
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.num_states, self.num_features = self.features.shape
+        self.num_pairs, self.num_outcomes = self.pair_action.shape[0], self.out_next.shape[0]
         S, A = self.num_states, self.num_actions
         pair_state = np.repeat(np.arange(S, dtype=np.int32), np.diff(self.state_ptr))
         self.pair_state = pair_state
@@ -108,22 +110,6 @@ class CompiledModel:
             self._cum[self.pair_ptr[1:] - 1] = np.arange(self.num_pairs) + 1.0  # exact ends
         self._init_cum = np.cumsum(self.init_probs)
         self._init_cum[-1] = 1.0
-
-    @property
-    def num_states(self) -> int:
-        return int(self.features.shape[0])
-
-    @property
-    def num_features(self) -> int:
-        return int(self.features.shape[1])
-
-    @property
-    def num_pairs(self) -> int:
-        return int(self.pair_action.shape[0])
-
-    @property
-    def num_outcomes(self) -> int:
-        return int(self.out_next.shape[0])
 
     backend = "compiled"
 
@@ -243,17 +229,13 @@ ARRAY_FIELDS = tuple(f.name for f in dataclasses.fields(CompiledModel) if f.type
 class ScalarTables:
     """Python-list views of a model's arrays for per-element lookups (built once)."""
 
+    NAMES = "state_ptr pair_ptr pair_action out_next out_reward terminal goal init_states".split()
+
     def __init__(self, m: CompiledModel) -> None:
         self._m = m
-        self.state_ptr: list[int] = m.state_ptr.tolist()
-        self.pair_ptr: list[int] = m.pair_ptr.tolist()
-        self.pair_action: list[int] = m.pair_action.tolist()
+        for name in self.NAMES:
+            setattr(self, name, getattr(m, name).tolist())
         self.cum: list[float] = m._cum.tolist()
-        self.out_next: list[int] = m.out_next.tolist()
-        self.out_reward: list[float] = m.out_reward.tolist()
-        self.terminal: list[bool] = m.terminal.tolist()
-        self.goal: list[bool] = m.goal.tolist()
-        self.init_states: list[int] = m.init_states.tolist()
         self.init_cum: list[float] = m._init_cum.tolist()
 
     @functools.cached_property

@@ -254,12 +254,7 @@ class MombaSemantics:
         """The episode start: the JANI initial state(s) stepped to the first decision state."""
         memo = {} if memo is None else memo
         raws = self._initial_raw_states()
-        merged: dict[StateKey, list[Any]] = {}
-        for raw in raws:
-            for key, p, final in self.closure(raw, memo):
-                entry = merged.setdefault(key, [0.0, final])
-                entry[0] += p / len(raws)
-        return [(k, v[0], v[1]) for k, v in merged.items()]
+        return _mixture((1.0 / len(raws), self.closure(raw, memo)) for raw in raws)
 
     def decision_transitions(
         self, raw: Any, memo: dict | None = None

@@ -20,17 +20,16 @@ def parse_layout(layout: Any) -> tuple[str, ...]:
     if layout is None:
         return DEFAULT_LAYOUT
     lines = layout.splitlines() if isinstance(layout, str) else list(layout)
-    rows = tuple(str(r).replace(" ", "") for r in lines)
-    rows = tuple(r for r in rows if r)
+    rows = tuple(r for r in (str(line).replace(" ", "") for line in lines) if r)
     if not rows:
         raise DbqlError("gridworld layout is empty")
     if any(len(r) != len(rows[0]) for r in rows):
         raise DbqlError("gridworld layout rows must all have the same length")
     chars = set("".join(rows))
-    if chars - set("x.sgh"):
-        bad = sorted(chars - set("x.sgh"))[0]
+    bad = sorted(chars - set("x.sgh"))
+    if bad:
         raise DbqlError(
-            f"gridworld layout: unknown cell character {bad!r} "
+            f"gridworld layout: unknown cell character {bad[0]!r} "
             "(allowed: x wall, . free, s start, g goal, h hole)"
         )
     if "".join(rows).count("s") != 1:

@@ -255,10 +255,7 @@ def build_model(
         )
 
     nx, ny = along("start_x", "car_dx"), along("start_y", "car_dy")
-    fx, fy = (
-        jani.add("start_x", "car_dx"),
-        jani.add("start_y", "car_dy"),
-    )  # the last tick ends at start + velocity
+    fx, fy = jani.add("start_x", "car_dx"), jani.add("start_y", "car_dy")  # the last tick: start + velocity
     move = jani.assignments({"counter": tick, "car_x": nx, "car_y": ny})
     arrive = jani.assignments({"counter": tick, "car_x": fx, "car_y": fy})
     arrive += jani.assignments({name: ex.lookup(grid(name), fx, fy) for name in feature_names})
