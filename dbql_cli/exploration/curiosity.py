@@ -21,6 +21,11 @@ CURIOSITY_KINDS = ("icm", "rnd")
 _RECENT_LIMIT = 4096
 
 
+def _within(net: str, named: dict[str, Any]) -> dict[str, Any]:
+    """The entries ``<net>.<name>`` of ``named``, as ``name``."""
+    return {k.removeprefix(f"{net}."): v for k, v in named.items() if k.startswith(f"{net}.")}
+
+
 def _indices(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
     return tuple(np.asarray(a, dtype=np.int64).reshape(-1) for a in arrays)
 
@@ -96,7 +101,9 @@ class CuriosityModule:
             from ..nn.modules import aliasing_network
 
             self.modules = {
-                net: aliasing_network(spec, self.network(net), self._tensors(net))
+                net: aliasing_network(
+                    spec, self.network(net), _within(net, self.adam.tensors) if net in self.trained else None
+                )
                 for net, spec in self.specs.items()
             }
         else:  # compile or load the kernels now
@@ -110,14 +117,7 @@ class CuriosityModule:
 
     def network(self, net: str) -> dict[str, np.ndarray]:
         """One network's parameters, named as its torch module's ``state_dict``."""
-        prefix = f"{net}."
-        return {k[len(prefix) :]: v for k, v in self.params.items() if k.startswith(prefix)}
-
-    def _tensors(self, net: str) -> dict[str, Any] | None:
-        if net not in self.trained:
-            return None
-        prefix = f"{net}."
-        return {k[len(prefix) :]: t for k, t in self.adam.tensors.items() if k.startswith(prefix)}
+        return _within(net, self.params)
 
     def _scale(self, x: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray((np.asarray(x, dtype=np.float32) - self._low) * self._inv_span)

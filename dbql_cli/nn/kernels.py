@@ -265,17 +265,12 @@ def icm_gradients(
     error = predicted - phi_both[n:]
     raw = _scaled_norms(error, np.float32(0.5 * eta))
     error *= np.float32(beta / n)
-    df_w2[:] = np.dot(error.T, h_f)
-    _column_sums(error, df_b2)
-    dh = np.dot(error, f_w2)
-    dh *= h_f > 0
-    df_w1[:, :k] = np.dot(dh.T, phi_both[:n])
+    dh = _hidden_backward(phi_both[:n], h_f, error, f_w2, df_w1[:, :k], df_b1, df_w2, df_b2)
     df_w1[:, k:] = 0.0
     for i in range(n):
         column = k + actions[i]
         for j in range(dh.shape[1]):
             df_w1[j, column] += dh[i, j]
-    _column_sums(dh, df_b1)
     d_in = np.dot(dh, w_phi)
     d_both = np.empty((2 * n, k), np.float32)
     d_both[:n] = d_pair[:, :k] + d_in[:, :k]

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .networks import NOISY_PARAMETERS, layer_sizes, mean_parameters, plain_spec
+from .networks import NOISE_BUFFERS, NOISY_PARAMETERS, layer_sizes, mean_parameters, plain_spec
 
 
 class NoisyLinear(nn.Module):
@@ -60,8 +60,8 @@ def aliasing_network(
             tensor = tensors[key] if tensors is not None else nn.Parameter(torch.from_numpy(params[key]))
             setattr(module, attr, tensor)
         if isinstance(module, NoisyLinear):
-            module.eps_in = torch.from_numpy(params[f"{name}.eps_in"])
-            module.eps_out = torch.from_numpy(params[f"{name}.eps_out"])
+            for buffer in NOISE_BUFFERS:
+                setattr(module, buffer, torch.from_numpy(params[f"{name}.{buffer}"]))
     return net
 
 
