@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from ..config import ExplorationConfig
+from ..timers import Timers
 from .base import Exploration
 from .bonus import ICMExploration, RNDExploration
 from .egreedy import EGreedy
@@ -23,10 +26,16 @@ EXPLORATION_CLASSES: dict[str, type[Exploration]] = {
 GoExplore.inner_classes.update(icm=ICMExploration, rnd=RNDExploration)
 
 
-def build_exploration(cfg: ExplorationConfig, *args: Any, **kwargs: Any) -> Exploration:
-    """The technique ``cfg.name``; the other arguments are :class:`Exploration`'s (model, rng,
-    timers, backprop: how its trained modules, ICM/RND, compute gradients and Adam steps)."""
-    return EXPLORATION_CLASSES[cfg.name](cfg, *args, **kwargs)
+def build_exploration(
+    cfg: ExplorationConfig,
+    model: Any,
+    rng: np.random.Generator,
+    timers: Timers | None = None,
+    backprop: str = "numba",
+) -> Exploration:
+    """The technique ``cfg.name``; ``backprop`` (``train.backprop``) is how its trained
+    modules (ICM/RND) compute gradients and Adam steps."""
+    return EXPLORATION_CLASSES[cfg.name](cfg, model, rng, timers, backprop)
 
 
 __all__ = ["EXPLORATION_CLASSES", "Exploration", "build_exploration"]

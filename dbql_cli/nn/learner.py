@@ -371,14 +371,21 @@ class TorchLearner(Learner):
                 target.lerp_(online, tau)
 
 
-def make_learner(spec: dict[str, Any], *args: Any, implementation: str = "numba", **kwargs: Any) -> Learner:
-    """The learner of ``implementation`` (the other arguments are :class:`Learner`'s); ``numba``
-    falls back to ``torch`` (with a warning) where the kernels do not cover ``spec``."""
+def make_learner(
+    spec: dict[str, Any],
+    observe: Callable[[np.ndarray], np.ndarray],
+    *,
+    lr: float,
+    rng: np.random.Generator,
+    implementation: str = "numba",
+) -> Learner:
+    """The learner of ``implementation``; ``numba`` falls back to ``torch`` (with a warning) where
+    the kernels do not cover ``spec``."""
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"learner implementation {implementation!r}; allowed: {', '.join(IMPLEMENTATIONS)}")
     if implementation == "numba":
         reason = NumbaLearner.supports(spec)
         if reason is None:
-            return NumbaLearner(spec, *args, **kwargs)
+            return NumbaLearner(spec, observe, lr=lr, rng=rng)
         log.warning("train.backprop=numba does not cover %s: the learning step runs on torch", reason)
-    return TorchLearner(spec, *args, **kwargs)
+    return TorchLearner(spec, observe, lr=lr, rng=rng)
