@@ -32,9 +32,10 @@ THREE_SEEDS = {
 }
 
 
-#: Double DQN (agent=ddqn) learns cdrive2 under both implementations, 3 seeds each (measured:
-#: SMA-100 76.6–85.4 at 800 episodes; the elevators claim, exact GRP 1.0 within 10,000
-#: episodes, is measured at full scale in the issue's closing note)
+#: Double DQN (agent=ddqn, its default agent.lr=0.001) learns cdrive2 under both
+#: implementations, 3 seeds each (measured: SMA-100 82.0–84.4 at 800 episodes; with the
+#: rewards zeroed in its target 4 of the 6 fail). The elevators claim, exact GRP 1.0 within
+#: 10,000 episodes, is measured at full scale in docs/extending.md.
 DDQN = (["agent=ddqn"], "cdrive2", 800, 65.0)
 
 
