@@ -146,10 +146,12 @@ class Trackers:
                 with contextlib.suppress(Exception):
                     tracker.close("failed")
 
-    def _each(self, method: str, *args: Any) -> None:
-        if self.trackers:
+    def _each(self, method: str, *args: Any, among: Sequence[Tracker] | None = None) -> None:
+        """``method(*args)`` of every tracker (``among``: of these), timed as ``tracking``."""
+        trackers = list(self.trackers if among is None else among)
+        if trackers:
             with self.clock("tracking"):
-                for t in list(self.trackers):
+                for t in trackers:
                     self._call(t, getattr(t, method), *args)
 
     def episode(self, row: tuple) -> None:
@@ -166,9 +168,7 @@ class Trackers:
         metrics = {tag: float(row[i]) for i, tag in self.metrics if _finite(row[i])}
         if self.window:
             metrics["train/sma100_return"] = sum(self.window) / len(self.window)
-        with self.clock("tracking"):
-            for t in due:
-                self._call(t, t.log, int(row[0]), metrics)
+        self._each("log", int(row[0]), metrics, among=due)
 
     def dsmc(self, rows: Sequence[Mapping[str, Any]]) -> None:
         self._each("dsmc", rows)
