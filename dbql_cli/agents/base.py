@@ -43,6 +43,11 @@ class Head(NamedTuple):
     bonus_fn: BonusFn | None  # the intrinsic reward entering the targets
     extrinsic: bool  # the environment's rewards enter the targets
 
+    def rewards(self, rewards: np.ndarray) -> np.ndarray:
+        """The environment's ``rewards`` as this head's targets take them: as they are, or
+        zeros (float64) for the intrinsic head."""
+        return rewards if self.extrinsic else np.zeros(np.shape(rewards))
+
 
 class CompiledActing(NamedTuple):
     """What the compiled decision loop needs to act like the agent (:meth:`Agent.compiled_acting`)."""

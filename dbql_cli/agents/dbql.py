@@ -167,7 +167,7 @@ class DBQLSample(ValueAgent):
         batch = self.buffer.sample(self.cfg.batch_size, self.rng)
         with self.timers.section("target"):
             head = self.head
-            rewards = batch["reward"] if head.extrinsic else np.zeros(batch["reward"].size)
+            rewards = head.rewards(batch["reward"])
             if head.bonus_fn is not None:
                 rewards = rewards + head.bonus_fn(batch["state"], batch["action"], batch["next_state"])
             y1 = sample_targets(

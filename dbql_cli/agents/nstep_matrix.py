@@ -60,7 +60,7 @@ class DBQLMatrix(DBQLExpected):
         with self.timers.section("target"):
             head = self.head
             # R̂, or for the intrinsic head (separate values) 0, plus each path's bonus
-            ret = paths.ret if head.extrinsic else np.zeros(paths.ret.size)
+            ret = head.rewards(paths.ret)
             if head.bonus_fn is not None:
                 ret = ret + path_bonus(paths, head.bonus_fn)
             if self.kernel_target:
