@@ -154,8 +154,13 @@ def mlflow_server(tmp_path_factory):
         str(root / "art"),
     ]
     cmd += ["--host", "127.0.0.1", "--port", str(port)]
+    # Without MLflow 3's job runner (GenAI jobs, not tracking): it starts 7 huey consumer
+    # processes that import mlflow and poll, ~40 s of CPU over this fixture's life.
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     with open(root / "server.log", "w") as logfile:
-        server = subprocess.Popen(cmd, stdout=logfile, stderr=subprocess.STDOUT, start_new_session=True)
+        server = subprocess.Popen(
+            cmd, stdout=logfile, stderr=subprocess.STDOUT, start_new_session=True, env=env
+        )
     uri = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 180
