@@ -91,7 +91,8 @@ def test_seedstats_on_runs_with_known_iqm(tmp_path):
 
 def test_report_has_rliable_tables_and_figures_in_html(tmp_path):
     _runs(tmp_path / "runs")
-    res = make_report([tmp_path / "runs"], tmp_path / "out", params=FAST, kinds=("dsmc", "seedstats"))
+    # the seedstats figures only: the DSMC figures are not what this test reads
+    res = make_report([tmp_path / "runs"], tmp_path / "out", params=FAST, kinds=("seedstats",))
     names = {t.name for t in res.tables}
     assert {"seedstats_iqm", "seedstats_overall", "seedstats_poi"} <= names
     stems = {f.stem for f in res.figures}
@@ -196,7 +197,8 @@ def test_the_report_shows_the_iqm_of_eight_seeds_not_their_mean(tmp_path):
         g = np.linspace(0.0, f, len(ck))
         rows = dsmc_rows(ck, g, 100 * g, optimal=(1.0, 100.0), random=(0.1, 10.0))
         write_run(tmp_path / "runs" / f"dqn{s}", np.zeros(1000), agent="dqn", seed=s, dsmc=rows)
-    res = make_report([tmp_path / "runs"], tmp_path / "out", params=FAST, kinds=("dsmc", "seedstats"))
+    # no figures: the table and the page's copy of it are what this test reads
+    res = make_report([tmp_path / "runs"], tmp_path / "out", params=FAST, kinds=())
     iqm = pd.read_csv(tmp_path / "out" / "tables" / "seedstats_iqm.csv")
     final = iqm[iqm["budget"] == "final"].iloc[0]
     assert final["iqm"] == pytest.approx(0.35) and final["iqm"] != pytest.approx(np.mean(finals))
