@@ -4,7 +4,8 @@
 and optionally dsmc.csv and timers.json. ``write_multirun`` lays runs out like a Hydra
 multirun sweep (``<sweep>/multirun.yaml``, ``<sweep>/<job>/.hydra/``). ``synthetic_sweep``
 makes a whole experiment with learning curves that get faster with n;
-``synthetic_report`` is such a sweep with its full report, made once for the report tests.
+``synthetic_report`` is such a sweep with its full report, made once per session for the
+report tests.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
 import subprocess
 import sys
 from collections.abc import Iterable, Sequence
@@ -308,23 +310,37 @@ class SyntheticReport:
 _SYNTHETIC: list[SyntheticReport] = []
 
 
-def synthetic_report(tmp_path_factory: Any) -> SyntheticReport:
-    """The synthetic sweep and its report, made once per test process (test_report_cli's and
-    test_report_html's fixtures share it). `dbql report` runs in a fresh interpreter (the
-    cli's main()) that says whether it imported torch, and whose figures are drawn by forked
-    workers even when the test process has loaded torch."""
+def synthetic_report() -> SyntheticReport:
+    """The synthetic sweep and its report, made once per test session, by whichever process
+    asks first (test_report_cli's and test_report_html's fixtures share it, on any xdist
+    worker): in the session's directory (session_cache.py), under a file lock. `dbql report`
+    runs in a fresh interpreter (the cli's main()) that says whether it imported torch, and
+    whose figures are drawn by forked workers even when the test process has loaded torch.
+    The tests only read these files."""
     if not _SYNTHETIC:
-        sweep = tmp_path_factory.mktemp("sweep") / "multirun" / "2026-12-14" / "10-00-00"
-        synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
-        (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
-        code = (
-            "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
-            "print('torch' in sys.modules); sys.exit(code)"
-        )
-        cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
-        res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
-        assert res.returncode == 0, res.stdout + res.stderr
-        torch = res.stdout.strip().splitlines()[-1]
-        assert torch in ("True", "False"), res.stdout
-        _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch == "True"))
+        import session_cache
+        from filelock import FileLock
+
+        root = session_cache.session_dir() / "synthetic-report"
+        sweep = root / "multirun" / "2026-12-14" / "10-00-00"
+        record = root / "done.json"  # written once the report is complete
+        with FileLock(f"{root}.lock"):
+            if not record.is_file():
+                shutil.rmtree(root, ignore_errors=True)  # a process that failed half-way
+                synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
+                (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
+                code = (
+                    "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
+                    "print('torch' in sys.modules); sys.exit(code)"
+                )
+                cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
+                res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+                assert res.returncode == 0, res.stdout + res.stderr
+                torch = res.stdout.strip().splitlines()[-1]
+                assert torch in ("True", "False"), res.stdout
+                tmp = record.with_suffix(".tmp")
+                tmp.write_text(json.dumps({"torch_imported": torch == "True"}))
+                tmp.replace(record)
+        torch_imported = json.loads(record.read_text())["torch_imported"]
+        _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch_imported))
     return _SYNTHETIC[0]

@@ -16,8 +16,8 @@ from dbql_cli.cli import main
 
 
 @pytest.fixture(scope="module")
-def shared(tmp_path_factory) -> SyntheticReport:
-    return synthetic_report(tmp_path_factory)
+def shared() -> SyntheticReport:
+    return synthetic_report()
 
 
 @pytest.fixture(scope="module")

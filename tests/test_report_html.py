@@ -21,8 +21,8 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def test_report_renders_without_missing_images(tmp_path_factory, tmp_path):
-    out = synthetic_report(tmp_path_factory).report  # every figure kind (test_report_cli's report)
+def test_report_renders_without_missing_images(tmp_path):
+    out = synthetic_report().report  # every figure kind (test_report_cli's report)
     figures = len(list((out / "figures").glob("*.png")))
     assert figures > 5
     shot = tmp_path / "shot.png"
