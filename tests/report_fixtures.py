@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import shutil
 import subprocess
 import sys
 from collections.abc import Iterable, Sequence
@@ -310,37 +309,33 @@ class SyntheticReport:
 _SYNTHETIC: list[SyntheticReport] = []
 
 
+def _make_synthetic_report(root: Path) -> None:
+    sweep = root / "multirun" / "2026-12-14" / "10-00-00"
+    synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
+    (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
+    code = (
+        "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
+        "print('torch' in sys.modules); sys.exit(code)"
+    )
+    cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 0, res.stdout + res.stderr
+    torch = res.stdout.strip().splitlines()[-1]
+    assert torch in ("True", "False"), res.stdout
+    (root / "torch_imported.json").write_text(json.dumps(torch == "True"))
+
+
 def synthetic_report() -> SyntheticReport:
-    """The synthetic sweep and its report, made once per test session, by whichever process
-    asks first (test_report_cli's and test_report_html's fixtures share it, on any xdist
-    worker): in the session's directory (session_cache.py), under a file lock. `dbql report`
-    runs in a fresh interpreter (the cli's main()) that says whether it imported torch, and
-    whose figures are drawn by forked workers even when the test process has loaded torch.
-    The tests only read these files."""
+    """The synthetic sweep and its report, made once per test session by whichever process
+    asks first (session_cache.built_once: test_report_cli's and test_report_html's fixtures
+    share it, on any xdist worker; they only read it). `dbql report` runs in a fresh
+    interpreter (the cli's main()) that says whether it imported torch, and whose figures
+    are drawn by forked workers even when the test process has loaded torch."""
     if not _SYNTHETIC:
         import session_cache
-        from filelock import FileLock
 
-        root = session_cache.session_dir() / "synthetic-report"
+        root = session_cache.built_once("synthetic-report", _make_synthetic_report)
         sweep = root / "multirun" / "2026-12-14" / "10-00-00"
-        record = root / "done.json"  # written once the report is complete
-        with FileLock(f"{root}.lock"):
-            if not record.is_file():
-                shutil.rmtree(root, ignore_errors=True)  # a process that failed half-way
-                synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
-                (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
-                code = (
-                    "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
-                    "print('torch' in sys.modules); sys.exit(code)"
-                )
-                cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
-                res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
-                assert res.returncode == 0, res.stdout + res.stderr
-                torch = res.stdout.strip().splitlines()[-1]
-                assert torch in ("True", "False"), res.stdout
-                tmp = record.with_suffix(".tmp")
-                tmp.write_text(json.dumps({"torch_imported": torch == "True"}))
-                tmp.replace(record)
-        torch_imported = json.loads(record.read_text())["torch_imported"]
+        torch_imported = json.loads((root / "torch_imported.json").read_text())
         _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch_imported))
     return _SYNTHETIC[0]

@@ -12,6 +12,9 @@
   sources, momba, NumPy and Python, model text and env config. Such a check leaves the
   index beside the compile cache (``test-index/``), and the session loads both
   (racetrack_mogym alone took 40 s CPU to compile afresh in every session).
+- :func:`built_once`: a directory of files that a test module's expensive fixture makes
+  once per session, whichever worker asks first (the synthetic report of
+  tests/report_fixtures.py, the trained runs and report of tests/test_report_e2e.py).
 - ``python tests/session_cache.py kernels|models``: the warm-up that conftest.py starts
   in two processes when a whole-suite run starts: numba's kernels for every agent and
   exploration technique (a fresh clone has no numba cache, and two workers and their
@@ -33,6 +36,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 from unittest import mock
@@ -202,6 +206,22 @@ def compiled_with_index(name: str) -> tuple[Any, dict]:
             _write_atomically(checked_path, {"model": _fingerprint(model), "index": index})
         _write_atomically(path, index)
     return model, index
+
+
+def built_once(name: str, build: Callable[[Path], None]) -> Path:
+    """Directory ``name`` in the session's directory, filled by ``build(directory)`` in the
+    first process of the session that asks (under a file lock; the others wait for it, then
+    only read its files): a module's expensive fixture that the xdist workers share (a
+    module's tests may run on both). A build that failed is run again by the next asker."""
+    path = session_dir() / name
+    done = path.with_name(f"{name}.done")
+    with FileLock(str(path.with_name(f"{name}.lock"))):
+        if not done.is_file():
+            shutil.rmtree(path, ignore_errors=True)  # what a failed build left
+            path.mkdir()
+            build(path)
+            done.touch()
+    return path
 
 
 def warm_models() -> None:

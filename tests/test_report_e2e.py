@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import session_cache
 from PIL import Image
 
 from dbql_cli.cli import main
@@ -25,14 +26,7 @@ from dbql_cli.jobs import train_in_process
 CONFIGS = [("dqn", 1), ("dbql", 1), ("dbql_dp", 1), ("dbql_dp", 2)]
 
 
-@pytest.fixture(scope="module")
-def root(tmp_path_factory) -> Path:
-    """The 12 runs trained by jobs.train_in_process (what each job of `dbql run -m` does,
-    without Hydra composing every job three times; the multirun itself and its report are
-    tested by test_experiments.py), then `dbql dsmc` and `dbql report`, all in this process
-    (the `dbql` process itself is tested by test_cli_exit.py, test_launchers.py and the
-    SIGKILL tests of test_experiments.py)."""
-    root = tmp_path_factory.mktemp("e2e")
+def _train_evaluate_and_report(root: Path) -> None:
     common = ["env=gridworld", "train.episodes=100", "train.checkpoint_every_episodes=25"]
     for agent, n in CONFIGS:
         for seed in (1, 2, 3):
@@ -45,7 +39,17 @@ def root(tmp_path_factory) -> Path:
     with contextlib.redirect_stdout(out):
         assert main(["report", str(root / "runs")]) == 0
     assert "12 runs, 0 skipped" in out.getvalue()
-    return root
+
+
+@pytest.fixture(scope="module")
+def root() -> Path:
+    """The 12 runs trained by jobs.train_in_process (what each job of `dbql run -m` does,
+    without Hydra composing every job three times; the multirun itself and its report are
+    tested by test_experiments.py), then `dbql dsmc` and `dbql report`, all in this process
+    (the `dbql` process itself is tested by test_cli_exit.py, test_launchers.py and the
+    SIGKILL tests of test_experiments.py). Made once per session (session_cache.built_once:
+    this module's tests may run on both xdist workers; they only read these files)."""
+    return session_cache.built_once("report-e2e", _train_evaluate_and_report)
 
 
 @pytest.fixture(scope="module")
