@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import session_cache
 
 REPO = Path(__file__).resolve().parents[1]
 SWEEP = [
@@ -63,29 +64,34 @@ def _returns(sweep: Path) -> dict[str, list[float]]:
     return out
 
 
-@pytest.fixture(scope="module")
-def joblib_sweep(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("launchers")
+def _joblib_multirun(root: Path) -> None:
     sweep = _multirun(root, "joblib", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     layout = _layout(sweep)
     assert sorted(layout) == ["0", "1"] and (sweep / "multirun.yaml").is_file()
     assert {"config.yaml", "episodes.csv", "summary.json", "checkpoints/ckpt_0000020.pt"} <= layout["0"]
-    return sweep
 
 
-def test_submitit_local_gives_joblibs_run_directories(joblib_sweep):
+@pytest.fixture(scope="module")
+def joblib_sweep() -> Path:
+    """The reference: joblib's multirun, made once per session (session_cache.built_once:
+    this module's tests may run on both xdist workers; each writes its own sweep under
+    its tmp_path and only reads this one)."""
+    return session_cache.built_once("launchers-joblib", _joblib_multirun) / "joblib"
+
+
+def test_submitit_local_gives_joblibs_run_directories(joblib_sweep, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-    sweep = _multirun(joblib_sweep.parent, "submitit", "hydra/launcher=submitit_local")
+    sweep = _multirun(tmp_path, "submitit", "hydra/launcher=submitit_local")
     assert _layout(sweep) == _layout(joblib_sweep)
     assert (sweep / "multirun.yaml").is_file()
     assert _returns(sweep) == _returns(joblib_sweep)
 
 
-def test_ray_local_instance_gives_joblibs_run_directories(joblib_sweep):
+def test_ray_local_instance_gives_joblibs_run_directories(joblib_sweep, tmp_path):
     pytest.importorskip("hydra_plugins.hydra_ray_launcher")
     # A local instance on loopback only: two CPUs, no dashboard.
     sweep = _multirun(
-        joblib_sweep.parent, "ray", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
+        tmp_path, "ray", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
         "+hydra.launcher.ray.init.include_dashboard=false",
     )  # fmt: skip
     assert _layout(sweep) == _layout(joblib_sweep)
@@ -104,7 +110,7 @@ finally:
 """
 
 
-def test_ray_attaches_to_a_running_cluster(joblib_sweep):
+def test_ray_attaches_to_a_running_cluster(joblib_sweep, tmp_path):
     """hydra/launcher=ray_attach hydra.launcher.ray.init.address=…: the jobs run on a Ray
     instance started by another process (here a local one, standing in for a cluster)."""
     pytest.importorskip("hydra_plugins.hydra_ray_launcher")
@@ -116,7 +122,7 @@ def test_ray_attaches_to_a_running_cluster(joblib_sweep):
         address = head.stdout.readline().strip()
         assert address, "the Ray head did not start"
         sweep = _multirun(
-            joblib_sweep.parent,
+            tmp_path,
             "ray_attach",
             "hydra/launcher=ray_attach",
             f"hydra.launcher.ray.init.address={address}",
