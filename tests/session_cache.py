@@ -14,7 +14,8 @@
   (racetrack_mogym alone took 40 s CPU to compile afresh in every session).
 - :func:`built_once`: a directory of files that a test module's expensive fixture makes
   once per session, whichever worker asks first (the synthetic report of
-  tests/report_fixtures.py, the trained runs and report of tests/test_report_e2e.py).
+  tests/report_fixtures.py, the trained runs and report of tests/test_report_e2e.py,
+  joblib's reference multirun of tests/test_launchers.py).
 - ``python tests/session_cache.py kernels|models``: the warm-up that conftest.py starts
   in two processes when a whole-suite run starts: numba's kernels for every agent and
   exploration technique (a fresh clone has no numba cache, and two workers and their
