@@ -4,7 +4,8 @@
 and optionally dsmc.csv and timers.json. ``write_multirun`` lays runs out like a Hydra
 multirun sweep (``<sweep>/multirun.yaml``, ``<sweep>/<job>/.hydra/``). ``synthetic_sweep``
 makes a whole experiment with learning curves that get faster with n;
-``synthetic_report`` is such a sweep with its full report, made once for the report tests.
+``synthetic_report`` is such a sweep with its full report, made once per session for the
+report tests.
 """
 
 from __future__ import annotations
@@ -308,23 +309,33 @@ class SyntheticReport:
 _SYNTHETIC: list[SyntheticReport] = []
 
 
-def synthetic_report(tmp_path_factory: Any) -> SyntheticReport:
-    """The synthetic sweep and its report, made once per test process (test_report_cli's and
-    test_report_html's fixtures share it). `dbql report` runs in a fresh interpreter (the
-    cli's main()) that says whether it imported torch, and whose figures are drawn by forked
-    workers even when the test process has loaded torch."""
+def _make_synthetic_report(root: Path) -> None:
+    sweep = root / "multirun" / "2026-12-14" / "10-00-00"
+    synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
+    (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
+    code = (
+        "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
+        "print('torch' in sys.modules); sys.exit(code)"
+    )
+    cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 0, res.stdout + res.stderr
+    torch = res.stdout.strip().splitlines()[-1]
+    assert torch in ("True", "False"), res.stdout
+    (root / "torch_imported.json").write_text(json.dumps(torch == "True"))
+
+
+def synthetic_report() -> SyntheticReport:
+    """The synthetic sweep and its report, made once per test session by whichever process
+    asks first (session_cache.built_once: test_report_cli's and test_report_html's fixtures
+    share it, on any xdist worker; they only read it). `dbql report` runs in a fresh
+    interpreter (the cli's main()) that says whether it imported torch, and whose figures
+    are drawn by forked workers even when the test process has loaded torch."""
     if not _SYNTHETIC:
-        sweep = tmp_path_factory.mktemp("sweep") / "multirun" / "2026-12-14" / "10-00-00"
-        synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
-        (sweep / "99" / ".hydra").mkdir(parents=True)  # a broken job: listed, not fatal
-        code = (
-            "import sys; from dbql_cli.cli import main; code = main(sys.argv[1:]); "
-            "print('torch' in sys.modules); sys.exit(code)"
-        )
-        cmd = [sys.executable, "-c", code, "report", str(sweep), "-q"]
-        res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
-        assert res.returncode == 0, res.stdout + res.stderr
-        torch = res.stdout.strip().splitlines()[-1]
-        assert torch in ("True", "False"), res.stdout
-        _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch == "True"))
+        import session_cache
+
+        root = session_cache.built_once("synthetic-report", _make_synthetic_report)
+        sweep = root / "multirun" / "2026-12-14" / "10-00-00"
+        torch_imported = json.loads((root / "torch_imported.json").read_text())
+        _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch_imported))
     return _SYNTHETIC[0]
