@@ -25,11 +25,8 @@ install: $(BIN)/python
 run: install
 	$(BIN)/dbql run agent=dbql_dp n=3 env=racetrack train.episodes=5000
 
-# Bytecode on, whatever PYTHONDONTWRITEBYTECODE says: the suite starts many Python processes
-# (dbql runs, multirun jobs, pool workers), and without .pyc files each one compiles
-# dbql_cli's sources again (a fresh clone on this 2-core machine: 387 -> 371 s).
 test: install
-	env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -n 2 tests
+	$(BIN)/python -m pytest -n 2 tests
 
 # Style, and the layers of dbql_cli (import-linter: the contracts in pyproject.toml).
 lint:
