@@ -284,11 +284,12 @@ class Trainer:
         self._off_clock_depth = 0
         self.trackers = Trackers()  # logger=[...]: opened by run()
         t = cfg.train
+        unmasked = "(unmasked)" if getattr(cfg.agent, "mask", True) is False else ""  # MoGym's DQN
         self.progress = Progress(
             progress or t.progress,
             {"episodes": t.episodes, "steps": t.steps, "seconds": t.seconds},
             t.log_every_seconds,
-            f"{cfg.env.name}/{cfg.agent.name}-{cfg.exploration.name}-n{cfg.n}/seed{cfg.seed}",
+            f"{cfg.env.name}/{cfg.agent.name}{unmasked}-{cfg.exploration.name}-n{cfg.n}/seed{cfg.seed}",
         )
 
     def implementations(self) -> dict[str, str]:
