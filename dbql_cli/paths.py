@@ -15,6 +15,13 @@ def is_run_dir(path: Path) -> bool:
     return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
 
 
+def run_label(env: str, agent: str, exploration: str, n: int, seed: int, *, mask: bool = True) -> str:
+    """How progress lines and MLflow run names show a run: ``env/agent-exploration-nN/seedS``;
+    MoGym's unmasked DQN (``agent.mask=false``) as ``agent(unmasked)``, since a preset runs
+    both DQN cells."""
+    return f"{env}/{agent}{'' if mask else '(unmasked)'}-{exploration}-n{n}/seed{seed}"
+
+
 def cache_dir() -> Path:
     """``$DBQL_CACHE_DIR``, else ``$XDG_CACHE_HOME/dbql``, else ``~/.cache/dbql``."""
     if os.environ.get("DBQL_CACHE_DIR"):

@@ -33,6 +33,7 @@ from .errors import DbqlError
 from .exploration import Exploration, build_exploration
 from .logger import Trackers
 from .nn.checkpoint import checkpoint_name, make_checkpoint, save_checkpoint
+from .paths import run_label
 from .snapshot import AppendOnly, SnapshotStore
 from .timers import Timers
 
@@ -284,12 +285,18 @@ class Trainer:
         self._off_clock_depth = 0
         self.trackers = Trackers()  # logger=[...]: opened by run()
         t = cfg.train
-        unmasked = "(unmasked)" if getattr(cfg.agent, "mask", True) is False else ""  # MoGym's DQN
         self.progress = Progress(
             progress or t.progress,
             {"episodes": t.episodes, "steps": t.steps, "seconds": t.seconds},
             t.log_every_seconds,
-            f"{cfg.env.name}/{cfg.agent.name}{unmasked}-{cfg.exploration.name}-n{cfg.n}/seed{cfg.seed}",
+            run_label(
+                cfg.env.name,
+                cfg.agent.name,
+                cfg.exploration.name,
+                cfg.n,
+                cfg.seed,
+                mask=getattr(cfg.agent, "mask", True),
+            ),  # fmt: skip
         )
 
     def implementations(self) -> dict[str, str]:

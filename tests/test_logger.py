@@ -122,6 +122,25 @@ def test_a_resumed_run_continues_its_mlflow_run(tmp_path, monkeypatch):
     assert list(expected_metrics(tmp_path / "r", every=10)["train/return"].index) == list(range(10, 121, 10))
 
 
+def test_progress_line_and_mlflow_run_name_tell_mogyms_unmasked_dqn_from_the_masked_one(
+    tmp_path, monkeypatch
+):
+    """Both are `dqn-egreedy` cells of one preset; a run's label (paths.run_label) names the
+    unmasked one, in the log and as the MLflow run's name."""
+    from mlflow.tracking import MlflowClient
+
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")  # for this test's client (dbql sets its own)
+    client = MlflowClient((tmp_path / "mlruns").as_uri())
+    for mask, name, label in (("true", "masked", "dqn"), ("false", "unmasked", "dqn(unmasked)")):
+        run("env=cdrive2", "agent=dqn", f"agent.mask={mask}", "train.episodes=20", "train.progress=log",
+            "seed=1", "logger=[csv,mlflow]", f"hydra.run.dir={name}")  # fmt: skip
+        want = f"cdrive2/{label}-egreedy-n1/seed1"
+        log = (tmp_path / name / "dbql.log").read_text()
+        assert f"{want} ep " in log and ("(unmasked)" in log) == (mask == "false")
+        run_id = json.loads((tmp_path / name / "mlflow.json").read_text())["run_id"]
+        assert client.get_run(run_id).info.run_name == want
+
+
 def test_an_unknown_logger_is_one_line(capsys):
     assert main(["run", "env=cdrive2", "logger=[csv,wandb]"]) != 0
     err = capsys.readouterr().err.strip()

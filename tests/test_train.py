@@ -341,13 +341,3 @@ def test_a_run_limits_numpys_blas_threads_like_torchs(tmp_path):
                 tmp_path / f"t{threads}",
             )
             assert blas_threads() == {threads}
-
-
-def test_the_progress_line_tells_mogyms_unmasked_dqn_from_the_masked_one(tmp_path):
-    """Both are `dqn-egreedy` cells of one preset; the log names the unmasked one."""
-    for mask, name in (("true", "masked"), ("false", "unmasked")):
-        run("env=cdrive2", "agent=dqn", f"agent.mask={mask}", "train.episodes=20", "train.progress=log",
-            f"hydra.run.dir={name}")  # fmt: skip
-    lines = {name: (tmp_path / name / "dbql.log").read_text() for name in ("masked", "unmasked")}
-    assert "cdrive2/dqn-egreedy-n1/seed" in lines["masked"] and "(unmasked)" not in lines["masked"]
-    assert "cdrive2/dqn(unmasked)-egreedy-n1/seed" in lines["unmasked"]

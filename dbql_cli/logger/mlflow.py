@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..atomic import atomic_write_text
+from ..paths import run_label
 from . import Tracker, flatten
 
 RUN_FILE = "mlflow.json"
@@ -85,7 +86,10 @@ class MlflowTracker(Tracker):
         tags = {k: str(cfg["env"]["name"] if k == "env" else cfg[k]) for k in ("env", "n", "seed")}
         tags |= {k: str(cfg[k]["name"]) for k in ("agent", "exploration")}
         tags["dbql.run_dir"] = str(self.run_dir.resolve())
-        run_name = f"{tags['env']}/{tags['agent']}-{tags['exploration']}-n{tags['n']}/seed{tags['seed']}"
+        run_name = run_label(
+            tags["env"], tags["agent"], tags["exploration"], tags["n"], tags["seed"],
+            mask=cfg["agent"].get("mask", True),
+        )  # fmt: skip
         self.run_id = self.client.create_run(exp_id, tags=tags, run_name=run_name).info.run_id
         params = [Param(k, str(v)[:500]) for k, v in flatten(cfg).items()]
         for i in range(0, len(params), 100):
