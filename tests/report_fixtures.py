@@ -306,9 +306,6 @@ class SyntheticReport:
     torch_imported: bool  # whether that `dbql report` process imported torch
 
 
-_SYNTHETIC: list[SyntheticReport] = []
-
-
 def _make_synthetic_report(root: Path) -> None:
     sweep = root / "multirun" / "2026-12-14" / "10-00-00"
     synthetic_sweep(sweep, agents=("dbql_dp", "dbql_m"), ns=(1, 2), seeds=(1, 2), episodes=600)
@@ -331,11 +328,8 @@ def synthetic_report() -> SyntheticReport:
     share it, on any xdist worker; they only read it). `dbql report` runs in a fresh
     interpreter (the cli's main()) that says whether it imported torch, and whose figures
     are drawn by forked workers even when the test process has loaded torch."""
-    if not _SYNTHETIC:
-        import session_cache
+    import session_cache
 
-        root = session_cache.built_once("synthetic-report", _make_synthetic_report)
-        sweep = root / "multirun" / "2026-12-14" / "10-00-00"
-        torch_imported = json.loads((root / "torch_imported.json").read_text())
-        _SYNTHETIC.append(SyntheticReport(sweep, sweep / "report", torch_imported))
-    return _SYNTHETIC[0]
+    root = session_cache.built_once("synthetic-report", _make_synthetic_report)
+    sweep = root / "multirun" / "2026-12-14" / "10-00-00"
+    return SyntheticReport(sweep, sweep / "report", json.loads((root / "torch_imported.json").read_text()))
