@@ -27,7 +27,8 @@ def _within(net: str, named: dict[str, Any]) -> dict[str, Any]:
 
 
 def _indices(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
-    return tuple(np.asarray(a, dtype=np.int64).reshape(-1) for a in arrays)
+    # Contiguous (DBQL_M passes strided columns): the kernels then need one signature, not two.
+    return tuple(np.ascontiguousarray(a, dtype=np.int64).reshape(-1) for a in arrays)
 
 
 class RunningStd:
