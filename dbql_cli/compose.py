@@ -8,6 +8,7 @@ import copy
 import dataclasses
 import re
 from pathlib import Path
+from typing import Any
 
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -33,8 +34,40 @@ def to_config(cfg: DictConfig) -> schema.Config:
     except OmegaConfBaseException as exc:
         raise DbqlError(explain(exc)) from None
     assert isinstance(obj, schema.Config)
+    added = _added_key(cfg, obj)
+    if added is not None:
+        raise DbqlError(_unknown_key(*added))
     registry.validate(obj.env)  # the env group's own checks (names of modes, ranges)
     return obj
+
+
+def _added_key(node: DictConfig, obj: Any, prefix: str = "") -> tuple[str, Any] | None:
+    """(key, its section's object) of a key that ``++key=…`` force-added to a structured
+    section: OmegaConf keeps it as a plain attribute, so a typo would pass unseen."""
+    names = {f.name for f in dataclasses.fields(obj)}
+    for key in node:
+        if key not in names:
+            return f"{prefix}{key}", obj
+        child = getattr(obj, str(key))
+        if dataclasses.is_dataclass(child) and isinstance(node._get_node(key), DictConfig):
+            found = _added_key(node._get_node(key), child, f"{prefix}{key}.")
+            if found is not None:
+                return found
+    return None
+
+
+def _unknown_key(key: str, chosen: Any = None) -> str:
+    """The one line for an unknown key: the keys of its section (of the chosen option's
+    schema, for agent and exploration)."""
+    head = key.rpartition(".")[0]
+    classes = schema.SECTIONS[head] if head in _HINTED else [schema.Config]
+    known = sorted({f.name for cls in classes for f in dataclasses.fields(cls)})
+    where = f"keys of {head}" if head else "top-level keys"
+    chosen = chosen if isinstance(chosen, type) or chosen is None else type(chosen)
+    if head in ("agent", "exploration") and chosen is not None and dataclasses.is_dataclass(chosen):
+        known = sorted(f.name for f in dataclasses.fields(chosen))
+        where = f"keys of {head}={_option_name(chosen, head)}"
+    return f"unknown config key {key!r}; {where}: {', '.join(known)}"
 
 
 def compose_dict(overrides: list[str], *, hydra_config: bool = False) -> DictConfig:
@@ -123,15 +156,8 @@ def explain(exc: BaseException) -> str:
     if isinstance(cause, (ConfigAttributeError, ConfigKeyError)):
         match = re.search(r"Could not override '([^']+)'", str(exc))
         key = match.group(1) if match else str(getattr(cause, "full_key", "") or "")
-        head = key.rpartition(".")[0]
-        classes = schema.SECTIONS[head] if head in _HINTED else [schema.Config]
-        known = sorted({f.name for cls in classes for f in dataclasses.fields(cls)})
-        where = f"keys of {head}" if head else "top-level keys"
-        chosen = getattr(cause, "object_type", None)  # the selected option's schema, e.g. NoisyNetConfig
-        if head in ("agent", "exploration") and dataclasses.is_dataclass(chosen):
-            known = sorted(f.name for f in dataclasses.fields(chosen))
-            where = f"keys of {head}={_option_name(chosen, head)}"
-        return f"unknown config key {key!r}; {where}: {', '.join(known)}"
+        # the selected option's schema, e.g. NoisyNetConfig
+        return _unknown_key(key, getattr(cause, "object_type", None))
     if isinstance(exc, OverrideParseException):
         return f"cannot parse the command line: {str(exc).strip().splitlines()[0]}"
     lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]

@@ -89,6 +89,14 @@ def _compose_job(job: list[str], composed: dict[tuple[str, ...], DictConfig], pa
     return cfg
 
 
+def _chooses_a_config(override: Any) -> bool:
+    """Whether an override selects a config group's option (``agent=dqn``, ``+experiment/cell=…``)."""
+    from .paths import CONF_DIR
+
+    key = override.key_or_group
+    return "/" in key or (CONF_DIR / key).is_dir()
+
+
 def _is_hydra(override: str) -> bool:
     """An override of Hydra's own settings, except the one that changes what a job composes."""
     key = override_key(override)
@@ -107,7 +115,17 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
     except HydraException as exc:
         raise DbqlError(explain(exc)) from None
     base = [o.input_line for o in parsed if not o.is_sweep_override()]
-    hcfg = compose_dict(base, hydra_config=True)
+    try:
+        hcfg = compose_dict(base, hydra_config=True)
+    except DbqlError as exc:
+        swept = [o.key_or_group for o in parsed if o.is_sweep_override() and _chooses_a_config(o)]
+        if not (swept and str(exc).startswith("unknown config key")):
+            raise
+        # Hydra composes a multirun's base config without the swept groups (hydra#2888).
+        key = str(exc).split("'")[1]
+        raise DbqlError(
+            f"{exc}; {', '.join(swept)} is swept: give a key of its options as ++{key}=VALUE"
+        ) from None
     multirun = multirun or hcfg.hydra.mode == RunMode.MULTIRUN
     sweeper = str(hcfg.hydra.sweeper._target_)
     preset = OmegaConf.select(hcfg, "experiment.name")

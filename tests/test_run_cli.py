@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from dbql_cli.cli import main
+from dbql_cli.sweeps import plan
 
 
 @pytest.fixture(autouse=True)
@@ -60,6 +61,36 @@ def error_of(capsys, *args: str) -> str:
 )
 def test_bad_config_is_one_line(capsys, args, expected):
     assert expected in error_of(capsys, *args)
+
+
+def test_a_key_added_with_plus_plus_is_checked_like_any_other(capsys, tmp_path):
+    """``++key=…`` force-adds a key to a structured section, which OmegaConf keeps as a
+    plain attribute: a typo must still fail, in a single run and in every job of a sweep."""
+    assert "unknown config key 'exploration.bogus'; keys of exploration=egreedy: decay" in error_of(
+        capsys, "++exploration.bogus=1"
+    )
+    assert "unknown config key 'train.episodez'; keys of train: backprop" in error_of(
+        capsys, "++train.episodez=3"
+    )
+    err = error_of(capsys, "-m", "exploration=icm,rnd", "++exploration.bogus=1")
+    assert "unknown config key 'exploration.bogus'; keys of exploration=icm: beta" in err
+    assert not (tmp_path / "multirun").exists() and not (tmp_path / "outputs").exists()
+
+
+def test_a_key_of_a_swept_groups_options_is_given_with_plus_plus(capsys):
+    """Hydra composes a multirun's base config without its swept groups (hydra#2888), so a
+    key that only the swept options have is unknown there: the error says to use ``++``."""
+    sweep = ["-m", "+experiment=thesis_exploration", "+experiment/cell=dbql_icm,dbql_rnd", "seed=1"]
+    err = error_of(capsys, *sweep, "exploration.separate_values=true")
+    assert err.endswith(
+        "experiment/cell is swept: give a key of its options as ++exploration.separate_values=VALUE"
+    )
+    assert "is swept" not in error_of(capsys, "-m", "seed=1,2", "exploration.bogus=1")  # no group swept
+    jobs = plan([*sweep[1:], "++exploration.separate_values=true"], multirun=True).jobs
+    assert [(j.config.exploration.name, j.config.exploration.separate_values) for j in jobs] == [
+        ("icm", True),
+        ("rnd", True),
+    ] * 3  # elevators, firewire, blocksworld
 
 
 def test_resume_needs_a_run_directory(capsys, tmp_path):
