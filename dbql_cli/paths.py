@@ -15,11 +15,16 @@ def is_run_dir(path: Path) -> bool:
     return (path / "config.yaml").is_file() and (path / "episodes.csv").is_file()
 
 
-def run_label(env: str, agent: str, exploration: str, n: int, seed: int, *, mask: bool = True) -> str:
+def run_label(
+    env: str, agent: str, exploration: str, n: int, seed: int, *, mask: bool = True, separate: bool = False
+) -> str:
     """How progress lines and MLflow run names show a run: ``env/agent-exploration-nN/seedS``;
-    MoGym's unmasked DQN (``agent.mask=false``) as ``agent(unmasked)``, since a preset runs
-    both DQN cells."""
-    return f"{env}/{agent}{'' if mask else '(unmasked)'}-{exploration}-n{n}/seed{seed}"
+    MoGym's unmasked DQN (``agent.mask=false``) as ``agent(unmasked)`` and
+    ``exploration.separate_values=true`` as ``exploration(separate)``, since a preset's
+    sweeps run both variants of those cells."""
+    agent += "" if mask else "(unmasked)"
+    exploration += "(separate)" if separate else ""
+    return f"{env}/{agent}-{exploration}-n{n}/seed{seed}"
 
 
 def cache_dir() -> Path:

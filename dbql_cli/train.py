@@ -296,6 +296,7 @@ class Trainer:
                 cfg.n,
                 cfg.seed,
                 mask=getattr(cfg.agent, "mask", True),
+                separate=getattr(cfg.exploration, "separate_values", False),
             ),  # fmt: skip
         )
 

@@ -122,21 +122,26 @@ def test_a_resumed_run_continues_its_mlflow_run(tmp_path, monkeypatch):
     assert list(expected_metrics(tmp_path / "r", every=10)["train/return"].index) == list(range(10, 121, 10))
 
 
-def test_progress_line_and_mlflow_run_name_tell_mogyms_unmasked_dqn_from_the_masked_one(
-    tmp_path, monkeypatch
-):
-    """Both are `dqn-egreedy` cells of one preset; a run's label (paths.run_label) names the
-    unmasked one, in the log and as the MLflow run's name."""
+def test_progress_line_and_mlflow_run_name_tell_the_variants_of_a_cell_apart(tmp_path, monkeypatch):
+    """A preset runs MoGym's unmasked DQN beside the masked one, and separate values beside
+    the faithful curiosity cells; a run's label (paths.run_label) names the variant, in the
+    log and as the MLflow run's name."""
     from mlflow.tracking import MlflowClient
 
     monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")  # for this test's client (dbql sets its own)
     client = MlflowClient((tmp_path / "mlruns").as_uri())
-    for mask, name, label in (("true", "masked", "dqn"), ("false", "unmasked", "dqn(unmasked)")):
-        run("env=cdrive2", "agent=dqn", f"agent.mask={mask}", "train.episodes=20", "train.progress=log",
+    variants = [
+        (["agent=dqn", "agent.mask=true"], "masked", "dqn-egreedy"),
+        (["agent=dqn", "agent.mask=false"], "unmasked", "dqn(unmasked)-egreedy"),
+        (["exploration=rnd"], "faithful", "dbql-rnd"),
+        (["exploration=rnd", "exploration.separate_values=true"], "separate", "dbql-rnd(separate)"),
+    ]
+    for overrides, name, label in variants:
+        run("env=cdrive2", *overrides, "train.episodes=20", "train.progress=log",
             "seed=1", "logger=[csv,mlflow]", f"hydra.run.dir={name}")  # fmt: skip
-        want = f"cdrive2/{label}-egreedy-n1/seed1"
+        want = f"cdrive2/{label}-n1/seed1"
         log = (tmp_path / name / "dbql.log").read_text()
-        assert f"{want} ep " in log and ("(unmasked)" in log) == (mask == "false")
+        assert f"{want} ep " in log and ("(" in log.split(" ep ")[0]) == ("(" in label)
         run_id = json.loads((tmp_path / name / "mlflow.json").read_text())["run_id"]
         assert client.get_run(run_id).info.run_name == want
 

@@ -88,7 +88,7 @@ class MlflowTracker(Tracker):
         tags["dbql.run_dir"] = str(self.run_dir.resolve())
         run_name = run_label(
             tags["env"], tags["agent"], tags["exploration"], tags["n"], tags["seed"],
-            mask=cfg["agent"].get("mask", True),
+            mask=cfg["agent"].get("mask", True), separate=cfg["exploration"].get("separate_values", False),
         )  # fmt: skip
         self.run_id = self.client.create_run(exp_id, tags=tags, run_name=run_name).info.run_id
         params = [Param(k, str(v)[:500]) for k, v in flatten(cfg).items()]
