@@ -68,7 +68,9 @@ def dp_values(
     of ``nodes[:ptr[n]]`` in :func:`outcome_transitions`' order, or empty; ``dense`` is scratch."""
     n = ptr.size - 2
     leaves = nodes[ptr[n] : ptr[n + 1]]
-    dense[leaves] = _three_layer(features[leaves], w1, b1, w2, b2, w3, b3)[2][:, 0]
+    v = _three_layer(features[leaves], w1, b1, w2, b2, w3, b3)[2]
+    for j in range(leaves.size):  # (not dense[leaves] = …: see _put)
+        dense[leaves[j]] = v[j, 0]
     starts = np.zeros(n + 1, np.int64)  # the bonus of depth k starts at starts[k]
     for depth in range(n):
         starts[depth + 1] = starts[depth]
@@ -121,11 +123,20 @@ def path_values(ptr, ret, coef, leaf, features, w1, b1, w2, b2, w3, b3, mark, un
 @njit(cache=True, error_model="numpy")
 def _three_layer_backward(x, h1, h2, d_out, w2, w3, dw1, db1, dw2, db2, dw3, db3):
     """Gradients of a Linear–ReLU–Linear–ReLU–Linear network into dw1 … db3."""
-    dw3[:] = np.dot(d_out.T, h2)
+    _put(dw3, np.dot(d_out.T, h2))
     _column_sums(d_out, db3)
     d2 = np.dot(d_out, w3)
     d2 *= h2 > 0
     _hidden_backward(x, h1, d2, w2, dw1, db1, dw2, db2)
+
+
+@njit(cache=True, error_model="numpy")
+def _put(dst, src):
+    """``dst[:] = src`` for 2-D arrays of one shape. A slice assignment from an array makes
+    numba compile its shape-mismatch message (string formatting): ~3 s of CPU per process."""
+    for i in range(dst.shape[0]):
+        for j in range(dst.shape[1]):
+            dst[i, j] = src[i, j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -216,11 +227,11 @@ def greedy_action(
 @njit(cache=True, error_model="numpy")
 def _hidden_backward(x, h, d_out, w2, dw1, db1, dw2, db2):
     """Gradients of a Linear–ReLU–Linear network into dw1 … db2; returns dL/d(first layer's output)."""
-    dw2[:] = np.dot(d_out.T, h)
+    _put(dw2, np.dot(d_out.T, h))
     _column_sums(d_out, db2)
     dh = np.dot(d_out, w2)
     dh *= h > 0
-    dw1[:] = np.dot(dh.T, x)
+    _put(dw1, np.dot(dh.T, x))
     _column_sums(dh, db1)
     return dh
 
@@ -235,12 +246,12 @@ def icm_gradients(
     detached in the forward term); returns the raw rewards ½η‖f − φ(s')‖²."""
     n, k = x.shape[0], e_w2.shape[0]
     both = np.empty((2 * n, x.shape[1]), np.float32)
-    both[:n] = x
-    both[n:] = x_next
+    _put(both[:n], x)
+    _put(both[n:], x_next)
     h_e, phi_both = _two_layer(both, e_w1, e_b1, e_w2, e_b2)
     pair = np.empty((n, 2 * k), np.float32)
-    pair[:, :k] = phi_both[:n]
-    pair[:, k:] = phi_both[n:]
+    _put(pair[:, :k], phi_both[:n])
+    _put(pair[:, k:], phi_both[n:])
     h_i, logits = _two_layer(pair, i_w1, i_b1, i_w2, i_b2)
     p = np.empty_like(logits)
     scale = np.float32((1.0 - beta) / n)
@@ -249,7 +260,8 @@ def icm_gradients(
         e = np.exp(row - row.max())
         e /= e.sum()
         e[actions[i]] -= np.float32(1.0)
-        p[i] = e * scale
+        for j in range(e.size):
+            p[i, j] = e[j] * scale
     d_pair = np.dot(_hidden_backward(pair, h_i, p, i_w2, di_w1, di_b1, di_w2, di_b2), i_w1)
     # forward model on cat(φ(s), one-hot a): the one-hot product is a column of its weight
     w_phi = np.ascontiguousarray(f_w1[:, :k])
@@ -273,8 +285,8 @@ def icm_gradients(
             df_w1[j, column] += dh[i, j]
     d_in = np.dot(dh, w_phi)
     d_both = np.empty((2 * n, k), np.float32)
-    d_both[:n] = d_pair[:, :k] + d_in[:, :k]
-    d_both[n:] = d_pair[:, k:]
+    _put(d_both[:n], d_pair[:, :k] + d_in[:, :k])
+    _put(d_both[n:], d_pair[:, k:])
     _hidden_backward(both, h_e, d_both, e_w2, de_w1, de_b1, de_w2, de_b2)  # no dL/dx: s is data
     return raw
 
@@ -424,9 +436,9 @@ def build_noisy_layer(e_out, e_in, sigma_w, mu_w, w, sigma_b, mu_b, b):
 @njit(cache=True, error_model="numpy")
 def _noisy_layer_gradients(dw, db, e_in, e_out, d_mu, d_mu_b, d_sigma, d_sigma_b):
     """dμ = dW, dσ = dW ⊙ (ε_out ⊗ ε_in), dμ_b = db, dσ_b = db ⊙ ε_out of a noisy layer."""
-    d_mu[:] = dw
-    d_mu_b[:] = db
+    _put(d_mu, dw)
     for i in range(dw.shape[0]):
+        d_mu_b[i] = db[i]
         d_sigma_b[i] = db[i] * e_out[i]
         for j in range(dw.shape[1]):
             d_sigma[i, j] = dw[i, j] * (e_out[i] * e_in[j])
