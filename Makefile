@@ -25,8 +25,9 @@ install: $(BIN)/python
 run: install
 	$(BIN)/dbql run agent=dbql_dp n=3 env=racetrack train.episodes=5000
 
+# The ten slowest tests are listed at the end (issue 19 tracks the suite's time).
 test: install
-	$(BIN)/python -m pytest -n 2 tests
+	$(BIN)/python -m pytest -n 2 --durations=10 tests
 
 # Style, and the layers of dbql_cli (import-linter: the contracts in pyproject.toml).
 lint:
