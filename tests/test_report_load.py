@@ -185,6 +185,14 @@ def test_runs_that_share_a_seed_and_differ_in_a_setting_are_two_configurations(t
         "dbql · egreedy · n=1 · experiment.name=thesis_nstep_episodes",
         "dbql · egreedy · n=1 · experiment.name=thesis_nstep_timeout",
     ]
+    resumed = tmp_path / "resumed"  # a grid's resumed jobs: one configuration, not two
+    for seed, separate, resume in ((1, False, False), (2, False, True), (1, True, False), (2, True, False)):
+        write_run(resumed / f"{seed}{separate}", [1.0], seed=seed, extra_config={
+            "exploration.separate_values": separate, "train.resume": resume, "train.progress": "log" if resume else "bar",
+        })  # fmt: skip
+    assert sorted(load.load([resumed]).runs["variant"]) == [
+        f"dbql · egreedy · n=1 · exploration.separate_values={v}" for v in (False, False, True, True)
+    ]
     write_run(tmp_path / "lr" / "c", [1.0], extra_config={"agent.lr": 0.01})  # a repeat of b
     rs = load.load([tmp_path / "lr"])
     assert sorted(rs.runs["variant"]) == [want[0], want[1], want[1]]
