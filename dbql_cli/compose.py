@@ -41,30 +41,29 @@ def to_config(cfg: DictConfig) -> schema.Config:
     return obj
 
 
-def _added_key(node: DictConfig, obj: Any, prefix: str = "") -> tuple[str, Any] | None:
-    """(key, its section's object) of a key that ``++key=…`` force-added to a structured
+def _added_key(node: DictConfig, obj: Any, prefix: str = "") -> tuple[str, type] | None:
+    """(key, its section's schema) of a key that ``++key=…`` force-added to a structured
     section: OmegaConf keeps it as a plain attribute, so a typo would pass unseen."""
     names = {f.name for f in dataclasses.fields(obj)}
     for key in node:
         if key not in names:
-            return f"{prefix}{key}", obj
-        child = getattr(obj, str(key))
-        if dataclasses.is_dataclass(child) and isinstance(node._get_node(key), DictConfig):
-            found = _added_key(node._get_node(key), child, f"{prefix}{key}.")
+            return f"{prefix}{key}", type(obj)
+        child, child_node = getattr(obj, str(key)), node._get_node(key)
+        if dataclasses.is_dataclass(child) and isinstance(child_node, DictConfig):
+            found = _added_key(child_node, child, f"{prefix}{key}.")
             if found is not None:
                 return found
     return None
 
 
-def _unknown_key(key: str, chosen: Any = None) -> str:
+def _unknown_key(key: str, chosen: type | None = None) -> str:
     """The one line for an unknown key: the keys of its section (of the chosen option's
     schema, for agent and exploration)."""
     head = key.rpartition(".")[0]
     classes = schema.SECTIONS[head] if head in _HINTED else [schema.Config]
     known = sorted({f.name for cls in classes for f in dataclasses.fields(cls)})
     where = f"keys of {head}" if head else "top-level keys"
-    chosen = chosen if isinstance(chosen, type) or chosen is None else type(chosen)
-    if head in ("agent", "exploration") and chosen is not None and dataclasses.is_dataclass(chosen):
+    if head in ("agent", "exploration") and dataclasses.is_dataclass(chosen):
         known = sorted(f.name for f in dataclasses.fields(chosen))
         where = f"keys of {head}={_option_name(chosen, head)}"
     return f"unknown config key {key!r}; {where}: {', '.join(known)}"

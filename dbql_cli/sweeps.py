@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import logging
+import re
 from pathlib import Path
 from typing import Any
 
@@ -119,12 +120,12 @@ def plan(overrides: list[str], multirun: bool = False, compose: bool = True) -> 
         hcfg = compose_dict(base, hydra_config=True)
     except DbqlError as exc:
         swept = [o.key_or_group for o in parsed if o.is_sweep_override() and _chooses_a_config(o)]
-        if not (swept and str(exc).startswith("unknown config key")):
+        unknown = re.match(r"unknown config key '([^']+)'", str(exc))
+        if not (swept and unknown):
             raise
         # Hydra composes a multirun's base config without the swept groups (hydra#2888).
-        key = str(exc).split("'")[1]
         raise DbqlError(
-            f"{exc}; {', '.join(swept)} is swept: give a key of its options as ++{key}=VALUE"
+            f"{exc}; {', '.join(swept)} is swept: give a key of its options as ++{unknown[1]}=VALUE"
         ) from None
     multirun = multirun or hcfg.hydra.mode == RunMode.MULTIRUN
     sweeper = str(hcfg.hydra.sweeper._target_)

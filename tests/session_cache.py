@@ -63,10 +63,10 @@ INDEXED_MODELS = [
 
 #: Runs whose kernels the warm-up compiles: every technique with a value agent and DQN,
 #: the n-step agents (DBQL_M with the curiosity modules too), Double DQN, and the torch
-#: implementation. The first compiles what
-#: every run shares (the decision loop, the random streams, the value learner: ~30 of
-#: ~65 s CPU on a fresh clone); then two processes share the rest, each technique's runs
-#: in one (Go-Explore after the curiosity module it uses), ~25 s CPU each.
+#: implementation. The first compiles what every run shares (the decision loop, the random
+#: streams, the value learner: ~30 of ~65 s CPU on a fresh clone); then two processes share
+#: the rest, each technique's runs in one (Go-Explore after the curiosity module it uses),
+#: ~25 s CPU each.
 KERNEL_FIRST = ["agent=dbql", "exploration=egreedy"]
 KERNEL_PARTS = (
     [

@@ -37,7 +37,6 @@ _DSMC_OPTIONAL = (
 KEY_ALIASES = {"env": "env.name", "agent": "agent.name", "exploration": "exploration.name"}
 #: Keys under ``train.`` that, when set, make a run a timeout (wall-clock budget) experiment.
 _TIME_BUDGET_KEYS = ("seconds", "max_seconds", "time_limit", "timeout", "wall_seconds", "budget_seconds")
-#: Keys that differ between the runs of a sweep and are not hyperparameters.
 #: Keys that never make two runs different configurations: identity, paths, and how a run
 #: was watched or resumed (a grid's resumed jobs have train.resume=true, the others false).
 _IGNORED_DIFF = ("seed", "hydra.", "paths.", "output", "run_dir", "train.resume", "train.progress",
