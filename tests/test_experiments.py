@@ -265,9 +265,11 @@ def test_presets_end_to_end_at_a_tiny_scale(tmp_path, capsys):
     assert "6 runs, 0 skipped" in capsys.readouterr().out
     # The time-budget runs' figures, every one drawn: the only real runs with checkpoints by
     # seconds (other episodes per seed). The episode-checkpoint runs' figures are drawn from
-    # real runs by test_report_e2e.py (the same kinds; ~1.5 s each, PNG and PDF).
+    # real runs by test_report_e2e.py (the same kinds; ~1 s each as PNG; PDFs: test_report_cli.py).
     report = tmp_path / "report"
-    assert main(["report", str(tmp_path), "-q", "--where", "env=cdrive", "--out", str(report)]) == 0
+    assert (
+        main(["report", str(tmp_path), "-q", "--where", "env=cdrive", "--out", str(report), "--no-pdf"]) == 0
+    )
     assert "2 runs, 0 skipped" in capsys.readouterr().out
     assert "could not be drawn" not in (report / "report.html").read_text()
     assert sorted(p.stem for p in (report / "figures").glob("*.png")) == sorted(

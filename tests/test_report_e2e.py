@@ -37,7 +37,8 @@ def _train_evaluate_and_report(root: Path) -> None:
     dsmc = ["dsmc", str(root / "runs"), "--no-progress", "--eps-grp", "0.05", "--eps-return", "5"]
     assert main([*dsmc, "-j", "1"]) == 0
     with contextlib.redirect_stdout(out):
-        assert main(["report", str(root / "runs")]) == 0
+        # --no-pdf: the synthetic report of test_report_cli.py checks the PDFs (a third of the time)
+        assert main(["report", str(root / "runs"), "--no-pdf"]) == 0
     assert "12 runs, 0 skipped" in out.getvalue()
 
 
@@ -74,8 +75,7 @@ def test_every_figure_exists_and_is_a_valid_image(report):
     for png in pngs:
         with Image.open(png) as im:
             im.verify()
-        pdf = png.with_suffix(".pdf").read_bytes()
-        assert pdf.startswith(b"%PDF-") and b"%%EOF" in pdf[-64:]
+    assert not list((report / "figures").glob("*.pdf"))  # --no-pdf
 
 
 def test_episodes_csv_holds_the_learning_diagnostics(root):
@@ -117,7 +117,9 @@ def test_tables_parse_and_hold_every_configuration(report):
 def test_report_html_references_everything(report):
     page = (report / "report.html").read_text()
     for png in (report / "figures").glob("*.png"):
-        assert f'data-file="figures/{png.name}"' in page and f'href="figures/{png.stem}.pdf"' in page
+        assert f'data-file="figures/{png.name}"' in page and f'href="figures/{png.name}"' in page
+    assert ".pdf" not in page and ".pdf" not in (report / "report.md").read_text()  # --no-pdf
+    assert "--no-pdf" in page  # the command that reproduces the report
     assert len(re.findall(r'<img src="data:image/png;base64,', page)) == 16
     for table in (report / "tables").iterdir():
         assert f"tables/{table.name}" in page

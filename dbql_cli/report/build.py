@@ -77,6 +77,7 @@ def make_report(
     command: str = "",
     progress: Callable[[str], None] | None = None,
     claims_file: str | None = None,
+    pdf: bool = True,
 ) -> Result:
     """Write the report of every run under ``paths`` (with the verdicts of a claims file, a
     name under conf/claims/ or a path); DbqlError if there is nothing to report."""
@@ -102,7 +103,7 @@ def make_report(
     lap("analyse")
     out = Path(out) if out is not None else default_out(paths)
     prepare_out(out)
-    figs = figures.make_figures(a, out / "figures", kinds, axes, progress=say)
+    figs = figures.make_figures(a, out / "figures", kinds, axes, progress=say, pdf=pdf)
     lap("figures")
     tabs = tables.build_tables(a)
     if stated is not None:

@@ -27,6 +27,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"comma-separated figure kinds: {','.join(KINDS)}, all or none (default: all)",
     )
     p.add_argument(
+        "--no-pdf",
+        action="store_true",
+        help="PNG figures only, no PDFs (about a third faster; report.html shows the PNGs either way)",
+    )
+    p.add_argument(
         "--where",
         action="append",
         default=[],
@@ -111,8 +116,11 @@ def _command(args: argparse.Namespace) -> str:
     for flag, value, default in options:
         if value not in (None, "", default):
             words += [flag, str(value)]
-    if args.include_incomplete:
-        words.append("--include-incomplete")
+    words += [
+        flag
+        for flag, on in (("--no-pdf", args.no_pdf), ("--include-incomplete", args.include_incomplete))
+        if on
+    ]
     return shlex.join(words)
 
 
@@ -148,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
         command=_command(args),
         progress=None if args.quiet else progress,
         claims_file=args.claims,
+        pdf=not args.no_pdf,
     )
     from ..logger import attach  # logger=mlflow: the report becomes an artifact of each run
 

@@ -57,14 +57,16 @@ class Figure:
     title: str
     caption: str
     env: str
+    with_pdf: bool = True
 
     @property
     def png(self) -> str:
         return f"figures/{self.stem}.png"
 
     @property
-    def pdf(self) -> str:
-        return f"figures/{self.stem}.pdf"
+    def pdf(self) -> str | None:
+        """The PDF's path, or None when the report was made with ``--no-pdf``."""
+        return f"figures/{self.stem}.pdf" if self.with_pdf else None
 
 
 def n_colour(n: int) -> str:
@@ -100,15 +102,18 @@ def _thin(x: np.ndarray, y: np.ndarray, limit: int = MAX_LINE_POINTS) -> tuple[n
 
 
 def _finish(fig, ax, out: Path, figure: Figure, legend: bool = True) -> Figure:
-    """Put the legend below the axes (it never hides a curve), write PNG and PDF, close."""
+    """Put the legend below the axes (it never hides a curve), write PNG and PDF (unless
+    :func:`make_figures` was asked for PNG only), close."""
     handles, labels = ax.get_legend_handles_labels()
     if legend and handles:
         ncol = 1 if len(handles) <= 3 else 2 if len(handles) <= 8 else 3
         ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol)
     fig.savefig(out / f"{figure.stem}.png", bbox_inches="tight")
-    fig.savefig(out / f"{figure.stem}.pdf", bbox_inches="tight")
+    with_pdf = bool(_SHARED.get("pdf", True))
+    if with_pdf:
+        fig.savefig(out / f"{figure.stem}.pdf", bbox_inches="tight")
     plt.close(fig)
-    return figure
+    return dataclasses.replace(figure, with_pdf=with_pdf)
 
 
 def _drawn(a: Analysis, rows: Sequence, measure: str, axis: str) -> list[tuple]:
@@ -470,15 +475,17 @@ def make_figures(
     axes: Sequence[str] = AXES,
     progress: Callable[[str], None] | None = None,
     jobs: int | None = None,
+    pdf: bool = True,
 ) -> list[Figure]:
-    """Write every asked-for figure under ``out`` (PNG + PDF); returns them in report order.
-    With ``jobs`` > 1 forked workers draw them (matplotlib is single-threaded); same files."""
+    """Write every asked-for figure under ``out`` (PNG, and PDF if ``pdf``: saving a PDF costs
+    about as much as drawing the PNG); returns them in report order. With ``jobs`` > 1 forked
+    workers draw them (matplotlib is single-threaded); same files."""
     out.mkdir(parents=True, exist_ok=True)
     tasks = _tasks(a, kinds, axes, out)
     jobs = default_jobs() if jobs is None else max(1, jobs)
     if progress:
         progress(f"{len(tasks)} figures ({min(jobs, len(tasks)) or 1} process(es))")
-    _SHARED.update(analysis=a, tasks=tasks)
+    _SHARED.update(analysis=a, tasks=tasks, pdf=pdf)
     try:
         # fork only where it is safe and cheap: not after torch started its thread pools
         # (possible when a caller imported it; `dbql report` itself never does).

@@ -212,7 +212,9 @@ def write_html(
         parts.append(
             f'<figure id="{_e(f.stem)}"{wide}><img src="data:image/png;base64,{data}" alt="{_e(f.title)}" '
             f'data-file="{_e(f.png)}"><figcaption><b>{_e(f.title)}.</b> {_e(f.caption)} '
-            f'<span class="files"><a href="{_e(f.png)}">PNG</a><a href="{_e(f.pdf)}">PDF</a></span>'
+            f'<span class="files"><a href="{_e(f.png)}">PNG</a>'
+            + (f'<a href="{_e(f.pdf)}">PDF</a>' if f.pdf else "")
+            + "</span>"
             "</figcaption></figure>"
         )
     for t in page.runs:
@@ -247,7 +249,8 @@ def write_markdown(
     lines += ["## Figures", ""]
     for env, f in page.figures:
         lines += [f"### {env}", ""] if env is not None else []
-        lines += [f"![{f.title}]({f.png})", "", f"*{f.title}.* {f.caption} ([PDF]({f.pdf}))", ""]
+        pdf = f" ([PDF]({f.pdf}))" if f.pdf else ""
+        lines += [f"![{f.title}]({f.png})", "", f"*{f.title}.* {f.caption}{pdf}", ""]
     for t in page.runs:
         lines += [f"## {t.title} ({len(t.data)})", "", to_markdown(t.display)]
     path = out / "report.md"
