@@ -27,7 +27,7 @@ run: install
 
 # The ten slowest tests are listed at the end (issue 19 tracks the suite's time).
 test: install
-	$(BIN)/python -m pytest -n 2 --durations=10 tests
+	$(BIN)/python -m pytest -n 2 --dist loadgroup --durations=10 tests
 
 # Style, and the layers of dbql_cli (import-linter: the contracts in pyproject.toml).
 lint:

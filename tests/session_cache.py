@@ -212,8 +212,11 @@ def compiled_with_index(name: str) -> tuple[Any, dict]:
 def built_once(name: str, build: Callable[[Path], None]) -> Path:
     """Directory ``name`` in the session's directory, filled by ``build(directory)`` in the
     first process of the session that asks (under a file lock; the others wait for it, then
-    only read its files): a module's expensive fixture that the xdist workers share (a
-    module's tests may run on both). A build that failed is run again by the next asker."""
+    only read its files): a module's expensive fixture that the xdist workers share. The
+    modules that use it mark their tests ``xdist_group(name)``, so that ``make test``'s
+    ``--dist loadgroup`` runs them on one worker (under ``--dist load`` a worker that asked
+    second sat idle for the whole build: 16–28 s). A build that failed is run again by the
+    next asker."""
     path = session_dir() / name
     done = path.with_name(f"{name}.done")
     with FileLock(str(path.with_name(f"{name}.lock"))):

@@ -18,6 +18,9 @@ import pandas as pd
 import pytest
 import session_cache
 
+# make test's --dist loadgroup: these tests run on the worker that builds what they read (built_once)
+pytestmark = pytest.mark.xdist_group("launchers-joblib")
+
 REPO = Path(__file__).resolve().parents[1]
 SWEEP = [
     "env=cdrive2", "agent=dbql", "seed=1,2", "train.episodes=20", "train.checkpoint_every_episodes=10",

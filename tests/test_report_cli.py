@@ -14,6 +14,9 @@ from report_fixtures import SyntheticReport, synthetic_report, write_run
 
 from dbql_cli.cli import main
 
+# make test's --dist loadgroup: these tests run on the worker that builds what they read (built_once)
+pytestmark = pytest.mark.xdist_group("synthetic-report")
+
 
 @pytest.fixture(scope="module")
 def shared() -> SyntheticReport:

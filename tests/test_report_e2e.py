@@ -22,6 +22,9 @@ from PIL import Image
 from dbql_cli.cli import main
 from dbql_cli.jobs import train_in_process
 
+# make test's --dist loadgroup: these tests run on the worker that builds what they read (built_once)
+pytestmark = pytest.mark.xdist_group("report-e2e")
+
 #: (agent, n) of the runs, 3 seeds each.
 CONFIGS = [("dqn", 1), ("dbql", 1), ("dbql_dp", 1), ("dbql_dp", 2)]
 

@@ -16,9 +16,10 @@ from dbql_cli.cli import main
 REPO = Path(__file__).resolve().parents[1]
 BROWSER = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
-pytestmark = pytest.mark.skipif(
-    BROWSER is None, reason="Chromium not installed (apt-get install -y chromium)"
-)
+pytestmark = [
+    pytest.mark.skipif(BROWSER is None, reason="Chromium not installed (apt-get install -y chromium)"),
+    pytest.mark.xdist_group("synthetic-report"),  # make test's --dist loadgroup (built_once)
+]
 
 
 def test_report_renders_without_missing_images(tmp_path):
