@@ -33,6 +33,7 @@ from .errors import DbqlError
 from .exploration import Exploration, build_exploration
 from .logger import Trackers
 from .nn.checkpoint import checkpoint_name, make_checkpoint, save_checkpoint
+from .nn.kernels import kernel_cpu
 from .paths import run_label
 from .snapshot import AppendOnly, SnapshotStore
 from .timers import Timers
@@ -361,6 +362,7 @@ class Trainer:
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
             "implementation": self.implementations(),
+            "cpu": kernel_cpu(),
             **self.exploration.stats(),
             "io_seconds": self.timers.totals.get("io", 0.0),
             "dsmc_seconds": self.timers.totals.get("dsmc", 0.0),

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numba
 import pandas as pd
 import pytest
 import torch
@@ -23,6 +24,7 @@ from dbql_cli.agents.base import DIAGNOSTICS
 from dbql_cli.cli import main
 from dbql_cli.compose import compose_config, to_config
 from dbql_cli.nn.checkpoint import load_checkpoint
+from dbql_cli.nn.kernels import kernel_cpu
 from dbql_cli.paths import is_run_dir
 from dbql_cli.train import COLUMNS, Trainer
 
@@ -98,6 +100,12 @@ def test_run_directory_contract(tmp_path):
     summary = json.loads((d / "summary.json").read_text())
     assert summary["status"] == "complete" and summary["episodes"] == 60
     assert summary["objective"] == pytest.approx(df["return"].tail(100).mean())
+    assert summary["cpu"] == kernel_cpu() and summary["cpu"]  # the kernels' CPU, for reproducing
+
+
+def test_kernel_cpu_is_numbas_target(monkeypatch):
+    monkeypatch.setattr(numba.config, "CPU_NAME", "generic")
+    assert kernel_cpu() == "generic"
 
 
 def test_multirun_job_directories(tmp_path):
@@ -118,6 +126,8 @@ def test_same_command_gives_identical_returns(tmp_path):
     for name in ("a", "b"):
         subprocess.run([*DBQL, *args, f"hydra.run.dir={name}"], check=True, env=env, capture_output=True)
     a, b = (episodes(tmp_path / n) for n in "ab")
+    cpus = {json.loads((tmp_path / n / "summary.json").read_text())["cpu"] for n in "ab"}
+    assert len(cpus) == 1  # same seed, same returns: on the same CPU (docs/internals.md)
     assert a["return"].to_numpy().tobytes() == b["return"].to_numpy().tobytes()
     pd.testing.assert_frame_equal(a[REPRODUCIBLE], b[REPRODUCIBLE])
     c_args = [*FAST, "agent=dbql_dp", "n=2", "train.episodes=150", "seed=2", "hydra.run.dir=c"]

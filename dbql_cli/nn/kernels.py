@@ -8,7 +8,16 @@ without Python's zero check, which keeps the loops vectorizable.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import config, njit
+
+
+def kernel_cpu() -> str:
+    """The CPU the kernels are compiled for (``NUMBA_CPU_NAME``, else the host's): LLVM
+    vectorizes and fuses float arithmetic per CPU, so a seed repeats its returns exactly only
+    on the same one (summary.json ``cpu``; docs/internals.md "Determinism")."""
+    from llvmlite import binding
+
+    return config.CPU_NAME or binding.get_host_cpu_name()
 
 
 @njit(cache=True, error_model="numpy")
