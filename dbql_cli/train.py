@@ -17,6 +17,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,9 @@ from .nn.kernels import kernel_cpu
 from .paths import run_label
 from .snapshot import AppendOnly, SnapshotStore
 from .timers import Timers
+
+#: Packages whose version decides a run's float bits, with the CPU (summary.json ``versions``).
+VERSIONED = ("dbql", "numpy", "numba", "llvmlite", "torch")
 
 log = logging.getLogger("dbql.train")
 
@@ -363,6 +367,7 @@ class Trainer:
             "checkpoints": len(self.checkpoints),
             "implementation": self.implementations(),
             "cpu": kernel_cpu(),
+            "versions": {name: metadata.version(name) for name in VERSIONED},
             **self.exploration.stats(),
             "io_seconds": self.timers.totals.get("io", 0.0),
             "dsmc_seconds": self.timers.totals.get("dsmc", 0.0),

@@ -26,7 +26,7 @@ from dbql_cli.compose import compose_config, to_config
 from dbql_cli.nn.checkpoint import load_checkpoint
 from dbql_cli.nn.kernels import kernel_cpu
 from dbql_cli.paths import is_run_dir
-from dbql_cli.train import COLUMNS, Trainer
+from dbql_cli.train import COLUMNS, VERSIONED, Trainer
 
 DBQL = [sys.executable, "-m", "dbql_cli.cli"]
 FAST = ["env=cdrive2", "train.progress=none"]
@@ -101,6 +101,7 @@ def test_run_directory_contract(tmp_path):
     assert summary["status"] == "complete" and summary["episodes"] == 60
     assert summary["objective"] == pytest.approx(df["return"].tail(100).mean())
     assert summary["cpu"] == kernel_cpu() and summary["cpu"]  # the kernels' CPU, for reproducing
+    assert summary["versions"]["numba"] == numba.__version__ and set(summary["versions"]) == set(VERSIONED)
 
 
 def test_kernel_cpu_is_numbas_target(monkeypatch):
