@@ -87,7 +87,8 @@ def test_tables_parse(report):
     assert set(imp["verdict"]) <= {"strict", "partial", "none", "n/a"}
     assert len(imp) == 2 * 3 * 2  # 2 agents x (train, dsmc return, dsmc grp) x (episodes, time)
     assert set(pd.read_csv(t / "skipped.csv")["reason"]) == {"no config.yaml or episodes.csv"}
-    assert len(pd.read_csv(t / "runs.csv")) == 8
+    runs = pd.read_csv(t / "runs.csv")
+    assert len(runs) == 8 and set(runs["cpu"]) == {"—"}  # summaries without a cpu (older runs)
     for name in ("learning", "dsmc", "improvement", "timers", "runs"):
         md = parse_markdown_table((t / f"{name}.md").read_text())
         assert len(md) == len(pd.read_csv(t / f"{name}.csv")) or name == "improvement"

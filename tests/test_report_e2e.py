@@ -21,6 +21,7 @@ from PIL import Image
 
 from dbql_cli.cli import main
 from dbql_cli.jobs import train_in_process
+from dbql_cli.nn.kernels import kernel_cpu
 
 # make test's --dist loadgroup: these tests run on the worker that builds what they read (built_once)
 pytestmark = pytest.mark.xdist_group("report-e2e")
@@ -109,6 +110,7 @@ def test_tables_parse_and_hold_every_configuration(report):
     assert ((dsmc["final_grp"] >= 0) & (dsmc["final_grp"] <= 1)).all()
     runs = pd.read_csv(t / "runs.csv")
     assert len(runs) == 12 and (runs["dsmc_checkpoints"] == 4).all()
+    assert (runs["cpu"] == kernel_cpu()).all()  # summary.json's, per run
     for name in ("learning", "dsmc", "timers"):
         md = (t / f"{name}.md").read_text()
         rows = [ln for ln in md.splitlines() if ln.startswith("|")]

@@ -227,14 +227,16 @@ def _read_timers(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     return rows, data.get("cache") or {}
 
 
-def _read_summary(run: Path) -> tuple[str, str]:
-    """(status, which implementation ran each part) from summary.json, if there is one."""
+def _read_summary(run: Path) -> tuple[str, str, str]:
+    """(status, which implementation ran each part, the kernels' CPU) from summary.json, if
+    there is one."""
     if not (run / "summary.json").is_file():
-        return "unknown", ""
+        return "unknown", "", ""
     with open(run / "summary.json", encoding="utf-8") as f:
         summary = json.load(f)
     parts = summary.get("implementation") or {}  # older runs: not recorded
-    return str(summary.get("status", "unknown")), " ".join(f"{part}={impl}" for part, impl in parts.items())
+    implementation = " ".join(f"{part}={impl}" for part, impl in parts.items())
+    return str(summary.get("status", "unknown")), implementation, str(summary.get("cpu") or "")
 
 
 class _Skip(Exception):
@@ -295,7 +297,7 @@ class _Loader:
             return
         keys, flat = {"run": rel, **found[0]}, found[1]
         with _unreadable("summary.json", (OSError, ValueError, AttributeError)):
-            status, implementation = _read_summary(run)
+            status, implementation, cpu = _read_summary(run)
         if status != "complete" and not self.include_incomplete:
             why = "no summary.json" if status == "unknown" else f"status {status!r}"
             raise _Skip(f"incomplete run ({why}; --include-incomplete reports it)")
@@ -318,6 +320,7 @@ class _Loader:
             "dsmc_checkpoints": 0,
             "cache_hit_rate": np.nan,
             "implementation": implementation,
+            "cpu": cpu or "—",  # a seed repeats its returns only on the same CPU
             "config": flat,
         }
         self.episodes.append(episodes.assign(**keys))

@@ -335,7 +335,7 @@ def timers_table(a: Analysis) -> Table:
     return Table("timers", "Timers", a.timers, pd.DataFrame(rows), note)
 
 
-_RUN_COLUMNS = "run env agent exploration n seed status episodes wall_time dsmc_checkpoints".split()
+_RUN_COLUMNS = "run env agent exploration n seed status episodes wall_time dsmc_checkpoints cpu".split()
 
 
 def runs_tables(a: Analysis) -> tuple[Table, Table]:
