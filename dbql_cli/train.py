@@ -273,6 +273,11 @@ class Trainer:
             if adam is not None and hasattr(adam, "flush"):
                 adam.flush = cfg.train.flush_denormals
         self.implementation = self.implementations()
+        # constant for the process: read once, not at every summary.json write (~4 ms)
+        self.platform = {
+            "cpu": kernel_cpu(),
+            "versions": {name: metadata.version(name) for name in VERSIONED},
+        }
         if cfg.train.backprop == "numba":
             slow = {part: impl for part, impl in self.implementation.items() if impl != "numba"}
             if slow:
@@ -366,8 +371,7 @@ class Trainer:
             "episodes_per_second": self.episode / wall if wall > 0 else None,
             "checkpoints": len(self.checkpoints),
             "implementation": self.implementations(),
-            "cpu": kernel_cpu(),
-            "versions": {name: metadata.version(name) for name in VERSIONED},
+            **self.platform,
             **self.exploration.stats(),
             "io_seconds": self.timers.totals.get("io", 0.0),
             "dsmc_seconds": self.timers.totals.get("dsmc", 0.0),

@@ -14,7 +14,7 @@ from numba import config, njit
 def kernel_cpu() -> str:
     """The CPU the kernels are compiled for (``NUMBA_CPU_NAME``, else the host's): LLVM
     vectorizes and fuses float arithmetic per CPU, so a seed repeats its returns exactly only
-    on the same one (summary.json ``cpu``; docs/internals.md "Determinism")."""
+    on the same one (summary.json ``cpu``; docs/internals.md "Float order and denormals")."""
     from llvmlite import binding
 
     return config.CPU_NAME or binding.get_host_cpu_name()

@@ -231,12 +231,12 @@ def _read_summary(run: Path) -> tuple[str, str, str]:
     """(status, which implementation ran each part, the kernels' CPU) from summary.json, if
     there is one."""
     if not (run / "summary.json").is_file():
-        return "unknown", "", ""
+        return "unknown", "", "—"
     with open(run / "summary.json", encoding="utf-8") as f:
         summary = json.load(f)
     parts = summary.get("implementation") or {}  # older runs: not recorded
     implementation = " ".join(f"{part}={impl}" for part, impl in parts.items())
-    return str(summary.get("status", "unknown")), implementation, str(summary.get("cpu") or "")
+    return str(summary.get("status", "unknown")), implementation, str(summary.get("cpu") or "—")
 
 
 class _Skip(Exception):
@@ -320,7 +320,7 @@ class _Loader:
             "dsmc_checkpoints": 0,
             "cache_hit_rate": np.nan,
             "implementation": implementation,
-            "cpu": cpu or "—",  # a seed repeats its returns only on the same CPU
+            "cpu": cpu,  # a seed repeats its returns only on the same CPU
             "config": flat,
         }
         self.episodes.append(episodes.assign(**keys))
